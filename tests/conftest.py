@@ -1,0 +1,35 @@
+"""Shared test fixtures.  Tests run in float64 (the library never switches it on itself)."""
+
+import jax
+import numpy as np
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+
+def assert_trees_allclose(a, b, rtol=1e-7, atol=0.0):
+    """The one helper for comparing PyTrees leaf by leaf (structure must match)."""
+    la, ta = jax.tree_util.tree_flatten(a)
+    lb, tb = jax.tree_util.tree_flatten(b)
+    assert ta == tb, f"tree structures differ: {ta} vs {tb}"
+    for i, (x, y) in enumerate(zip(la, lb)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol,
+                                   err_msg=f"leaf {i}")
+
+
+@pytest.fixture
+def toy_plant():
+    """A small lightly damped modal plant shaped like the platform's.
+
+    3 modes (46, 76, 198 Hz), 2 collocated-ish actuators/sensors (sensors on
+    modal velocities as in Eq. 47), 2 disturbance forces.  Entries are scaled
+    like the platform's (B ~ 1e-4 per volt, E ~ 0.3 per newton, C ~ 1e2).
+    """
+    from jaxplat.statespace import modal_plant
+
+    omega = 2 * np.pi * np.array([46.0, 76.0, 198.0])
+    zeta = np.array([0.002, 0.003, 0.006])
+    b = 1e-4 * np.array([[2.0, -3.0], [7.7, 7.7], [1.0, -17.0]])
+    c = 1e2 * b.T / 1e-4 * 0.5
+    e = 0.3 * np.array([[1.0, 0.2], [0.1, 1.0], [0.5, -0.4]])
+    return modal_plant(omega, zeta, b, c, e)
