@@ -1,0 +1,336 @@
+"""The platform design as a PyTree (paper Sec. 2-3, Tables 1-2).
+
+Every geometric and material quantity a designer could change is an array
+leaf in SI units and is differentiable; topology (node and element numbering of
+Fig. 3, which beams carry piezo pairs, Table 1, the mesh subdivision) is static
+metadata.
+
+Numbering (Fig. 3 as reconstructed in DESIGN.md section 2), folded beam
+``k = 0..3`` at azimuth ``k * 90 deg``:
+
+=========  =========================================  =====================
+element    nodes (i -> j)                             kind
+=========  =========================================  =====================
+1 + k      top ``2+k`` -> ``6+k``                     vertical, aluminium
+5 + k      ``6+k`` -> ``10+k``                        horizontal, piezo
+9 + k      ``10+k`` -> ``14+k``                       vertical, aluminium
+13 + k     ``14+k`` -> ``18+k``                       horizontal, piezo
+17 + k     ``18+k`` -> base ``22+k``                  vertical, aluminium
+=========  =========================================  =====================
+
+Node 1 is the RWA centroid, rigidly linked to the tops 2-5; nodes 22-25 are
+clamped.  Each folded beam is one 20 mm wide aluminium strip folded
+vertical-horizontal-vertical-horizontal-vertical: the first horizontal segment
+runs along the fold direction ``d_k`` and the second one back along ``-d_k``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import field, replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "Aluminium",
+    "PZT",
+    "Geometry",
+    "Sections",
+    "PiezoLayout",
+    "RWA",
+    "Damping",
+    "Design",
+    "paper_design",
+    "validate_design",
+    "N_FOLDED",
+    "N_ELEMENTS",
+    "N_NODES",
+    "PIEZO_BEAMS",
+    "VERTICAL_BEAMS",
+    "HORIZONTAL_BEAMS",
+]
+
+N_FOLDED = 4
+N_ELEMENTS = 20
+N_NODES = 25
+#: Beams carrying actuator/sensor pair i = 1..8 (Table 1).
+PIEZO_BEAMS = (5, 6, 7, 8, 13, 14, 15, 16)
+VERTICAL_BEAMS = (1, 2, 3, 4, 9, 10, 11, 12, 17, 18, 19, 20)
+HORIZONTAL_BEAMS = (5, 6, 7, 8, 13, 14, 15, 16)
+CLAMPED_NODES = (22, 23, 24, 25)
+RWA_NODE = 1
+LINKED_NODES = (2, 3, 4, 5)
+
+
+def _static(default):
+    return field(default=default, metadata=dict(static=True))
+
+
+def _dc(cls):
+    return jax.tree_util.register_dataclass(dataclasses.dataclass(frozen=True)(cls))
+
+
+@_dc
+class Aluminium:
+    """Isotropic beam material (Table 2): Young's modulus E (Pa), shear modulus G (Pa), density rho (kg/m^3)."""
+
+    E: jax.Array
+    G: jax.Array
+    rho: jax.Array
+
+
+@_dc
+class PZT:
+    """Piezoceramic layer material (Table 2).
+
+    Attributes:
+        E: Young's modulus, Pa (paper: 109.9 GPa).
+        G: shear modulus, Pa; not given by the paper, used only in the laminate's
+            torsion stiffness (default E / (2 (1 + 0.31))).
+        rho: density, kg/m^3.
+        d31: piezoelectric strain coefficient, m/V.
+    """
+
+    E: jax.Array
+    G: jax.Array
+    rho: jax.Array
+    d31: jax.Array
+
+
+@_dc
+class Geometry:
+    """Layout of the four folded beams (m, rad).
+
+    Attributes:
+        radius: (4,) horizontal distance of each folded beam's top node from the platform axis.
+        rwa_height: () height of the RWA centroid (node 1) above the tops of the folded beams.
+        fold_angle: (4,) direction of the first horizontal segment in the horizontal plane,
+            measured from the radial outward direction (0 = radial outward, pi/2 = tangential).
+        vertical_lengths: (4, 3) top, middle and bottom vertical segment lengths.
+        horizontal_lengths: (4, 2) first and second horizontal (piezo) segment lengths.
+    """
+
+    radius: jax.Array
+    rwa_height: jax.Array
+    fold_angle: jax.Array
+    vertical_lengths: jax.Array
+    horizontal_lengths: jax.Array
+
+
+@_dc
+class Sections:
+    """Rectangular aluminium cross-sections of the 20 beams (m).
+
+    ``width[e-1]`` and ``thickness[e-1]`` belong to element e.  The thickness of a
+    piezo beam is that of its aluminium base (h_b, Table 2); the strip's width
+    is along the horizontal direction normal to the segment, its thickness is
+    vertical for horizontal segments and along the fold direction for vertical ones.
+    """
+
+    width: jax.Array
+    thickness: jax.Array
+
+
+@_dc
+class PiezoLayout:
+    """The 8 collocated PZT pairs (Table 1), one layer on each face of beams 5-8, 13-16.
+
+    The upper layer actuates, the lower layer senses.  Coverage is continuous so
+    that placement is differentiable: the layers cover ``[start, start + extent]``
+    as fractions of the beam length (paper: full coverage, 0 and 1).
+
+    Attributes:
+        thickness: (8,) layer thickness h_p, m.
+        start: (8,) start of the patch, fraction of beam length from node i.
+        extent: (8,) patch length, fraction of beam length.
+        gc: () signal-conditioning gain G_c of the sensors (Eq. 28), V per (C/s).
+        beams: static tuple of the beams carrying pair i (Table 1).
+    """
+
+    thickness: jax.Array
+    start: jax.Array
+    extent: jax.Array
+    gc: jax.Array
+    beams: tuple = _static(PIEZO_BEAMS)
+
+
+@_dc
+class RWA:
+    """Reaction-wheel assembly lumped at node 1: mass (kg), inertia (3,) = Ixx, Iyy, Izz (kg m^2)."""
+
+    mass: jax.Array
+    inertia: jax.Array
+
+
+@_dc
+class Damping:
+    """Rayleigh damping ``L = stiffness_coef * K + mass_coef * M`` (Eq. 21).
+
+    The paper's text says alpha = 0.0005 (on K) and beta = 0.0002 (on M), but
+    its A4 entries equal 0.0002 * omega^2, i.e. a stiffness coefficient of
+    0.0002 and (numerically) no mass term; ``paper_design`` reproduces the
+    matrices, see docs/model.md.
+    """
+
+    stiffness_coef: jax.Array
+    mass_coef: jax.Array
+
+
+@_dc
+class Design:
+    """The whole platform.  Array leaves are design variables; the rest is static.
+
+    Attributes:
+        aluminium, pzt: materials (Table 2).
+        geometry: folded-beam layout.
+        sections: beam cross-sections.
+        piezo: PZT pairs.
+        rwa: lumped RWA.
+        damping: Rayleigh coefficients.
+        n_sub: static number of finite elements per beam (mesh subdivision).
+    """
+
+    aluminium: Aluminium
+    pzt: PZT
+    geometry: Geometry
+    sections: Sections
+    piezo: PiezoLayout
+    rwa: RWA
+    damping: Damping
+    n_sub: int = _static(1)
+
+    def replace(self, **kw) -> Design:
+        return replace(self, **kw)
+
+
+# Calibrated to Table 3 by experiments/calibrate_table3.py (see docs/model.md).
+# Middle vertical segment: the paper's 5 mm; the other values are fitted.
+_CALIBRATED = dict(
+    radius=0.05114687273,
+    rwa_height=0.01975454253,
+    fold_angle=1.802711527,
+    vertical_lengths=(0.01380950202, 0.005, 0.01380950202),
+)
+
+
+def paper_design(n_sub: int = 1, dtype=None, **overrides) -> Design:
+    """The paper's platform (Tables 1-3) with the calibrated geometry as defaults.
+
+    Args:
+        n_sub: finite elements per beam (1 reproduces the paper's 20-element mesh).
+        dtype: floating dtype of the leaves (default: JAX's default float, so
+            float64 only if the caller enabled ``jax_enable_x64``).
+        **overrides: values for the calibrated geometry entries ``radius``,
+            ``rwa_height``, ``fold_angle`` (scalars, all four folded beams) and
+            ``vertical_lengths`` (3-tuple: top, middle, bottom).
+    """
+    unknown = set(overrides) - set(_CALIBRATED)
+    if unknown:
+        raise ValueError(f"paper_design: unknown override(s) {sorted(unknown)}; valid: {sorted(_CALIBRATED)}")
+    g = {**_CALIBRATED, **overrides}
+    dt = dtype or jnp.zeros(()).dtype
+
+    def a(x):
+        return jnp.asarray(np.asarray(x, dtype=np.float64), dtype=dt)
+
+    width = np.full(N_ELEMENTS, 0.020)
+    thickness = np.full(N_ELEMENTS, 0.005)
+    e_p = 109.9e9
+    return Design(
+        aluminium=Aluminium(E=a(73.1e9), G=a(30e9), rho=a(2790.0)),
+        pzt=PZT(E=a(e_p), G=a(e_p / (2 * 1.31)), rho=a(7800.0), d31=a(320e-12)),
+        geometry=Geometry(
+            radius=a(np.full(N_FOLDED, g["radius"])),
+            rwa_height=a(g["rwa_height"]),
+            fold_angle=a(np.full(N_FOLDED, g["fold_angle"])),
+            vertical_lengths=a(np.tile(np.asarray(g["vertical_lengths"], float), (N_FOLDED, 1))),
+            horizontal_lengths=a(np.full((N_FOLDED, 2), 0.055)),
+        ),
+        sections=Sections(width=a(width), thickness=a(thickness)),
+        piezo=PiezoLayout(
+            thickness=a(np.full(8, 0.001)),
+            start=a(np.zeros(8)),
+            extent=a(np.ones(8)),
+            gc=a(1.0),
+        ),
+        rwa=RWA(mass=a(10.0), inertia=a([0.04, 0.04, 0.08])),
+        damping=Damping(stiffness_coef=a(2e-4), mass_coef=a(0.0)),
+        n_sub=int(n_sub),
+    )
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def validate_design(design: Design) -> Design:
+    """Check a design; raise ``ValueError`` naming the parameter and the bad value.
+
+    Static checks (topology) always run.  Value checks (positive sizes, finite
+    numbers, fractions in range) run whenever the leaves are concrete, i.e.
+    outside ``jit``/``grad`` tracing; call this once on the concrete design
+    before tracing (the pipeline's entry points do).
+
+    Returns:
+        The design, unchanged.
+    """
+    if not isinstance(design.n_sub, int) or design.n_sub < 1:
+        raise ValueError(f"design.n_sub must be a positive integer, got {design.n_sub!r}")
+    beams = tuple(design.piezo.beams)
+    for b in beams:
+        if b not in HORIZONTAL_BEAMS:
+            raise ValueError(
+                f"design.piezo.beams: beam {b!r} does not exist or is not a horizontal (piezo) beam; "
+                f"valid beams are {HORIZONTAL_BEAMS}"
+            )
+    if len(set(beams)) != len(beams):
+        raise ValueError(f"design.piezo.beams: repeated beam in {beams}")
+    shapes = {
+        "geometry.radius": (N_FOLDED,),
+        "geometry.rwa_height": (),
+        "geometry.fold_angle": (N_FOLDED,),
+        "geometry.vertical_lengths": (N_FOLDED, 3),
+        "geometry.horizontal_lengths": (N_FOLDED, 2),
+        "sections.width": (N_ELEMENTS,),
+        "sections.thickness": (N_ELEMENTS,),
+        "piezo.thickness": (len(beams),),
+        "piezo.start": (len(beams),),
+        "piezo.extent": (len(beams),),
+        "rwa.inertia": (3,),
+    }
+    for name, shape in shapes.items():
+        obj = design
+        for part in name.split("."):
+            obj = getattr(obj, part)
+        if tuple(jnp.shape(obj)) != shape:
+            raise ValueError(f"design.{name} must have shape {shape}, got {tuple(jnp.shape(obj))}")
+
+    positive = [
+        "aluminium.E", "aluminium.G", "aluminium.rho", "pzt.E", "pzt.G", "pzt.rho",
+        "geometry.radius", "geometry.vertical_lengths", "geometry.horizontal_lengths",
+        "sections.width", "sections.thickness", "piezo.thickness", "rwa.mass", "rwa.inertia",
+    ]
+    nonneg = ["geometry.rwa_height", "piezo.start", "piezo.extent", "damping.stiffness_coef",
+              "damping.mass_coef", "piezo.gc"]
+    finite = ["geometry.fold_angle", "pzt.d31"]
+    for name in positive + nonneg + finite:
+        obj = design
+        for part in name.split("."):
+            obj = getattr(obj, part)
+        if not _is_concrete(obj):
+            continue
+        v = np.asarray(obj)
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"design.{name} must be finite, got {v.tolist()}")
+        if name in positive and np.any(v <= 0):
+            raise ValueError(f"design.{name} must be > 0, got {v.tolist()}")
+        if name in nonneg and np.any(v < 0):
+            raise ValueError(f"design.{name} must be >= 0, got {v.tolist()}")
+    s, e = design.piezo.start, design.piezo.extent
+    if _is_concrete(s) and _is_concrete(e):
+        end = np.asarray(s) + np.asarray(e)
+        if np.any(end > 1 + 1e-12):
+            raise ValueError(f"design.piezo: start + extent must be <= 1 (fraction of beam length), got {end.tolist()}")
+    return design
