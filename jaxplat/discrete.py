@@ -30,6 +30,7 @@ the model spans 1e-4 .. 1e12, float32 loses the small ZOH terms).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -57,6 +58,7 @@ __all__ = [
 # ----------------------------------------------------------------------------- ZOH
 
 
+@jax.jit
 def zoh(A, B, dt):
     """Zero-order-hold discretisation of ``x' = A x + B u`` over ``dt``.
 
@@ -86,6 +88,7 @@ def zoh(A, B, dt):
     return ex[:n, :n], ex[:n, n:]
 
 
+@jax.jit
 def zoh_noise_covariance(A, E, W, dt):
     """Exact discrete covariance of continuous white noise over one interval (Van Loan).
 
@@ -125,6 +128,7 @@ def zoh_noise_covariance(A, E, W, dt):
 # ----------------------------------------------------------------------------- lifting
 
 
+@functools.partial(jax.jit, static_argnums=2)
 def lifted_matrices(Phi, Gamma, N: int):
     """Powers and lifted input matrices of the Delta system over one ``tau = N Delta``.
 
@@ -209,6 +213,11 @@ def sample(plant: Plant, tau, N: int) -> SampledSystem:
     N = int(N)
     if N < 1:
         raise ValueError(f"N must be a positive integer, got N={N}")
+    return _sample(plant, tau, N)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _sample(plant, tau, N):
     A = jnp.asarray(plant.A)
     dtype = jnp.result_type(A, plant.B, plant.E)
     tau = jnp.asarray(tau, dtype=dtype)

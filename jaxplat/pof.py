@@ -24,6 +24,7 @@ the scales are handled).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import warnings
 
 import jax
@@ -53,6 +54,7 @@ __all__ = [
 # ----------------------------------------------------------------------------- closed loop
 
 
+@jax.jit
 def closed_loop(sys: SampledSystem, K, C):
     """Closed-loop tau-system matrix of periodic output feedback (paper Eq. 54).
 
@@ -102,6 +104,7 @@ def _dare_sda(A, B, Q, R, iters):
     return h
 
 
+@functools.partial(jax.jit, static_argnames=("iters",))
 def dlqr(Phi, Gamma, Q, R, S=None, *, iters: int = 64):
     """Discrete-time LQR: ``u = -F x`` minimising ``sum x^T Q x + 2 x^T S u + u^T R u``.
 
@@ -143,6 +146,7 @@ def dlqr(Phi, Gamma, Q, R, S=None, *, iters: int = 64):
     return f, p * scale
 
 
+@jax.jit
 def held_input_weights(sys: SampledSystem, Q, R):
     """LQ weights of the tau system with ``u`` held over the whole period.
 
@@ -177,6 +181,7 @@ def held_input_weights(sys: SampledSystem, Q, R):
     return 0.5 * (qt + qt.T), 0.5 * (rt + rt.T), st
 
 
+@jax.jit
 def tau_state_feedback(sys: SampledSystem, Q, R):
     """Reference state feedback of the tau system (input held over tau), ``u = -F x``.
 
@@ -190,6 +195,7 @@ def tau_state_feedback(sys: SampledSystem, Q, R):
     return dlqr(sys.Phi_tau, sys.Gamma_tau, qt, rt, st)
 
 
+@jax.jit
 def least_squares_gain(sys: SampledSystem, F, C):
     """Least-squares POF gain that mimics the state feedback ``u = -F x`` (held over tau).
 
@@ -237,6 +243,7 @@ def _period_weight(K, sys: SampledSystem, C, Q, R, F, P_dev):
     return a_cl, 0.5 * (W + W.T)
 
 
+@jax.jit
 def pof_cost(K, sys: SampledSystem, C, Q, R, F=None, P_dev=None, X0=None):
     """Lifted LQ cost of periodic output feedback (paper Eq. 55).
 
@@ -323,8 +330,6 @@ def _smooth_rho(a, beta):
 def _design_core(sys, C, Q, R, F, P_dev, X0, *, steps, learning_rate, lbfgs_steps,
                  stabilise_steps, rho_max, beta):
     dtype = sys.Phi.dtype
-    if F is None:
-        F, _ = tau_state_feedback(sys, Q, R)
     K0 = least_squares_gain(sys, F, C)
     kscale = jnp.maximum(jnp.max(jnp.abs(K0)), jnp.asarray(1e-12, dtype))
     # Normalised gains theta = K / kscale, so Adam's step size is relative.
@@ -536,9 +541,17 @@ def design_pof(
     C = jnp.asarray(C)
     Q = jnp.asarray(Q)
     R = jnp.asarray(R)
-    res = _design_jit(sys, C, Q, R, F, P_dev, X0, steps=int(steps), learning_rate=float(learning_rate),
-               lbfgs_steps=int(lbfgs_steps), stabilise_steps=int(stabilise_steps),
-               rho_max=float(rho_max), beta=float(beta))
+    # Fill the optional arrays so that every call has the same PyTree structure (one
+    # compilation): a zero deviation weight and X0 = I are the documented defaults.
+    n = sys.Phi.shape[0]
+    F = tau_state_feedback(sys, Q, R)[0] if F is None else jnp.asarray(F)
+    P_dev = jnp.zeros((n, n), dtype=sys.Phi.dtype) if P_dev is None else jnp.asarray(P_dev)
+    X0 = jnp.eye(n, dtype=sys.Phi.dtype) if X0 is None else jnp.asarray(X0)
+    res = _design_jit(
+        sys, C, Q, R, F, P_dev, X0,
+        steps=int(steps), learning_rate=float(learning_rate), lbfgs_steps=int(lbfgs_steps),
+        stabilise_steps=int(stabilise_steps), rho_max=float(rho_max), beta=float(beta),
+    )
     if check and not isinstance(res.stable, jax.core.Tracer) and not bool(res.stable):
         warnings.warn(
             f"design_pof found no stabilising POF gain (spectral radius "
@@ -553,6 +566,7 @@ def design_pof(
 # ----------------------------------------------------------------------------- baselines
 
 
+@jax.jit
 def state_feedback_lqr(plant: Plant, dt, Q, R):
     """Full-state discrete LQR at rate ``dt`` (baseline / lower bound), ``u = -F x``.
 
@@ -617,6 +631,7 @@ class DVFResult:
     grid_cost: jax.Array
 
 
+@functools.partial(jax.jit, static_argnames=("n_grid",))
 def best_dvf_gain(sys: SampledSystem, C, Q, R, *, g_grid=None, n_grid: int = 81, X0=None):
     """Best direct-velocity-feedback gain by a 1-D grid search on the Eq. 55 cost.
 

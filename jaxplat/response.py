@@ -30,7 +30,10 @@ and ``A_cl = M_N = Phi^N + Gamma_tau K C`` (Eq. 54).
 
 All functions are pure JAX (no Python control flow on traced values; ``lax.scan``
 for time loops) and work under ``jit``/``grad``/``vmap``; the number of
-sub-intervals ``N`` is static (``K.shape[0]``).  Nothing here enables float64;
+sub-intervals ``N`` is static (``K.shape[0]``).  The numerical entry points are
+wrapped in ``jax.jit`` (compiled once per shape; calling them eagerly would
+dispatch the scans and ``expm`` op by op), which composes with an outer
+``jit``/``grad``/``vmap``.  Nothing here enables float64;
 validate in float64 (the plant spans 1e-4 .. 1e6).  :func:`psd` is a NumPy/SciPy
 helper for plotting only.
 """
@@ -38,6 +41,7 @@ helper for plotting only.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -149,6 +153,7 @@ class SimResult:
     x_final: jax.Array
 
 
+@functools.partial(jax.jit, static_argnames=("store_states",))
 def simulate_pof(plant: Plant, K, tau, w, x0=None, store_states: bool = True) -> SimResult:
     """Time simulation of the POF closed loop under a held disturbance.
 
@@ -256,6 +261,7 @@ def _sqrt_pos(v):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, v, 1.0)), 0.0)
 
 
+@jax.jit
 def steady_state_covariance(plant: Plant, K, tau, W, Cz=None, Dz=None) -> CovarianceResult:
     """Exact stationary covariance of the POF loop under held white noise.
 
@@ -282,7 +288,10 @@ def steady_state_covariance(plant: Plant, K, tau, W, Cz=None, Dz=None) -> Covari
     regime.  Then ``stable`` is False and all second-moment outputs are ``+inf``;
     the Lyapunov solve is fed a harmless matrix in that branch so neither the
     values nor their gradients (zero there) contain NaN.  The stability test is
-    not differentiated.
+    not differentiated.  In an optimisation objective use e.g.
+    ``jnp.where(res.stable, jnp.sum(res.sensor_rms**2), penalty)`` (the gradient
+    is then finite everywhere), or keep the iterate stable with a barrier on
+    ``spectral_radius``.
 
     Args:
         plant: continuous :class:`Plant`.
@@ -397,6 +406,7 @@ def _clyap(a, q):
     return 0.5 * (x + x.T)
 
 
+@functools.partial(jax.jit, static_argnames=("inputs",))
 def h2_norm(plant: Plant, inputs: str = "w"):
     """H2 norm of the continuous open-loop plant from ``w`` (or ``u``) to ``y``.
 
@@ -418,6 +428,7 @@ def h2_norm(plant: Plant, inputs: str = "w"):
     return jnp.sqrt(jnp.trace(plant.C @ x @ plant.C.T))
 
 
+@jax.jit
 def h2_norm_discrete(Phi, Gamma, C, D=None):
     """H2 norm of ``x+ = Phi x + Gamma v``, ``y = C x + D v``.
 
@@ -444,6 +455,7 @@ def h2_norm_discrete(Phi, Gamma, C, D=None):
 # ---------------------------------------------------------------------------
 
 
+@functools.partial(jax.jit, static_argnames=("inputs",))
 def frf(plant: Plant, freqs_hz, inputs: str = "w"):
     """Continuous open-loop frequency response ``C (j w I - A)^{-1} E`` (or ``B``).
 
@@ -464,6 +476,7 @@ def frf(plant: Plant, freqs_hz, inputs: str = "w"):
     return jnp.einsum("pn,fnq->fpq", plant.C.astype(lhs.dtype), sol)
 
 
+@jax.jit
 def frf_discrete(Phi, Gamma, C, freqs_hz, dt, D=None):
     """Discrete frequency response ``C (z I - Phi)^{-1} Gamma + D`` at ``z = e^{j w dt}``.
 
@@ -484,6 +497,7 @@ def frf_discrete(Phi, Gamma, C, freqs_hz, dt, D=None):
     return h
 
 
+@jax.jit
 def pof_frf(plant: Plant, K, tau, freqs_hz, Cz=None, Dz=None):
     """Disturbance-to-sensor frequency response of the sampled-data POF loop.
 

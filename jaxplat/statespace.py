@@ -9,9 +9,11 @@ sensor voltages ``y`` (V).
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = ["Plant"]
 
@@ -70,3 +72,137 @@ def modal_plant(omega, zeta, b_modal, c_modal, e_modal) -> Plant:
     e = jnp.concatenate([jnp.zeros_like(e_modal), e_modal], axis=0)
     c = jnp.concatenate([jnp.zeros_like(c_modal), c_modal], axis=1)
     return Plant(A=a, B=b, C=c, E=e)
+
+
+# --------------------------------------------------------------------------- from the FE model
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ReducedModel:
+    """A reduced plant together with what produced it.
+
+    Attributes:
+        plant: the :class:`Plant` (2r states).
+        omega: (r,) retained natural frequencies, rad/s.
+        zeta: (r,) modal damping ratios.
+        phi: (n_red, r) retained (mass-normalised) mode shapes on the constrained DOF.
+        h: (n_red, m) actuator influence on the constrained DOF (N/V).
+        P: (n_red, p) sensor map on the constrained DOF (V s/m incl. G_c).
+        Bf: (n_red, q) disturbance location (unit forces at node 1 along x, y, z).
+        Cz_rwa: (6, 2r) RWA-centroid displacement (x, y, z in m; rx, ry, rz in rad) from the state.
+        Cz_base: (3, 2r) total elastic force transmitted to the base (sum over nodes 22-25), N.
+    """
+
+    plant: Plant
+    omega: jax.Array
+    zeta: jax.Array
+    phi: jax.Array
+    h: jax.Array
+    P: jax.Array
+    Bf: jax.Array
+    Cz_rwa: jax.Array
+    Cz_base: jax.Array
+
+    @property
+    def n_modes(self) -> int:
+        return self.omega.shape[0]
+
+
+def rayleigh_zeta(omega, damping):
+    """Modal damping ratios of ``L = a K + b M``: ``2 zeta omega = a omega^2 + b``."""
+    return 0.5 * (damping.stiffness_coef * omega + damping.mass_coef / omega)
+
+
+def combine_pairs(phi, groups):
+    """The paper's option (Sec. 4.1): replace each repeated pair by one vector.
+
+    ``groups`` is a static tuple of index tuples, e.g. ``((0, 1), (2,), (3,), (4, 5))``;
+    each group's modes are summed and mass-normalised (``/ sqrt(len(group))``).
+    The result depends on the arbitrary basis the eigensolver returns inside a
+    degenerate pair: it is a paper-faithful option, not the default.
+    """
+    cols = [jnp.sum(phi[:, list(g)], axis=1) / np.sqrt(len(g)) for g in groups]
+    return jnp.stack(cols, axis=1)
+
+
+def reduced_plant(design, n_modes: int = 6, f_max_hz: float | None = None, combine: bool = False,
+                  moment_arm: str = "centroid") -> ReducedModel:
+    """Modal reduction of the platform to a state-space plant (Eq. 39-47).
+
+    Args:
+        design: the platform (:class:`jaxplat.design.Design`).
+        n_modes: number of retained modes (static); rounded up so that no repeated
+            pair is split (subspace invariance, DESIGN.md section 3).
+        f_max_hz: if given (concrete design only), retain every mode below it instead
+            (the higher-order "full" plant used for spillover).
+        combine: use the paper's pair combination (8 states for 6 modes).
+        moment_arm: see :mod:`jaxplat.piezo`.
+
+    Returns:
+        :class:`ReducedModel`; its ``plant`` has ``A = [[0, I], [-Omega^2, -2 zeta Omega]]``,
+        ``B = [0; phi^T h]``, ``E = [0; phi^T B_f]``, ``C = [0, P^T phi]`` (Eq. 44-47)
+        with mass-normalised modes (``M_m = I``).
+    """
+    from .design import validate_design
+    from .modal import _modes_core, cluster_safe_count
+
+    validate_design(design)
+    omega2 = _modes_core(design)[0]
+    if f_max_hz is not None:
+        if isinstance(omega2, jax.core.Tracer):
+            raise ValueError("reduced_plant: f_max_hz needs a concrete design (not under jit/grad)")
+        f = np.sqrt(np.maximum(np.asarray(omega2), 0)) / (2 * np.pi)
+        n_modes = int(np.sum(f < f_max_hz))
+    groups = None
+    if not isinstance(omega2, jax.core.Tracer):
+        n_modes = cluster_safe_count(omega2, n_modes)
+        if combine:
+            w = np.asarray(omega2)
+            groups, i = [], 0
+            while i < n_modes:
+                j = i + 1
+                while j < n_modes and abs(w[j] - w[i]) <= 1e-6 * abs(w[i]):
+                    j += 1
+                groups.append(tuple(range(i, j)))
+                i = j
+            groups = tuple(groups)
+    elif combine:
+        raise ValueError("reduced_plant: combine=True needs a concrete design (pair detection)")
+    return _reduced_core(design, int(n_modes), groups, moment_arm)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _reduced_core(design, n_modes, groups, moment_arm):
+    from .frame import assemble
+    from .modal import modes
+    from .piezo import actuator_matrix, sensor_matrix
+
+    m = modes(design, check=False)
+    omega2 = m.omega2[:n_modes]
+    phi = m.phi[:, :n_modes]
+    if groups is not None:
+        phi = combine_pairs(phi, groups)
+        # each group's mean eigenvalue (the pair's common omega^2)
+        omega2 = jnp.stack([jnp.mean(omega2[np.asarray(g)]) for g in groups])
+    omega = jnp.sqrt(omega2)
+    zeta = rayleigh_zeta(omega, design.damping)
+    h = actuator_matrix(design, m.T, moment_arm)
+    P = sensor_matrix(design, m.T, moment_arm)
+    cmap = m.cmap
+    n_red = cmap.n_dof
+    node1 = np.array([cmap.reduced_index(6 * cmap.master_node + d) for d in range(6)])
+    Bf = jnp.zeros((n_red, 3), dtype=phi.dtype).at[node1[:3], np.arange(3)].set(1.0)
+    plant = modal_plant(omega, zeta, phi.T @ h, P.T @ phi, phi.T @ Bf)
+    r = phi.shape[1]
+    zr = jnp.zeros((6, r), dtype=phi.dtype)
+    Cz_rwa = jnp.concatenate([phi[node1, :], zr], axis=1)
+    # elastic reaction at the clamped nodes: rows of K_full T for their DOF
+    K_full, _ = assemble(design)
+    cdofs = np.array([6 * c + d for c in cmap.clamped_nodes for d in range(3)])
+    reac = (K_full[cdofs, :] @ m.T @ phi).reshape(len(cmap.clamped_nodes), 3, r)
+    # force on the base = -(force the base exerts on the structure)
+    Cz_base = jnp.concatenate([-jnp.sum(reac, axis=0), jnp.zeros((3, r), dtype=phi.dtype)], axis=1)
+    return ReducedModel(plant=plant, omega=omega, zeta=zeta, phi=phi, h=h, P=P, Bf=Bf,
+                        Cz_rwa=Cz_rwa, Cz_base=Cz_base)
+
+
+__all__ += ["ReducedModel", "reduced_plant", "rayleigh_zeta", "combine_pairs", "modal_plant"]

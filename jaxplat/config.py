@@ -1,0 +1,716 @@
+"""Experiment configurations in TOML: schema, loading, ``--set`` overrides, validation.
+
+A configuration is a nested ``dict`` as read from a TOML file.  Every valid key is
+described by :data:`SCHEMA`, a flat ``dict`` from the dotted key
+(``"design.piezo.thickness"``) to a :class:`Field` (type, shape, range, default,
+unit, documentation).  Sections are the dotted prefixes of the keys.  Anything
+not in the schema is an error that suggests the closest valid key; extend the
+schema with :func:`extend_schema` (e.g. a pipeline module registering the keys
+of its own ``[optimize]`` section).
+
+Sections (all optional; defaults in brackets):
+
+``[experiment]``
+    ``kind`` ("paper" | "optimize" | "montecarlo" | "rwa") ["paper"], ``name`` (str)
+    [the file's stem], ``seed`` (int >= 0) [0].
+``[design]``
+    ``n_sub`` (int, 1..64) [1], and one sub-table per :class:`jaxplat.design.Design`
+    part: ``[design.aluminium]`` E, G, rho; ``[design.pzt]`` E, G, rho, d31;
+    ``[design.geometry]`` radius (4), rwa_height, fold_angle (4),
+    vertical_lengths (4, 3), horizontal_lengths (4, 2); ``[design.sections]``
+    width (20), thickness (20); ``[design.piezo]`` thickness (8), start (8),
+    extent (8), gc; ``[design.rwa]`` mass, inertia (3); ``[design.damping]``
+    stiffness_coef, mass_coef.  A design leaf that is not given keeps the value
+    of :func:`jaxplat.design.paper_design`.  Values are a scalar (broadcast to
+    the leaf's shape), or nested lists that broadcast to it by NumPy rules
+    (``vertical_lengths = [top, middle, bottom]`` applies to all four folded
+    beams; a 4 x 3 list gives each its own).
+``[controller]``
+    ``tau`` (s, > 0, or "auto") ["auto"], ``N`` (int >= 1 or "auto") ["auto"],
+    ``Q`` (weight of Q = Q * I, > 0) [1e12], ``R`` (> 0) [0.5], ``steps``
+    (int >= 0) [300], ``learning_rate`` (> 0) [0.02], ``n_modes`` (int >= 1) [6].
+``[disturbance]``
+    ``rms`` (N, >= 0) [1.0], ``f_max`` (Hz, > 0) [1000.0], ``duration`` (s, > 0)
+    [1.0], ``seed`` (int >= 0) [0].
+``[output]``
+    ``plots`` (bool) [true], ``dpi`` (int, 10..1200) [120].
+
+Errors are :class:`ConfigError` (a ``ValueError``) with one line naming the
+source (file or ``--set``), the dotted key and the bad value, e.g.
+``paper.toml: unknown key 'design.piezo.thicknes' (did you mean 'design.piezo.thickness'?)``.
+
+Nothing here enables float64; :func:`design_from_config` builds leaves in JAX's
+default float dtype.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import datetime as _dt
+import difflib
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import sys
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+try:  # Python >= 3.11
+    import tomllib as _toml
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    try:
+        import tomli as _toml  # type: ignore[no-redef]
+    except ModuleNotFoundError:
+        _toml = None
+
+__all__ = [
+    "ConfigError",
+    "Field",
+    "SCHEMA",
+    "KINDS",
+    "BUILTIN_EXPERIMENTS",
+    "extend_schema",
+    "sections",
+    "load_config",
+    "parse_config",
+    "apply_overrides",
+    "parse_override",
+    "validate_config",
+    "resolved_config",
+    "design_from_config",
+    "get",
+    "run_metadata",
+    "schema_table",
+]
+
+KINDS = ("paper", "optimize", "montecarlo", "rwa")
+BUILTIN_EXPERIMENTS = KINDS
+
+
+class ConfigError(ValueError):
+    """A bad configuration value or file; the message is one line naming source, key and value."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """One valid configuration key.
+
+    Attributes:
+        kind: ``"float"``, ``"int"``, ``"bool"``, ``"str"``, ``"choice"`` or ``"array"``
+            (a float array of ``shape``; scalars and nested lists broadcast to it).
+        default: default value; ``None`` for design leaves means "from ``paper_design``"
+            and otherwise "no default" (the key is then absent from the resolved config).
+        shape: leaf shape for ``kind == "array"``.
+        lo, hi: inclusive bounds (None: unbounded); ``lo_open``/``hi_open`` make them strict.
+        auto: the string ``"auto"`` is also accepted.
+        choices: allowed strings for ``kind == "choice"``.
+        unit: SI unit for messages and docs.
+        doc: one-line description.
+    """
+
+    kind: str
+    default: Any = None
+    shape: tuple | None = None
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    auto: bool = False
+    choices: tuple = ()
+    unit: str = ""
+    doc: str = ""
+
+    def describe(self) -> str:
+        """Short human description of the accepted values, for error messages."""
+        if self.kind == "choice":
+            return "one of " + ", ".join(f'"{c}"' for c in self.choices)
+        base = {"float": "a number", "int": "an integer", "bool": "true or false",
+                "str": "a string", "array": "a number or a list of numbers"}[self.kind]
+        if self.kind == "array":
+            base = (f"a number or a nested list broadcastable to shape {self.shape}"
+                    if self.shape else "a number")
+        if self.unit:
+            base += f" ({self.unit})"
+        if self.auto:
+            base += ' or "auto"'
+        return base
+
+    def range_text(self) -> str:
+        parts = []
+        if self.lo is not None:
+            parts.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
+        if self.hi is not None:
+            parts.append(f"{'<' if self.hi_open else '<='} {self.hi:g}")
+        return " and ".join(parts)
+
+
+def _pos(unit="", doc="", shape=None):
+    return Field("array", None, shape=shape or (), lo=0.0, lo_open=True, unit=unit, doc=doc)
+
+
+def _nonneg(unit="", doc="", shape=None):
+    return Field("array", None, shape=shape or (), lo=0.0, unit=unit, doc=doc)
+
+
+def _finite(unit="", doc="", shape=None):
+    return Field("array", None, shape=shape or (), unit=unit, doc=doc)
+
+
+def _frac(doc="", shape=(8,)):
+    return Field("array", None, shape=shape, lo=0.0, hi=1.0, unit="fraction of beam length", doc=doc)
+
+
+#: Every valid key.  Extend with :func:`extend_schema`.
+SCHEMA: dict[str, Field] = {
+    # -- experiment
+    "experiment.kind": Field("choice", "paper", choices=KINDS, doc="which pipeline runs the experiment"),
+    "experiment.name": Field("str", None, doc="name recorded in the output (default: the file's stem)"),
+    "experiment.seed": Field("int", 0, lo=0, doc="master random seed of the experiment"),
+    # -- design
+    "design.n_sub": Field("int", 1, lo=1, hi=64, doc="finite elements per beam (1 = the paper's 20-element mesh)"),
+    "design.aluminium.E": _pos("Pa", "aluminium Young's modulus (Table 2: 73.1e9)"),
+    "design.aluminium.G": _pos("Pa", "aluminium shear modulus (Table 2: 30e9)"),
+    "design.aluminium.rho": _pos("kg/m^3", "aluminium density (Table 2: 2790)"),
+    "design.pzt.E": _pos("Pa", "PZT Young's modulus (Table 2: 109.9e9)"),
+    "design.pzt.G": _pos("Pa", "PZT shear modulus (not in the paper; E / 2.62)"),
+    "design.pzt.rho": _pos("kg/m^3", "PZT density (Table 2: 7800)"),
+    "design.pzt.d31": _finite("m/V", "PZT strain coefficient d31 (Table 2: 320e-12)"),
+    "design.geometry.radius": _pos("m", "distance of each folded beam's top from the axis", (4,)),
+    "design.geometry.rwa_height": _nonneg("m", "height of the RWA centroid above the beam tops"),
+    "design.geometry.fold_angle": _finite("rad", "direction of the first horizontal segment from radial", (4,)),
+    "design.geometry.vertical_lengths": _pos("m", "top, middle, bottom vertical segment lengths", (4, 3)),
+    "design.geometry.horizontal_lengths": _pos("m", "first and second horizontal (piezo) segment lengths", (4, 2)),
+    "design.sections.width": _pos("m", "strip width of each of the 20 beams", (20,)),
+    "design.sections.thickness": _pos("m", "aluminium thickness of each of the 20 beams", (20,)),
+    "design.piezo.thickness": _pos("m", "PZT layer thickness of each of the 8 pairs", (8,)),
+    "design.piezo.start": _frac("start of each PZT patch"),
+    "design.piezo.extent": _frac("length of each PZT patch (start + extent <= 1)"),
+    "design.piezo.gc": _nonneg("V/(C/s)", "sensor signal-conditioning gain G_c"),
+    "design.rwa.mass": _pos("kg", "RWA mass lumped at node 1 (paper: 10)"),
+    "design.rwa.inertia": _pos("kg m^2", "RWA inertia Ixx, Iyy, Izz (paper: 0.04, 0.04, 0.08)", (3,)),
+    "design.damping.stiffness_coef": _nonneg("s", "Rayleigh coefficient on K (paper's matrices: 2e-4)"),
+    "design.damping.mass_coef": _nonneg("1/s", "Rayleigh coefficient on M"),
+    # -- controller
+    "controller.tau": Field("float", "auto", lo=0.0, lo_open=True, auto=True, unit="s",
+                            doc="output sampling period tau"),
+    "controller.N": Field("int", "auto", lo=1, auto=True, doc="sub-intervals per tau (>= controllability index)"),
+    "controller.Q": Field("float", 1e12, lo=0.0, lo_open=True, doc="state weight: Q = value * I (paper: 1e12)"),
+    "controller.R": Field("float", 0.5, lo=0.0, lo_open=True, doc="input weight: R = value * I (paper: 0.5)"),
+    "controller.steps": Field("int", 300, lo=0, doc="gradient steps of the POF design"),
+    "controller.learning_rate": Field("float", 0.02, lo=0.0, lo_open=True, doc="learning rate of the POF design"),
+    "controller.n_modes": Field("int", 6, lo=1, doc="retained modes of the reduced plant"),
+    # -- disturbance
+    "disturbance.rms": Field("float", 1.0, lo=0.0, unit="N", doc="RMS of each white-noise force at node 1"),
+    "disturbance.f_max": Field("float", 1000.0, lo=0.0, lo_open=True, unit="Hz", doc="band edge of the white noise"),
+    "disturbance.duration": Field("float", 1.0, lo=0.0, lo_open=True, unit="s", doc="simulated time"),
+    "disturbance.seed": Field("int", 0, lo=0, doc="seed of the disturbance realisation"),
+    # -- output
+    "output.plots": Field("bool", True, doc="write PNG figures"),
+    "output.dpi": Field("int", 120, lo=10, hi=1200, doc="resolution of the PNG figures"),
+}
+
+_DESIGN_PREFIX = "design."
+
+
+def extend_schema(fields: dict[str, Field], *, replace: bool = False) -> None:
+    """Register more valid keys (e.g. ``{"optimize.steps": Field("int", 100, lo=1)}``).
+
+    Raises:
+        ValueError: a key already exists (unless ``replace``), or a key would turn an
+            existing leaf into a section (or a section into a leaf).
+    """
+    for key, fld in fields.items():
+        if not isinstance(fld, Field):
+            raise ValueError(f"extend_schema: {key!r} must map to a Field, got {type(fld).__name__}")
+        if key in SCHEMA and not replace:
+            raise ValueError(f"extend_schema: key {key!r} already exists")
+        parts = key.split(".")
+        for i in range(1, len(parts)):
+            if ".".join(parts[:i]) in SCHEMA:
+                raise ValueError(f"extend_schema: {'.'.join(parts[:i])!r} is a key, not a section")
+        if any(k.startswith(key + ".") for k in SCHEMA):
+            raise ValueError(f"extend_schema: {key!r} is a section, not a key")
+    SCHEMA.update(fields)
+
+
+def sections() -> set:
+    """All section names (dotted prefixes of the schema's keys)."""
+    out = set()
+    for key in SCHEMA:
+        parts = key.split(".")
+        for i in range(1, len(parts)):
+            out.add(".".join(parts[:i]))
+    return out
+
+
+# --------------------------------------------------------------------------- formatting
+def _fmt(v, limit: int = 60) -> str:
+    """A value as TOML-like text for messages."""
+    if isinstance(v, bool):
+        s = "true" if v else "false"
+    elif isinstance(v, str):
+        s = json.dumps(v)
+    elif isinstance(v, float):
+        s = "nan" if math.isnan(v) else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
+    elif isinstance(v, (list, tuple)):
+        s = "[" + ", ".join(_fmt(x, limit) for x in v) + "]"
+    elif isinstance(v, dict):
+        s = "{" + ", ".join(f"{k} = {_fmt(x, limit)}" for k, x in v.items()) + "}"
+    else:
+        s = str(v)
+    if len(s) > limit:
+        s = s[: limit - 3] + "..."
+    return s
+
+
+def _bad(source, key, value, problem) -> ConfigError:
+    return ConfigError(f"{source}: {key} = {_fmt(value)}: {problem}")
+
+
+def _suggest(key: str) -> str:
+    """' (did you mean 'x'?)' for the closest valid key or section, else a hint."""
+    candidates = sorted(SCHEMA) + sorted(sections())
+    last = key.rsplit(".", 1)[-1]
+    same_leaf = [k for k in SCHEMA if k.rsplit(".", 1)[-1] == last]
+    if len(same_leaf) == 1:
+        return f" (did you mean '{same_leaf[0]}'?)"
+    close = difflib.get_close_matches(key, candidates, n=1, cutoff=0.6)
+    if close:
+        return f" (did you mean '{close[0]}'?)"
+    parent = key.rsplit(".", 1)[0] if "." in key else ""
+    if parent in sections():
+        names = sorted({k[len(parent) + 1:].split(".")[0] for k in SCHEMA if k.startswith(parent + ".")})
+        return f" (valid keys in [{parent}]: {', '.join(names)})"
+    tops = sorted({k.split(".")[0] for k in SCHEMA})
+    return f" (valid sections: {', '.join(tops)})"
+
+
+# --------------------------------------------------------------------------- value checks
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _check_range(fld: Field, x: float) -> str | None:
+    if fld.lo is not None and (x < fld.lo or (fld.lo_open and x == fld.lo)):
+        return f"must be {fld.range_text()}"
+    if fld.hi is not None and (x > fld.hi or (fld.hi_open and x == fld.hi)):
+        return f"must be {fld.range_text()}"
+    return None
+
+
+def _numeric_leaves(v):
+    if isinstance(v, list):
+        for x in v:
+            yield from _numeric_leaves(x)
+    else:
+        yield v
+
+
+def _as_array(fld: Field, key: str, value, source) -> np.ndarray:
+    """Validate an array leaf and return it broadcast to the field's shape."""
+    if isinstance(value, (dict,)):
+        raise _bad(source, key, value, f"expected {fld.describe()}, got a table")
+    for x in _numeric_leaves(value):
+        if not _is_number(x):
+            raise _bad(source, key, value, f"expected {fld.describe()}, found {type(x).__name__} {_fmt(x)}")
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except ValueError:
+        raise _bad(source, key, value, "ragged nested list (rows of different lengths)") from None
+    shape = tuple(fld.shape or ())
+    try:
+        out = np.broadcast_to(arr, shape)
+    except ValueError:
+        hint = ""
+        if len(shape) == 2:
+            hint = f", e.g. a number, a list of {shape[1]} or a {shape[0]} x {shape[1]} list"
+        elif len(shape) == 1:
+            hint = f", e.g. a number or a list of {shape[0]}"
+        raise _bad(source, key, value, f"wrong shape {arr.shape}: expected shape {shape} "
+                                       f"(or broadcastable to it{hint})") from None
+    if not np.all(np.isfinite(out)):
+        raise _bad(source, key, value, "must be finite (no nan or inf)")
+    for x in out.ravel():
+        msg = _check_range(fld, float(x))
+        if msg:
+            where = "" if out.ndim == 0 else f" (entry {_fmt(float(x))})"
+            raise _bad(source, key, value, msg + where)
+    return np.array(out)
+
+
+def _check_value(fld: Field, key: str, value, source):
+    if isinstance(value, dict):
+        raise _bad(source, key, value, f"expected {fld.describe()}, got a table")
+    if fld.auto and value == "auto":
+        return value
+    kind = fld.kind
+    if kind == "array":
+        return _as_array(fld, key, value, source)
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise _bad(source, key, value, f"expected {fld.describe()}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise _bad(source, key, value, f"expected {fld.describe()}")
+        return value
+    if kind == "choice":
+        if value not in fld.choices:
+            raise _bad(source, key, value, f"expected {fld.describe()}")
+        return value
+    if kind == "int":
+        if not (isinstance(value, int) and not isinstance(value, bool)):
+            raise _bad(source, key, value, f"expected {fld.describe()}")
+    elif kind == "float":
+        if not _is_number(value):
+            raise _bad(source, key, value, f"expected {fld.describe()}")
+        if not math.isfinite(value):
+            raise _bad(source, key, value, "must be finite (no nan or inf)")
+    else:  # pragma: no cover - schema error
+        raise ValueError(f"schema: unknown field kind {kind!r} for {key}")
+    msg = _check_range(fld, float(value))
+    if msg:
+        raise _bad(source, key, value, msg)
+    return value
+
+
+def _flatten(cfg: dict, source: str, prefix: str = "") -> dict:
+    """Dotted-key view of a nested config, checking unknown keys and table/leaf mismatches."""
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"{source}: the configuration must be a table, got {type(cfg).__name__}")
+    secs = sections()
+    flat = {}
+    for k, v in cfg.items():
+        key = f"{prefix}{k}"
+        if key in SCHEMA:
+            flat[key] = v
+        elif key in secs:
+            if not isinstance(v, dict):
+                raise ConfigError(f"{source}: {key} = {_fmt(v)}: '{key}' is a section; "
+                                  f"expected a table [{key}]")
+            flat.update(_flatten(v, source, key + "."))
+        else:
+            raise ConfigError(f"{source}: unknown key '{key}'{_suggest(key)}")
+    return flat
+
+
+def validate_config(cfg: dict, source: str = "<config>") -> dict:
+    """Check every key and value of ``cfg`` and the design they describe.
+
+    Returns:
+        ``cfg`` unchanged.
+
+    Raises:
+        ConfigError: the first problem found, as one line naming ``source``, the key
+            and the value.
+    """
+    flat = _flatten(cfg, source)
+    for key, value in flat.items():
+        _check_value(SCHEMA[key], key, value, source)
+    if any(k.startswith(_DESIGN_PREFIX) for k in flat):
+        design_from_config(cfg, source, _checked=True)
+    return cfg
+
+
+# --------------------------------------------------------------------------- loading
+def parse_config(text: str, source: str = "<string>") -> dict:
+    """Parse TOML text and validate it."""
+    if _toml is None:  # pragma: no cover
+        raise ConfigError(f"{source}: reading TOML needs Python >= 3.11 (tomllib) or the 'tomli' package")
+    try:
+        cfg = _toml.loads(text)
+    except _toml.TOMLDecodeError as e:
+        raise ConfigError(f"{source}: not a valid TOML file: {str(e).splitlines()[0]}") from None
+    return validate_config(cfg, source)
+
+
+def _builtin_text(name: str) -> str:
+    return resources.files("jaxplat").joinpath("experiments", f"{name}.toml").read_text(encoding="utf-8")
+
+
+def load_config(name_or_path) -> dict:
+    """Load and validate an experiment configuration.
+
+    Args:
+        name_or_path: a built-in experiment name (``"paper"``, ``"optimize"``,
+            ``"montecarlo"``, ``"rwa"``: ``jaxplat/experiments/NAME.toml``), or the
+            path of a TOML file (or of a ``config.json`` written by ``jaxplat run``).
+
+    Returns:
+        The configuration as a nested dict (only the keys given, plus
+        ``experiment.name`` = the file's stem when the file does not name itself).
+
+    Raises:
+        ConfigError: missing file, unreadable or invalid TOML, or an invalid key/value.
+    """
+    spec = str(name_or_path)
+    path = Path(spec)
+    stem = path.stem if path.suffix in (".toml", ".json") else path.name
+    if not path.is_file() and path.parent == Path(".") and stem in BUILTIN_EXPERIMENTS:
+        source = f"{stem}.toml"
+        cfg = parse_config(_builtin_text(stem), source)
+    else:
+        source = spec
+        if not path.exists():
+            builtins = ", ".join(BUILTIN_EXPERIMENTS)
+            raise ConfigError(f"{spec}: no such file (and not a built-in experiment: {builtins})")
+        if path.is_dir():
+            raise ConfigError(f"{spec}: is a directory, expected a TOML file")
+        try:
+            raw = path.read_bytes()
+        except OSError as e:
+            raise ConfigError(f"{spec}: cannot read: {e.strerror or e}") from None
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise ConfigError(f"{spec}: not a valid TOML file: not UTF-8 text") from None
+        if path.suffix == ".json":
+            try:
+                cfg = json.loads(text)
+            except json.JSONDecodeError as e:
+                raise ConfigError(f"{spec}: not a valid JSON file: {e}") from None
+            validate_config(cfg, source)
+        else:
+            cfg = parse_config(text, source)
+    cfg.setdefault("experiment", {})
+    if isinstance(cfg["experiment"], dict):
+        cfg["experiment"].setdefault("name", stem)
+    return cfg
+
+
+_KEY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*(\.[A-Za-z_][A-Za-z0-9_\-]*)*$")
+_BARE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-/]*$")
+
+
+def parse_override(text: str, source: str = "--set"):
+    """Parse one ``KEY=VALUE`` override; VALUE is a TOML value (a bare word is a string).
+
+    Returns:
+        ``(dotted_key, value)``.
+    """
+    if "=" not in text:
+        raise ConfigError(f"{source} {text!r}: expected KEY=VALUE, e.g. design.piezo.thickness=0.0012")
+    key, _, val = text.partition("=")
+    key, val = key.strip(), val.strip()
+    if not _KEY_RE.match(key):
+        raise ConfigError(f"{source} {text!r}: bad key {key!r}; expected a dotted key such as design.piezo.thickness")
+    if val == "":
+        raise ConfigError(f"{source} {text!r}: missing value after '='")
+    try:
+        value = _toml.loads(f"v = {val}")["v"]
+    except _toml.TOMLDecodeError as e:
+        if _BARE_RE.match(val) and val not in ("true", "false", "nan", "inf"):
+            value = val
+        else:
+            raise ConfigError(f"{source} {text!r}: value is not a TOML value: {str(e).splitlines()[0]}") from None
+    return key, value
+
+
+def apply_overrides(cfg: dict, overrides, source: str = "--set") -> dict:
+    """Return a copy of ``cfg`` with ``KEY=VALUE`` overrides applied, validated.
+
+    Args:
+        cfg: a configuration (nested dict).
+        overrides: iterable of strings such as ``"design.piezo.thickness=0.0012"`` or
+            ``"controller.tau=auto"``.
+        source: name used in error messages.
+    """
+    out = copy.deepcopy(cfg)
+    for text in overrides or ():
+        key, value = parse_override(text, source)
+        if key in sections():
+            raise ConfigError(f"{source}: '{key}' is a section, not a key; set one of its keys, "
+                              f"e.g. {sorted(k for k in SCHEMA if k.startswith(key + '.'))[0]}=...")
+        if key not in SCHEMA:
+            raise ConfigError(f"{source}: unknown key '{key}'{_suggest(key)}")
+        parts = key.split(".")
+        node = out
+        for i, p in enumerate(parts[:-1]):
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"{source}: {'.'.join(parts[:i + 1])} is not a table")
+            node = nxt
+        node[parts[-1]] = value
+        _check_value(SCHEMA[key], key, value, source)
+    return validate_config(out, source)
+
+
+def get(cfg: dict, key: str):
+    """Value of a dotted key in ``cfg``, or its schema default (design leaves: None)."""
+    node = cfg
+    for p in key.split("."):
+        if not isinstance(node, dict) or p not in node:
+            return SCHEMA[key].default if key in SCHEMA else None
+        node = node[p]
+    return node
+
+
+# --------------------------------------------------------------------------- design
+def _design_leaf(design, dotted: str):
+    obj = design
+    for p in dotted.split("."):
+        obj = getattr(obj, p)
+    return obj
+
+
+def _replace_leaf(design, dotted: str, value):
+    parts = dotted.split(".")
+    if len(parts) == 1:
+        return dataclasses.replace(design, **{parts[0]: value})
+    sub = getattr(design, parts[0])
+    return dataclasses.replace(design, **{parts[0]: _replace_leaf(sub, ".".join(parts[1:]), value)})
+
+
+def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = False):
+    """The :class:`jaxplat.design.Design` a configuration describes.
+
+    Starts from ``paper_design(design.n_sub)`` and replaces every leaf the
+    ``[design]`` section gives (broadcast to the leaf's shape), then runs
+    :func:`jaxplat.design.validate_design`.
+
+    Raises:
+        ConfigError: invalid value, or a design ``validate_design`` rejects.
+    """
+    import jax.numpy as jnp
+
+    from .design import paper_design, validate_design
+
+    if not _checked:
+        flat = _flatten(cfg, source)
+        for key, value in flat.items():
+            _check_value(SCHEMA[key], key, value, source)
+    else:
+        flat = _flatten(cfg, source)
+    n_sub = flat.get("design.n_sub", SCHEMA["design.n_sub"].default)
+    design = paper_design(int(n_sub))
+    for key, value in flat.items():
+        if not key.startswith(_DESIGN_PREFIX) or key == "design.n_sub":
+            continue
+        fld = SCHEMA[key]
+        if fld.kind != "array":
+            continue
+        leaf_path = key[len(_DESIGN_PREFIX):]
+        try:
+            old = _design_leaf(design, leaf_path)
+        except AttributeError:
+            raise ConfigError(f"{source}: {key}: not a leaf of the Design") from None
+        arr = _as_array(fld, key, value, source)
+        if tuple(np.shape(old)) != arr.shape:  # schema and design disagree: say so
+            raise _bad(source, key, value, f"the design's leaf has shape {tuple(np.shape(old))}")
+        design = _replace_leaf(design, leaf_path, jnp.asarray(arr, dtype=jnp.asarray(old).dtype))
+    try:
+        validate_design(design)
+    except ValueError as e:
+        raise ConfigError(f"{source}: {e}") from None
+    return design
+
+
+def _to_jsonable(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x
+
+
+def resolved_config(cfg: dict) -> dict:
+    """The fully resolved configuration: every schema key, defaults filled in.
+
+    Design leaves that the config does not give take the values of
+    ``paper_design(n_sub)``; every design leaf is written at its full shape as
+    nested lists.  The result is JSON-serialisable and is itself a valid config
+    (``load_config`` reads it back from ``config.json``).
+    """
+    validate_config(cfg, "<config>")
+    flat = _flatten(cfg, "<config>")
+    design = design_from_config(cfg, "<config>", _checked=True)
+    out: dict = {}
+    for key, fld in SCHEMA.items():
+        if key in flat:
+            value = flat[key]
+            if fld.kind == "array":
+                value = _as_array(fld, key, value, "<config>")
+        elif key.startswith(_DESIGN_PREFIX) and fld.kind == "array":
+            value = np.asarray(_design_leaf(design, key[len(_DESIGN_PREFIX):]), dtype=np.float64)
+        elif fld.default is not None:
+            value = fld.default
+        else:
+            continue
+        node = out
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = _to_jsonable(value)
+    return out
+
+
+def schema_table() -> str:
+    """The schema as a plain-text table (key, type, range, default, doc)."""
+    rows = []
+    for key, f in SCHEMA.items():
+        typ = f.kind + (str(f.shape) if f.kind == "array" and f.shape else "") + ("|auto" if f.auto else "")
+        default = "paper_design" if (f.default is None and key.startswith(_DESIGN_PREFIX)) else _fmt(f.default)
+        rng = f.range_text() if f.kind != "choice" else "|".join(f.choices)
+        rows.append((key, typ, rng, default, (f"[{f.unit}] " if f.unit else "") + f.doc))
+    w = [max(len(r[i]) for r in rows) for i in range(4)]
+    return "\n".join(f"{r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:<{w[2]}}  {r[3]:<{w[3]}}  {r[4]}" for r in rows)
+
+
+# --------------------------------------------------------------------------- metadata
+_PACKAGES = ("jax", "jaxlib", "numpy", "scipy", "optax", "matplotlib", "jaxplat")
+
+
+def _git_revision() -> str | None:
+    if os.environ.get("JAXPLAT_NO_GIT"):
+        return None
+    try:
+        here = Path(__file__).resolve().parent
+        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
+                           timeout=5, check=False)
+        rev = r.stdout.strip()
+        return rev if r.returncode == 0 and re.fullmatch(r"[0-9a-f]{7,64}", rev) else None
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return None
+
+
+def run_metadata() -> dict:
+    """Provenance of a run: package versions, Python, platform, git revision, timestamp.
+
+    The git revision comes from ``git rev-parse HEAD`` in the package directory and
+    is ``None`` when git or a repository is not available (or when the environment
+    variable ``JAXPLAT_NO_GIT`` is set).
+    """
+    from importlib import metadata
+
+    versions = {}
+    for name in _PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    meta = {
+        "timestamp": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "python": sys.version.split()[0],
+        "python_implementation": platform.python_implementation(),
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "packages": versions,
+        "git_revision": _git_revision(),
+        "argv": list(sys.argv),
+    }
+    try:
+        import jax
+
+        meta["jax_backend"] = jax.default_backend()
+        meta["jax_devices"] = [str(d) for d in jax.devices()]
+        meta["jax_enable_x64"] = bool(jax.config.jax_enable_x64)
+    except Exception:  # pragma: no cover - metadata must never fail a run
+        pass
+    return meta

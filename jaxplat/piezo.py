@@ -1,0 +1,132 @@
+"""Piezoelectric actuators and sensors (paper Sec. 3.2-3.3, Eq. 22-38).
+
+Each horizontal beam of Table 1 carries a PZT layer on each face over the
+patch ``[a, b]``: the **upper** layer actuates, the **lower** layer senses.
+
+Actuator (converse effect, Eq. 30-35).  A voltage V across a layer of
+thickness h_p gives the free strain ``Lambda = d31 V / h_p`` (Eq. 30-31).  The
+bonded layer's stress is ``sigma = E_p (eps - Lambda)``; the piezo part of the
+virtual work of the internal stresses is
+
+    dW = int_a^b int_layer b E_p Lambda d(eps) dz dx,   eps = u' - z w''
+
+    = N_p [du(b) - du(a)] - N_p z_p [dw'(b) - dw'(a)],
+
+with ``N_p = b E_p d31 V`` (Eq. 35) and the layer's centroid height
+``z_p = h_b/2 + h_p/2``.  The actuator is therefore *exactly* a pair of equal
+and opposite axial forces ``N_p`` and a pair of equal and opposite bending
+moments ``M_p = N_p z_p`` (Eq. 34) at the patch ends, in the beam's
+thickness plane (local x-z, ``w' = -theta_y``).  Eq. 38 of the paper places
+its two terms on the translational positions 1 and 3 of ``[w1, th1, w2, th2]``;
+a uniform layer cannot produce net transverse forces, so the end-moment form
+is used here.  The paper's moment arm is the outer face, ``zbar = h_b/2 + h_p``
+(Eq. 34); the derivation above gives the layer centroid: 3.0 mm vs 3.5 mm for
+Table 2 (``moment_arm="paper"`` selects the paper's value).
+
+Sensor (direct effect, Eq. 22-29).  With electrodes on the lower layer
+(``z_s = -z_p``) and ``e31 = d31 E_p`` (Eq. 24), the collected charge is
+
+    Q = b e31 int_a^b (u' - z_s w'') dx = b e31 [(u(b) - u(a)) + z_p (w'(b) - w'(a))],
+
+and the signal conditioner outputs ``V_s = G_c dQ/dt`` (Eq. 25-28): the
+sensor measures the difference of the end rotation *rates* (Eq. 29) plus an
+axial-stretch-rate term.  Both maps are linear in the nodal DOF and are
+returned as matrices on the constrained DOF.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .frame import element_data, transform
+
+__all__ = ["actuator_matrix", "sensor_matrix", "piezo_vectors", "element_piezo_vectors"]
+
+_U = np.array([0, 6])
+_W = np.array([2, 4, 8, 10])
+_WSIGN = np.array([1.0, -1.0, 1.0, -1.0])
+
+
+def _hermite_slope(x, L):
+    """d/dx of the cubic Hermite functions for DOF [w1, w1', w2, w2'] at x (4,)."""
+    xi = x / L
+    return jnp.stack([(-6 * xi + 6 * xi**2) / L, 1 - 4 * xi + 3 * xi**2, (6 * xi - 6 * xi**2) / L, -2 * xi + 3 * xi**2])
+
+
+def element_piezo_vectors(L, a, b):
+    """Local 12-vectors ``(du, dw)`` with ``du . q = u(b) - u(a)`` and ``dw . q = w'(b) - w'(a)``.
+
+    ``q`` is the element's local DOF vector (Eq. 1 order), w the deflection along
+    local z (``w' = -theta_y``), ``0 <= a <= b <= L`` the patch ends (m).
+    The actuator load per volt is ``N_p (du - z_p dw)``, the sensor charge per unit
+    displacement ``b e31 (du + z_p dw)`` (module docstring).
+    """
+    lin = lambda x: jnp.stack([1 - x / L, x / L])  # noqa: E731
+    du = jnp.zeros(12, dtype=L.dtype).at[_U].set(lin(b) - lin(a))
+    dslope = (_hermite_slope(b, L) - _hermite_slope(a, L)) * jnp.asarray(_WSIGN, dtype=L.dtype)
+    dw = jnp.zeros(12, dtype=L.dtype).at[_W].set(dslope)
+    return du, dw
+
+
+def piezo_vectors(design, moment_arm: str = "centroid"):
+    """Unit generalised vectors of every pair on the unconstrained DOF.
+
+    Returns:
+        ``(act, sen)``, both (n_full, n_pairs):
+        ``act[:, i]`` is the nodal load of actuator i per volt (N/V, N m/V),
+        ``sen[:, i]`` maps nodal displacements to sensor i's charge (C/m, C/rad).
+    """
+    if moment_arm not in ("centroid", "paper"):
+        raise ValueError(f"moment_arm must be 'centroid' or 'paper', got {moment_arm!r}")
+    data = element_data(design)
+    msh = data["mesh"]
+    pz = design.pzt
+    beams = tuple(design.piezo.beams)
+    pair_of_beam = {bm: i for i, bm in enumerate(beams)}
+    n_pairs = len(beams)
+    el = np.array([i for i in range(msh.n_elements) if int(msh.beam[i]) in pair_of_beam])
+    pair = np.array([pair_of_beam[int(msh.beam[i])] for i in el])
+    hb = design.sections.thickness[np.array(beams) - 1][pair]
+    hp = design.piezo.thickness[pair]
+    bw = design.sections.width[np.array(beams) - 1][pair]
+    zp = hb / 2 + (hp / 2 if moment_arm == "centroid" else hp)
+    Np = bw * pz.E * pz.d31  # axial force per volt, N/V
+    e31 = pz.d31 * pz.E
+
+    def one(L, a, b, R, zp_, Np_, bw_):
+        du, dw = element_piezo_vectors(L, a, b)
+        T = transform(R)
+        act = Np_ * (du - zp_ * dw)
+        sen = bw_ * e31 * (du + zp_ * dw)
+        return T.T @ act, T.T @ sen
+
+    act_e, sen_e = jax.vmap(one)(data["L"][el], data["a"][el], data["b"][el], data["R"][el], zp, Np, bw)
+    dofs = (6 * msh.conn[el][:, :, None] + np.arange(6)[None, None, :]).reshape(len(el), 12)
+    act = jnp.zeros((msh.n_dof, n_pairs), dtype=act_e.dtype)
+    sen = jnp.zeros((msh.n_dof, n_pairs), dtype=act_e.dtype)
+    act = act.at[dofs, pair[:, None]].add(act_e)
+    sen = sen.at[dofs, pair[:, None]].add(sen_e)
+    return act, sen
+
+
+def actuator_matrix(design, T, moment_arm: str = "centroid"):
+    """Actuator influence h on the constrained DOF (n_red, n_pairs), N/V (Eq. 37, 45).
+
+    Args:
+        design: the platform.
+        T: (n_full, n_red) constraint transformation from :func:`jaxplat.constraints.constrain`.
+    """
+    act, _ = piezo_vectors(design, moment_arm)
+    return T.T @ act
+
+
+def sensor_matrix(design, T, moment_arm: str = "centroid"):
+    """Sensor map P on the constrained DOF (n_red, n_pairs) (Eq. 29, 47).
+
+    Sensor i's voltage is ``y_i = G_c * P[:, i] . q_dot`` (V) with q the constrained DOF.
+    The signal-conditioning gain G_c is ``design.piezo.gc`` (V per A).
+    """
+    _, sen = piezo_vectors(design, moment_arm)
+    return design.piezo.gc * (T.T @ sen)
