@@ -28,7 +28,8 @@ Sections (all optional; defaults in brackets):
 ``[controller]``
     ``tau`` (s, > 0, or "auto") ["auto"], ``N`` (int >= 1 or "auto") ["auto"],
     ``Q`` (weight of Q = Q * I, > 0) [1e12], ``R`` (> 0) [0.5], ``steps``
-    (int >= 0) [300], ``learning_rate`` (> 0) [0.02], ``n_modes`` (int >= 1) [6].
+    (int >= 0) [300], ``learning_rate`` (> 0) [0.02], ``n_modes`` (int >= 1) [6],
+    ``samples_per_period`` (> 2; used when tau = "auto") [40.0], ``voltage_limit`` (V, > 0) [50.0].
 ``[disturbance]``
     ``rms`` (N, >= 0) [1.0], ``f_max`` (Hz, > 0) [1000.0], ``duration`` (s, > 0)
     [1.0], ``seed`` (int >= 0) [0].
@@ -206,6 +207,10 @@ SCHEMA: dict[str, Field] = {
     "controller.steps": Field("int", 300, lo=0, doc="gradient steps of the POF design"),
     "controller.learning_rate": Field("float", 0.02, lo=0.0, lo_open=True, doc="learning rate of the POF design"),
     "controller.n_modes": Field("int", 6, lo=1, doc="retained modes of the reduced plant"),
+    "controller.samples_per_period": Field("float", 40.0, lo=2.0, lo_open=True,
+                                           doc='tau = "auto": output samples per period of the fastest retained mode'),
+    "controller.voltage_limit": Field("float", 50.0, lo=0.0, lo_open=True, unit="V",
+                                      doc="actuator voltage limit (paper: 50 V)"),
     # -- disturbance
     "disturbance.rms": Field("float", 1.0, lo=0.0, unit="N", doc="RMS of each white-noise force at node 1"),
     "disturbance.f_max": Field("float", 1000.0, lo=0.0, lo_open=True, unit="Hz", doc="band edge of the white noise"),
@@ -340,7 +345,7 @@ def _as_array(fld: Field, key: str, value, source) -> np.ndarray:
     for x in out.ravel():
         msg = _check_range(fld, float(x))
         if msg:
-            where = "" if out.ndim == 0 else f" (entry {_fmt(float(x))})"
+            where = f" (entry {_fmt(float(x))})" if isinstance(value, list) else ""
             raise _bad(source, key, value, msg + where)
     return np.array(out)
 
@@ -605,6 +610,12 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
         if tuple(np.shape(old)) != arr.shape:  # schema and design disagree: say so
             raise _bad(source, key, value, f"the design's leaf has shape {tuple(np.shape(old))}")
         design = _replace_leaf(design, leaf_path, jnp.asarray(arr, dtype=jnp.asarray(old).dtype))
+    s = np.asarray(design.piezo.start, dtype=np.float64)
+    end = s + np.asarray(design.piezo.extent, dtype=np.float64)
+    if np.any(end > 1 + 1e-9):
+        given = [float(f"{v:.6g}") for v in end]
+        raise ConfigError(f"{source}: design.piezo.start + design.piezo.extent = {_fmt(given)}: "
+                          "must be <= 1 (each patch must end on its beam)")
     try:
         validate_design(design)
     except ValueError as e:

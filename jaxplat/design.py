@@ -145,7 +145,10 @@ class PiezoLayout:
         thickness: (8,) layer thickness h_p, m.
         start: (8,) start of the patch, fraction of beam length from node i.
         extent: (8,) patch length, fraction of beam length.
-        gc: () signal-conditioning gain G_c of the sensors (Eq. 28), V per (C/s).
+        gc: () signal-conditioning gain G_c of the sensors (Eq. 28), V per (C/s) = V/A.
+            Not given by the paper; default 1e4 V/A (a 10 kOhm transimpedance stage),
+            which puts the open-loop sensor RMS at tens of mV.  It scales y and
+            1/K only: attenuation and voltages do not depend on it.
         beams: static tuple of the beams carrying pair i (Table 1).
     """
 
@@ -253,7 +256,7 @@ def paper_design(n_sub: int = 1, dtype=None, **overrides) -> Design:
             thickness=a(np.full(8, 0.001)),
             start=a(np.zeros(8)),
             extent=a(np.ones(8)),
-            gc=a(1.0),
+            gc=a(1e4),
         ),
         rwa=RWA(mass=a(10.0), inertia=a([0.04, 0.04, 0.08])),
         damping=Damping(stiffness_coef=a(2e-4), mass_coef=a(0.0)),

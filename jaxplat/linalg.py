@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-__all__ = ["sym_eigh", "generalized_eigh", "dlyap", "spectral_radius", "DEGENERACY_RTOL"]
+__all__ = ["sym_eigh", "generalized_eigh", "generalized_eigh_lowest", "dlyap", "spectral_radius", "DEGENERACY_RTOL"]
 
 #: Relative gap below which two eigenvalues are treated as one cluster.
 DEGENERACY_RTOL = 1e-8
@@ -89,6 +89,36 @@ def generalized_eigh(k, m):
     a = 0.5 * (a + a.T)
     lam, u = sym_eigh(a)
     phi = jsl.solve_triangular(chol.T, u, lower=False)
+    return lam, phi
+
+
+def generalized_eigh_lowest(k, m):
+    """``k phi = lambda m phi`` solved through the inverse problem, accurate at the low end.
+
+    A dense symmetric eigensolver has an *absolute* error of about
+    ``eps * max|lambda|``.  Frame models have a huge spread (axial modes of short
+    segments reach omega^2 ~ 1e16 when beams are subdivided), so the lowest
+    modes -- the ones that matter -- would lose up to 1e-4 of relative accuracy
+    in :func:`generalized_eigh`.  Here ``k = L L^T`` (k must be SPD: no rigid-body
+    modes), ``B = L^-1 m L^-T``, ``B u = mu u`` with ``mu = 1 / lambda``; the
+    largest ``mu`` (lowest modes) now carry an error of ``eps * mu_max``, i.e.
+    full relative accuracy.  ``phi = L^-T u / sqrt(mu)`` is mass-normalised.
+
+    Returns:
+        ``(lam, phi)`` ascending, as :func:`generalized_eigh`.  A non-SPD ``k``
+        (a mechanism) gives NaN, which callers check.
+    """
+    chol = jnp.linalg.cholesky(k)
+    x = jsl.solve_triangular(chol, m, lower=True)
+    b = jsl.solve_triangular(chol, x.T, lower=True)
+    b = 0.5 * (b + b.T)
+    mu, u = sym_eigh(b)
+    mu, u = mu[::-1], u[:, ::-1]  # descending mu = ascending lambda
+    # mu > 0 for SPD m; the double where keeps 1/mu finite (and NaN-free in gradients)
+    ok = mu > 0
+    mu_safe = jnp.where(ok, mu, 1.0)
+    lam = jnp.where(ok, 1.0 / mu_safe, jnp.inf)
+    phi = jsl.solve_triangular(chol.T, u, lower=False) / jnp.sqrt(mu_safe)[None, :]
     return lam, phi
 
 

@@ -1,7 +1,10 @@
 """Modal analysis of the constrained platform (paper Sec. 4.1, Table 3).
 
 The generalised eigenproblem ``K phi = omega^2 M phi`` is reduced with a
-Cholesky factor of M (``jax.numpy.linalg.eigh`` has no ``b=``) and solved by
+Cholesky factor of the (constrained, positive-definite) K -- the inverse
+problem, so that the lowest modes keep full relative accuracy however stiff
+the short segments are (:func:`jaxplat.linalg.generalized_eigh_lowest`;
+``jax.numpy.linalg.eigh`` has no ``b=``) -- and solved by
 :func:`jaxplat.linalg.sym_eigh`, whose derivative stays finite at the exactly
 repeated rock and horizontal pairs (DESIGN.md section 3).  Quantities that
 depend only on a whole cluster's subspace have exact gradients; keep clusters
@@ -19,7 +22,7 @@ import numpy as np
 from .constraints import ConstraintMap, constrained_matrices, constraint_map
 from .design import Design, validate_design
 from .frame import mesh
-from .linalg import generalized_eigh
+from .linalg import generalized_eigh_lowest
 
 __all__ = ["Modes", "modes", "frequencies_hz", "classify_modes", "cluster_safe_count", "MODE_KINDS",
            "PAPER_TABLE3_ANSYS", "PAPER_TABLE3_EQUATION", "PAPER_MODE_KINDS"]
@@ -69,7 +72,7 @@ class Modes:
 @jax.jit
 def _modes_core(design: Design):
     K, M, T, _ = constrained_matrices(design)
-    lam, phi = generalized_eigh(K, M)
+    lam, phi = generalized_eigh_lowest(K, M)
     return lam, phi, K, M, T
 
 
@@ -80,7 +83,8 @@ def modes(design: Design, n_modes: int | None = None, check: bool = True) -> Mod
         design: the platform.
         n_modes: keep the lowest ``n_modes`` (static); all if None.
         check: when the design is concrete, raise ``ValueError`` if the structure
-            keeps rigid-body modes (lowest eigenvalue below 1e-6 of the largest).
+            keeps rigid-body or mechanism modes (a stiffness that is not positive
+            definite, or a lowest natural frequency below 1 mHz).
 
     Returns:
         :class:`Modes`.
@@ -90,10 +94,11 @@ def modes(design: Design, n_modes: int | None = None, check: bool = True) -> Mod
     cmap = constraint_map(mesh(design.n_sub))
     if check and not isinstance(lam, jax.core.Tracer):
         lam_np = np.asarray(lam)
-        if lam_np[0] <= 1e-9 * np.max(np.abs(lam_np)):
+        if not np.all(np.isfinite(np.asarray(phi[:, :1]))) or not np.isfinite(lam_np[0]) \
+                or lam_np[0] <= (2 * np.pi * 1e-3) ** 2:
             raise ValueError(
                 f"structure has rigid-body/mechanism modes: lowest omega^2 = {lam_np[0]:.3e} "
-                "(check supports and connectivity)"
+                "(stiffness not positive definite; check supports and connectivity)"
             )
     if n_modes is not None:
         lam, phi = lam[:n_modes], phi[:, :n_modes]
@@ -103,7 +108,7 @@ def modes(design: Design, n_modes: int | None = None, check: bool = True) -> Mod
 @jax.jit
 def _modes_core(design: Design):
     K, M, T, _ = constrained_matrices(design)
-    lam, phi = generalized_eigh(K, M)
+    lam, phi = generalized_eigh_lowest(K, M)
     return lam, phi, K, M, T
 
 

@@ -28,9 +28,13 @@ Sensor (direct effect, Eq. 22-29).  With electrodes on the lower layer
 
     Q = b e31 int_a^b (u' - z_s w'') dx = b e31 [(u(b) - u(a)) + z_p (w'(b) - w'(a))],
 
-and the signal conditioner outputs ``V_s = G_c dQ/dt`` (Eq. 25-28): the
+and the signal conditioner outputs ``V_s = -G_c dQ/dt`` (Eq. 25-28): the
 sensor measures the difference of the end rotation *rates* (Eq. 29) plus an
-axial-stretch-rate term.  Both maps are linear in the nodal DOF and are
+axial-stretch-rate term.  The sign: the lower layer strains opposite to the
+upper one in bending, so the sensing electrodes are wired with reversed
+polarity (the minus sign) to make each pair collocated with a *positive*
+sign in bending -- ``y_i ~ +c h_i^T q_dot`` with ``c > 0`` -- so that direct
+velocity feedback ``u = -g y`` with ``g > 0`` adds damping.  Both maps are linear in the nodal DOF and are
 returned as matrices on the constrained DOF.
 """
 
@@ -76,7 +80,7 @@ def piezo_vectors(design, moment_arm: str = "centroid"):
     Returns:
         ``(act, sen)``, both (n_full, n_pairs):
         ``act[:, i]`` is the nodal load of actuator i per volt (N/V, N m/V),
-        ``sen[:, i]`` maps nodal displacements to sensor i's charge (C/m, C/rad).
+        ``sen[:, i]`` maps nodal displacements to sensor i's (sign-reversed) charge (C/m, C/rad).
     """
     if moment_arm not in ("centroid", "paper"):
         raise ValueError(f"moment_arm must be 'centroid' or 'paper', got {moment_arm!r}")
@@ -99,7 +103,7 @@ def piezo_vectors(design, moment_arm: str = "centroid"):
         du, dw = element_piezo_vectors(L, a, b)
         T = transform(R)
         act = Np_ * (du - zp_ * dw)
-        sen = bw_ * e31 * (du + zp_ * dw)
+        sen = -bw_ * e31 * (du + zp_ * dw)  # reversed electrode polarity (module docstring)
         return T.T @ act, T.T @ sen
 
     act_e, sen_e = jax.vmap(one)(data["L"][el], data["a"][el], data["b"][el], data["R"][el], zp, Np, bw)

@@ -104,7 +104,6 @@ def _dare_sda(A, B, Q, R, iters):
     return h
 
 
-@functools.partial(jax.jit, static_argnames=("iters",))
 def dlqr(Phi, Gamma, Q, R, S=None, *, iters: int = 64):
     """Discrete-time LQR: ``u = -F x`` minimising ``sum x^T Q x + 2 x^T S u + u^T R u``.
 
@@ -134,7 +133,11 @@ def dlqr(Phi, Gamma, Q, R, S=None, *, iters: int = 64):
     n, m = Gamma.shape
     if S is None:
         S = jnp.zeros((n, m), dtype=jnp.result_type(Phi, Gamma, Q, R))
-    S = jnp.asarray(S)
+    return _dlqr(Phi, Gamma, Q, R, jnp.asarray(S), iters=int(iters))
+
+
+@functools.partial(jax.jit, static_argnames=("iters",))
+def _dlqr(Phi, Gamma, Q, R, S, *, iters):
     scale = jnp.linalg.norm(Q) + jnp.linalg.norm(R)
     qs, rs, ss = Q / scale, R / scale, S / scale
     rinv_st = jnp.linalg.solve(rs, ss.T)  # R^{-1} S^T
@@ -327,10 +330,10 @@ def _smooth_rho(a, beta):
     return jax.scipy.special.logsumexp(beta * mod) / beta
 
 
-def _design_core(sys, C, Q, R, F, P_dev, X0, *, steps, learning_rate, lbfgs_steps,
+def _design_core(sys, C, Q, R, F, P_dev, X0, K_init, *, steps, learning_rate, lbfgs_steps,
                  stabilise_steps, rho_max, beta):
     dtype = sys.Phi.dtype
-    K0 = least_squares_gain(sys, F, C)
+    K0 = least_squares_gain(sys, F, C) if K_init is None else K_init
     kscale = jnp.maximum(jnp.max(jnp.abs(K0)), jnp.asarray(1e-12, dtype))
     # Normalised gains theta = K / kscale, so Adam's step size is relative.
     theta0 = K0 / kscale
@@ -398,10 +401,12 @@ def _design_core(sys, C, Q, R, F, P_dev, X0, *, steps, learning_rate, lbfgs_step
     best = jnp.where(val_a < best_val, theta_a, best)
     best_val = jnp.minimum(val_a, best_val)
 
-    # ---- phase 2: L-BFGS (zoom line search; +inf outside the region makes the
-    # line search backtrack).
+    # ---- phase 2: L-BFGS (backtracking Armijo line search; +inf outside the region
+    # makes it backtrack; the zoom line search converges the same here but doubles the
+    # compile time).
     if lbfgs_steps > 0:
-        lb = optax.lbfgs(linesearch=optax.scale_by_zoom_linesearch(max_linesearch_steps=30))
+        lb = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(
+            max_backtracking_steps=30, store_grad=True))
 
         theta_adam = best
 
@@ -461,6 +466,7 @@ def design_pof(
     rho_max: float = 1.0 - 1e-6,
     beta: float = 200.0,
     check: bool = True,
+    K_init=None,
 ) -> POFResult:
     """Design periodic-output-feedback gains by gradient descent on the Eq. 55 cost.
 
@@ -477,17 +483,22 @@ def design_pof(
        ``K / max|K0|``.  Any step that would leave ``rho(A_cl) < rho_max`` is rejected
        and the step length halved; inside the region the cost (a Lyapunov sum) grows
        without bound as ``rho -> 1``, so it is its own barrier.
-    5. ``lbfgs_steps`` L-BFGS steps (``optax.lbfgs``, zoom line search) on the same
-       objective, set to ``+inf`` outside the region.
+    5. ``lbfgs_steps`` L-BFGS steps (``optax.lbfgs``, backtracking line search) on the
+       same objective, set to ``+inf`` outside the region.
 
     The whole optimisation is one jitted ``lax.scan`` program, so ``design_pof`` of a
     :class:`SampledSystem` can be ``vmap``-ed over systems (pass ``check=False``).
 
     Scaling with the paper's weights (``Q = 1e12 I``, ``R = 0.5 I``): the cost is
     normalised by ``J_ref`` and the gains by ``max|K0|``, the DARE by ``||Q|| + ||R||``;
-    no other rescaling is needed in float64 (the Lyapunov and Riccati solves are
-    invariant to the overall scale).  In float32 the ZOH terms of order ``B Delta^2``
-    lose most digits: use float64.
+    no other rescaling is needed in float64.  Checked on the toy plant and on the
+    paper's 8-state A, B (Sec. 5.3): the DLQR matches ``control.dlqr`` to 1e-13 and the
+    Kronecker Lyapunov solve matches an extended-precision solve to 1e-15, although
+    ``cond(I - A_cl (x) A_cl)`` is ~4e11 (positions and rates differ by ``omega``).
+    float32 works but is coarse: ZOH matrices to ~3e-5 relative, the toy plant's
+    designed cost within ~1% of the float64 one; use float64.
+
+    The algorithm is deterministic (no random seed).
 
     Args:
         system: a :class:`~jaxplat.statespace.Plant` (then ``tau`` and ``N`` are used, or
@@ -510,6 +521,9 @@ def design_pof(
         beta: sharpness of the smooth spectral-radius bound in phase 3.
         check: with concrete inputs, run :func:`~jaxplat.discrete.check_sampling` for a
             Plant and warn when no stabilising gain was found.
+        K_init: optional (N, m, p) starting gains instead of the least-squares start
+            (e.g. a reduced-model design scaled into the stable region of a
+            higher-order plant, :func:`jaxplat.pipeline.spillover_aware_design`).
 
     Returns:
         :class:`POFResult`.  If no gain with ``rho < rho_max`` was found,
@@ -547,8 +561,9 @@ def design_pof(
     F = tau_state_feedback(sys, Q, R)[0] if F is None else jnp.asarray(F)
     P_dev = jnp.zeros((n, n), dtype=sys.Phi.dtype) if P_dev is None else jnp.asarray(P_dev)
     X0 = jnp.eye(n, dtype=sys.Phi.dtype) if X0 is None else jnp.asarray(X0)
+    K_init = None if K_init is None else jnp.asarray(K_init)
     res = _design_jit(
-        sys, C, Q, R, F, P_dev, X0,
+        sys, C, Q, R, F, P_dev, X0, K_init,
         steps=int(steps), learning_rate=float(learning_rate), lbfgs_steps=int(lbfgs_steps),
         stabilise_steps=int(stabilise_steps), rho_max=float(rho_max), beta=float(beta),
     )

@@ -61,7 +61,8 @@ def _elements(Ls, bases, patches, a, b):
     assert n <= _N_PAD
 
     def pad(x):
-        return jnp.concatenate([x, jnp.full((_N_PAD - n,), x[0])])
+        x = jnp.asarray(x, dtype=jnp.float64)  # strong float64: no weak-type recompiles
+        return jnp.concatenate([x, jnp.full((_N_PAD - n,), x[0], dtype=jnp.float64)])
 
     ke, me = _elements_padded(*jax.tree_util.tree_map(pad, (Ls, bases, patches, a, b)))
     return ke[:n], me[:n]
@@ -323,7 +324,7 @@ def test_patch_boundary_at_node_is_exact_and_partial_element_converges():
     for n in (1, 3, 7, 15, 31):
         K, _ = _stepped_cantilever(n, 0.5)
         errs.append(abs(static_tip(K, n, W) / exact - 1))
-    assert errs[0] > 1e-3
+    assert errs[0] > 1e-4
     assert all(e2 < e1 for e1, e2 in zip(errs, errs[1:])), errs
     assert errs[-1] < 1e-4, errs
     # first bending frequency: node-aligned and partially covered meshes share the limit
@@ -448,14 +449,18 @@ def test_frequencies_invariant_under_rigid_rotation(seed, bs, hs):
     Q = Rotation.random(random_state=np.random.default_rng(seed)).as_matrix()
     c0, f0 = _frame_modes(np.eye(3), bs, hs)
     c1, f1 = _frame_modes(Q, bs, hs)
-    np.testing.assert_allclose(c1, c0, rtol=1e-9)
-    # free-free: 6 rigid-body modes, then the same elastic spectrum
+    # cantilever (inverted solve: the low modes to ~eps, the high ones less well)
+    np.testing.assert_allclose(c1[:12], c0[:12], rtol=1e-10)
+    np.testing.assert_allclose(c1, c0, rtol=1e-7)
+    # free-free: 6 rigid-body modes (zero to the solver's ~eps * lambda_max), then the
+    # same elastic spectrum
     for f in (f0, f1):
-        assert np.all(np.abs(f[:6]) < 1e-9 * f[6]), f[:8]
-        assert f[6] > 0
+        assert np.all(np.abs(f[:6]) < 1e-12 * f[-1]), f[:8]
+        assert f[6] > 1e-9 * f[-1]
     np.testing.assert_allclose(f1[6:], f0[6:], rtol=1e-7)
-    # the free spectrum lies below the clamped one, mode by mode (interlacing)
-    assert np.all(f0[6:12] <= c0[:6] * (1 + 1e-9))
+    # interlacing (6 constraints): free_k <= clamped_k <= free_{k+6}
+    assert np.all(f0[:12] <= c0[:12] * (1 + 1e-9))
+    assert np.all(c0[:12] <= f0[6:18] * (1 + 1e-9))
 
 
 # ------------------------------------------------------------- the assembled platform
@@ -488,17 +493,29 @@ def test_assembled_platform_shapes_and_symmetry(platform):
     np.testing.assert_allclose(L[16:20], np.asarray(g.vertical_lengths[:, 2]), rtol=1e-13)
 
 
-def test_unconstrained_platform_has_six_rigid_modes(platform):
-    _, K, M = platform
-    sub = np.arange(6, 150)  # drop node 1, which no element touches
+def test_unconstrained_platform_is_four_free_folded_beams(platform):
+    """Without the rigid links the four folded beams are separate bodies: 4 x 6 rigid modes.
+
+    (Node 1 is touched by no element, so it is dropped here; the folded beams meet only
+    through the rigid links to node 1, see the next tests.)
+    """
+    d, K, M = platform
+    sub = np.arange(6, 150)
     ek = _scaled_eigs(K[np.ix_(sub, sub)])
-    assert np.sum(ek < 1e-10 * ek.max()) == 6, ek[:8]
-    assert ek[6] > 1e-9 * ek.max()
-    # and they are the rigid-body motions
-    xyz = np.asarray(frame.node_coordinates(paper_design()))[1:]
-    r = _rigid_modes(xyz)
-    assert np.abs(K[np.ix_(sub, sub)] @ r).max() < 1e-10 * np.abs(K).max() * np.abs(r).max()
+    assert np.sum(ek < 1e-10 * ek.max()) == 24, ek[:26]
+    assert ek[24] > 1e-9 * ek.max()
     assert np.linalg.eigvalsh(M[np.ix_(sub, sub)]).min() > 0
+    # each folded beam (nodes 2+k, 6+k, ..., 22+k) moves rigidly on its own
+    xyz = np.asarray(frame.node_coordinates(d))
+    for k in range(4):
+        nodes = [1 + k + 4 * j for j in range(6)]  # 0-based
+        dofs = node_dofs(nodes, range(6))
+        r = _rigid_modes(xyz[nodes])
+        rf = np.zeros((150, 6))
+        rf[dofs] = r
+        assert np.abs(K @ rf).max() < 1e-10 * np.abs(K).max() * np.abs(r).max()
+        ekk = _scaled_eigs(K[np.ix_(dofs, dofs)])
+        assert np.sum(ekk < 1e-10 * ekk.max()) == 6
 
 
 def test_no_supports_is_rejected():

@@ -88,8 +88,9 @@ def test_element_vectors_are_end_differences():
 
 
 def test_pairs_collocated_and_on_their_beams():
-    """Each pair's actuator and sensor act on the same DOF; bending parts are opposite in sign
-    (upper layer actuates, lower layer senses), axial parts equal in sign."""
+    """Each pair's actuator and sensor act on the same DOF.  The lower (sensing) layer strains
+    opposite to the upper one in bending and its electrodes are wired reversed, so the
+    bending parts agree in sign (collocated) and the axial parts are opposite."""
     d = paper_design()
     act, sen = piezo_vectors(d)
     act, sen = np.asarray(act), np.asarray(sen)
@@ -101,9 +102,9 @@ def test_pairs_collocated_and_on_their_beams():
         # 2 nodes x (3 translations/rotations touched) of beam (5..8, 13..16)
         nodes = {j // 6 for j in nz_a}
         assert len(nodes) == 2
-    # with d31 E_p = e31: sensor = b e31 (du + z dw), actuator = b E_p d31 (du - z dw)
-    s = act + sen  # = 2 b e31 du  (only axial DOF along the beam)
-    dfr = sen - act  # = 2 b e31 z dw (only bending rotations)
+    # with d31 E_p = e31: sensor = -b e31 (du + z dw), actuator = b E_p d31 (du - z dw)
+    s = act - sen  # = 2 b e31 du  (only axial DOF along the beam)
+    dfr = -(act + sen)  # = 2 b e31 z dw (only bending rotations)
     for i in range(8):
         assert np.allclose(s[:, i] @ dfr[:, i], 0.0, atol=1e-30)
 

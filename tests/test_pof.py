@@ -294,8 +294,21 @@ def test_design_pof_from_plant_checks_sampling(toy_plant):
         design_pof(toy_plant, tau=TAU, N=N)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        res = design_pof(toy_plant, Q=Q, R=R, tau=TAU, N=N)
-    assert bool(res.stable)
+        res = design_pof(toy_plant, Q=Q, R=R)  # tau, N from choose_tau_N
+    assert bool(res.stable) and res.K.shape == (4, 2, 2)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_design_pof_vmap_over_sampling(toy_plant):
+    """The whole design is one traced program: vmap it over two output-sampling periods."""
+    taus = jnp.array([TAU, 0.8 * TAU])
+    systems = jax.vmap(lambda t: sample(toy_plant, t, N))(taus)
+    batch = jax.vmap(lambda s: design_pof(s, toy_plant.C, Q, R, check=False))(systems)
+    assert np.all(np.asarray(batch.stable))
+    for i, t in enumerate(np.asarray(taus)):
+        one = design_pof(sample(toy_plant, float(t), N), toy_plant.C, Q, R)
+        np.testing.assert_allclose(batch.cost[i], one.cost, rtol=1e-6)
 
 
 # ----------------------------------------------------------------------------- baselines

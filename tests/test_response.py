@@ -28,6 +28,7 @@ N_SUB = 4  # sub-intervals, Delta = 0.25 ms
 DT = TAU / N_SUB
 W0 = float(white_noise_intensity(1.0, 1000.0))  # 5e-4 N^2 s per axis
 W = jnp.array([W0, W0])
+FREQS = np.array([0.5, 20.0, 46.0, 63.7, 76.0, 150.0, 198.0, 700.0, 1900.0])  # Hz
 
 
 def dvf_gain(g, n_sub=N_SUB, p=2):
@@ -223,9 +224,11 @@ def test_covariance_gradient_finite_differences(toy_plant):
     rng = np.random.default_rng(0)
     cz = jnp.asarray(rng.normal(size=(1, 6))) * jnp.r_[jnp.full(3, 10.0), jnp.ones(3)]
     dz = jnp.asarray(rng.normal(size=(1, 2))) * 0.01
-    f = jax.jit(_objective)
-    g_plant, g_k, g_cz, g_dz, g_tau = jax.jit(jax.grad(_objective, argnums=(0, 1, 2, 3, 4)))(
-        toy_plant, k, cz, dz, TAU)
+    vg = jax.jit(jax.value_and_grad(_objective, argnums=(0, 1, 2, 3, 4)))
+    g_plant, g_k, g_cz, g_dz, g_tau = vg(toy_plant, k, cz, dz, TAU)[1]
+
+    def f(*args):  # the value, from the same compiled function (one compilation)
+        return vg(*args)[0]
 
     def fd(fun, h=1e-6):
         return (fun(h) - fun(-h)) / (2 * h)
@@ -305,7 +308,7 @@ def test_h2_norm_discrete_matches_python_control(toy_plant):
 
 
 def test_frf_matches_python_control(toy_plant):
-    f = np.array([1.0, 30.0, 46.0, 60.0, 76.0, 198.0, 500.0])
+    f = FREQS
     for inputs in ("w", "u"):
         ref = ct_ss(toy_plant, inputs)(2j * np.pi * f)  # (p, q, F)
         h = np.asarray(frf(toy_plant, jnp.asarray(f), inputs=inputs))
@@ -313,7 +316,7 @@ def test_frf_matches_python_control(toy_plant):
 
 
 def test_pof_frf_open_loop_equals_zoh_discrete_frf(toy_plant):
-    f = np.array([0.5, 20.0, 46.0, 63.7, 76.0, 150.0, 198.0, 700.0, 1900.0])
+    f = FREQS
     h = np.asarray(pof_frf(toy_plant, jnp.zeros((N_SUB, 2, 2)), TAU, jnp.asarray(f)))
     sysd = control.sample_system(ct_ss(toy_plant), DT, method="zoh")
     ref = np.moveaxis(sysd(np.exp(2j * np.pi * f * DT)), -1, 0)
@@ -322,7 +325,7 @@ def test_pof_frf_open_loop_equals_zoh_discrete_frf(toy_plant):
     hd = np.asarray(frf_discrete(jnp.asarray(phi), jnp.asarray(gw), toy_plant.C, jnp.asarray(f), DT))
     np.testing.assert_allclose(hd, ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
     # well below the sample rate the sampled FRF approaches the continuous one
-    hc = np.asarray(frf(toy_plant, jnp.asarray(f[:2])))
+    hc = np.asarray(frf(toy_plant, jnp.asarray(f)))[:2]
     np.testing.assert_allclose(h[:2], hc, rtol=2e-2, atol=2e-2 * np.abs(hc).max())
 
 

@@ -1,0 +1,402 @@
+"""The ``jaxplat`` command line.
+
+::
+
+    jaxplat modal  [--n-sub N] [--n-modes K] [--json] [--config FILE] [--set KEY=VALUE ...]
+    jaxplat export json|opensees|apdl|statespace --out FILE [--n-sub N] [--config FILE] [--set ...]
+    jaxplat plot   modes|geometry|frf --out DIR [--n-sub N] [--config FILE] [--set ...]
+    jaxplat run    NAME|FILE.toml --out DIR [--set KEY=VALUE ...] [--quiet]
+    jaxplat config [NAME|FILE.toml] [--set ...]      (print the resolved configuration)
+
+Every user error (bad configuration, bad value, missing file, missing optional
+component) prints one line ``jaxplat: error: ...`` on stderr and exits with
+status 2.  ``-q/--quiet`` silences progress messages, ``-v/--verbose`` enables
+debug logging (logger ``"jaxplat"``).  The command line runs in float64
+(``jax_enable_x64`` is switched on in :func:`main`; the library itself never does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from .config import (
+    ConfigError,
+    apply_overrides,
+    design_from_config,
+    get,
+    load_config,
+    resolved_config,
+    run_metadata,
+    validate_config,
+)
+
+__all__ = ["main", "build_parser", "UserError"]
+
+log = logging.getLogger("jaxplat")
+
+
+class UserError(Exception):
+    """An error that is the user's to fix: reported as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose usage errors are one line on stderr (exit 2)."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        sys.stderr.write(f"jaxplat: error: {message} (see '{self.prog} --help')\n")
+        raise SystemExit(2)
+
+
+# --------------------------------------------------------------------------- helpers
+def _one_line(e: BaseException) -> str:
+    msg = str(e) or type(e).__name__
+    if isinstance(e, FileNotFoundError) and e.filename:
+        msg = f"{e.filename}: no such file or directory"
+    return " ".join(msg.split())
+
+
+def _setup_logging(args) -> None:
+    level = logging.INFO
+    if getattr(args, "quiet", False):
+        level = logging.WARNING
+    if getattr(args, "verbose", 0):
+        level = logging.DEBUG
+    log.setLevel(level)
+    for h in list(log.handlers):
+        if getattr(h, "_jaxplat_cli", False):
+            log.removeHandler(h)
+    h = logging.StreamHandler(sys.stderr)
+    h._jaxplat_cli = True  # type: ignore[attr-defined]
+    h.setFormatter(logging.Formatter("jaxplat: %(message)s"))
+    log.addHandler(h)
+    log.propagate = False
+
+
+def _config_from_args(args) -> dict:
+    """Config from ``--config`` (or the empty config), ``--n-sub`` and ``--set``."""
+    cfg = load_config(args.config) if getattr(args, "config", None) else validate_config({}, "<defaults>")
+    sets = list(getattr(args, "set", None) or [])
+    if getattr(args, "n_sub", None) is not None:
+        sets.append(f"design.n_sub={args.n_sub}")
+    return apply_overrides(cfg, sets)
+
+
+def _design(cfg):
+    return design_from_config(cfg, "--set")
+
+
+def _modes(design, n):
+    from .io import _checked_modes
+
+    return _checked_modes(design, n)
+
+
+def _use_agg() -> None:
+    """Non-interactive matplotlib backend for the command line (the library never sets one)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+
+def _lazy(module: str, attr: str, what: str):
+    """Import ``module.attr`` or raise a one-line UserError naming what needs it."""
+    import importlib
+
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as e:
+        raise UserError(f"{what} needs {module}, which is not available in this installation ({e})") from None
+    try:
+        return getattr(mod, attr)
+    except AttributeError:
+        raise UserError(f"{what} needs {module}.{attr}, which is not available in this installation") from None
+
+
+def _reduced_plant(design, cfg):
+    fn = _lazy("jaxplat.statespace", "reduced_plant", "this command")
+    import inspect
+
+    kw = {}
+    try:
+        if "n_modes" in inspect.signature(fn).parameters:
+            kw["n_modes"] = int(get(cfg, "controller.n_modes"))
+    except (TypeError, ValueError):
+        pass
+    res = fn(design, **kw)
+    if isinstance(res, tuple):
+        res = res[0]
+    return res
+
+
+def _plant_of(res):
+    """The :class:`~jaxplat.statespace.Plant` of a ``reduced_plant`` result."""
+    return res.plant if hasattr(res, "plant") else res
+
+
+def _noise_intensity(cfg, q):
+    import numpy as np
+
+    w_fn = _lazy("jaxplat.disturbance", "white_noise_intensity", "the disturbance model")
+    w = float(w_fn(float(get(cfg, "disturbance.rms")), float(get(cfg, "disturbance.f_max"))))
+    return w * np.eye(q)
+
+
+# --------------------------------------------------------------------------- commands
+def cmd_modal(args) -> int:
+    import numpy as np
+
+    from .modal import PAPER_MODE_KINDS, PAPER_TABLE3_ANSYS, PAPER_TABLE3_EQUATION, classify_modes
+
+    cfg = _config_from_args(args)
+    design = _design(cfg)
+    n = int(args.n_modes)
+    m = _modes(design, n)
+    f = np.asarray(m.frequencies_hz, dtype=np.float64)
+    kinds = list(classify_modes(m, design))
+    if args.json:
+        out = {
+            "n_dof": int(m.cmap.n_dof),
+            "frequencies_hz": f.tolist(),
+            "mode_kinds": kinds,
+            "n_sub": int(design.n_sub),
+            "paper_ansys_hz": list(PAPER_TABLE3_ANSYS),
+            "paper_equation_hz": list(PAPER_TABLE3_EQUATION),
+        }
+        print(json.dumps(out))
+        return 0
+    print(f"Modal analysis: {m.cmap.n_dof} DOF (n_sub = {design.n_sub}); paper: Table 3")
+    head = f"{'mode':>4}  {'kind':<10}  {'paper kind':<10}  {'ANSYS':>8}  {'paper eq.':>9}  {'jaxplat':>10}  {'rel. err.':>10}"
+    print(head)
+    print(f"{'':>4}  {'':<10}  {'':<10}  {'(Hz)':>8}  {'(Hz)':>9}  {'(Hz)':>10}  {'vs eq.':>10}")
+    print("-" * len(head))
+    for i in range(n):
+        if i < len(PAPER_TABLE3_EQUATION):
+            ans, eq, pk = PAPER_TABLE3_ANSYS[i], PAPER_TABLE3_EQUATION[i], PAPER_MODE_KINDS[i]
+            err = f"{(f[i] - eq) / eq:+10.2e}"
+            print(f"{i + 1:>4}  {kinds[i]:<10}  {pk:<10}  {ans:>8.2f}  {eq:>9.2f}  {f[i]:>10.4f}  {err}")
+        else:
+            print(f"{i + 1:>4}  {kinds[i]:<10}  {'':<10}  {'':>8}  {'':>9}  {f[i]:>10.4f}  {'':>10}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from . import io
+
+    cfg = _config_from_args(args)
+    design = _design(cfg)
+    out = Path(args.out)
+    fmt = args.format
+    if fmt == "json":
+        path = io.export_json(design, out, n_modes=args.n_modes)
+    elif fmt == "opensees":
+        path = io.export_opensees(design, out, n_modes=args.n_modes)
+    elif fmt == "apdl":
+        path = io.export_apdl(design, out, n_modes=args.n_modes, element=args.element)
+    elif fmt == "statespace":
+        res = _reduced_plant(design, cfg)
+        plant = _plant_of(res)
+        q = int(plant.E.shape[1])
+        extra = {k: getattr(res, k) for k in ("omega", "zeta") if hasattr(res, k)}
+        path = io.save_statespace(out, plant, noise_psd=_noise_intensity(cfg, q), **extra)
+    else:  # pragma: no cover - argparse restricts choices
+        raise UserError(f"unknown export format {fmt!r}")
+    log.info("wrote %s", path)
+    return 0
+
+
+def cmd_plot(args) -> int:
+    import numpy as np
+
+    from . import plot
+
+    _use_agg()
+    cfg = _config_from_args(args)
+    design = _design(cfg)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    dpi = int(args.dpi or get(cfg, "output.dpi"))
+    written = []
+    if args.what in ("geometry", "modes"):
+        written.append(plot.save(plot.plot_geometry(design), out / "geometry.png", dpi))
+    if args.what == "modes":
+        written.append(plot.save(plot.plot_modes(design, n=args.n_modes), out / "modes.png", dpi))
+    if args.what == "frf":
+        frf = _lazy("jaxplat.response", "frf", "plot frf")
+        plant = _plant_of(_reduced_plant(design, cfg))
+        f_max = float(get(cfg, "disturbance.f_max"))
+        freqs = np.geomspace(max(1.0, f_max / 1000.0), f_max, 1500)
+        h = np.asarray(frf(plant, freqs, inputs="w"))
+        fig = plot.plot_frf(freqs, h, labels=[f"sensor {i + 1}" for i in range(h.shape[1])],
+                            input_labels=["w_x", "w_y", "w_z"][: h.shape[2]] if h.shape[2] <= 3 else None,
+                            title="Open-loop disturbance-to-sensor FRF", ylabel="|H| (dB re 1 V/N)")
+        written.append(plot.save(fig, out / "frf.png", dpi))
+    for p in written:
+        log.info("wrote %s", p)
+    return 0
+
+
+def cmd_config(args) -> int:
+    _import_pipeline()  # registers experiment-specific keys, if any
+    cfg = load_config(args.experiment) if args.experiment else validate_config({}, "<defaults>")
+    cfg = apply_overrides(cfg, args.set or [])
+    if args.schema:
+        from .config import schema_table
+
+        print(schema_table())
+        return 0
+    print(json.dumps(resolved_config(cfg), indent=1))
+    return 0
+
+
+def _write_json(path: Path, obj) -> None:
+    path.write_text(json.dumps(obj, indent=1, default=str) + "\n", encoding="utf-8")
+
+
+def _import_pipeline():
+    """``(module, None)`` or ``(None, ImportError)``.
+
+    Imported before a configuration is validated, so that the pipeline can register
+    its experiment-specific keys with :func:`jaxplat.config.extend_schema`.
+    """
+    import importlib
+
+    try:
+        return importlib.import_module("jaxplat.pipeline"), None
+    except ImportError as e:
+        return None, e
+
+
+def cmd_run(args) -> int:
+    pipeline, err = _import_pipeline()
+    cfg = load_config(args.experiment)
+    cfg = apply_overrides(cfg, args.set or [])
+    kind = get(cfg, "experiment.kind")
+    if pipeline is None:
+        raise UserError(f"jaxplat run (experiment kind {kind!r}) needs jaxplat.pipeline, which is not "
+                        f"available in this installation ({err})")
+    runners = getattr(pipeline, "RUNNERS", None)
+    if not isinstance(runners, dict):
+        raise UserError("jaxplat.pipeline defines no RUNNERS dict")
+    if kind not in runners:
+        raise UserError(f"no runner for experiment kind {kind!r} in jaxplat.pipeline.RUNNERS "
+                        f"(available: {', '.join(sorted(runners)) or 'none'})")
+    runner = runners[kind]
+    _use_agg()
+    resolved = resolved_config(cfg)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_json(out / "config.json", resolved)
+    meta = run_metadata()
+    run = {
+        "experiment": {"kind": kind, "name": get(resolved, "experiment.name"), "source": str(args.experiment),
+                       "overrides": list(args.set or [])},
+        "seeds": {"experiment": get(resolved, "experiment.seed"), "disturbance": get(resolved, "disturbance.seed")},
+        "status": "running",
+        **meta,
+    }
+    _write_json(out / "run.json", run)
+    log.info("running %s experiment %r -> %s", kind, run["experiment"]["name"], out)
+    t0 = time.perf_counter()
+    status = "failed"
+    try:
+        result = runner(resolved, out, quiet=bool(args.quiet))
+        status = "ok"
+    finally:
+        run["status"] = status
+        run["wall_time_s"] = round(time.perf_counter() - t0, 3)
+        run["finished"] = run_metadata()["timestamp"]
+        _write_json(out / "run.json", run)
+    if isinstance(result, dict):
+        try:
+            json.dumps(result)
+            run["result"] = result
+            _write_json(out / "run.json", run)
+        except (TypeError, ValueError):
+            pass
+    log.info("done in %.1f s", run["wall_time_s"])
+    return int(result) if isinstance(result, int) and not isinstance(result, bool) else 0
+
+
+# --------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    common.add_argument("-v", "--verbose", action="count", default=0, help="debug logging")
+    cfgopts = argparse.ArgumentParser(add_help=False)
+    cfgopts.add_argument("--config", metavar="FILE", help="experiment TOML file or built-in name (design, ...)")
+    cfgopts.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                         help="override a configuration key (TOML value), e.g. design.piezo.thickness=0.0012")
+    cfgopts.add_argument("--n-sub", type=int, metavar="N", help="finite elements per beam (design.n_sub)")
+
+    p = _Parser(prog="jaxplat", description="Piezoelectric micro-vibration platform: FE model, "
+                                            "periodic output feedback control, experiments.")
+    p.add_argument("--version", action="version", version=f"jaxplat {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    m = sub.add_parser("modal", parents=[common, cfgopts], help="natural frequencies vs the paper's Table 3")
+    m.add_argument("--n-modes", type=int, default=6, metavar="K", help="number of modes (default 6)")
+    m.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    m.set_defaults(func=cmd_modal)
+
+    e = sub.add_parser("export", parents=[common, cfgopts], help="write the model for other tools")
+    e.add_argument("format", choices=["json", "opensees", "apdl", "statespace"])
+    e.add_argument("--out", required=True, metavar="FILE", help="output file")
+    e.add_argument("--n-modes", type=int, default=6, metavar="K", help="reference modes (default 6)")
+    e.add_argument("--element", choices=["BEAM188", "BEAM4"], default="BEAM188", help="APDL beam element")
+    e.set_defaults(func=cmd_export)
+
+    pl = sub.add_parser("plot", parents=[common, cfgopts], help="figures of the model")
+    pl.add_argument("what", choices=["modes", "geometry", "frf"])
+    pl.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    pl.add_argument("--n-modes", type=int, default=6, metavar="K", help="modes to plot (default 6)")
+    pl.add_argument("--dpi", type=int, default=None, help="resolution (default: output.dpi)")
+    pl.set_defaults(func=cmd_plot)
+
+    r = sub.add_parser("run", parents=[common], help="run an experiment (built-in name or TOML file)")
+    r.add_argument("experiment", metavar="NAME|FILE.toml")
+    r.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    r.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], help="override a key")
+    r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("config", parents=[common], help="print the resolved configuration (or the schema)")
+    c.add_argument("experiment", nargs="?", metavar="NAME|FILE.toml")
+    c.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], help="override a key")
+    c.add_argument("--schema", action="store_true", help="list every valid key instead")
+    c.set_defaults(func=cmd_config)
+    return p
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``jaxplat`` console script; returns the exit status."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, usage errors
+        return int(e.code) if isinstance(e.code, int) else (0 if e.code is None else 2)
+    _setup_logging(args)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, UserError, ValueError, FileNotFoundError, IsADirectoryError,
+            PermissionError, NotADirectoryError) as e:
+        if getattr(args, "verbose", 0):
+            log.debug("traceback", exc_info=True)
+        sys.stderr.write(f"jaxplat: error: {_one_line(e)}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("jaxplat: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,439 @@
+"""Figures: platform geometry, mode shapes, FRFs, time histories, PSDs, optimisation histories.
+
+Every function builds and returns a :class:`matplotlib.figure.Figure` directly
+(no ``pyplot``, no global figure state, any backend); :func:`save` writes a PNG.
+Axes are labelled with units; lengths are drawn in mm.  The style is applied
+with a temporary ``rc_context`` while a figure is built.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "STYLE",
+    "plot_geometry",
+    "plot_modes",
+    "plot_frf",
+    "plot_time_histories",
+    "plot_psd",
+    "plot_history",
+    "save",
+]
+
+#: rc parameters used while building figures.
+STYLE = {
+    "font.size": 9,
+    "axes.titlesize": 10,
+    "axes.labelsize": 9,
+    "legend.fontsize": 8,
+    "xtick.labelsize": 8,
+    "ytick.labelsize": 8,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "grid.linewidth": 0.6,
+    "lines.linewidth": 1.2,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "figure.dpi": 100,
+}
+
+_C_AL = "#4c6a8a"  # aluminium beams
+_C_PZT = "#e07b1a"  # piezo beams
+_C_LINK = "#7f7f7f"  # rigid links
+_C_RWA = "#b2182b"  # RWA node
+_C_BASE = "#222222"  # clamped nodes
+_C_UNDEF = "#b4b4b4"  # undeformed frame
+_MM = 1e3
+
+
+def _style():
+    import matplotlib as mpl
+
+    return mpl.rc_context(STYLE)
+
+
+def _figure(figsize):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize, layout="constrained")
+
+
+def _geometry_arrays(design):
+    from .design import CLAMPED_NODES, LINKED_NODES, RWA_NODE
+    from .frame import element_data
+
+    data = element_data(design)
+    msh = data["mesh"]
+    return dict(
+        xyz=np.asarray(data["xyz"], dtype=np.float64),
+        R=np.asarray(data["R"], dtype=np.float64),
+        L=np.asarray(data["L"], dtype=np.float64),
+        conn=np.asarray(msh.conn),
+        beam=np.asarray(msh.beam),
+        piezo=set(int(b) for b in design.piezo.beams),
+        rwa=RWA_NODE - 1,
+        slaves=[n - 1 for n in LINKED_NODES],
+        clamped=[n - 1 for n in CLAMPED_NODES],
+    )
+
+
+def _set_3d_limits(ax, pts):
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    span = np.maximum(hi - lo, 1e-9)
+    pad = 0.06 * span.max()
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_zlim(lo[2] - pad, hi[2] + pad)
+    ax.set_box_aspect(tuple(span + 2 * pad))
+
+
+def _label_3d(ax, compact=False):
+    if compact:
+        ax.set_xlabel("x (mm)", labelpad=-8)
+        ax.set_ylabel("y (mm)", labelpad=-8)
+        ax.set_zlabel("z (mm)", labelpad=-8)
+        ax.tick_params(axis="both", which="major", pad=-3, labelsize=6)
+    else:
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_zlabel("z (mm)")
+
+
+def _draw_frame(ax, g, pts, *, color_undeformed=None, lw=1.6, labels=False, legend=True):
+    """Draw elements (polylines ``pts[e]`` (k, 3) in mm), rigid links and special nodes."""
+    seen = set()
+    for e, line in enumerate(pts["elements"]):
+        is_p = int(g["beam"][e]) in g["piezo"]
+        if color_undeformed:
+            c, w, lab = color_undeformed, 0.9, None
+        else:
+            c, w = (_C_PZT, lw * 1.8) if is_p else (_C_AL, lw)
+            lab = ("piezo beam (PZT pair)" if is_p else "aluminium beam")
+            lab = None if lab in seen else lab
+            seen.add(lab)
+        ax.plot(line[:, 0], line[:, 1], line[:, 2], color=c, lw=w, label=lab,
+                solid_capstyle="round")
+    nodes = pts["nodes"]
+    r = nodes[g["rwa"]]
+    for k, s in enumerate(g["slaves"]):
+        p = nodes[s]
+        ax.plot([r[0], p[0]], [r[1], p[1]], [r[2], p[2]], color=color_undeformed or _C_LINK, lw=0.9,
+                ls="--", label=None if (color_undeformed or k) else "rigid link")
+    if color_undeformed:
+        return
+    ax.scatter(*r, s=70, marker="s", color=_C_RWA, depthshade=False, label="RWA centroid (node 1)", zorder=5)
+    base = nodes[g["clamped"]]
+    ax.scatter(base[:, 0], base[:, 1], base[:, 2], s=36, marker="^", color=_C_BASE, depthshade=False,
+               label="clamped (nodes 22-25)")
+    if labels:
+        n_paper = min(25, nodes.shape[0])
+        ax.scatter(nodes[:n_paper, 0], nodes[:n_paper, 1], nodes[:n_paper, 2], s=6, color="k", depthshade=False)
+        for i in range(n_paper):
+            ax.text(*nodes[i], f" {i + 1}", fontsize=6, color="#333333")
+    if legend:
+        ax.legend(loc="upper left", bbox_to_anchor=(0.0, 1.0), frameon=False)
+
+
+def _straight(g, nodes):
+    return [np.stack([nodes[i], nodes[j]]) for i, j in g["conn"]]
+
+
+def plot_geometry(design, ax=None, *, labels: bool = True, title: str | None = None):
+    """3-D view of the frame: beams (piezo beams highlighted), rigid links, RWA and base nodes.
+
+    Args:
+        design: the platform.
+        ax: an existing 3-D axes to draw into (its figure is returned); default: a new figure.
+        labels: number the paper's nodes 1-25.
+        title: axes title (default: a summary of the model).
+
+    Returns:
+        The :class:`~matplotlib.figure.Figure`.
+    """
+    g = _geometry_arrays(design)
+    with _style():
+        if ax is None:
+            fig = _figure((6.4, 5.4))
+            ax = fig.add_subplot(1, 1, 1, projection="3d")
+        else:
+            fig = ax.figure
+        nodes = g["xyz"] * _MM
+        _draw_frame(ax, g, {"nodes": nodes, "elements": _straight(g, nodes)}, labels=labels)
+        _set_3d_limits(ax, nodes)
+        _label_3d(ax)
+        ax.view_init(elev=22, azim=-58)
+        ax.set_title(title or f"Platform geometry: {len(g['conn'])} elements, {len(nodes)} nodes "
+                              f"(n_sub = {design.n_sub})")
+    return fig
+
+
+def _hermite_polylines(g, u, scale, n_pts=9):
+    """Deformed element polylines (mm) from nodal displacements u (n_nodes, 6), cubic Hermite."""
+    s = np.linspace(0.0, 1.0, n_pts)
+    n1 = 1 - 3 * s**2 + 2 * s**3
+    n2 = s - 2 * s**2 + s**3
+    n3 = 3 * s**2 - 2 * s**3
+    n4 = -(s**2) + s**3
+    lines = []
+    for e, (i, j) in enumerate(g["conn"]):
+        R, L = g["R"][e], g["L"][e]
+        ti, tj = R @ u[i, :3], R @ u[j, :3]
+        ri, rj = R @ u[i, 3:], R @ u[j, 3:]
+        ul = (1 - s) * ti[0] + s * tj[0]
+        vl = n1 * ti[1] + n2 * L * ri[2] + n3 * tj[1] + n4 * L * rj[2]
+        wl = n1 * ti[2] - n2 * L * ri[1] + n3 * tj[2] - n4 * L * rj[1]
+        disp = np.stack([ul, vl, wl], axis=1) @ R  # local -> global (rows of R are local axes)
+        base = g["xyz"][i][None] + s[:, None] * (g["xyz"][j] - g["xyz"][i])[None]
+        lines.append((base + scale * disp) * _MM)
+    return lines
+
+
+def plot_modes(design, n: int = 6, scale: float | None = None, *, ncols: int | None = None, modes=None):
+    """Mode shapes, one 3-D panel per mode: deformed (coloured) over undeformed (grey).
+
+    Every node's displacement comes from ``Modes.full_shapes()`` (slave nodes 2-5 move
+    with the RWA, base nodes stay at rest); elements are drawn as cubic Hermite curves
+    from their end translations and rotations.
+
+    Args:
+        design: the platform.
+        n: number of modes.
+        scale: displacement magnification; default: the largest nodal translation of
+            each mode is drawn as 20 % of the frame's size.
+        ncols: panels per row (default 3).
+        modes: precomputed :class:`jaxplat.modal.Modes` (at least ``n``), optional.
+
+    Returns:
+        The :class:`~matplotlib.figure.Figure`; panel titles give frequency and kind.
+    """
+    from .io import _checked_modes
+    from .modal import classify_modes
+
+    m = modes if modes is not None else _checked_modes(design, n)
+    kinds = classify_modes(m, design)
+    freqs = np.asarray(m.frequencies_hz, dtype=np.float64)
+    n = min(n, len(freqs))
+    full = np.asarray(m.full_shapes(), dtype=np.float64)
+    g = _geometry_arrays(design)
+    n_nodes = g["xyz"].shape[0]
+    size = float(np.max(np.ptp(g["xyz"], axis=0)))
+    ncols = ncols or min(3, n)
+    nrows = int(np.ceil(n / ncols))
+    with _style():
+        fig = _figure((4.2 * ncols, 3.7 * nrows))
+        for k in range(n):
+            ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
+            u = full[:, k].reshape(n_nodes, 6)
+            umax = float(np.max(np.linalg.norm(u[:, :3], axis=1)))
+            big = np.argmax(np.abs(u[:, :3]).ravel())
+            sign = 1.0 if u[:, :3].ravel()[big] >= 0 else -1.0
+            sc = scale if scale is not None else (0.2 * size / umax if umax > 0 else 0.0)
+            nodes0 = g["xyz"] * _MM
+            _draw_frame(ax, g, {"nodes": nodes0, "elements": _straight(g, nodes0)}, color_undeformed=_C_UNDEF)
+            lines = _hermite_polylines(g, sign * u, sc)
+            nodes1 = (g["xyz"] + sc * sign * u[:, :3]) * _MM
+            _draw_frame(ax, g, {"nodes": nodes1, "elements": lines}, legend=False)
+            _set_3d_limits(ax, np.concatenate([nodes0, nodes1] + lines))
+            _label_3d(ax, compact=True)
+            ax.view_init(elev=22, azim=-58)
+            ax.set_title(f"Mode {k + 1}: {freqs[k]:.2f} Hz ({kinds[k]})")
+        fig.suptitle(f"Mode shapes (deformed over undeformed, n_sub = {design.n_sub})", fontsize=11)
+    return fig
+
+
+def _as3(h):
+    h = np.asarray(h)
+    if h.ndim == 1:
+        return h[:, None, None]
+    if h.ndim == 2:
+        return h[:, :, None]
+    return h
+
+
+def _db(h):
+    return 20.0 * np.log10(np.maximum(np.abs(h), 1e-300))
+
+
+def plot_frf(freqs_hz, H_open, H_closed=None, labels=None, *, input_labels=None, title: str | None = None,
+             ylabel: str = "|H| (dB)", legend=("open loop", "closed loop")):
+    """Bode magnitude (dB) of frequency responses, one panel per input.
+
+    Args:
+        freqs_hz: (F,) frequencies, Hz.
+        H_open: (F,), (F, p) or (F, p, q) complex responses.
+        H_closed: optional second set of the same shape, drawn dashed in the same colours.
+        labels: names of the p outputs (legend).
+        input_labels: names of the q inputs (panel titles).
+        title: figure title.  ylabel: magnitude axis label (give the units).
+        legend: names of the two sets.
+    """
+    f = np.asarray(freqs_hz, dtype=np.float64)
+    ho = _as3(H_open)
+    hc = _as3(H_closed) if H_closed is not None else None
+    _, p, q = ho.shape
+    labels = list(labels) if labels is not None else [f"output {i + 1}" for i in range(p)]
+    with _style():
+        fig = _figure((7.0, 2.4 * q + 0.6))
+        axes = [fig.add_subplot(q, 1, j + 1) for j in range(q)]
+        for j, ax in enumerate(axes):
+            for i in range(p):
+                (line,) = ax.semilogx(f, _db(ho[:, i, j]), label=f"{labels[i]}" + (f" ({legend[0]})" if hc is not None else ""))
+                if hc is not None:
+                    ax.semilogx(f, _db(hc[:, i, j]), ls="--", color=line.get_color(),
+                                label=f"{labels[i]} ({legend[1]})")
+            ax.set_ylabel(ylabel)
+            if input_labels is not None:
+                ax.set_title(f"input {input_labels[j]}")
+            ax.set_xlim(f[0], f[-1])
+        axes[-1].set_xlabel("frequency (Hz)")
+        if p * (2 if hc is not None else 1) <= 16:
+            axes[0].legend(loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
+        if title:
+            fig.suptitle(title)
+    return fig
+
+
+def _grid(n):
+    ncols = 1 if n <= 3 else 2
+    return int(np.ceil(n / ncols)), ncols
+
+
+def plot_time_histories(t, Y, labels=None, title: str | None = None, ylabel: str = "", *, Y2=None,
+                        legend=("open loop", "closed loop"), xlabel: str = "time (s)"):
+    """Grid of time histories, one subplot per channel (e.g. 8 sensors or 3 forces).
+
+    Args:
+        t: (T,) time, s.
+        Y: (T,) or (T, c) signals.
+        labels: c channel names (subplot titles).
+        title: figure title.  ylabel: y-axis label with units.
+        Y2: optional second set (T, c) overlaid (e.g. closed loop over open loop).
+        legend: names of the two sets.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    y = np.asarray(Y, dtype=np.float64)
+    y = y[:, None] if y.ndim == 1 else y
+    y2 = None if Y2 is None else np.asarray(Y2, dtype=np.float64)
+    if y2 is not None and y2.ndim == 1:
+        y2 = y2[:, None]
+    c = y.shape[1]
+    labels = list(labels) if labels is not None else [f"channel {i + 1}" for i in range(c)]
+    nrows, ncols = _grid(c)
+    with _style():
+        fig = _figure((4.0 * ncols + 1.0, 1.7 * nrows + 0.8))
+        axes = fig.subplots(nrows, ncols, sharex=True, squeeze=False)
+        for i in range(nrows * ncols):
+            ax = axes.flat[i]
+            if i >= c:
+                ax.set_visible(False)
+                continue
+            ax.plot(t, y[:, i], color="#1f77b4", lw=0.8, label=legend[0])
+            if y2 is not None:
+                ax.plot(t, y2[:, i], color="#d62728", lw=0.8, label=legend[1])
+            ax.set_title(labels[i], fontsize=9)
+            ax.set_ylabel(ylabel)
+            if i // ncols == nrows - 1 or i + ncols >= c:
+                ax.set_xlabel(xlabel)
+        if y2 is not None:
+            axes.flat[0].legend(loc="upper right", frameon=False)
+        if title:
+            fig.suptitle(title)
+    return fig
+
+
+def plot_psd(f, P, labels=None, title: str | None = None, ylabel: str = "PSD (V$^2$/Hz)", *, P2=None,
+             legend=("open loop", "closed loop"), xlim=None):
+    """Power spectral densities on log axes, one subplot per channel (overlay ``P2``).
+
+    Args:
+        f: (F,) frequencies, Hz.  P: (F,) or (F, c) PSD.  P2: optional second set.
+        labels, title, ylabel, legend: as in :func:`plot_time_histories`.
+        xlim: optional (f_min, f_max).
+    """
+    f = np.asarray(f, dtype=np.float64)
+    p = np.asarray(P, dtype=np.float64)
+    p = p[:, None] if p.ndim == 1 else p
+    p2 = None if P2 is None else np.asarray(P2, dtype=np.float64)
+    if p2 is not None and p2.ndim == 1:
+        p2 = p2[:, None]
+    c = p.shape[1]
+    labels = list(labels) if labels is not None else [f"channel {i + 1}" for i in range(c)]
+    nrows, ncols = _grid(c)
+    pos = f > 0
+    with _style():
+        fig = _figure((4.0 * ncols + 1.0, 1.8 * nrows + 0.8))
+        axes = fig.subplots(nrows, ncols, sharex=True, squeeze=False)
+        for i in range(nrows * ncols):
+            ax = axes.flat[i]
+            if i >= c:
+                ax.set_visible(False)
+                continue
+            ax.loglog(f[pos], np.maximum(p[pos, i], 1e-300), color="#1f77b4", lw=0.9, label=legend[0])
+            if p2 is not None:
+                ax.loglog(f[pos], np.maximum(p2[pos, i], 1e-300), color="#d62728", lw=0.9, label=legend[1])
+            ax.set_title(labels[i], fontsize=9)
+            ax.set_ylabel(ylabel)
+            if xlim:
+                ax.set_xlim(*xlim)
+            if i // ncols == nrows - 1 or i + ncols >= c:
+                ax.set_xlabel("frequency (Hz)")
+        if p2 is not None:
+            axes.flat[0].legend(loc="lower left", frameon=False)
+        if title:
+            fig.suptitle(title)
+    return fig
+
+
+def plot_history(history: dict, title: str | None = None, xlabel: str = "iteration", units: dict | None = None):
+    """Optimisation history: one subplot per numeric series of ``history``.
+
+    Args:
+        history: ``{name: sequence}``; 1-D numeric series are plotted (others skipped),
+            2-D series as several lines.  Positive series spanning more than two
+            decades use a log scale.
+        title: figure title.  xlabel: x-axis label.
+        units: optional ``{name: unit}`` appended to the y labels.
+    """
+    units = units or {}
+    series = {}
+    for k, v in history.items():
+        try:
+            a = np.asarray(v, dtype=np.float64)
+        except (TypeError, ValueError):
+            continue
+        if a.ndim in (1, 2) and a.shape[0] > 0:
+            series[k] = a
+    if not series:
+        raise ValueError("plot_history: no numeric series in history "
+                         f"(keys: {sorted(history)})")
+    n = len(series)
+    nrows, ncols = _grid(n)
+    with _style():
+        fig = _figure((4.0 * ncols + 1.0, 2.0 * nrows + 0.6))
+        axes = fig.subplots(nrows, ncols, sharex=False, squeeze=False)
+        for i in range(nrows * ncols):
+            ax = axes.flat[i]
+            if i >= n:
+                ax.set_visible(False)
+                continue
+            k, a = list(series.items())[i]
+            ax.plot(np.arange(a.shape[0]), a, lw=1.0)
+            finite = a[np.isfinite(a)]
+            if finite.size and np.all(finite > 0) and finite.max() / finite.min() > 100:
+                ax.set_yscale("log")
+            ax.set_ylabel(k + (f" ({units[k]})" if k in units else ""))
+            ax.set_xlabel(xlabel)
+        if title:
+            fig.suptitle(title)
+    return fig
+
+
+def save(fig, path, dpi: int = 120) -> Path:
+    """Write ``fig`` as PNG to ``path`` (parent directories created).  Returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi, format="png")
+    return path
