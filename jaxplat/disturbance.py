@@ -323,3 +323,82 @@ def wheel_disturbance(wheel: HarmonicWheel, rpm, t, key=None, phases=None):
     my = _harmonic_sum(wheel.radial_torque_h, wheel.radial_torque_c, rpm, t, pht - jnp.pi / 2)
     mz = jnp.zeros_like(t)
     return jnp.stack([fx, fy, fz, mx, my, mz], axis=1)
+
+
+# ---------------------------------------------------------------------------
+# Band limiting: a shaping filter for "white noise over 0 .. f_max"
+# ---------------------------------------------------------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ShapingFilter:
+    """Low-pass shaping filter ``x_f' = Af x_f + Bf xi``, ``w = Cf x_f`` for q channels.
+
+    Attributes:
+        Af: (q r, q r), Bf: (q r, q), Cf: (q, q r) block-diagonal, one order-r
+            Butterworth filter per disturbance channel.
+        f_cut: cut-off frequency of each Butterworth section, Hz.
+    """
+
+    Af: jax.Array
+    Bf: jax.Array
+    Cf: jax.Array
+    f_cut: float = dataclasses.field(metadata=dict(static=True))
+
+
+def band_limit_filter(f_max, q: int = 3, order: int = 4) -> ShapingFilter:
+    """Shaping filter that makes white noise of intensity ``W`` band-limited to ``f_max``.
+
+    A unit-DC-gain Butterworth low-pass of order ``order`` per channel, with its cut-off
+    placed so that its noise-equivalent bandwidth equals ``f_max``:
+    ``NEB = f_c (pi / 2n) / sin(pi / 2n)``.  Driven by white noise of two-sided
+    intensity ``W = rms^2 / (2 f_max)`` (:func:`white_noise_intensity`), each output
+    has variance exactly ``rms^2``, a flat PSD ``W`` in the pass band and a 24 dB/octave
+    roll-off above it: "``rms`` N RMS over 0 .. f_max".  Held white noise alone
+    (:func:`band_limited_white_noise` at a fast step) is flat far beyond ``f_max``
+    and would excite residual modes above the band.
+
+    Args:
+        f_max: band edge (noise-equivalent bandwidth), Hz.  Concrete.
+        q: number of channels.
+        order: Butterworth order.
+    """
+    import scipy.signal as ss
+
+    n = int(order)
+    f_c = float(f_max) / ((np.pi / (2 * n)) / np.sin(np.pi / (2 * n)))
+    # analog prototype (1 rad/s) in state space, then time-scaled to omega_c
+    z, p, k = ss.buttap(n)
+    a, b, c, d = ss.zpk2ss(z, p, k)
+    wc = 2 * np.pi * f_c
+    a, b = wc * np.real(a), wc * np.real(b)
+    c, d = np.real(c), np.real(d)
+    # unit DC gain
+    dc = float((c @ np.linalg.solve(-a, b) + d).squeeze())
+    c = c / dc
+    eye = np.eye(q)
+    return ShapingFilter(Af=jnp.asarray(np.kron(eye, a)), Bf=jnp.asarray(np.kron(eye, b)),
+                         Cf=jnp.asarray(np.kron(eye, c)), f_cut=f_c)
+
+
+def shaped_plant(plant, filt: ShapingFilter):
+    """Append a shaping filter to a plant's disturbance input.
+
+    Returns the augmented :class:`~jaxplat.statespace.Plant` with state ``[x, x_f]``,
+    ``A = [[A, E Cf], [0, Af]]``, ``B = [B; 0]``, ``E = [0; Bf]``, ``C = [C, 0]``: its
+    disturbance input is the white noise ``xi`` that drives the filter.
+    """
+    from .statespace import Plant
+
+    n, nf = plant.A.shape[0], filt.Af.shape[0]
+    dt = plant.A.dtype
+    Af, Bf, Cf = (jnp.asarray(x, dtype=dt) for x in (filt.Af, filt.Bf, filt.Cf))
+    A = jnp.block([[plant.A, plant.E @ Cf], [jnp.zeros((nf, n), dtype=dt), Af]])
+    B = jnp.concatenate([plant.B, jnp.zeros((nf, plant.B.shape[1]), dtype=dt)], axis=0)
+    E = jnp.concatenate([jnp.zeros((n, Bf.shape[1]), dtype=dt), Bf], axis=0)
+    C = jnp.concatenate([plant.C, jnp.zeros((plant.C.shape[0], nf), dtype=dt)], axis=1)
+    return Plant(A=A, B=B, C=C, E=E)
+
+
+__all__ += ["ShapingFilter", "band_limit_filter", "shaped_plant"]

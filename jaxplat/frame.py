@@ -330,8 +330,8 @@ def element_data(design: Design, msh: Mesh | None = None):
     start = start.at[pidx].set(design.piezo.start)
     stop = stop.at[pidx].set(design.piezo.start + design.piezo.extent)
     n = msh.n_sub
-    s0 = msh.seg / n
-    s1 = (msh.seg + 1) / n
+    s0 = jnp.asarray(msh.seg / n, dtype=xyz.dtype)  # keep the design's dtype (float32 designs)
+    s1 = jnp.asarray((msh.seg + 1) / n, dtype=xyz.dtype)
     fa = jnp.clip(start[beam0], s0, s1)
     fb = jnp.clip(stop[beam0], s0, s1)
     beam_len = L * n  # elements of a beam have equal length

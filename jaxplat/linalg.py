@@ -22,6 +22,14 @@ __all__ = ["sym_eigh", "generalized_eigh", "generalized_eigh_lowest", "dlyap", "
 DEGENERACY_RTOL = 1e-8
 
 
+def _separated(w, gap):
+    """Mask of eigenvalue pairs that are *not* one cluster (see :func:`sym_eigh`)."""
+    pair = jnp.maximum(jnp.abs(w)[:, None], jnp.abs(w)[None, :])
+    floor = 1e3 * jnp.finfo(w.dtype).eps * jnp.max(jnp.abs(w))
+    thresh = jnp.maximum(DEGENERACY_RTOL * pair, floor)
+    return jnp.abs(gap) > jnp.maximum(thresh, jnp.finfo(w.dtype).tiny)
+
+
 @jax.custom_jvp
 def sym_eigh(a):
     """Eigen-decomposition of a symmetric matrix, degenerate-safe derivative.
@@ -38,7 +46,10 @@ def sym_eigh(a):
 
         dw = diag(S),    dV = V (F o S),   F_ij = 1 / (w_j - w_i)  (i != j).
 
-    ``F_ij`` is set to zero when ``|w_i - w_j| <= DEGENERACY_RTOL * max|w|``.
+    ``F_ij`` is set to zero when ``|w_i - w_j| <= DEGENERACY_RTOL * max(|w_i|, |w_j|)``
+    (or below a rounding floor ``1e3 eps max|w|``): the threshold is relative to the
+    pair itself, so well-separated small eigenvalues are never merged because the
+    spectrum also holds huge ones.
     Inside a cluster of (numerically) equal eigenvalues the individual
     eigenvectors are not differentiable functions of ``a`` -- any rotation of
     the cluster's basis is an equally valid answer -- and JAX's stock rule
@@ -60,8 +71,7 @@ def _sym_eigh_jvp(primals, tangents):
     da = 0.5 * (da + da.T)
     s = v.T @ da @ v
     gap = w[None, :] - w[:, None]  # gap[i, j] = w_j - w_i
-    scale = jnp.max(jnp.abs(w))
-    ok = jnp.abs(gap) > DEGENERACY_RTOL * jnp.maximum(scale, jnp.finfo(w.dtype).tiny)
+    ok = _separated(w, gap)
     # double-where: the inner where keeps 1/gap finite where it is discarded,
     # so no NaN/inf leaks into the reverse pass.
     f = jnp.where(ok, 1.0 / jnp.where(ok, gap, 1.0), 0.0)
@@ -92,6 +102,22 @@ def generalized_eigh(k, m):
     return lam, phi
 
 
+def _inverse_eigh(k, m):
+    chol = jnp.linalg.cholesky(k)
+    x = jsl.solve_triangular(chol, m, lower=True)
+    b = jsl.solve_triangular(chol, x.T, lower=True)
+    b = 0.5 * (b + b.T)
+    mu, u = jnp.linalg.eigh(b)
+    mu, u = mu[::-1], u[:, ::-1]  # descending mu = ascending lambda
+    # mu > 0 for SPD m; the double where keeps 1/mu finite (and NaN-free in gradients)
+    ok = mu > 0
+    mu_safe = jnp.where(ok, mu, 1.0)
+    lam = jnp.where(ok, 1.0 / mu_safe, jnp.inf)
+    phi = jsl.solve_triangular(chol.T, u, lower=False) / jnp.sqrt(mu_safe)[None, :]
+    return lam, phi
+
+
+@jax.custom_jvp
 def generalized_eigh_lowest(k, m):
     """``k phi = lambda m phi`` solved through the inverse problem, accurate at the low end.
 
@@ -104,22 +130,42 @@ def generalized_eigh_lowest(k, m):
     largest ``mu`` (lowest modes) now carry an error of ``eps * mu_max``, i.e.
     full relative accuracy.  ``phi = L^-T u / sqrt(mu)`` is mass-normalised.
 
+    Derivative (custom JVP, Nelson's form for mass-normalised modes).  With
+    ``G = phi^T dk phi`` and ``H = phi^T dm phi``,
+
+        dlambda_i = G_ii - lambda_i H_ii,
+        dphi_i = sum_{j not in c(i)} phi_j (G_ji - lambda_i H_ji) / (lambda_i - lambda_j)
+                 - 1/2 sum_{j in c(i)} phi_j H_ji,
+
+    where ``c(i)`` is the cluster of eigenvalues equal to ``lambda_i`` (same rule as
+    :func:`sym_eigh`).  The within-cluster term keeps ``phi^T m phi = I`` to first
+    order; the arbitrary rotation inside a cluster is set to zero, so every
+    quantity that depends only on a whole cluster's (mass-normalised) subspace gets
+    its exact derivative.
+
     Returns:
         ``(lam, phi)`` ascending, as :func:`generalized_eigh`.  A non-SPD ``k``
         (a mechanism) gives NaN, which callers check.
     """
-    chol = jnp.linalg.cholesky(k)
-    x = jsl.solve_triangular(chol, m, lower=True)
-    b = jsl.solve_triangular(chol, x.T, lower=True)
-    b = 0.5 * (b + b.T)
-    mu, u = sym_eigh(b)
-    mu, u = mu[::-1], u[:, ::-1]  # descending mu = ascending lambda
-    # mu > 0 for SPD m; the double where keeps 1/mu finite (and NaN-free in gradients)
-    ok = mu > 0
-    mu_safe = jnp.where(ok, mu, 1.0)
-    lam = jnp.where(ok, 1.0 / mu_safe, jnp.inf)
-    phi = jsl.solve_triangular(chol.T, u, lower=False) / jnp.sqrt(mu_safe)[None, :]
-    return lam, phi
+    return _inverse_eigh(k, m)
+
+
+@generalized_eigh_lowest.defjvp
+def _gen_eigh_lowest_jvp(primals, tangents):
+    k, m = primals
+    dk, dm = tangents
+    lam, phi = generalized_eigh_lowest(k, m)
+    dk = 0.5 * (dk + dk.T)
+    dm = 0.5 * (dm + dm.T)
+    g = phi.T @ dk @ phi
+    h = phi.T @ dm @ phi
+    gap = lam[None, :] - lam[:, None]  # gap[j, i] = lambda_i - lambda_j
+    ok = _separated(lam, gap)
+    inv = jnp.where(ok, 1.0 / jnp.where(ok, gap, 1.0), 0.0)  # double where
+    coef = jnp.where(ok, (g - h * lam[None, :]) * inv, -0.5 * h)  # coef[j, i]
+    dlam = jnp.diagonal(g) - lam * jnp.diagonal(h)
+    dphi = phi @ coef
+    return (lam, phi), (dlam, dphi)
 
 
 def _dlyap_solve(a, q):

@@ -21,8 +21,19 @@ import numpy as np
 from . import config as cfgmod
 from .design import Design
 from .discrete import check_sampling, choose_tau_N, sample
-from .disturbance import band_limited_white_noise, white_noise_intensity
-from .modal import PAPER_MODE_KINDS, PAPER_TABLE3_ANSYS, PAPER_TABLE3_EQUATION, classify_modes, modes
+from .disturbance import (
+    band_limit_filter,
+    band_limited_white_noise,
+    shaped_plant,
+    white_noise_intensity,
+)
+from .modal import (
+    PAPER_MODE_KINDS,
+    PAPER_TABLE3_ANSYS,
+    PAPER_TABLE3_EQUATION,
+    classify_modes,
+    modes,
+)
 from .pof import best_dvf_gain, design_pof, state_feedback_lqr
 from .response import attenuation_db, pof_frf, simulate_pof, steady_state_covariance
 from .statespace import Plant, ReducedModel, reduced_plant
@@ -40,19 +51,34 @@ class PaperProblem:
     """Everything the Section 5 experiment needs, built once from a design.
 
     Attributes:
-        design, reduced (6 modes, 12 states), full (every mode below 2 kHz),
-        tau (s), N, sys (:class:`~jaxplat.discrete.SampledSystem` of the reduced plant),
-        W (3, 3) disturbance intensity (N^2 s), X0 (n, n) the state covariance the
-        disturbance injects per output period (the POF cost's initial-state weight),
-        Q (n, n), R (m, m).
+        design: the design.
+        reduced: the reduced plant (6 modes, 12 states).
+        full: the higher-order plant (every mode below 2 kHz).
+        tau: output-sampling period (s).
+        N: sub-intervals per tau.
+        sys: :class:`~jaxplat.discrete.SampledSystem` of the reduced plant.
+        W: (3, 3) disturbance intensity (N^2 s).
+        X0: (n, n) the state covariance the disturbance injects per output period
+            (the POF cost's initial-state weight).
+        Q: (n, n) state weight.
+        R: (m, m) input weight.
+        filt: the band-limiting shaping filter of the disturbance.
+
+    The controller is designed on the reduced plant driven by white noise of
+    intensity W (the design model); every evaluation (covariances, time
+    simulations, attenuation, voltages) uses the plant with the disturbance
+    band-limited by ``filt`` (:func:`jaxplat.disturbance.band_limit_filter`), so
+    the residual modes above 1 kHz are not excited by noise outside the band.
     """
 
     def __init__(self, design: Design, reduced: ReducedModel, full: ReducedModel, tau: float, N: int,
-                 W, Q, R):
+                 W, Q, R, f_max: float = 1000.0):
         self.design, self.reduced, self.full = design, reduced, full
         self.tau, self.N = float(tau), int(N)
         self.sys = sample(reduced.plant, self.tau, self.N)
         self.W = W
+        self.f_max = float(f_max)
+        self.filt = band_limit_filter(self.f_max, q=W.shape[0])
         s = self.sys
         self.X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(self.N), W / s.delta) @ s.Gamma_w_lift.T
         self.Q, self.R = Q, R
@@ -60,6 +86,10 @@ class PaperProblem:
     @property
     def plant(self) -> Plant:
         return self.reduced.plant
+
+    def shaped(self, plant: Plant | None = None) -> Plant:
+        """``plant`` (default: the design plant) with the band-limited disturbance input."""
+        return shaped_plant(self.plant if plant is None else plant, self.filt)
 
 
 def paper_problem(design: Design, *, n_modes=6, tau="auto", N="auto", samples_per_period=40.0,
@@ -81,7 +111,7 @@ def paper_problem(design: Design, *, n_modes=6, tau="auto", N="auto", samples_pe
     check_sampling(red.plant, tau, N)
     n, m = red.plant.n_states, red.plant.n_inputs
     W = jnp.eye(3) * white_noise_intensity(rms, f_max)
-    return PaperProblem(design, red, full, tau, N, W, Q * jnp.eye(n), R * jnp.eye(m))
+    return PaperProblem(design, red, full, tau, N, W, Q * jnp.eye(n), R * jnp.eye(m), f_max)
 
 
 def _cov(plant: Plant, K, tau, W, Cz=None):
@@ -95,7 +125,7 @@ def evaluate_controller(prob: PaperProblem, K, plant: Plant | None = None) -> di
         dict with ``attenuation_db`` (p,), ``sensor_rms_open``/``_closed`` (V),
         ``actuator_rms`` and ``actuator_peak_3sigma`` (V), ``spectral_radius``, ``stable``.
     """
-    plant = prob.plant if plant is None else plant
+    plant = prob.shaped(plant)
     zero = jnp.zeros_like(K)
     op = _cov(plant, zero, prob.tau, prob.W)
     cl = _cov(plant, K, prob.tau, prob.W)
@@ -131,7 +161,7 @@ def voltage_limited_design(prob: PaperProblem, v_limit=50.0, steps=300, learning
     for _ in range(iters):
         mid = 0.5 * (lo + hi)
         res = _design(prob, 10.0**mid, steps, learning_rate)
-        peak = float(jnp.max(_cov(prob.plant, res.K, prob.tau, prob.W).actuator_peak))
+        peak = float(jnp.max(_cov(prob.shaped(), res.K, prob.tau, prob.W).actuator_peak))
         if bool(res.stable) and peak <= v_limit:
             best = (res, 10.0**mid)
             hi = mid
@@ -148,7 +178,7 @@ def full_order_problem(prob: PaperProblem) -> PaperProblem:
     n = prob.full.plant.n_states
     q = float(prob.Q[0, 0])
     return PaperProblem(prob.design, prob.full, prob.full, prob.tau, prob.N, prob.W,
-                        q * jnp.eye(n), prob.R)
+                        q * jnp.eye(n), prob.R, prob.f_max)
 
 
 def spillover_aware_design(prob: PaperProblem, K_reduced, steps=300, learning_rate=0.02,
@@ -161,7 +191,10 @@ def spillover_aware_design(prob: PaperProblem, K_reduced, steps=300, learning_ra
     by the largest ``s`` in (0, 1] (bisection) that keeps the *full-order*
     closed loop's spectral radius below ``rho_target``; from there the Eq. 55 cost
     of the full-order plant is minimised by :func:`jaxplat.pof.design_pof`, whose
-    steps never leave the stable region.
+    steps never leave the stable region.  The state weight is output-weighted,
+    ``Q = q_y C^T C + 1e-6 ||q_y C^T C|| I`` with ``q_y ||C||^2 = Q_paper``: a uniform
+    weight on all 28 modal states would favour the stiff residual modes, whose
+    velocity states are 10x faster, over what the sensors see.
 
     Returns:
         ``(POFResult on the full-order plant, s, full-order PaperProblem)``.
@@ -182,13 +215,25 @@ def spillover_aware_design(prob: PaperProblem, K_reduced, steps=300, learning_ra
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if rho(mid) < rho_target else (lo, mid)
         s = lo
-    res = design_pof(pf.sys, pf.plant.C, pf.Q, pf.R * R_scale, X0=pf.X0, K_init=s * K_reduced,
+    C = pf.plant.C
+    q = float(prob.Q[0, 0])
+    Qy = q / float(jnp.linalg.norm(C, 2)) ** 2 * (C.T @ C)
+    Qy = Qy + 1e-6 * q * jnp.eye(C.shape[1])
+    res = design_pof(pf.sys, C, Qy, pf.R * R_scale, X0=pf.X0, K_init=s * K_reduced,
                      steps=steps, learning_rate=learning_rate)
     return res, s, pf
 
 
-def _simulate(prob: PaperProblem, plant: Plant, K, w):
-    return simulate_pof(plant, K, prob.tau, w, store_states=False)
+def _simulate(prob: PaperProblem, plant: Plant, K, xi):
+    """Time simulation of ``plant`` under the band-limited disturbance driven by white ``xi``.
+
+    Returns ``(SimResult, w)`` with the disturbance forces ``w = Cf x_f`` (T, 3).
+    """
+    shaped = prob.shaped(plant)
+    r = simulate_pof(shaped, K, prob.tau, xi, store_states=True)
+    n = plant.n_states
+    w = r.x[:, n:] @ prob.filt.Cf.T
+    return r, w
 
 
 def _stat_check(prob: PaperProblem, K, key, n_runs=8, seconds=8.0):
@@ -199,9 +244,11 @@ def _stat_check(prob: PaperProblem, K, key, n_runs=8, seconds=8.0):
     keys = jax.random.split(key, n_runs)
     delta = prob.tau / prob.N
 
+    plant = prob.shaped()
+
     def one(k, K):
         w = band_limited_white_noise(k, nsteps, delta, jnp.diag(prob.W))
-        r = simulate_pof(prob.plant, K, prob.tau, w, store_states=False)
+        r = simulate_pof(plant, K, prob.tau, w, store_states=False)
         y = r.y[n_skip * prob.N:]
         return jnp.mean(y**2, axis=0)
 
@@ -209,7 +256,7 @@ def _stat_check(prob: PaperProblem, K, key, n_runs=8, seconds=8.0):
     for name, Kx in (("open", jnp.zeros_like(K)), ("closed", K)):
         ms = jax.lax.map(lambda k, Kx=Kx: one(k, Kx), keys)
         rms_sim = np.sqrt(np.asarray(jnp.mean(ms, axis=0)))
-        rms_cov = np.asarray(_cov(prob.plant, Kx, prob.tau, prob.W).sensor_rms)
+        rms_cov = np.asarray(_cov(plant, Kx, prob.tau, prob.W).sensor_rms)
         out[name] = (20 * np.log10(rms_sim / rms_cov)).tolist()
     out["simulated_seconds"] = n_runs * seconds
     out["max_abs_db"] = float(np.max(np.abs(np.concatenate([out["open"], out["closed"]]))))
@@ -298,23 +345,32 @@ def run_paper(cfg: dict, out_dir, quiet: bool = False) -> dict:
     ev_dvf = evaluate_controller(prob, dvf.K)
     delta = prob.tau / prob.N
     F, _ = state_feedback_lqr(prob.plant, delta, prob.Q, prob.R)
-    p_state = Plant(A=prob.plant.A, B=prob.plant.B, C=jnp.eye(prob.plant.n_states), E=prob.plant.E)
-    K_lqr = -F[None]
-    op = _cov(p_state, jnp.zeros_like(K_lqr), delta, prob.W, prob.plant.C)
-    cl = _cov(p_state, K_lqr, delta, prob.W, prob.plant.C)
+    sp = prob.shaped()
+    n_aug = sp.n_states
+    p_state = Plant(A=sp.A, B=sp.B, C=jnp.eye(n_aug), E=sp.E)  # full state incl. the filter's
+    K_lqr = -jnp.concatenate([F, jnp.zeros((F.shape[0], n_aug - F.shape[1]))], axis=1)[None]
+    op = _cov(p_state, jnp.zeros_like(K_lqr), delta, prob.W, sp.C)
+    cl = _cov(p_state, K_lqr, delta, prob.W, sp.C)
     ev_lqr = dict(attenuation_db=np.asarray(attenuation_db(op.output_rms, cl.output_rms)).tolist(),
                   actuator_peak_3sigma=np.asarray(cl.actuator_peak).tolist(),
                   spectral_radius=float(cl.spectral_radius), stable=bool(cl.stable), dt=delta)
+
+    # spillover-aware redesign on the full-order plant
+    res_s, s_scale, pf = spillover_aware_design(prob, K, steps, lr)
+    ev_s_full = evaluate_controller(prob, res_s.K, prob.full.plant)
+    ev_s_red = evaluate_controller(prob, res_s.K)
 
     # time simulation (Fig. 7-9)
     seed = get("disturbance.seed")
     key = jax.random.PRNGKey(seed)
     k_sim, k_stat = jax.random.split(key)
     n_steps = int(round(get("disturbance.duration") / prob.tau)) * prob.N
-    w = band_limited_white_noise(k_sim, n_steps, delta, jnp.diag(prob.W))
-    sim_o = _simulate(prob, prob.plant, jnp.zeros_like(K), w)
-    sim_c = _simulate(prob, prob.plant, K, w)
-    sim_cf = _simulate(prob, prob.full.plant, K, w)
+    xi = band_limited_white_noise(k_sim, n_steps, delta, jnp.diag(prob.W))
+    sim_o, w = _simulate(prob, prob.plant, jnp.zeros_like(K), xi)
+    sim_c, _ = _simulate(prob, prob.plant, K, xi)
+    sim_cf, _ = _simulate(prob, prob.full.plant, K, xi)
+    sim_sf, _ = _simulate(prob, prob.full.plant, res_s.K, xi)
+    sim_sf_o, _ = _simulate(prob, prob.full.plant, jnp.zeros_like(K), xi)
     rms = lambda y: np.sqrt(np.mean(np.asarray(y) ** 2, axis=0))  # noqa: E731
     stat = _stat_check(prob, K, k_stat)
 
@@ -334,6 +390,7 @@ def run_paper(cfg: dict, out_dir, quiet: bool = False) -> dict:
         max_voltage_v=float(np.max(np.abs(np.asarray(sim_c.u)))),
         max_voltage_v_per_actuator=np.max(np.abs(np.asarray(sim_c.u)), axis=0).tolist(),
         max_voltage_v_full_order=float(np.max(np.abs(np.asarray(sim_cf.u)))),
+        disturbance_rms_time_simulation_n=rms(w).tolist(),
         actuator_peak_3sigma_v=ev["actuator_peak_3sigma"],
         closed_loop_stable=ev["stable"],
         closed_loop_stable_full_order=ev_full["stable"],
@@ -346,6 +403,17 @@ def run_paper(cfg: dict, out_dir, quiet: bool = False) -> dict:
             attenuation_db=ev_v["attenuation_db"], attenuation_db_full_order=ev_v_full["attenuation_db"],
             actuator_peak_3sigma_v=ev_v["actuator_peak_3sigma"], spectral_radius=ev_v["spectral_radius"],
             stable=ev_v["stable"], stable_full_order=ev_v_full["stable"],
+        ),
+        spillover_aware=dict(
+            note="POF re-designed on the full-order plant (every mode below 2 kHz), started from the "
+                 "reduced-model gains scaled into its stable region; output-weighted Q",
+            start_scale=s_scale, stable=ev_s_full["stable"], spectral_radius=ev_s_full["spectral_radius"],
+            attenuation_db_full_order=ev_s_full["attenuation_db"],
+            attenuation_db_design_model=ev_s_red["attenuation_db"],
+            actuator_peak_3sigma_v=ev_s_full["actuator_peak_3sigma"],
+            attenuation_db_time_simulation_full_order=(
+                20 * np.log10(rms(sim_sf_o.y) / rms(sim_sf.y))).tolist(),
+            max_voltage_v=float(np.max(np.abs(np.asarray(sim_sf.u)))),
         ),
         baselines=dict(
             open_loop=dict(sensor_rms_v=ev["sensor_rms_open"]),
@@ -363,10 +431,12 @@ def run_paper(cfg: dict, out_dir, quiet: bool = False) -> dict:
     )
     summary["wall_time_s"] = time.perf_counter() - t_start
 
-    io.save_statespace(out / "plant.npz", prob.plant, noise_psd=np.asarray(prob.W))
-    io.save_statespace(out / "plant_full.npz", prob.full.plant, noise_psd=np.asarray(prob.W))
+    filt = dict(filter_A=np.asarray(prob.filt.Af), filter_B=np.asarray(prob.filt.Bf),
+                filter_C=np.asarray(prob.filt.Cf))
+    io.save_statespace(out / "plant.npz", prob.plant, noise_psd=np.asarray(prob.W), **filt)
+    io.save_statespace(out / "plant_full.npz", prob.full.plant, noise_psd=np.asarray(prob.W), **filt)
     io.save_npz(out / "controller.npz", K=np.asarray(K), tau=np.asarray(prob.tau),
-                K_voltage_limited=np.asarray(res_v.K))
+                K_voltage_limited=np.asarray(res_v.K), K_spillover_aware=np.asarray(res_s.K))
     io.export_json(design, out / "model.json")
     if get("output.plots"):
         t = np.arange(n_steps) * delta

@@ -12,7 +12,7 @@ def assert_trees_allclose(a, b, rtol=1e-7, atol=0.0):
     la, ta = jax.tree_util.tree_flatten(a)
     lb, tb = jax.tree_util.tree_flatten(b)
     assert ta == tb, f"tree structures differ: {ta} vs {tb}"
-    for i, (x, y) in enumerate(zip(la, lb)):
+    for i, (x, y) in enumerate(zip(la, lb, strict=True)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol,
                                    err_msg=f"leaf {i}")
 

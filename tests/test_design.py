@@ -75,7 +75,7 @@ def test_dtype_argument():
                           rtol=1e-7)
     validate_design(d32)
     # the assembly follows the leaves' dtype
-    with warnings.catch_warnings():  # see the xfail below
+    with warnings.catch_warnings():  # float32 designs stay float32 (see the test below)
         warnings.simplefilter("ignore", FutureWarning)
         K32, M32 = jax.jit(frame.assemble)(d32)
     K64, M64 = jax.jit(frame.assemble)(d64)
@@ -84,10 +84,6 @@ def test_dtype_argument():
     np.testing.assert_allclose(M32, M64, rtol=0, atol=1e-5 * float(jnp.abs(M64).max()))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "frame.element_data: the element's patch ends a, b are float64 for a float32 design when "
-    "x64 is on (s0 = msh.seg / n is a NumPy float64 array and promotes jnp.clip); scattering "
-    "them into the float32 K, M raises JAX's FutureWarning 'will result in an error'"))
 def test_float32_design_stays_float32_in_element_data():
     d32 = paper_design(dtype=jnp.float32)
     data = frame.element_data(d32)

@@ -170,11 +170,11 @@ def test_cantilever_frequencies_converge_monotonically(cantilever_table, plane):
     for mode in range(4):
         seq = [freqs[n, plane][mode] for n in MESHES if len(freqs[n, plane]) > mode]
         # Rayleigh-Ritz on nested meshes: upper bounds, non-increasing with refinement
-        assert all(f1 >= f2 * (1 - 1e-13) for f1, f2 in zip(seq, seq[1:])), (mode, seq)
+        assert all(f1 >= f2 * (1 - 1e-13) for f1, f2 in zip(seq, seq[1:], strict=False)), (mode, seq)
         e = [errs[n, plane][mode] for n in MESHES if len(errs[n, plane]) > mode]
         assert all(x > -1e-10 for x in e), (mode, e)  # never below the exact value
         # the error itself decreases until it reaches the precision of the tabulated beta
-        assert all(e2 < e1 or e2 < 1e-9 for e1, e2 in zip(e, e[1:])), (mode, e)
+        assert all(e2 < e1 or e2 < 1e-9 for e1, e2 in zip(e, e[1:], strict=False)), (mode, e)
     fine = errs[MESHES[-1], plane]
     assert np.all(np.abs(fine) < 1e-4), fine
     assert np.all(np.abs(fine[:3]) < 5e-6), fine
@@ -266,7 +266,7 @@ PATCH = rect_section(0.02, 0.002, E=109.9e9, G=109.9e9 / 2.62, rho=7800.0)
 
 
 def _sum_sections(a, b):
-    return frame.SectionProps(*(x + y for x, y in zip(a, b)))
+    return frame.SectionProps(*(x + y for x, y in zip(a, b, strict=True)))
 
 
 def test_full_coverage_equals_summed_section():
@@ -325,7 +325,7 @@ def test_patch_boundary_at_node_is_exact_and_partial_element_converges():
         K, _ = _stepped_cantilever(n, 0.5)
         errs.append(abs(static_tip(K, n, W) / exact - 1))
     assert errs[0] > 1e-4
-    assert all(e2 < e1 for e1, e2 in zip(errs, errs[1:])), errs
+    assert all(e2 < e1 for e1, e2 in zip(errs, errs[1:], strict=False)), errs
     assert errs[-1] < 1e-4, errs
     # first bending frequency: node-aligned and partially covered meshes share the limit
     f_node = [bending_plane(*_stepped_cantilever(n, 0.5), n, "w", "cf")[0] for n in (16, 32)]
@@ -402,7 +402,7 @@ def test_element_symmetric_psd_six_rigid_modes(seed, b, h, hp, fa, fb, L):
 # Z-shaped space frame: x, then y, then z, 2 elements per leg
 _LEGS = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.2, 0.15, 0.0], [0.2, 0.15, 0.1]])
 _FRAME_XYZ = np.concatenate(
-    [np.stack([p + t * (q - p) for t in (0.0, 0.5)]) for p, q in zip(_LEGS, _LEGS[1:])] + [_LEGS[-1:]])
+    [np.stack([p + t * (q - p) for t in (0.0, 0.5)]) for p, q in zip(_LEGS, _LEGS[1:], strict=False)] + [_LEGS[-1:]])
 _FRAME_CONN = np.stack([np.arange(6), np.arange(1, 7)], axis=1)
 _FRAME_VECXZ = np.array([[0.0, 0.3, 1.0]] * 2 + [[1.0, 0.0, 0.4]] * 2 + [[0.2, 1.0, 0.0]] * 2)
 
@@ -449,8 +449,9 @@ def test_frequencies_invariant_under_rigid_rotation(seed, bs, hs):
     Q = Rotation.random(random_state=np.random.default_rng(seed)).as_matrix()
     c0, f0 = _frame_modes(np.eye(3), bs, hs)
     c1, f1 = _frame_modes(Q, bs, hs)
-    # cantilever (inverted solve: the low modes to ~eps, the high ones less well)
-    np.testing.assert_allclose(c1[:12], c0[:12], rtol=1e-10)
+    # cantilever, inverted solve (round-off of the rotation leaks the axial stiffness into
+    # bending: measured up to 1.0e-9 over 150 examples with 3 mm sections)
+    np.testing.assert_allclose(c1[:12], c0[:12], rtol=1e-8)
     np.testing.assert_allclose(c1, c0, rtol=1e-7)
     # free-free: 6 rigid-body modes (zero to the solver's ~eps * lambda_max), then the
     # same elastic spectrum

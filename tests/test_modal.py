@@ -233,10 +233,6 @@ def test_stock_eigh_at_repeated_eigenvalue_regression_check():
                       stacklevel=1)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "linalg.sym_eigh: DEGENERACY_RTOL is applied to max|w| of the whole spectrum, so two "
-    "well-separated eigenvalues (1 and 2 next to 1e9) are treated as one cluster and the "
-    "eigenvector derivative coupling them is dropped"))
 def test_sym_eigh_separated_small_eigenvalues_next_to_a_large_one():
     a = jnp.diag(jnp.array([1.0, 2.0, 1e9]))
     e = jnp.zeros((3, 3)).at[0, 1].set(1.0).at[1, 0].set(1.0)
@@ -248,6 +244,48 @@ def test_sym_eigh_separated_small_eigenvalues_next_to_a_large_one():
     _, dp = jax.jvp(p0, (a,), (e,))
     exact = -np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # -(e0 e1' + e1 e0')
     np.testing.assert_allclose(dp, exact, atol=1e-12)
+
+
+def _repeated_generalized_pair(seed=0, n=5):
+    """(k, m, dk, dm) with generalised eigenvalues (1, 1, 2, 3, 5): an exact repeated pair."""
+    rng = np.random.default_rng(seed)
+    y = rng.normal(size=(n, n))
+    m = y @ y.T + n * np.eye(n)
+    chol = np.linalg.cholesky(m)
+    q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    k = chol @ q @ np.diag([1.0, 1.0, 2.0, 3.0, 5.0]) @ q.T @ chol.T
+    dk, dm = rng.normal(size=(n, n)), rng.normal(size=(n, n))
+    return 0.5 * (k + k.T), m, dk + dk.T, 0.1 * (dm + dm.T)
+
+
+def _pair_projector_jvp(solver, seed):
+    k, m, dk, dm = _repeated_generalized_pair(seed)
+
+    def f(k, m):
+        lam, phi = solver(k, m)
+        return phi[:, :2] @ phi[:, :2].T, lam[0] + lam[1]
+
+    def ref(k, m):
+        w, v = sl.eigh(k, m)
+        return v[:, :2] @ v[:, :2].T, w[0] + w[1]
+
+    h = 1e-6
+    fd = [(x - y) / (2 * h) for x, y in zip(ref(k + h * dk, m + h * dm),
+                                            ref(k - h * dk, m - h * dm), strict=True)]
+    _, (dp, ds) = jax.jvp(f, (jnp.asarray(k), jnp.asarray(m)), (jnp.asarray(dk), jnp.asarray(dm)))
+    assert np.all(np.isfinite(dp))
+    assert float(ds) == pytest.approx(fd[1], rel=1e-7)
+    np.testing.assert_allclose(dp, fd[0], atol=1e-8 * np.abs(fd[0]).max() + 1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_generalized_eigh_projector_jvp_at_repeated_eigenvalue(seed):
+    _pair_projector_jvp(generalized_eigh, seed)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_generalized_eigh_lowest_projector_jvp_at_repeated_eigenvalue(seed):
+    _pair_projector_jvp(linalg.generalized_eigh_lowest, seed)
 
 
 def test_generalized_eigh_matches_scipy_on_random_pair():
@@ -265,9 +303,9 @@ def test_generalized_eigh_matches_scipy_on_random_pair():
     np.testing.assert_allclose(np.asarray(phi2).T @ m @ np.asarray(phi2), np.eye(8), atol=1e-12)
     np.testing.assert_allclose(np.abs(np.asarray(phi2).T @ m @ np.asarray(phi)), np.eye(8),
                                atol=1e-8)
-    # a singular (rigid-body) stiffness is reported as NaN, as documented
-    lam3, _ = linalg.generalized_eigh_lowest(jnp.asarray(k - k[:, :1] @ k[:1, :] / k[0, 0] * 0
-                                                         - np.eye(8) * 0.2), jnp.asarray(m))
+    # a stiffness that is not positive definite is reported as NaN, as documented
+    k_bad = k - (np.linalg.eigvalsh(k)[0] + 1.0) * np.eye(8)
+    lam3, _ = linalg.generalized_eigh_lowest(jnp.asarray(k_bad), jnp.asarray(m))
     assert not np.all(np.isfinite(np.asarray(lam3)))
 
 
@@ -304,9 +342,8 @@ _N_EIG = len(CLUSTERS) + 6
 #: A single eigenvalue inside an exactly degenerate pair has no derivative; in the broken
 #: design the horizontal pair is split by only 9e-4 (relative), which makes its single
 #: eigenvalues too curved for a central difference at the step used, so they are left out.
-_SUBSPACE_Q = [_N_EIG + i for i in range(3)] + [_N_EIG + _NS + i for i in range(3)]
-SAFE_Q = {"symmetric": [0, 1, 2, 3, 6, 7] + _SUBSPACE_Q,
-          "broken": [0, 1, 2, 3, 4, 5, 6, 7] + _SUBSPACE_Q}
+EIG_Q = {"symmetric": [0, 1, 2, 3, 6, 7], "broken": [0, 1, 2, 3, 4, 5, 6, 7]}
+SUBSPACE_Q = [_N_EIG + i for i in range(3)] + [_N_EIG + _NS + i for i in range(3)]
 ROCK_VERTICAL_Q = [_N_EIG + i for i in (3, 4)] + [_N_EIG + _NS + i for i in (3, 4)]
 
 
@@ -383,32 +420,44 @@ def fd_tables():
     return {"symmetric": _fd_table(paper_design()), "broken": _fd_table(broken_design())}
 
 
-@pytest.mark.parametrize("which", ["symmetric", "broken"])
-def test_design_gradients_match_finite_differences(fd_tables, which):
-    table = fd_tables[which]
-    design = paper_design()
-    leaf_names = {jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(design)[0]}
-    assert {name for name, _ in table} == leaf_names  # every leaf was visited
-    checked = {k: v[SAFE_Q[which]] for k, v in table.items() if v is not None}
+
+
+def _check_fd(table, which, q_index, label):
+    assert {name for name, _ in table} == LEAF_NAMES  # every leaf was visited
+    checked = {k: v[q_index] for k, v in table.items() if v is not None}
     assert len(checked) >= 30
     worst = max(float(v.max()) for v in checked.values())
-    print(f"{which}: max scaled FD error {worst:.2e} over {len(checked)} entries")
+    print(f"{which}, {label}: max scaled FD error {worst:.2e} over {len(checked)} entries")
     bad = {k: float(v.max()) for k, v in checked.items() if v.max() > 1e-5}
     assert not bad, bad
-    if which == "broken":  # the coverage variables were checked at an interior point
-        assert table[".piezo.start", (0,)] is not None and table[".piezo.extent", (0,)] is not None
+
+
+LEAF_NAMES = {jax.tree_util.keystr(p) for p, _ in
+              jax.tree_util.tree_flatten_with_path(paper_design())[0]}
 
 
 @pytest.mark.parametrize("which", ["symmetric", "broken"])
+def test_eigenvalue_gradients_match_finite_differences(fd_tables, which):
+    """Cluster sums of omega^2 (and single eigenvalues where they are simple)."""
+    _check_fd(fd_tables[which], which, EIG_Q[which], "eigenvalues")
+    if which == "broken":  # the coverage variables were checked at an interior point
+        t = fd_tables[which]
+        assert t[".piezo.start", (0,)] is not None and t[".piezo.extent", (0,)] is not None
+
+
+@pytest.mark.parametrize("which", ["symmetric",
+                                   "broken"])
+def test_subspace_gradients_match_finite_differences(fd_tables, which):
+    """Participations of a fixed load in the whole clusters (rock+vertical, torsion, horizontal)."""
+    _check_fd(fd_tables[which], which, SUBSPACE_Q, "subspaces")
+
+
+@pytest.mark.parametrize("which", ["symmetric",
+                                   "broken"])
 def test_rock_pair_and_vertical_subspace_gradients(fd_tables, which):
     """The rock pair's own subspace and the vertical mode's, separately (a regression check:
     a degeneracy tolerance that is too coarse merges them and breaks exactly these)."""
-    table = fd_tables[which]
-    checked = {k: v[ROCK_VERTICAL_Q] for k, v in table.items() if v is not None}
-    worst = max(float(v.max()) for v in checked.values())
-    print(f"{which}: rock/vertical subspaces, max scaled FD error {worst:.2e}")
-    bad = {k: float(v.max()) for k, v in checked.items() if v.max() > 1e-5}
-    assert not bad, bad
+    _check_fd(fd_tables[which], which, ROCK_VERTICAL_Q, "rock pair / vertical")
 
 
 # ---------------------------------------------------------------- four-fold symmetry
@@ -427,7 +476,7 @@ def _rotation_operator(cmap):
     pos = {int(d): i for i, d in enumerate(cmap.free_dofs)}
     n = cmap.n_dof
     P = np.zeros((n, n))
-    for i, dof in enumerate(cmap.free_dofs):
+    for dof in cmap.free_dofs:
         node, c = divmod(int(dof), 6)
         if c % 3:
             continue
