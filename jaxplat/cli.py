@@ -274,7 +274,10 @@ def _import_pipeline():
 def cmd_run(args) -> int:
     pipeline, err = _import_pipeline()
     cfg = load_config(args.experiment)
-    cfg = apply_overrides(cfg, args.set or [])
+    overrides = list(args.set or [])
+    if getattr(args, "samples", None) is not None:
+        overrides.append(f"montecarlo.samples={args.samples}")
+    cfg = apply_overrides(cfg, overrides)
     kind = get(cfg, "experiment.kind")
     if pipeline is None:
         raise UserError(f"jaxplat run (experiment kind {kind!r}) needs jaxplat.pipeline, which is not "
@@ -294,7 +297,7 @@ def cmd_run(args) -> int:
     meta = run_metadata()
     run = {
         "experiment": {"kind": kind, "name": get(resolved, "experiment.name"), "source": str(args.experiment),
-                       "overrides": list(args.set or [])},
+                       "overrides": overrides},
         "seeds": {"experiment": get(resolved, "experiment.seed"), "disturbance": get(resolved, "disturbance.seed")},
         "status": "running",
         **meta,
@@ -364,6 +367,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("experiment", metavar="NAME|FILE.toml")
     r.add_argument("--out", required=True, metavar="DIR", help="output directory")
     r.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], help="override a key")
+    r.add_argument("--samples", type=int, metavar="N", default=None,
+                   help="Monte Carlo samples (shorthand for --set montecarlo.samples=N)")
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser("config", parents=[common], help="print the resolved configuration (or the schema)")

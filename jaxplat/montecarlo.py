@@ -852,6 +852,20 @@ def scatter_from_config(cfg: dict) -> Scatter:
 # --------------------------------------------------------------------------- runner
 
 
+def _json_safe(obj):
+    """Non-finite floats -> None (strict JSON); NumPy scalars -> Python."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+
 def _histograms(out_dir: Path, out: dict, stats: dict, dpi: int, nominal_att=None):
     from .plot import _figure, _style, save
 
@@ -981,5 +995,5 @@ def run_montecarlo(cfg: dict, out_dir, quiet: bool = False) -> dict:
     io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
     if get("output.plots"):
         _histograms(out, samples, stats, int(get("output.dpi")), float(min(ev["attenuation_db"])))
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    (out / "summary.json").write_text(json.dumps(_json_safe(summary), indent=1, allow_nan=False))
     return summary

@@ -515,6 +515,20 @@ def wheel_from_config(cfg) -> HarmonicWheel:
 # --------------------------------------------------------------------------- runner
 
 
+def _json_safe(obj):
+    """Non-finite floats -> None (strict JSON); NumPy scalars -> Python."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+
 def _summary_block(sw, prefix):
     rms = sw["rms"]
     return {
@@ -640,7 +654,7 @@ def run_rwa(cfg: dict, out_dir, quiet: bool = False) -> dict:
             "RWA centroid translation": (rss(sw_o["rms"], slice(8, 11)), rss(sw_c["rms"], slice(8, 11)), "m"),
             "force transmitted to the base": (rss(sw_o["rms"], BASE_FORCE), rss(sw_c["rms"], BASE_FORCE), "N"),
         }), out / "sweep_rms.png", dpi)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    (out / "summary.json").write_text(json.dumps(_json_safe(summary), indent=1, allow_nan=False))
     if not quiet:
         wc = worst_case["sensor_rss_v"]
         log.info("rwa: worst sensor speed open %.0f rpm, closed %.0f rpm", wc["open"]["rpm"], wc["closed"]["rpm"])

@@ -50,9 +50,12 @@ def problem():
 
 
 def test_paper_problem_sampling_rule(problem):
-    # 40 output samples per period of the fastest retained mode (197.9 Hz), N = 4
+    # 40 output samples per period of the fastest retained mode's damped frequency
+    # (197.9 Hz with zeta = 12.4 %: 196.4 Hz), N = 4
     assert problem.N == 4
-    assert problem.tau == pytest.approx(1.0 / (40 * 197.9), rel=1e-3)
+    wd = np.max(np.abs(np.linalg.eigvals(np.asarray(problem.plant.A)).imag))
+    assert wd / (2 * np.pi) == pytest.approx(197.9 * np.sqrt(1 - 0.1243**2), rel=1e-3)
+    assert problem.tau == pytest.approx(2 * np.pi / (40 * wd), rel=1e-12)
     assert problem.plant.n_states == 12
     f_full = np.asarray(problem.full.omega) / (2 * np.pi)
     assert f_full.max() < 2000.0 and problem.full.n_modes == 14

@@ -1,0 +1,1212 @@
+"""Joint gradient-based design optimisation of the platform (shape, piezo layout, POF gains).
+
+Issue 4 / DESIGN.md section 4 / docs/optimize.md.  Everything numerical here is a
+pure JAX function of two PyTrees, the unconstrained :class:`Params` and the
+constraint levels :class:`Limits`, so the whole optimisation is jit-compiled and
+can be batched over constraint levels (Pareto study).
+
+Pipeline of one evaluation::
+
+    Params --to_design--> Design --assemble/constrain--> K, M (102 DOF)
+       |                     +--> modes (degenerate-safe eigh) --Rayleigh-Ritz--> plant (2r states)
+       +--> POF gains K        +--> static solve K q = m n g (launch load) --> deflection, stress
+                               +--> mass, first natural frequency
+    plant, K --steady_state_covariance--> sensor / RWA / base-force RMS, 3-sigma voltages
+    closed-loop eigenvalues --> decay rate (spectral radius per second)
+
+Design model.  The plant is reduced on the lowest ``n_modes`` modes (default 14:
+every mode below 2 kHz of the paper design, i.e. the "full-order" spillover plant
+of the paper run), so the controller is designed *with* the piezo-beam modes near
+1.0 and 1.6 kHz in the loop and cannot destabilise them unseen.  The reduction is a
+Rayleigh-Ritz projection ``K_r = V^T K V, M_r = V^T M V`` on the mass-normalised
+modal basis ``V`` rather than the diagonal modal plant of
+:func:`jaxplat.statespace.reduced_plant`.  At the current design both are the same
+model (``K_r = diag(omega^2)``, ``M_r = I`` to round-off), but only the projected one
+has the exact derivative when a design change splits a repeated pair (rock,
+horizontal, the piezo-beam quadruplets): the degenerate-safe eigh keeps the
+subspace derivative exact, and the projection carries the within-pair coupling
+``V_c^T dK V_c`` that a diagonal ``d(omega^2)`` drops.  Measured on the paper
+design in free mode: the diagonal modal plant's sensor-RMS gradient w.r.t. one
+beam's radius is off by ~3e-4 relative, the projected one agrees with central
+differences to ~1e-8 (tests/test_optimize.py).
+
+The library never enables float64; call ``jax.config.update("jax_enable_x64", True)``
+(the CLI and the tests do).  The optimisation is only validated in float64.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from . import config as cfgmod
+from .config import Field
+from .constraints import constrain, constraint_map
+from .design import (
+    HORIZONTAL_BEAMS,
+    N_ELEMENTS,
+    N_FOLDED,
+    PIEZO_BEAMS,
+    VERTICAL_BEAMS,
+    Design,
+    paper_design,
+    validate_design,
+)
+from .discrete import sample
+from .frame import assemble_elements, element_data, element_matrices, mesh, scatter, transform
+from .linalg import generalized_eigh_lowest
+from .piezo import actuator_matrix, sensor_matrix
+from .pof import closed_loop, dvf_gains
+from .response import steady_state_covariance
+from .statespace import Plant
+
+__all__ = [
+    "Params",
+    "Limits",
+    "Bounds",
+    "Problem",
+    "OptResult",
+    "CONSTRAINT_NAMES",
+    "default_bounds",
+    "init_params",
+    "to_design",
+    "design_model",
+    "static_response",
+    "platform_mass",
+    "evaluate",
+    "constraint_report",
+    "make_problem",
+    "optimize",
+    "run_al",
+    "gradient_check",
+    "pareto",
+    "benchmark_batching",
+    "scipy_baseline",
+    "run_optimize",
+    "STANDARD_GRAVITY",
+]
+
+log = logging.getLogger("jaxplat")
+
+STANDARD_GRAVITY = 9.80665  # m/s^2
+
+#: Constraint order in every vector ``g`` (``g <= 0`` is feasible; each normalised by its limit).
+CONSTRAINT_NAMES = (
+    "actuator_voltage_3sigma",
+    "pzt_field",
+    "static_deflection",
+    "beam_stress",
+    "platform_mass",
+    "first_frequency",
+    "decay_rate",
+)
+
+# ----------------------------------------------------------------------------- config keys
+_OPT_FIELDS = {
+    "optimize.mode": Field("choice", "symmetric", choices=("symmetric", "free"),
+                           doc="symmetric: one value per beam class shared by the 4 folded beams; "
+                               "free: every design entry independent"),
+    "optimize.objective": Field("choice", "sensors", choices=("sensors", "rwa", "base"),
+                                doc="closed-loop RMS to minimise: the 8 sensors, the RWA centroid "
+                                    "translation, or the force transmitted to the base"),
+    "optimize.n_modes": Field("int", 14, lo=1, hi=60,
+                              doc="modes of the design model (14 = every mode below 2 kHz of the paper design)"),
+    "optimize.steps": Field("int", 240, lo=0, doc="Adam steps in total (split over the outer iterations)"),
+    "optimize.outer": Field("int", 6, lo=1, doc="augmented-Lagrangian outer iterations"),
+    "optimize.learning_rate": Field("float", 0.05, lo=0.0, lo_open=True,
+                                    doc="peak Adam learning rate (unconstrained parameters, cosine decay)"),
+    "optimize.lbfgs_steps": Field("int", 20, lo=0, doc="L-BFGS polishing steps on the final merit"),
+    "optimize.mu0": Field("float", 10.0, lo=0.0, lo_open=True, doc="initial penalty of the augmented Lagrangian"),
+    "optimize.mu_max": Field("float", 1e4, lo=0.0, lo_open=True, doc="largest penalty"),
+    "optimize.voltage_limit": Field("float", 50.0, lo=0.0, lo_open=True, unit="V",
+                                    doc="3-sigma actuator voltage limit (paper: 50 V)"),
+    "optimize.field_limit": Field("float", 0.3e6, lo=0.0, lo_open=True, unit="V/m",
+                                  doc="PZT field limit V/h_p (0.3 kV/mm reverse-field depoling, unverified)"),
+    "optimize.load_factor": Field("float", 20.0, lo=0.0, lo_open=True, unit="g",
+                                  doc="quasi-static launch load factor on the RWA mass"),
+    "optimize.allowable_stress": Field("float", 276e6, lo=0.0, lo_open=True, unit="Pa",
+                                       doc="allowable von Mises stress (2024-T3 yield 345 MPa / 1.25)"),
+    "optimize.deflection_limit": Field("float", 1.0e-3, lo=0.0, lo_open=True, unit="m",
+                                       doc="RWA centroid deflection limit under the launch load"),
+    "optimize.mass_ratio": Field("float", 1.10, lo=0.0, lo_open=True,
+                                 doc="platform mass limit as a multiple of the paper design's"),
+    "optimize.f1_min": Field("float", 40.0, lo=0.0, unit="Hz", doc="minimum first natural frequency"),
+    "optimize.decay_rate_min": Field("float", 5.0, lo=0.0, unit="1/s",
+                                     doc="minimum closed-loop decay rate, rho <= exp(-sigma_min tau)"),
+    "optimize.pzt_stress_limit": Field("float", 50e6, lo=0.0, lo_open=True, unit="Pa",
+                                       doc="PZT layer stress reported (not enforced) against this limit"),
+    "optimize.gradient_check": Field("bool", True, doc="central-difference check of the final gradient"),
+    "optimize.progress": Field("bool", True, doc="progress bar on stderr"),
+    "optimize.pareto": Field("bool", False, doc="run the Pareto study (attenuation vs voltage and vs mass)"),
+    "optimize.pareto_steps": Field("int", 60, lo=1, doc="Adam steps per Pareto point (warm start)"),
+    "optimize.pareto_voltages": Field("array", [12.5, 25.0, 50.0, 100.0, 200.0], shape=(5,), lo=0.0,
+                                      lo_open=True, unit="V", doc="voltage limits of the Pareto study"),
+    "optimize.pareto_mass_ratios": Field("array", [0.7, 0.85, 1.0, 1.1, 1.3], shape=(5,), lo=0.0,
+                                         lo_open=True, doc="mass limits (x paper) of the Pareto study"),
+    "optimize.pareto_batch": Field("choice", "loop", choices=("loop", "lax_map", "vmap"),
+                                   doc="how Pareto points are batched (see docs/optimize.md for timings)"),
+    "optimize.baseline": Field("bool", False, doc="also run the SciPy finite-difference baseline"),
+    "optimize.baseline_seconds": Field("float", 240.0, lo=0.0, lo_open=True, unit="s",
+                                       doc="time budget of the SciPy baseline"),
+}
+
+
+def _register_schema():
+    new = {k: v for k, v in _OPT_FIELDS.items() if k not in cfgmod.SCHEMA}
+    if new:
+        cfgmod.extend_schema(new)
+
+
+_register_schema()
+
+
+# ----------------------------------------------------------------------------- parameters
+def _static(default=None):
+    return dataclasses.field(default=default, metadata=dict(static=True))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """Lower and upper bounds (SI) of every design-variable group: each a ``(lo, hi)`` pair.
+
+    ``piezo_extent`` is the fraction of the beam *after* the patch start that the
+    patch covers (so ``start + extent <= 1`` holds by construction).
+    """
+
+    width: tuple = _static((0.012, 0.040))
+    thickness: tuple = _static((0.002, 0.010))
+    vertical_length: tuple = _static((0.003, 0.030))
+    horizontal_length: tuple = _static((0.025, 0.070))
+    radius: tuple = _static((0.030, 0.080))
+    fold_angle: tuple = _static((1.0, 2.6))
+    piezo_thickness: tuple = _static((0.1e-3, 2.0e-3))
+    piezo_start: tuple = _static((0.0, 0.5))
+    piezo_extent: tuple = _static((0.2, 1.0))
+
+
+def default_bounds() -> Bounds:
+    """The default box (docs/optimize.md gives the reasoning)."""
+    return Bounds()
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Params:
+    """Unconstrained design variables (every leaf is real-valued, any value is valid).
+
+    A bounded physical value ``x`` in ``[lo, hi]`` is ``lo + (hi - lo) sigmoid(theta)``;
+    the POF gains are ``K = gain_scale * gains``.  Shapes in ``symmetric`` mode (one
+    value per class, shared by the four folded beams) / ``free`` mode:
+
+    ============================  ==============  ==========================
+    leaf                          symmetric       free
+    ============================  ==============  ==========================
+    width_v, thickness_v          (1,)            (12,) beams 1-4, 9-12, 17-20
+    width_h, thickness_h          (1,)            (8,) beams 5-8, 13-16
+    vertical_lengths              (3,) top/mid/bot (4, 3)
+    horizontal_lengths            (2,) first/2nd   (4, 2)
+    radius, fold_angle            (1,)            (4,)
+    piezo_thickness/start/extent  (2,) 1st/2nd     (8,) pairs 1-8
+    gains                         (N, m, p)       (N, m, p)
+    ============================  ==============  ==========================
+
+    Attributes ``mode``, ``bounds`` and ``gain_scale`` are static metadata.
+    """
+
+    width_v: jax.Array
+    width_h: jax.Array
+    thickness_v: jax.Array
+    thickness_h: jax.Array
+    vertical_lengths: jax.Array
+    horizontal_lengths: jax.Array
+    radius: jax.Array
+    fold_angle: jax.Array
+    piezo_thickness: jax.Array
+    piezo_start: jax.Array
+    piezo_extent: jax.Array
+    gains: jax.Array
+    mode: str = _static("symmetric")
+    bounds: Bounds = _static(Bounds())
+    gain_scale: float = _static(1.0)
+
+    def replace(self, **kw) -> Params:
+        return dataclasses.replace(self, **kw)
+
+
+_V_IDX = np.array([e - 1 for e in VERTICAL_BEAMS])
+_H_IDX = np.array([e - 1 for e in HORIZONTAL_BEAMS])
+# position class of each vertical beam (0 top, 1 middle, 2 bottom) and horizontal beam (0, 1)
+_V_CLASS = np.array([(e - 1) // 8 for e in VERTICAL_BEAMS])
+_H_CLASS = np.array([0 if e <= 8 else 1 for e in HORIZONTAL_BEAMS])
+_P_CLASS = np.array([0 if b <= 8 else 1 for b in PIEZO_BEAMS])
+
+
+def _box(theta, lohi):
+    lo, hi = lohi
+    return lo + (hi - lo) * jax.nn.sigmoid(theta)
+
+
+def _unbox(x, lohi, margin=1e-3):
+    lo, hi = lohi
+    u = (np.asarray(x, dtype=np.float64) - lo) / (hi - lo)
+    u = np.clip(u, margin, 1.0 - margin)
+    return np.log(u) - np.log1p(-u)
+
+
+def to_design(params: Params, base_design: Design) -> Design:
+    """The :class:`~jaxplat.design.Design` described by ``params``.
+
+    Leaves that are not design variables (materials, RWA, damping, ``rwa_height``,
+    ``gc``) come from ``base_design``.  Differentiable; no Python branching on values.
+    """
+    b = params.bounds
+    sym = params.mode == "symmetric"
+    dt = base_design.geometry.radius.dtype
+
+    def expand(x, shape_free, cls=None):
+        x = jnp.asarray(x, dtype=dt)
+        if not sym:
+            return x.reshape(shape_free)
+        if cls is None:
+            return jnp.broadcast_to(x, shape_free)
+        return x[cls]
+
+    wv = expand(_box(params.width_v, b.width), (12,))
+    wh = expand(_box(params.width_h, b.width), (8,))
+    tv = expand(_box(params.thickness_v, b.thickness), (12,))
+    th = expand(_box(params.thickness_h, b.thickness), (8,))
+    width = jnp.zeros(N_ELEMENTS, dtype=dt).at[_V_IDX].set(wv).at[_H_IDX].set(wh)
+    thick = jnp.zeros(N_ELEMENTS, dtype=dt).at[_V_IDX].set(tv).at[_H_IDX].set(th)
+    lv = _box(params.vertical_lengths, b.vertical_length)
+    lh = _box(params.horizontal_lengths, b.horizontal_length)
+    if sym:
+        lv = jnp.broadcast_to(lv, (N_FOLDED, 3))
+        lh = jnp.broadcast_to(lh, (N_FOLDED, 2))
+    radius = expand(_box(params.radius, b.radius), (N_FOLDED,))
+    fold = expand(_box(params.fold_angle, b.fold_angle), (N_FOLDED,))
+    hp = expand(_box(params.piezo_thickness, b.piezo_thickness), (8,), _P_CLASS)
+    start = expand(_box(params.piezo_start, b.piezo_start), (8,), _P_CLASS)
+    efrac = expand(_box(params.piezo_extent, b.piezo_extent), (8,), _P_CLASS)
+    extent = efrac * (1.0 - start)
+    g = base_design.geometry
+    geo = dataclasses.replace(g, radius=radius, fold_angle=fold, vertical_lengths=lv.astype(dt),
+                              horizontal_lengths=lh.astype(dt))
+    sec = dataclasses.replace(base_design.sections, width=width, thickness=thick)
+    pz = dataclasses.replace(base_design.piezo, thickness=hp, start=start, extent=extent)
+    return dataclasses.replace(base_design, geometry=geo, sections=sec, piezo=pz)
+
+
+def gains_of(params: Params):
+    """The POF gains ``K`` (N, m, p), V/V."""
+    return params.gains * params.gain_scale
+
+
+def init_params(design: Design, K, mode: str = "symmetric", bounds: Bounds | None = None,
+                gain_scale: float | None = None) -> Params:
+    """Unconstrained parameters that reproduce ``design`` (and gains ``K``) as closely as the box allows.
+
+    Values on or outside a bound are moved 0.1 % of the box width inside (e.g. the
+    paper's full piezo coverage, start = 0 and extent = 1, becomes 0.0005 .. 0.9995),
+    because a sigmoid never reaches its asymptotes.  In ``symmetric`` mode each class
+    takes the mean of its members.
+    """
+    if mode not in ("symmetric", "free"):
+        raise ValueError(f"mode must be 'symmetric' or 'free', got {mode!r}")
+    b = bounds or Bounds()
+    validate_design(design)
+    dt = design.geometry.radius.dtype
+    w = np.asarray(design.sections.width, dtype=np.float64)
+    t = np.asarray(design.sections.thickness, dtype=np.float64)
+    g = design.geometry
+    lv = np.asarray(g.vertical_lengths, dtype=np.float64)
+    lh = np.asarray(g.horizontal_lengths, dtype=np.float64)
+    start = np.asarray(design.piezo.start, dtype=np.float64)
+    extent = np.asarray(design.piezo.extent, dtype=np.float64)
+    efrac = extent / np.maximum(1.0 - start, 1e-12)
+    hp = np.asarray(design.piezo.thickness, dtype=np.float64)
+    rad = np.asarray(g.radius, dtype=np.float64)
+    fold = np.asarray(g.fold_angle, dtype=np.float64)
+    # keep start + extent <= 1 after moving start inside its box
+    if mode == "symmetric":
+        def cls(x, c, n):
+            return np.array([np.mean(x[c == k]) for k in range(n)])
+
+        vals = dict(width_v=[w[_V_IDX].mean()], width_h=[w[_H_IDX].mean()],
+                    thickness_v=[t[_V_IDX].mean()], thickness_h=[t[_H_IDX].mean()],
+                    vertical_lengths=lv.mean(axis=0), horizontal_lengths=lh.mean(axis=0),
+                    radius=[rad.mean()], fold_angle=[fold.mean()],
+                    piezo_thickness=cls(hp, _P_CLASS, 2), piezo_start=cls(start, _P_CLASS, 2),
+                    piezo_extent=cls(efrac, _P_CLASS, 2))
+    else:
+        vals = dict(width_v=w[_V_IDX], width_h=w[_H_IDX], thickness_v=t[_V_IDX], thickness_h=t[_H_IDX],
+                    vertical_lengths=lv, horizontal_lengths=lh, radius=rad, fold_angle=fold,
+                    piezo_thickness=hp, piezo_start=start, piezo_extent=efrac)
+    box = dict(width_v=b.width, width_h=b.width, thickness_v=b.thickness, thickness_h=b.thickness,
+               vertical_lengths=b.vertical_length, horizontal_lengths=b.horizontal_length,
+               radius=b.radius, fold_angle=b.fold_angle, piezo_thickness=b.piezo_thickness,
+               piezo_start=b.piezo_start, piezo_extent=b.piezo_extent)
+    K = jnp.asarray(K)
+    if gain_scale is None:
+        gain_scale = float(max(np.max(np.abs(np.asarray(K))), 1e-12))
+    leaves = {k: jnp.asarray(_unbox(v, box[k]), dtype=dt) for k, v in vals.items()}
+    return Params(**leaves, gains=(K / gain_scale).astype(dt), mode=mode, bounds=b,
+                  gain_scale=float(gain_scale))
+
+
+# ----------------------------------------------------------------------------- the model
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class DesignModel:
+    """Everything one design evaluation needs from the FE model.
+
+    Attributes:
+        plant: Rayleigh-Ritz reduced :class:`~jaxplat.statespace.Plant` (2r states).
+        Cz_rwa: (3, 2r) RWA centroid translation (m) from the state.
+        Cz_base: (3, 2r) total force transmitted to the base nodes 22-25 (N).
+        omega2: (n_red,) every eigenvalue of the constrained model, (rad/s)^2, ascending.
+        K: (n_red, n_red) constrained stiffness.  T: (n_full, n_red) constraint map.
+        data: element data (:func:`jaxplat.frame.element_data`, without the static mesh).
+    """
+
+    plant: Plant
+    Cz_rwa: jax.Array
+    Cz_base: jax.Array
+    omega2: jax.Array
+    K: jax.Array
+    T: jax.Array
+    data: dict
+
+
+def design_model(design: Design, n_modes: int = 14) -> DesignModel:
+    """FE assembly, modes and the Rayleigh-Ritz reduced plant (module docstring).
+
+    Same plant as :func:`jaxplat.statespace.reduced_plant` at the design (checked in the
+    tests) with derivatives that stay exact when repeated pairs split.
+    """
+    msh = mesh(design.n_sub)
+    cmap = constraint_map(msh)
+    data = element_data(design, msh)
+    ke, me = assemble_elements(data)
+    K_full, M_full = scatter(msh, ke), scatter(msh, me)
+    Kc, Mc, T = constrain(design, K_full, M_full, cmap)
+    lam, phi = generalized_eigh_lowest(Kc, Mc)
+    V = phi[:, :n_modes]
+    Kr = V.T @ Kc @ V
+    Mr = V.T @ Mc @ V
+    Kr, Mr = 0.5 * (Kr + Kr.T), 0.5 * (Mr + Mr.T)
+    Dr = design.damping.stiffness_coef * Kr + design.damping.mass_coef * Mr
+    h = actuator_matrix(design, T)
+    P = sensor_matrix(design, T)
+    node1 = np.array([cmap.reduced_index(6 * cmap.master_node + d) for d in range(6)])
+    n_red = cmap.n_dof
+    Bf = jnp.zeros((n_red, 3), dtype=V.dtype).at[node1[:3], np.arange(3)].set(1.0)
+    r = n_modes
+    mk = jnp.linalg.solve(Mr, jnp.concatenate([Kr, Dr, V.T @ h, V.T @ Bf], axis=1))
+    z = jnp.zeros((r, r), dtype=V.dtype)
+    A = jnp.block([[z, jnp.eye(r, dtype=V.dtype)], [-mk[:, :r], -mk[:, r:2 * r]]])
+    m = h.shape[1]
+    B = jnp.concatenate([jnp.zeros((r, m), dtype=V.dtype), mk[:, 2 * r:2 * r + m]], axis=0)
+    E = jnp.concatenate([jnp.zeros((r, 3), dtype=V.dtype), mk[:, 2 * r + m:]], axis=0)
+    C = jnp.concatenate([jnp.zeros((P.shape[1], r), dtype=V.dtype), P.T @ V], axis=1)
+    zr = jnp.zeros((3, r), dtype=V.dtype)
+    Cz_rwa = jnp.concatenate([V[node1[:3], :], zr], axis=1)
+    cdofs = np.array([6 * c + d for c in cmap.clamped_nodes for d in range(3)])
+    reac = (K_full[cdofs, :] @ T @ V).reshape(len(cmap.clamped_nodes), 3, r)
+    Cz_base = jnp.concatenate([-jnp.sum(reac, axis=0), zr], axis=1)
+    data = {k: v for k, v in data.items() if k != "mesh"}
+    return DesignModel(plant=Plant(A=A, B=B, C=C, E=E), Cz_rwa=Cz_rwa, Cz_base=Cz_base, omega2=lam,
+                       K=Kc, T=T, data=data)
+
+
+def platform_mass(design: Design, data: dict | None = None):
+    """Mass of the folded beams and their PZT layers, kg (the RWA and the load board excluded)."""
+    data = data if data is not None else element_data(design)
+    frac = (data["b"] - data["a"]) / data["L"]
+    return jnp.sum(data["L"] * (data["base"].rhoA + frac * data["patch"].rhoA))
+
+
+def _smabs(x, eps):
+    """Smooth ``|x|``: ``sqrt(x^2 + eps^2)`` (>= |x|, differentiable at 0)."""
+    return jnp.sqrt(x * x + eps * eps)
+
+
+def static_response(design: Design, load, model: DesignModel | None = None, stress_eps: float = 1e5):
+    """Quasi-static response to a force ``load`` (N) at the RWA centroid along x, y and z.
+
+    Solves ``K q = f`` on the constrained model (the rigid links carry the load from
+    node 1 to the beam tops), recovers each element's local end forces
+    ``k_local @ q_local`` and the stresses of its aluminium section at both ends:
+
+    * normal stress at the worst corner ``|N|/A + |M_y|/Z_y + |M_z|/Z_z`` with the
+      section moduli ``Z_y = b h^2 / 6`` and ``Z_z = h b^2 / 6`` of the bare b x h
+      rectangle (b = width >= h = thickness; conservative for laminated ends, where
+      the PZT carries part of the moment);
+    * torsion shear ``tau = T (3 b + 1.8 h) / (b^2 h^2)`` (Roark, rectangle);
+    * von Mises ``sqrt(sigma^2 + 3 tau^2)`` (both maxima combined: conservative).
+
+    ``|x|`` is smoothed as ``sqrt(x^2 + eps^2)`` (stresses in Pa, ``eps = stress_eps``
+    is 0.1 MPa), so components that vanish by symmetry keep a derivative.  Also the
+    stress at the outer face of each PZT layer at the patch ends (laminate strain,
+    ``E_p (N/EA + M z/EI)`` with the moment interpolated linearly along the element).
+
+    Returns:
+        dict with ``displacement`` (3, 3): node-1 translation (m) per load case (rows x, y, z);
+        ``deflection`` (3,): its magnitude per load case; ``stress`` (3, n_el, 2) von Mises (Pa);
+        ``pzt_stress`` (3, n_pzt_el, 2) (Pa); ``end_forces`` (3, n_el, 12) local end forces.
+    """
+    model = model if model is not None else design_model(design, 1)
+    data = model.data
+    msh = mesh(design.n_sub)
+    cmap = constraint_map(msh)
+    node1 = np.array([cmap.reduced_index(6 * cmap.master_node + d) for d in range(3)])
+    n_red = model.K.shape[0]
+    f = jnp.zeros((n_red, 3), dtype=model.K.dtype).at[node1, np.arange(3)].set(load)
+    q = jnp.linalg.solve(model.K, f)  # (n_red, 3)
+    disp = q[node1, :].T  # (load case, xyz)
+    qf = model.T @ q  # (n_full, 3)
+    dofs = (6 * msh.conn[:, :, None] + np.arange(6)[None, None, :]).reshape(msh.n_elements, 12)
+
+    def local_forces(L, base, patch, a, b, R, qe):
+        k, _ = element_matrices(L, base, patch, a, b)
+        return k @ (transform(R) @ qe)
+
+    qe = jnp.transpose(qf[dofs], (2, 0, 1))  # (3, n_el, 12)
+    fl = jax.vmap(lambda q_: jax.vmap(local_forces)(data["L"], data["base"], data["patch"], data["a"],
+                                                    data["b"], data["R"], q_))(qe)
+    beam0 = msh.beam - 1
+    bw = design.sections.width[beam0]
+    hh = design.sections.thickness[beam0]
+    area = bw * hh
+    zy = bw * hh**2 / 6.0
+    zz = hh * bw**2 / 6.0
+    zt = bw**2 * hh**2 / (3.0 * bw + 1.8 * hh)
+    ends = jnp.stack([fl[..., 0:6], fl[..., 6:12]], axis=2)  # (3, n_el, 2, 6)
+    e = stress_eps
+    sig = (_smabs(ends[..., 0] / area[None, :, None], e) + _smabs(ends[..., 4] / zy[None, :, None], e)
+           + _smabs(ends[..., 5] / zz[None, :, None], e))
+    tau = _smabs(ends[..., 3] / zt[None, :, None], e)
+    vm = jnp.sqrt(sig**2 + 3.0 * tau**2)
+    # PZT layers: laminate strain at the outer face at the patch ends
+    pidx = np.array([i for i in range(msh.n_elements) if int(msh.beam[i]) in PIEZO_BEAMS])
+    pair = np.array([PIEZO_BEAMS.index(int(msh.beam[i])) for i in pidx])
+    L = data["L"][pidx]
+    ea = data["base"].EA[pidx] + data["patch"].EA[pidx]
+    eiy = data["base"].EIy[pidx] + data["patch"].EIy[pidx]
+    eiz = data["base"].EIz[pidx] + data["patch"].EIz[pidx]
+    zf = hh[pidx] / 2 + design.piezo.thickness[pair]
+    yf = bw[pidx] / 2
+    ep = design.pzt.E
+    fp = fl[:, pidx, :]
+    # internal forces at x: linear between -f_i (end i) and +f_j (end j)
+    out = []
+    for x in (data["a"][pidx], data["b"][pidx]):
+        t = x / L
+        n_int = (1 - t) * (-fp[..., 0]) + t * fp[..., 6]
+        my = (1 - t) * (-fp[..., 4]) + t * fp[..., 10]
+        mz = (1 - t) * (-fp[..., 5]) + t * fp[..., 11]
+        strain = _smabs(n_int / ea, e / ep) + _smabs(my * zf / eiy, e / ep) + _smabs(mz * yf / eiz, e / ep)
+        out.append(ep * strain)
+    pzt = jnp.stack(out, axis=-1)
+    defl = jnp.sqrt(jnp.sum(disp**2, axis=1))
+    return dict(displacement=disp, deflection=defl, stress=vm, pzt_stress=pzt, end_forces=fl)
+
+
+# ----------------------------------------------------------------------------- problem
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """Constraint levels (traced leaves, so the optimisation can be batched over them).
+
+    Attributes:
+        voltage: 3-sigma actuator voltage limit, V.
+        field: PZT field limit ``V / h_p``, V/m.
+        deflection: RWA centroid deflection under the launch load, m.
+        stress: allowable von Mises stress of the aluminium beams, Pa.
+        mass: platform mass limit, kg.
+        f1_min: minimum first natural frequency, Hz.
+        decay_min: minimum closed-loop decay rate sigma (1/s): ``rho(A_cl) <= exp(-sigma tau)``.
+    """
+
+    voltage: jax.Array
+    field: jax.Array
+    deflection: jax.Array
+    stress: jax.Array
+    mass: jax.Array
+    f1_min: jax.Array
+    decay_min: jax.Array
+
+    def replace(self, **kw) -> Limits:
+        return dataclasses.replace(self, **kw)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Problem:
+    """The fixed part of an optimisation problem (Python constants, closed over by ``jit``).
+
+    Attributes:
+        base: design supplying the fixed leaves (materials, RWA, damping, rwa_height).
+        paper: the paper design (reference of every normalisation).
+        tau, N: POF sampling (fixed during the optimisation: the paper run's 0.127 ms, 4).
+        W: (3, 3) disturbance intensity, N^2 s (1 N RMS over 0-1 kHz per axis).
+        n_modes: modes of the design model.
+        objective: "sensors" | "rwa" | "base".
+        ref: open-loop RMS of the paper design on the design model: ``sensors`` (8,) V,
+            ``rwa`` (3,) m, ``base`` (3,) N.
+        mass_paper: platform mass of the paper design, kg.
+        load: quasi-static launch force on the RWA, N (mass * load factor * g).
+        ks: sharpness of the KS aggregate of normalised constraint values (max over
+            actuators, load cases, elements): over-estimates the max by <= ln(n)/ks.
+        f_soft: softness (Hz) of the soft minimum over the lowest 6 frequencies.
+        decay_soft: softness (1/s) of the soft minimum over closed-loop decay rates.
+    """
+
+    base: Design
+    paper: Design
+    tau: float
+    N: int
+    W: jax.Array
+    n_modes: int = 14
+    objective: str = "sensors"
+    ref: dict = dataclasses.field(default_factory=dict)
+    mass_paper: float = 0.0
+    load: float = 0.0
+    ks: float = 100.0
+    f_soft: float = 0.5
+    decay_soft: float = 0.5
+
+
+def _ks_max(x, rho):
+    x = jnp.ravel(x)
+    m = jax.lax.stop_gradient(jnp.max(x))
+    return m + jnp.log(jnp.sum(jnp.exp(rho * (x - m)))) / rho
+
+
+def _soft_min(x, t):
+    x = jnp.ravel(x)
+    m = jax.lax.stop_gradient(jnp.min(x))
+    return m - t * jnp.log(jnp.sum(jnp.exp(-(x - m) / t)))
+
+
+def _cz(prob: Problem, model: DesignModel):
+    if prob.objective == "rwa":
+        return model.Cz_rwa
+    if prob.objective == "base":
+        return model.Cz_base
+    return jnp.concatenate([model.Cz_rwa, model.Cz_base], axis=0)
+
+
+def design_part(design: Design, prob: Problem, limits: Limits):
+    """The design-only part of :func:`evaluate`: model, static response, mass, first frequency.
+
+    Returns:
+        ``(model, g_design, aux)`` with ``g_design`` the normalised
+        ``static_deflection, beam_stress, platform_mass, first_frequency`` constraints.
+    """
+    model = design_model(design, prob.n_modes)
+    ks = prob.ks
+    st = static_response(design, prob.load, model)
+    g_d = _ks_max(st["deflection"] / limits.deflection, ks) - 1.0
+    g_s = _ks_max(st["stress"] / limits.stress, ks) - 1.0
+    mass = platform_mass(design, model.data)
+    g_m = mass / limits.mass - 1.0
+    w2 = model.omega2[:6]
+    f_hz = jnp.sqrt(jnp.maximum(w2, 0.0)) / (2 * jnp.pi)
+    f1 = _soft_min(f_hz, prob.f_soft)
+    g_f = 1.0 - f1 / limits.f1_min
+    aux = dict(deflection=st["deflection"], displacement=st["displacement"], stress=st["stress"],
+               pzt_stress=st["pzt_stress"], mass=mass, f_hz=f_hz, f1_soft=f1)
+    return model, jnp.stack([g_d, g_s, g_m, g_f]), aux
+
+
+def control_part(model: DesignModel, design: Design, K, prob: Problem, limits: Limits):
+    """The closed-loop part of :func:`evaluate` on a given model.
+
+    Returns:
+        ``(J, g_control, aux)`` with ``g_control`` the normalised
+        ``actuator_voltage_3sigma, pzt_field, decay_rate`` constraints.
+    """
+    cz = _cz(prob, model)
+    cov = steady_state_covariance(model.plant, K, prob.tau, prob.W, cz)
+    if prob.objective == "sensors":
+        ratio = cov.sensor_rms / prob.ref["sensors"]
+    elif prob.objective == "rwa":
+        ratio = cov.output_rms / prob.ref["rwa"]
+    else:
+        ratio = cov.output_rms / prob.ref["base"]
+    J = jnp.mean(ratio**2)
+    hp = design.piezo.thickness
+    v3 = cov.actuator_peak
+    ks = prob.ks
+    g_v = _ks_max(v3 / limits.voltage, ks) - 1.0
+    g_e = _ks_max(v3 / hp / limits.field, ks) - 1.0
+    sys = sample(model.plant, prob.tau, prob.N)
+    a_cl = closed_loop(sys, K, model.plant.C)
+    lam = jnp.linalg.eigvals(a_cl)
+    sigma = -0.5 * jnp.log(jnp.real(lam) ** 2 + jnp.imag(lam) ** 2) / prob.tau
+    sig_soft = _soft_min(sigma, prob.decay_soft)
+    g_r = 1.0 - sig_soft / limits.decay_min
+    aux = dict(sensor_rms=cov.sensor_rms, output_rms=cov.output_rms, actuator_peak=v3,
+               actuator_rms=cov.actuator_rms, field=v3 / hp, decay=sigma, decay_soft=sig_soft,
+               stable=cov.stable, spectral_radius=cov.spectral_radius)
+    return J, jnp.stack([g_v, g_e, g_r]), aux
+
+
+def evaluate(design: Design, K, prob: Problem, limits: Limits):
+    """Objective, normalised constraints and the physical quantities behind them.
+
+    Returns:
+        ``(J, g, aux)``: ``J`` the objective, the mean over the chosen outputs of
+        ``(closed-loop RMS / paper design's open-loop RMS)^2`` (``inf`` if the loop is
+        unstable); ``g`` (7,) normalised smooth constraints in :data:`CONSTRAINT_NAMES`
+        order, feasible when ``<= 0``; ``aux`` a dict of raw values (RMS, voltages,
+        stresses, ... in SI units) for reporting.
+    """
+    model, gd, aux_d = design_part(design, prob, limits)
+    J, gc, aux_c = control_part(model, design, K, prob, limits)
+    g = jnp.stack([gc[0], gc[1], gd[0], gd[1], gd[2], gd[3], gc[2]])
+    return J, g, {**aux_d, **aux_c}
+
+
+def _exact_values(aux) -> dict:
+    """Exact (non-smoothed) values of the constraint quantities, NumPy."""
+    a = {k: np.asarray(v) for k, v in aux.items()}
+    return dict(
+        actuator_voltage_3sigma=float(np.max(a["actuator_peak"])),
+        pzt_field=float(np.max(a["field"])),
+        static_deflection=float(np.max(a["deflection"])),
+        beam_stress=float(np.max(a["stress"])),
+        platform_mass=float(a["mass"]),
+        first_frequency=float(np.min(a["f_hz"])),
+        decay_rate=float(np.min(a["decay"])),
+    )
+
+
+def constraint_report(aux, limits: Limits, tau: float, pzt_stress_limit: float | None = None) -> dict:
+    """``name -> {value, limit, unit, satisfied, kind}`` from the exact (not smoothed) values.
+
+    ``decay_rate`` is also given as the equivalent spectral radius per tau.
+    """
+    ex = _exact_values(aux)
+    lim = {k: float(np.asarray(getattr(limits, f))) for k, f in zip(
+        CONSTRAINT_NAMES, ("voltage", "field", "deflection", "stress", "mass", "f1_min", "decay_min"))}
+    units = dict(actuator_voltage_3sigma="V", pzt_field="V/m", static_deflection="m", beam_stress="Pa",
+                 platform_mass="kg", first_frequency="Hz", decay_rate="1/s")
+    lower = {"first_frequency", "decay_rate"}
+    out = {}
+    for k in CONSTRAINT_NAMES:
+        v, L_ = ex[k], lim[k]
+        sat = bool(v >= L_) if k in lower else bool(v <= L_)
+        out[k] = dict(value=v, limit=L_, unit=units[k], kind="min" if k in lower else "max",
+                      satisfied=sat, enforced=True)
+    rho = float(np.max(np.exp(-np.asarray(aux["decay"]) * tau)))
+    out["decay_rate"]["spectral_radius"] = rho
+    out["decay_rate"]["spectral_radius_limit"] = float(np.exp(-lim["decay_rate"] * tau))
+    out["closed_loop_stable"] = dict(value=float(np.asarray(aux["spectral_radius"])), limit=1.0, unit="",
+                                     kind="max", satisfied=bool(np.asarray(aux["stable"])), enforced=True)
+    if pzt_stress_limit is not None:
+        v = float(np.max(np.asarray(aux["pzt_stress"])))
+        out["pzt_layer_stress"] = dict(value=v, limit=float(pzt_stress_limit), unit="Pa", kind="max",
+                                       satisfied=bool(v <= pzt_stress_limit), enforced=False)
+    return out
+
+
+# ----------------------------------------------------------------------------- set-up
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _open_loop_reference(paper: Design, n_modes: int, tau: float, N: int, W):
+    model = design_model(paper, n_modes)
+    K0 = jnp.zeros((N, model.plant.n_inputs, model.plant.n_outputs), dtype=model.plant.A.dtype)
+    cz = jnp.concatenate([model.Cz_rwa, model.Cz_base], axis=0)
+    cov = steady_state_covariance(model.plant, K0, tau, W, cz)
+    return cov.sensor_rms, cov.output_rms[:3], cov.output_rms[3:], platform_mass(paper, model.data)
+
+
+def sampling(design: Design, cfg: dict | None = None):
+    """``(tau, N, W)`` of the paper run for ``design``: the sampling rule of
+    :func:`jaxplat.pipeline.paper_problem` on the 6-mode reduced plant, and the
+    disturbance intensity (3, 3)."""
+    from .discrete import check_sampling, choose_tau_N
+    from .disturbance import white_noise_intensity
+    from .statespace import reduced_plant
+
+    cfg = cfg if cfg is not None else {}
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    tau, N = get("controller.tau"), get("controller.N")
+    red = reduced_plant(design, n_modes=get("controller.n_modes"))
+    if tau == "auto" or N == "auto":
+        t_auto, n_auto = choose_tau_N(red.plant, samples_per_period=get("controller.samples_per_period"))
+        tau = t_auto if tau == "auto" else float(tau)
+        N = n_auto if N == "auto" else int(N)
+    check_sampling(red.plant, tau, N)
+    dt = design.geometry.radius.dtype
+    W = np.eye(3) * float(white_noise_intensity(get("disturbance.rms"), get("disturbance.f_max")))
+    return float(tau), int(N), jnp.asarray(W, dtype=dt)
+
+
+def make_problem(cfg: dict | None = None, base: Design | None = None) -> tuple[Problem, Limits]:
+    """Build the :class:`Problem` and the :class:`Limits` from a configuration.
+
+    The sampling is fixed to the paper run's (``tau`` "auto" -> 0.127 ms, ``N`` 4, the
+    rule of :func:`jaxplat.pipeline.paper_problem` on the paper design), the
+    disturbance to ``disturbance.rms`` N RMS over ``disturbance.f_max`` Hz per axis.
+    """
+    cfg = cfg if cfg is not None else {}
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    base = base if base is not None else cfgmod.design_from_config(cfg)
+    paper = paper_design(base.n_sub, dtype=base.geometry.radius.dtype)
+    tau, N, W = sampling(paper, cfg)
+    n_modes = int(get("optimize.n_modes"))
+    s_rms, r_rms, b_rms, mass = _open_loop_reference(paper, n_modes, tau, N, W)
+    load = float(np.asarray(base.rwa.mass)) * float(get("optimize.load_factor")) * STANDARD_GRAVITY
+    prob = Problem(base=base, paper=paper, tau=tau, N=N, W=W, n_modes=n_modes,
+                   objective=get("optimize.objective"),
+                   ref=dict(sensors=np.asarray(s_rms), rwa=np.asarray(r_rms), base=np.asarray(b_rms)),
+                   mass_paper=float(mass), load=load)
+    dt = base.geometry.radius.dtype
+    a = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
+    limits = Limits(voltage=a(get("optimize.voltage_limit")), field=a(get("optimize.field_limit")),
+                    deflection=a(get("optimize.deflection_limit")),
+                    stress=a(get("optimize.allowable_stress")),
+                    mass=a(get("optimize.mass_ratio") * float(mass)), f1_min=a(get("optimize.f1_min")),
+                    decay_min=a(get("optimize.decay_rate_min")))
+    return prob, limits
+
+
+def dvf_start(design: Design, prob: Problem, v_target: float, iters: int = 40):
+    """Direct-velocity-feedback POF gains ``K_l = -g I`` whose worst 3-sigma voltage is ``v_target``.
+
+    Bisection on ``log g`` on the design model (collocated rate feedback: stable on the
+    14-mode plant over the whole range tried).  Returns ``(K, g)``.
+    """
+    model = design_model(design, prob.n_modes)
+    N, m, p = prob.N, model.plant.n_inputs, model.plant.n_outputs
+
+    @jax.jit
+    def peak(lg):
+        K = dvf_gains(N, m, p, jnp.exp(lg))
+        cov = steady_state_covariance(model.plant, K, prob.tau, prob.W)
+        return jnp.where(cov.stable, jnp.max(cov.actuator_peak), jnp.inf)
+
+    lo, hi = math.log(1e-3), math.log(1e3)
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if float(peak(mid)) <= v_target:
+            lo = mid
+        else:
+            hi = mid
+    g = math.exp(lo)
+    return dvf_gains(N, m, p, g), g
+
+
+# ----------------------------------------------------------------------------- augmented Lagrangian
+def _merit(params: Params, lam, mu, prob: Problem, limits: Limits):
+    """``log J + sum_i psi(g_i)`` with the PHR term ``psi = (mu/2) [max(0, g + lam/mu)^2 - (lam/mu)^2]``."""
+    design = to_design(params, prob.base)
+    J, g, aux = evaluate(design, gains_of(params), prob, limits)
+    ok = jnp.isfinite(J) & (J > 0)
+    logj = jnp.log(jnp.where(ok, J, 1.0))
+    pen = 0.5 * mu * (jnp.maximum(0.0, g + lam / mu) ** 2 - (lam / mu) ** 2)
+    val = jnp.where(ok, logj + jnp.sum(pen), jnp.inf)
+    return val, (J, g, aux)
+
+
+@dataclasses.dataclass
+class OptResult:
+    """Result of :func:`optimize`.
+
+    Attributes:
+        params, params0: final and initial :class:`Params`.
+        design, design0: the corresponding designs.  K, K0: gains (N, m, p).
+        lam: final multipliers (7,).  mu: final penalty.
+        history: dict of per-step lists (``objective``, ``objective_db``, ``merit``,
+            ``worst_constraint``, one list per constraint, ``step_scale``, ``phase``).
+        wall_time_s: time of the optimisation loop (compilation included).
+    """
+
+    params: Params
+    params0: Params
+    design: Design
+    design0: Design
+    K: jax.Array
+    K0: jax.Array
+    lam: np.ndarray
+    mu: float
+    history: dict
+    wall_time_s: float
+
+
+class _Progress:
+    """A minimal progress bar on stderr (no dependency); silent when ``quiet``."""
+
+    def __init__(self, total: int, quiet: bool = False, width: int = 24, label: str = "optimize"):
+        self.total, self.quiet, self.width, self.label = max(int(total), 1), quiet, width, label
+        self.t0 = time.perf_counter()
+        self._last = 0.0
+
+    def update(self, i: int, text: str, force: bool = False):
+        if self.quiet:
+            return
+        now = time.perf_counter()
+        if not force and now - self._last < 0.2 and i < self.total:
+            return
+        self._last = now
+        frac = min(i / self.total, 1.0)
+        n = int(round(frac * self.width))
+        bar = "#" * n + "-" * (self.width - n)
+        el = now - self.t0
+        sys.stderr.write(f"\r{self.label} [{bar}] {i}/{self.total} {el:6.1f}s {text}\033[K")
+        sys.stderr.flush()
+
+    def close(self):
+        if not self.quiet:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _make_step(prob: Problem, sched, b1=0.9, b2=0.999):
+    """One jitted Adam step on the merit with rejection of non-finite (unstable) points."""
+    adam = optax.scale_by_adam(b1=b1, b2=b2)
+
+    def step(carry, lam, mu, limits):
+        params, safe, opt_state, count, scale = carry
+        (val, (J, g, aux)), grad = jax.value_and_grad(_merit, has_aux=True)(params, lam, mu, prob, limits)
+        finite = jnp.isfinite(val) & jax.tree_util.tree_reduce(
+            lambda a, x: a & jnp.all(jnp.isfinite(x)), grad, jnp.asarray(True))
+        upd, new_state = adam.update(grad, opt_state, params)
+        lr = sched(count)
+        cand = jax.tree_util.tree_map(lambda p, u: p - lr * scale * u, params, upd)
+        # a non-finite point (unstable loop) is rejected: go back to the last good point
+        # and halve the step; a good point grows the step back towards 1.
+        params_n = jax.tree_util.tree_map(lambda c, s: jnp.where(finite, c, s), cand, safe)
+        safe_n = jax.tree_util.tree_map(lambda p, s: jnp.where(finite, p, s), params, safe)
+        state_n = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new_state, opt_state)
+        scale_n = jnp.where(finite, jnp.minimum(scale * 1.1, 1.0), scale * 0.5)
+        count_n = count + jnp.where(finite, 1, 0)
+        return (params_n, safe_n, state_n, count_n, scale_n), (val, J, g, finite, scale)
+
+    return step
+
+
+def _al_update(lam, mu, g, prev_viol, mu_max, gamma=4.0):
+    viol = float(np.max(np.maximum(g, 0.0)))
+    lam = np.maximum(0.0, lam + mu * g)
+    if viol > 0.5 * prev_viol and viol > 1e-4:
+        mu = min(mu * gamma, mu_max)
+    return lam, mu, viol
+
+
+def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240, outer: int = 6,
+             learning_rate: float = 0.05, lbfgs_steps: int = 20, mu0: float = 10.0, mu_max: float = 1e4,
+             quiet: bool = False) -> OptResult:
+    """Augmented-Lagrangian optimisation of the merit with Adam (and an L-BFGS polish).
+
+    * ``outer`` outer iterations of ``steps // outer`` Adam steps each on
+      ``log J + PHR(g; lam, mu)``; learning rate ``learning_rate`` with a cosine decay to
+      5 % over all the Adam steps; multipliers ``lam <- max(0, lam + mu g)`` after each
+      outer iteration, and ``mu <- 4 mu`` (up to ``mu_max``) when the worst violation did
+      not halve.
+    * A step that reaches a non-finite merit (closed loop unstable, or a mechanism) is
+      rejected and the step scale halved.
+    * ``lbfgs_steps`` steps of ``optax.lbfgs`` (backtracking line search) on the final
+      merit with the multipliers frozen; kept only if they lower the merit.
+
+    Returns:
+        :class:`OptResult` (the final point is the best feasible-or-least-violating
+        iterate of the last outer iteration).
+    """
+    t0 = time.perf_counter()
+    n_inner = max(steps // outer, 1) if steps > 0 else 0
+    total = n_inner * outer
+    sched = optax.cosine_decay_schedule(learning_rate, max(total, 1), alpha=0.05)
+    step = jax.jit(_make_step(prob, sched))
+    dt = prob.base.geometry.radius.dtype
+    lam = np.zeros(len(CONSTRAINT_NAMES))
+    mu = float(mu0)
+    opt_state = optax.scale_by_adam().init(params0)
+    carry = (params0, params0, opt_state, jnp.asarray(0), jnp.asarray(1.0, dtype=dt))
+    hist = {k: [] for k in ("objective", "objective_db", "merit", "worst_constraint", "step_scale",
+                            "mu", *CONSTRAINT_NAMES)}
+    bar = _Progress(total + lbfgs_steps, quiet)
+    prev_viol = np.inf
+    it = 0
+    best = None
+
+    def record(val, J, g, scale):
+        J = float(J)
+        g = np.asarray(g)
+        hist["objective"].append(J)
+        hist["objective_db"].append(10 * math.log10(J) if J > 0 and math.isfinite(J) else float("nan"))
+        hist["merit"].append(float(val))
+        hist["worst_constraint"].append(float(np.max(g)))
+        hist["step_scale"].append(float(scale))
+        hist["mu"].append(mu)
+        for k, v in zip(CONSTRAINT_NAMES, g):
+            hist[k].append(float(v))
+
+    for o in range(outer):
+        best = None
+        for _ in range(n_inner):
+            carry, (val, J, g, finite, scale) = step(carry, jnp.asarray(lam, dtype=dt), jnp.asarray(mu, dtype=dt),
+                                                     limits)
+            it += 1
+            g_np = np.asarray(g)
+            record(val, J, g_np, scale)
+            if bool(finite):
+                # the evaluated point is carry[1] (the last good point) after a finite step
+                key = (max(float(np.max(g_np)), 0.0) > 1e-3, float(val))
+                if best is None or key < best[0]:
+                    best = (key, carry[1], g_np)
+            worst = int(np.argmax(g_np))
+            bar.update(it, f"obj {hist['objective_db'][-1]:7.2f} dB  worst {CONSTRAINT_NAMES[worst]} "
+                           f"{g_np[worst]:+.3f}  mu {mu:.0f}")
+        if best is not None and o < outer - 1:
+            lam, mu, prev_viol = _al_update(lam, mu, best[2], prev_viol, mu_max)
+    params = best[1] if best is not None else carry[0]
+
+    if lbfgs_steps > 0:
+        params = _lbfgs_polish(prob, limits, params, lam, mu, lbfgs_steps, bar, record, it)
+    bar.close()
+    design = to_design(params, prob.base)
+    return OptResult(params=params, params0=params0, design=design, design0=to_design(params0, prob.base),
+                     K=gains_of(params), K0=gains_of(params0), lam=np.asarray(lam), mu=mu, history=hist,
+                     wall_time_s=time.perf_counter() - t0)
+
+
+def _lbfgs_polish(prob, limits, params, lam, mu, n, bar, record, it0):
+    dt = prob.base.geometry.radius.dtype
+    lam_j, mu_j = jnp.asarray(lam, dtype=dt), jnp.asarray(mu, dtype=dt)
+
+    def fn(p):
+        return _merit(p, lam_j, mu_j, prob, limits)[0]
+
+    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=12,
+                                                                        store_grad=True))
+
+    @jax.jit
+    def lb_step(p, st):
+        val, g = optax.value_and_grad_from_state(fn)(p, state=st)
+        upd, st = opt.update(g, st, p, value=val, grad=g, value_fn=fn)
+        return optax.apply_updates(p, upd), st, val
+
+    @jax.jit
+    def full(p):
+        return _merit(p, lam_j, mu_j, prob, limits)
+
+    v0, (J0, g0, _) = full(params)
+    best, best_v = params, float(v0)
+    best_g = np.asarray(g0)
+    st = opt.init(params)
+    p = params
+    for k in range(n):
+        p_new, st, val = lb_step(p, st)
+        if not jax.tree_util.tree_reduce(lambda a, x: a and bool(jnp.all(jnp.isfinite(x))), p_new, True):
+            break
+        p = p_new
+        v, (J, g, _) = full(p)
+        record(v, J, g, 1.0)
+        g_np = np.asarray(g)
+        feas_ok = max(float(np.max(g_np)), 0.0) <= max(float(np.max(best_g)), 0.0) + 1e-4
+        if math.isfinite(float(v)) and float(v) < best_v and feas_ok:
+            best, best_v, best_g = p, float(v), g_np
+        bar.update(it0 + k + 1, f"L-BFGS merit {float(v):.4f}", force=True)
+    return best
+
+
+# ----------------------------------------------------------------------------- pure-JAX loop (batched)
+def run_al(prob: Problem, params0: Params, limits: Limits, *, steps: int = 60, outer: int = 3,
+           learning_rate: float = 0.03, mu0: float = 10.0, mu_max: float = 1e4, lam0=None):
+    """The augmented-Lagrangian Adam loop as one pure JAX function (``lax.scan``).
+
+    No progress bar, no L-BFGS; usable under ``jit``, ``vmap`` and ``lax.map`` over
+    ``limits`` (the Pareto study).  Returns ``(params, J, g)`` of the best iterate of
+    the last outer iteration (feasible first, then lowest merit).
+    """
+    n_inner = max(steps // outer, 1)
+    sched = optax.cosine_decay_schedule(learning_rate, n_inner * outer, alpha=0.05)
+    step = _make_step(prob, sched)
+    dt = prob.base.geometry.radius.dtype
+    nc = len(CONSTRAINT_NAMES)
+    lam = jnp.zeros(nc, dtype=dt) if lam0 is None else jnp.asarray(lam0, dtype=dt)
+    inf = jnp.asarray(jnp.inf, dtype=dt)
+
+    def inner(c, _):
+        carry, lam, mu, best = c
+        carry, (val, J, g, finite, _) = step(carry, lam, mu, limits)
+        viol = jnp.maximum(jnp.max(g), 0.0)
+        key_new = jnp.where(finite, jnp.where(viol > 1e-3, 1e6 + viol, val), inf)
+        better = key_new < best[0]
+        best = jax.tree_util.tree_map(lambda n_, o_: jnp.where(better, n_, o_),
+                                      (key_new, carry[1], J, g), best)
+        return (carry, lam, mu, best), None
+
+    def outer_body(c, _):
+        carry, lam, mu, prev = c
+        best0 = (inf, carry[0], inf, jnp.full(nc, jnp.inf, dtype=dt))
+        (carry, lam, mu, best), _ = jax.lax.scan(inner, (carry, lam, mu, best0), None, length=n_inner)
+        g = best[3]
+        viol = jnp.max(jnp.maximum(g, 0.0))
+        gf = jnp.where(jnp.isfinite(g), g, 0.0)
+        lam_n = jnp.maximum(0.0, lam + mu * gf)
+        mu_n = jnp.where((viol > 0.5 * prev) & (viol > 1e-4), jnp.minimum(mu * 4.0, mu_max), mu)
+        return (carry, lam_n, mu_n, viol), best
+
+    carry = (params0, params0, optax.scale_by_adam().init(params0), jnp.asarray(0),
+             jnp.asarray(1.0, dtype=dt))
+    init = (carry, lam, jnp.asarray(mu0, dtype=dt), inf)
+    _, bests = jax.lax.scan(outer_body, init, None, length=outer)
+    last = jax.tree_util.tree_map(lambda x: x[-1], bests)
+    return last[1], last[2], last[3]
+
+
+def _stack_limits(limits: Limits, field: str, values) -> Limits:
+    n = len(values)
+    d = {f.name: jnp.broadcast_to(getattr(limits, f.name), (n,)) for f in dataclasses.fields(Limits)}
+    d[field] = jnp.asarray(np.asarray(values, dtype=np.float64), dtype=limits.voltage.dtype)
+    return Limits(**d)
+
+
+def pareto(prob: Problem, params0: Params, limits: Limits, field: str, values, *, steps: int = 60,
+           outer: int = 3, learning_rate: float = 0.03, batch: str = "loop", quiet: bool = True):
+    """Optimise at each level ``values`` of one constraint (``Limits`` field ``field``).
+
+    Every point starts from ``params0`` (warm start, e.g. the main optimum) and runs
+    :func:`run_al`.  ``batch``: ``"loop"`` (one jitted run per level), ``"lax_map"``
+    (``jax.lax.map`` over the levels, one program) or ``"vmap"`` (``jax.vmap``;
+    see docs/optimize.md: on this 2-core CPU vmap of the whole loop is slower).
+
+    Returns:
+        list of ``(value, params, J, g)``.
+    """
+    run = jax.jit(lambda lim: run_al(prob, params0, lim, steps=steps, outer=outer,
+                                     learning_rate=learning_rate))
+    stacked = _stack_limits(limits, field, values)
+    if batch == "vmap":
+        out = jax.vmap(lambda lim: run_al(prob, params0, lim, steps=steps, outer=outer,
+                                          learning_rate=learning_rate))
+        res = jax.jit(out)(stacked)
+        return [(float(v), jax.tree_util.tree_map(lambda x, i=i: x[i], res[0]), res[1][i], res[2][i])
+                for i, v in enumerate(values)]
+    if batch == "lax_map":
+        res = jax.jit(lambda s: jax.lax.map(lambda lim: run_al(prob, params0, lim, steps=steps, outer=outer,
+                                                               learning_rate=learning_rate), s))(stacked)
+        return [(float(v), jax.tree_util.tree_map(lambda x, i=i: x[i], res[0]), res[1][i], res[2][i])
+                for i, v in enumerate(values)]
+    if batch != "loop":
+        raise ValueError(f"batch must be 'loop', 'lax_map' or 'vmap', got {batch!r}")
+    out = []
+    bar = _Progress(len(values), quiet, label=f"pareto {field}")
+    for i, v in enumerate(values):
+        lim = jax.tree_util.tree_map(lambda x, i=i: x[i], stacked)
+        p, J, g = run(lim)
+        out.append((float(v), p, J, g))
+        bar.update(i + 1, f"{field} = {v:g}: J = {float(J):.4g}", force=True)
+    bar.close()
+    return out
+
+
+# ----------------------------------------------------------------------------- gradient check
+def _flat_leaves(tree):
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return leaves, treedef
+
+
+def _leaf_names(tree, prefix):
+    paths = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return [prefix + jax.tree_util.keystr(p) for p, _ in paths]
+
+
+def gradient_check(prob: Problem, limits: Limits, design: Design, K, *, rel_step: float = 1e-6,
+                   floor: float = 1e-6, quiet: bool = True) -> dict:
+    """Central-difference check of the Jacobian of ``[J, g]`` w.r.t. every design leaf and every gain.
+
+    ``F(design, K) = [log J, g_1 .. g_7]`` (8 outputs; log J is what the optimiser
+    differentiates).  Reverse-mode Jacobian vs ``(F(x + h e_j) - F(x - h e_j)) / 2h`` for
+    every scalar entry of every leaf of the :class:`Design` (materials included) and every
+    entry of ``K``, with ``h = rel_step * max(|x_j|, 1e-3 max|leaf|)``.
+
+    Relative error of entry (o, j): ``|ad - fd| / max(|ad|, |fd|, floor * max_j |ad_o|)``
+    (entries below ``floor`` of output o's largest derivative are compared on that
+    scale, so noise-level derivatives do not dominate).  Needs float64.
+
+    Returns:
+        dict with ``max_rel_error``, ``n_entries``, ``worst`` (leaf, index, output, ad, fd),
+        ``per_leaf`` (max error per leaf), ``seconds``.
+    """
+    t0 = time.perf_counter()
+
+    def F(d, k):
+        J, g, _ = evaluate(d, k, prob, limits)
+        return jnp.concatenate([jnp.log(J)[None], g])
+
+    Fj = jax.jit(F)
+    jac = jax.jit(jax.jacrev(F, argnums=(0, 1)))(design, K)
+    jd, jk = jac
+    names = _leaf_names(design, "design") + ["K"]
+    leaves_d, treedef = _flat_leaves(design)
+    jac_leaves = jax.tree_util.tree_leaves(jd) + [jk]
+    x_leaves = list(leaves_d) + [K]
+    n_out = 8
+    # per-output scale
+    scale = np.zeros(n_out)
+    for jl in jac_leaves:
+        a = np.abs(np.asarray(jl)).reshape(n_out, -1)
+        if a.size:
+            scale = np.maximum(scale, a.max(axis=1))
+
+    def rebuild(idx, x_new):
+        ls = list(leaves_d)
+        if idx < len(ls):
+            ls[idx] = x_new
+            return jax.tree_util.tree_unflatten(treedef, ls), K
+        return design, x_new
+
+    worst = dict(rel_error=0.0)
+    per_leaf = {}
+    n_entries = sum(int(np.size(x)) for x in x_leaves)
+    bar = _Progress(n_entries, quiet, label="gradient check")
+    done = 0
+    for li, (x, jl, name) in enumerate(zip(x_leaves, jac_leaves, names)):
+        xa = np.asarray(x, dtype=np.float64)
+        ja = np.asarray(jl).reshape(n_out, -1)
+        lmax = float(np.max(np.abs(xa))) if xa.size else 0.0
+        err_leaf = 0.0
+        for j in range(xa.size):
+            xj = xa.reshape(-1)[j]
+            h = rel_step * max(abs(xj), 1e-3 * lmax, 1e-12)
+            xp = xa.reshape(-1).copy()
+            xm = xp.copy()
+            xp[j] += h
+            xm[j] -= h
+            fp = np.asarray(Fj(*rebuild(li, jnp.asarray(xp.reshape(xa.shape), dtype=x.dtype))))
+            fm = np.asarray(Fj(*rebuild(li, jnp.asarray(xm.reshape(xa.shape), dtype=x.dtype))))
+            fd = (fp - fm) / (2 * h)
+            ad = ja[:, j]
+            den = np.maximum(np.maximum(np.abs(ad), np.abs(fd)), floor * scale)
+            den = np.where(den > 0, den, 1.0)
+            rel = np.abs(ad - fd) / den
+            o = int(np.argmax(rel))
+            if rel[o] > err_leaf:
+                err_leaf = float(rel[o])
+            if rel[o] > worst["rel_error"]:
+                worst = dict(rel_error=float(rel[o]), leaf=name, index=int(j),
+                             output=(["log_objective", *CONSTRAINT_NAMES])[o], ad=float(ad[o]),
+                             fd=float(fd[o]))
+            done += 1
+            bar.update(done, f"max rel err {worst['rel_error']:.2e}")
+        per_leaf[name] = err_leaf
+    bar.close()
+    return dict(max_rel_error=worst["rel_error"], n_entries=n_entries, worst=worst, per_leaf=per_leaf,
+                rel_step=rel_step, floor=floor, outputs=["log_objective", *CONSTRAINT_NAMES],
+                seconds=time.perf_counter() - t0)
