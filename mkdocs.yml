@@ -61,6 +61,7 @@ nav:
   - Home: index.md
   - Getting started: getting_started.md
   - The model: model.md
+  - Paper reproduction: paper_reproduction.md
   - Theory:
       - Frame elements and assembly: theory/frame.md
       - Constraints: theory/constraints.md
@@ -74,6 +75,7 @@ nav:
   - Exporting the model: export.md
   - Extending jaxplat: extending.md
   - API reference:
+      - Overview: api/index.md
       - jaxplat.design: api/design.md
       - jaxplat.frame: api/frame.md
       - jaxplat.constraints: api/constraints.md
@@ -89,3 +91,6 @@ nav:
       - jaxplat.config: api/config.md
       - jaxplat.io: api/io.md
       - jaxplat.plot: api/plot.md
+      - jaxplat.optimize: api/optimize.md
+      - jaxplat.montecarlo: api/montecarlo.md
+      - jaxplat.rwa: api/rwa.md

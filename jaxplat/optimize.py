@@ -86,6 +86,9 @@ __all__ = [
     "static_response",
     "platform_mass",
     "evaluate",
+    "evaluate_jit",
+    "design_part",
+    "control_part",
     "constraint_report",
     "make_problem",
     "optimize",
@@ -118,12 +121,12 @@ _OPT_FIELDS = {
     "optimize.mode": Field("choice", "symmetric", choices=("symmetric", "free"),
                            doc="symmetric: one value per beam class shared by the 4 folded beams; "
                                "free: every design entry independent"),
-    "optimize.objective": Field("choice", "sensors", choices=("sensors", "rwa", "base"),
+    "optimize.objective": Field("choice", "rwa", choices=("sensors", "rwa", "base"),
                                 doc="closed-loop RMS to minimise: the 8 sensors, the RWA centroid "
                                     "translation, or the force transmitted to the base"),
     "optimize.n_modes": Field("int", 14, lo=1, hi=60,
                               doc="modes of the design model (14 = every mode below 2 kHz of the paper design)"),
-    "optimize.steps": Field("int", 240, lo=0, doc="Adam steps in total (split over the outer iterations)"),
+    "optimize.steps": Field("int", 900, lo=0, doc="Adam steps in total (split over the outer iterations)"),
     "optimize.outer": Field("int", 6, lo=1, doc="augmented-Lagrangian outer iterations"),
     "optimize.learning_rate": Field("float", 0.05, lo=0.0, lo_open=True,
                                     doc="peak Adam learning rate (unconstrained parameters, cosine decay)"),
@@ -157,6 +160,13 @@ _OPT_FIELDS = {
                                          lo_open=True, doc="mass limits (x paper) of the Pareto study"),
     "optimize.pareto_batch": Field("choice", "loop", choices=("loop", "lax_map", "vmap"),
                                    doc="how Pareto points are batched (see docs/optimize.md for timings)"),
+    "optimize.initial_gain": Field("float", 30.0, lo=0.0, lo_open=True, unit="V/V",
+                                   doc="start gains: direct velocity feedback K_l = -g I"),
+    "optimize.gain_lr": Field("float", 3.0, lo=0.0, lo_open=True,
+                              doc="step of the (normalised) gains relative to the design variables"),
+    "optimize.frozen": Field("bool", False, doc="gains-only optimisation (the design is not changed)"),
+    "optimize.paper_reference": Field("bool", True,
+                                      doc="also evaluate the paper design with its 50 V POF (pipeline)"),
     "optimize.baseline": Field("bool", False, doc="also run the SciPy finite-difference baseline"),
     "optimize.baseline_seconds": Field("float", 240.0, lo=0.0, lo_open=True, unit="s",
                                        doc="time budget of the SciPy baseline"),
@@ -223,7 +233,8 @@ class Params:
     gains                         (N, m, p)       (N, m, p)
     ============================  ==============  ==========================
 
-    Attributes ``mode``, ``bounds`` and ``gain_scale`` are static metadata.
+    Attributes ``mode``, ``bounds``, ``gain_scale`` and ``frozen`` (True: the design
+    leaves get no gradient, i.e. a gains-only optimisation) are static metadata.
     """
 
     width_v: jax.Array
@@ -241,6 +252,7 @@ class Params:
     mode: str = _static("symmetric")
     bounds: Bounds = _static(Bounds())
     gain_scale: float = _static(1.0)
+    frozen: bool = _static(False)
 
     def replace(self, **kw) -> Params:
         return dataclasses.replace(self, **kw)
@@ -680,6 +692,10 @@ def evaluate(design: Design, K, prob: Problem, limits: Limits):
     return J, g, {**aux_d, **aux_c}
 
 
+#: :func:`evaluate` jit-compiled once per :class:`Problem` (hashed by identity); limits are traced.
+evaluate_jit = jax.jit(evaluate, static_argnums=(2,))
+
+
 def _exact_values(aux) -> dict:
     """Exact (non-smoothed) values of the constraint quantities, NumPy."""
     a = {k: np.asarray(v) for k, v in aux.items()}
@@ -700,8 +716,8 @@ def constraint_report(aux, limits: Limits, tau: float, pzt_stress_limit: float |
     ``decay_rate`` is also given as the equivalent spectral radius per tau.
     """
     ex = _exact_values(aux)
-    lim = {k: float(np.asarray(getattr(limits, f))) for k, f in zip(
-        CONSTRAINT_NAMES, ("voltage", "field", "deflection", "stress", "mass", "f1_min", "decay_min"))}
+    fields = ("voltage", "field", "deflection", "stress", "mass", "f1_min", "decay_min")
+    lim = {k: float(np.asarray(getattr(limits, f))) for k, f in zip(CONSTRAINT_NAMES, fields, strict=True)}
     units = dict(actuator_voltage_3sigma="V", pzt_field="V/m", static_deflection="m", beam_stress="Pa",
                  platform_mass="kg", first_frequency="Hz", decay_rate="1/s")
     lower = {"first_frequency", "decay_rate"}
@@ -814,6 +830,8 @@ def dvf_start(design: Design, prob: Problem, v_target: float, iters: int = 40):
 def _merit(params: Params, lam, mu, prob: Problem, limits: Limits):
     """``log J + sum_i psi(g_i)`` with the PHR term ``psi = (mu/2) [max(0, g + lam/mu)^2 - (lam/mu)^2]``."""
     design = to_design(params, prob.base)
+    if params.frozen:
+        design = jax.lax.stop_gradient(design)
     J, g, aux = evaluate(design, gains_of(params), prob, limits)
     ok = jnp.isfinite(J) & (J > 0)
     logj = jnp.log(jnp.where(ok, J, 1.0))
@@ -875,8 +893,11 @@ class _Progress:
             sys.stderr.flush()
 
 
-def _make_step(prob: Problem, sched, b1=0.9, b2=0.999):
-    """One jitted Adam step on the merit with rejection of non-finite (unstable) points."""
+def _make_step(prob: Problem, sched, gain_lr: float = 1.0, b1=0.9, b2=0.999):
+    """One Adam step on the merit with rejection of non-finite (unstable) points.
+
+    ``gain_lr`` multiplies the step of the gains relative to the design variables.
+    """
     adam = optax.scale_by_adam(b1=b1, b2=b2)
 
     def step(carry, lam, mu, limits):
@@ -885,6 +906,7 @@ def _make_step(prob: Problem, sched, b1=0.9, b2=0.999):
         finite = jnp.isfinite(val) & jax.tree_util.tree_reduce(
             lambda a, x: a & jnp.all(jnp.isfinite(x)), grad, jnp.asarray(True))
         upd, new_state = adam.update(grad, opt_state, params)
+        upd = upd.replace(gains=upd.gains * gain_lr)
         lr = sched(count)
         cand = jax.tree_util.tree_map(lambda p, u: p - lr * scale * u, params, upd)
         # a non-finite point (unstable loop) is rejected: go back to the last good point
@@ -908,8 +930,8 @@ def _al_update(lam, mu, g, prev_viol, mu_max, gamma=4.0):
 
 
 def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240, outer: int = 6,
-             learning_rate: float = 0.05, lbfgs_steps: int = 20, mu0: float = 10.0, mu_max: float = 1e4,
-             quiet: bool = False) -> OptResult:
+             learning_rate: float = 0.05, gain_lr: float = 1.0, lbfgs_steps: int = 20, mu0: float = 10.0,
+             mu_max: float = 1e4, quiet: bool = False) -> OptResult:
     """Augmented-Lagrangian optimisation of the merit with Adam (and an L-BFGS polish).
 
     * ``outer`` outer iterations of ``steps // outer`` Adam steps each on
@@ -930,7 +952,7 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
     n_inner = max(steps // outer, 1) if steps > 0 else 0
     total = n_inner * outer
     sched = optax.cosine_decay_schedule(learning_rate, max(total, 1), alpha=0.05)
-    step = jax.jit(_make_step(prob, sched))
+    step = jax.jit(_make_step(prob, sched, gain_lr))
     dt = prob.base.geometry.radius.dtype
     lam = np.zeros(len(CONSTRAINT_NAMES))
     mu = float(mu0)
@@ -952,7 +974,7 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
         hist["worst_constraint"].append(float(np.max(g)))
         hist["step_scale"].append(float(scale))
         hist["mu"].append(mu)
-        for k, v in zip(CONSTRAINT_NAMES, g):
+        for k, v in zip(CONSTRAINT_NAMES, g, strict=True):
             hist[k].append(float(v))
 
     for o in range(outer):
@@ -1000,9 +1022,12 @@ def _lbfgs_polish(prob, limits, params, lam, mu, n, bar, record, it0):
         upd, st = opt.update(g, st, p, value=val, grad=g, value_fn=fn)
         return optax.apply_updates(p, upd), st, val
 
-    @jax.jit
     def full(p):
-        return _merit(p, lam_j, mu_j, prob, limits)
+        J, g, _ = evaluate_jit(to_design(p, prob.base), gains_of(p), prob, limits)
+        J, g = float(J), np.asarray(g)
+        pen = 0.5 * mu * (np.maximum(0.0, g + lam / mu) ** 2 - (lam / mu) ** 2)
+        v = math.log(J) + float(np.sum(pen)) if (math.isfinite(J) and J > 0) else math.inf
+        return v, (J, g, None)
 
     v0, (J0, g0, _) = full(params)
     best, best_v = params, float(v0)
@@ -1026,7 +1051,8 @@ def _lbfgs_polish(prob, limits, params, lam, mu, n, bar, record, it0):
 
 # ----------------------------------------------------------------------------- pure-JAX loop (batched)
 def run_al(prob: Problem, params0: Params, limits: Limits, *, steps: int = 60, outer: int = 3,
-           learning_rate: float = 0.03, mu0: float = 10.0, mu_max: float = 1e4, lam0=None):
+           learning_rate: float = 0.03, gain_lr: float = 3.0, mu0: float = 10.0, mu_max: float = 1e4,
+           lam0=None):
     """The augmented-Lagrangian Adam loop as one pure JAX function (``lax.scan``).
 
     No progress bar, no L-BFGS; usable under ``jit``, ``vmap`` and ``lax.map`` over
@@ -1035,7 +1061,7 @@ def run_al(prob: Problem, params0: Params, limits: Limits, *, steps: int = 60, o
     """
     n_inner = max(steps // outer, 1)
     sched = optax.cosine_decay_schedule(learning_rate, n_inner * outer, alpha=0.05)
-    step = _make_step(prob, sched)
+    step = _make_step(prob, sched, gain_lr)
     dt = prob.base.geometry.radius.dtype
     nc = len(CONSTRAINT_NAMES)
     lam = jnp.zeros(nc, dtype=dt) if lam0 is None else jnp.asarray(lam0, dtype=dt)
@@ -1078,7 +1104,8 @@ def _stack_limits(limits: Limits, field: str, values) -> Limits:
 
 
 def pareto(prob: Problem, params0: Params, limits: Limits, field: str, values, *, steps: int = 60,
-           outer: int = 3, learning_rate: float = 0.03, batch: str = "loop", quiet: bool = True):
+           outer: int = 3, learning_rate: float = 0.03, gain_lr: float = 3.0, lam0=None, mu0: float = 10.0,
+           batch: str = "loop", quiet: bool = True):
     """Optimise at each level ``values`` of one constraint (``Limits`` field ``field``).
 
     Every point starts from ``params0`` (warm start, e.g. the main optimum) and runs
@@ -1089,18 +1116,17 @@ def pareto(prob: Problem, params0: Params, limits: Limits, field: str, values, *
     Returns:
         list of ``(value, params, J, g)``.
     """
-    run = jax.jit(lambda lim: run_al(prob, params0, lim, steps=steps, outer=outer,
-                                     learning_rate=learning_rate))
+    def one(lim):
+        return run_al(prob, params0, lim, steps=steps, outer=outer, learning_rate=learning_rate,
+                      gain_lr=gain_lr, lam0=lam0, mu0=mu0)
+
+    run = jax.jit(one)
     stacked = _stack_limits(limits, field, values)
-    if batch == "vmap":
-        out = jax.vmap(lambda lim: run_al(prob, params0, lim, steps=steps, outer=outer,
-                                          learning_rate=learning_rate))
-        res = jax.jit(out)(stacked)
-        return [(float(v), jax.tree_util.tree_map(lambda x, i=i: x[i], res[0]), res[1][i], res[2][i])
-                for i, v in enumerate(values)]
-    if batch == "lax_map":
-        res = jax.jit(lambda s: jax.lax.map(lambda lim: run_al(prob, params0, lim, steps=steps, outer=outer,
-                                                               learning_rate=learning_rate), s))(stacked)
+    if batch in ("vmap", "lax_map"):
+        if batch == "vmap":
+            res = jax.jit(jax.vmap(one))(stacked)
+        else:
+            res = jax.jit(lambda s: jax.lax.map(one, s))(stacked)
         return [(float(v), jax.tree_util.tree_map(lambda x, i=i: x[i], res[0]), res[1][i], res[2][i])
                 for i, v in enumerate(values)]
     if batch != "loop":
@@ -1117,28 +1143,33 @@ def pareto(prob: Problem, params0: Params, limits: Limits, field: str, values, *
 
 
 # ----------------------------------------------------------------------------- gradient check
-def _flat_leaves(tree):
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
-    return leaves, treedef
-
-
 def _leaf_names(tree, prefix):
     paths = jax.tree_util.tree_flatten_with_path(tree)[0]
     return [prefix + jax.tree_util.keystr(p) for p, _ in paths]
 
 
+_CHECK_OUTPUTS = ("log_objective", *CONSTRAINT_NAMES)
+
+
+def _check_vector(J, g):
+    return jnp.concatenate([jnp.log(J)[None], g])
+
+
 def gradient_check(prob: Problem, limits: Limits, design: Design, K, *, rel_step: float = 1e-6,
                    floor: float = 1e-6, quiet: bool = True) -> dict:
-    """Central-difference check of the Jacobian of ``[J, g]`` w.r.t. every design leaf and every gain.
+    """Central-difference check of the Jacobian of ``[log J, g]`` w.r.t. every design leaf and every gain.
 
-    ``F(design, K) = [log J, g_1 .. g_7]`` (8 outputs; log J is what the optimiser
-    differentiates).  Reverse-mode Jacobian vs ``(F(x + h e_j) - F(x - h e_j)) / 2h`` for
-    every scalar entry of every leaf of the :class:`Design` (materials included) and every
-    entry of ``K``, with ``h = rel_step * max(|x_j|, 1e-3 max|leaf|)``.
+    ``F(design, K) = [log J, g_1 .. g_7]`` (8 outputs; ``log J`` is what the optimiser
+    differentiates).  The reverse-mode Jacobian (``jax.jacrev`` through the whole
+    pipeline) is compared with ``(F(x + h e_j) - F(x - h e_j)) / 2h`` for every scalar
+    entry of every leaf of the :class:`~jaxplat.design.Design` (materials, RWA and damping
+    included) and every entry of ``K``, with ``h = rel_step * max(|x_j|, 1e-3 max|leaf|)``.
+    The finite differences of the gains reuse the design's model (it does not depend on
+    ``K``), those of the design leaves rebuild everything.
 
-    Relative error of entry (o, j): ``|ad - fd| / max(|ad|, |fd|, floor * max_j |ad_o|)``
-    (entries below ``floor`` of output o's largest derivative are compared on that
-    scale, so noise-level derivatives do not dominate).  Needs float64.
+    Relative error of entry (o, j): ``|ad - fd| / max(|ad|, |fd|, floor * max_j |ad_oj|)``,
+    i.e. derivatives below ``floor`` of output o's largest one are compared on that
+    scale (noise-level entries cannot dominate).  Needs float64.
 
     Returns:
         dict with ``max_rel_error``, ``n_entries``, ``worst`` (leaf, index, output, ad, fd),
@@ -1148,36 +1179,44 @@ def gradient_check(prob: Problem, limits: Limits, design: Design, K, *, rel_step
 
     def F(d, k):
         J, g, _ = evaluate(d, k, prob, limits)
-        return jnp.concatenate([jnp.log(J)[None], g])
+        return _check_vector(J, g)
 
-    Fj = jax.jit(F)
-    jac = jax.jit(jax.jacrev(F, argnums=(0, 1)))(design, K)
-    jd, jk = jac
+    def Fj(d, k):
+        J, g, _ = evaluate_jit(d, k, prob, limits)
+        return _check_vector(J, g)
+
+    jd, jk = jax.jit(jax.jacrev(F, argnums=(0, 1)))(design, K)
+
+    @jax.jit
+    def FK(model, gd, k):
+        J, gc, _ = control_part(model, design, k, prob, limits)
+        return _check_vector(J, jnp.stack([gc[0], gc[1], gd[0], gd[1], gd[2], gd[3], gc[2]]))
+
+    model, gd, _ = jax.jit(lambda d: design_part(d, prob, limits))(design)
     names = _leaf_names(design, "design") + ["K"]
-    leaves_d, treedef = _flat_leaves(design)
+    leaves_d, treedef = jax.tree_util.tree_flatten(design)
     jac_leaves = jax.tree_util.tree_leaves(jd) + [jk]
     x_leaves = list(leaves_d) + [K]
-    n_out = 8
-    # per-output scale
+    n_out = len(_CHECK_OUTPUTS)
     scale = np.zeros(n_out)
     for jl in jac_leaves:
         a = np.abs(np.asarray(jl)).reshape(n_out, -1)
         if a.size:
             scale = np.maximum(scale, a.max(axis=1))
 
-    def rebuild(idx, x_new):
-        ls = list(leaves_d)
-        if idx < len(ls):
-            ls[idx] = x_new
-            return jax.tree_util.tree_unflatten(treedef, ls), K
-        return design, x_new
+    def value(li, x_new):
+        if li < len(leaves_d):
+            ls = list(leaves_d)
+            ls[li] = x_new
+            return np.asarray(Fj(jax.tree_util.tree_unflatten(treedef, ls), K))
+        return np.asarray(FK(model, gd, x_new))
 
     worst = dict(rel_error=0.0)
     per_leaf = {}
     n_entries = sum(int(np.size(x)) for x in x_leaves)
     bar = _Progress(n_entries, quiet, label="gradient check")
     done = 0
-    for li, (x, jl, name) in enumerate(zip(x_leaves, jac_leaves, names)):
+    for li, (x, jl, name) in enumerate(zip(x_leaves, jac_leaves, names, strict=True)):
         xa = np.asarray(x, dtype=np.float64)
         ja = np.asarray(jl).reshape(n_out, -1)
         lmax = float(np.max(np.abs(xa))) if xa.size else 0.0
@@ -1189,24 +1228,524 @@ def gradient_check(prob: Problem, limits: Limits, design: Design, K, *, rel_step
             xm = xp.copy()
             xp[j] += h
             xm[j] -= h
-            fp = np.asarray(Fj(*rebuild(li, jnp.asarray(xp.reshape(xa.shape), dtype=x.dtype))))
-            fm = np.asarray(Fj(*rebuild(li, jnp.asarray(xm.reshape(xa.shape), dtype=x.dtype))))
+            fp = value(li, jnp.asarray(xp.reshape(xa.shape), dtype=x.dtype))
+            fm = value(li, jnp.asarray(xm.reshape(xa.shape), dtype=x.dtype))
             fd = (fp - fm) / (2 * h)
             ad = ja[:, j]
             den = np.maximum(np.maximum(np.abs(ad), np.abs(fd)), floor * scale)
             den = np.where(den > 0, den, 1.0)
             rel = np.abs(ad - fd) / den
+            rel = np.where(np.isfinite(rel), rel, np.inf)
             o = int(np.argmax(rel))
-            if rel[o] > err_leaf:
-                err_leaf = float(rel[o])
+            err_leaf = max(err_leaf, float(rel[o]))
             if rel[o] > worst["rel_error"]:
-                worst = dict(rel_error=float(rel[o]), leaf=name, index=int(j),
-                             output=(["log_objective", *CONSTRAINT_NAMES])[o], ad=float(ad[o]),
-                             fd=float(fd[o]))
+                worst = dict(rel_error=float(rel[o]), leaf=name, index=int(j), output=_CHECK_OUTPUTS[o],
+                             ad=float(ad[o]), fd=float(fd[o]))
             done += 1
             bar.update(done, f"max rel err {worst['rel_error']:.2e}")
         per_leaf[name] = err_leaf
     bar.close()
     return dict(max_rel_error=worst["rel_error"], n_entries=n_entries, worst=worst, per_leaf=per_leaf,
-                rel_step=rel_step, floor=floor, outputs=["log_objective", *CONSTRAINT_NAMES],
+                rel_step=rel_step, floor=floor, outputs=list(_CHECK_OUTPUTS),
                 seconds=time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------- batching benchmark
+_BENCH_CODE = r"""
+import json, sys, time
+import jax
+jax.config.update("jax_enable_x64", True)
+from jaxplat import optimize as o
+method, n_levels, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+print(json.dumps(o._bench_worker(method, n_levels, steps)))
+"""
+
+
+def _bench_worker(method: str, n_levels: int, steps: int) -> dict:
+    """One timing of :func:`pareto` batching (run in a subprocess by :func:`benchmark_batching`)."""
+    from .pof import dvf_gains as _dvf
+
+    prob, limits = make_problem({})
+    p0 = init_params(prob.base, _dvf(prob.N, 8, 8, 30.0))
+    levels = list(np.linspace(25.0, 100.0, n_levels))
+    t0 = time.perf_counter()
+    res = pareto(prob, p0, limits, "voltage", levels, steps=steps, outer=1, batch=method)
+    jax.block_until_ready(res[-1][2])
+    t1 = time.perf_counter()
+    res = pareto(prob, p0, limits, "voltage", levels, steps=steps, outer=1, batch=method)
+    jax.block_until_ready(res[-1][2])
+    t2 = time.perf_counter()
+    return dict(method=method, n_levels=n_levels, steps=steps, first_call_s=t1 - t0, second_call_s=t2 - t1,
+                J=[float(r[2]) for r in res])
+
+
+def benchmark_batching(n_levels: int = 2, steps: int = 4, timeout: float = 600.0,
+                       methods=("loop", "lax_map", "vmap")) -> list:
+    """Time the three ways of batching the optimisation over constraint levels.
+
+    Each method runs in its own Python subprocess with a wall-clock ``timeout`` (a
+    hang, as DESIGN.md section 3 reports for vmapped gradients through Cholesky + eigh
+    on this CPU, is recorded as ``"timeout"`` instead of blocking).  The first call
+    includes compilation, the second does not.
+
+    Returns:
+        list of dicts (``method``, ``first_call_s``, ``second_call_s``, ``J`` or ``error``).
+    """
+    out = []
+    for m in methods:
+        try:
+            r = subprocess.run([sys.executable, "-c", _BENCH_CODE, m, str(n_levels), str(steps)],
+                               capture_output=True, text=True, timeout=timeout, check=False)
+            lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+            out.append(json.loads(lines[-1]) if r.returncode == 0 and lines else
+                       dict(method=m, error=(r.stderr.strip().splitlines() or ["failed"])[-1]))
+        except subprocess.TimeoutExpired:
+            out.append(dict(method=m, error=f"timeout after {timeout:g} s"))
+    return out
+
+
+# ----------------------------------------------------------------------------- SciPy baseline
+def _flatten_params(p: Params):
+    leaves, treedef = jax.tree_util.tree_flatten(p)
+    sizes = [int(np.size(x)) for x in leaves]
+    shapes = [np.shape(x) for x in leaves]
+    vec = np.concatenate([np.asarray(x, dtype=np.float64).ravel() for x in leaves])
+
+    def unflat(v):
+        out, k = [], 0
+        for n, shp, x in zip(sizes, shapes, leaves, strict=True):
+            out.append(jnp.asarray(v[k:k + n].reshape(shp), dtype=x.dtype))
+            k += n
+        return jax.tree_util.tree_unflatten(treedef, out)
+
+    return vec, unflat
+
+
+def scipy_baseline(prob: Problem, limits: Limits, params0: Params, *, adam_steps: int = 150,
+                   learning_rate: float = 0.05, gain_lr: float = 3.0, mu: float = 10.0,
+                   max_seconds: float = 240.0) -> dict:
+    """Time-to-target comparison: JAX gradients vs SciPy with finite differences.
+
+    The problem is the merit at fixed multipliers ``lam = 0`` and penalty ``mu`` (a
+    quadratic penalty), in the same unconstrained variables from the same start.
+
+    1. JAX: ``adam_steps`` jitted Adam steps (the :func:`optimize` step) -> target value
+       ``f*`` = the best merit reached; time to reach it.
+    2. SciPy ``minimize(method="L-BFGS-B")`` with ``jac="2-point"`` finite differences of
+       the jitted merit, stopped when the merit reaches ``f*`` or after ``max_seconds``.
+    3. SciPy L-BFGS-B with the exact JAX gradient (same stopping rule), to separate the
+       effect of the gradient from that of the optimiser.
+
+    Returns:
+        dict with each method's ``seconds``, ``evaluations``, ``best`` and ``reached``.
+    """
+    import scipy.optimize as so
+
+    dt = prob.base.geometry.radius.dtype
+    lam = jnp.zeros(len(CONSTRAINT_NAMES), dtype=dt)
+    mu_j = jnp.asarray(mu, dtype=dt)
+    vec0, unflat = _flatten_params(params0)
+    f_jit = jax.jit(lambda p: _merit(p, lam, mu_j, prob, limits)[0])
+    vg_jit = jax.jit(jax.value_and_grad(lambda p: _merit(p, lam, mu_j, prob, limits)[0]))
+    jax.block_until_ready(f_jit(params0))
+    jax.block_until_ready(vg_jit(params0))
+    sched = optax.cosine_decay_schedule(learning_rate, max(adam_steps, 1), alpha=0.05)
+    step = jax.jit(_make_step(prob, sched, gain_lr))
+    carry = (params0, params0, optax.scale_by_adam().init(params0), jnp.asarray(0), jnp.asarray(1.0, dtype=dt))
+    jax.block_until_ready(step(carry, lam, mu_j, limits)[0][0].gains)  # compile
+    f0 = float(f_jit(params0))
+    t0 = time.perf_counter()
+    trace = []
+    for _ in range(adam_steps):
+        carry, (val, *_r) = step(carry, lam, mu_j, limits)
+        trace.append((time.perf_counter() - t0, float(val)))
+    t_adam = time.perf_counter() - t0
+    finite = [v for _, v in trace if math.isfinite(v)]
+    target = min(finite)
+    t_target = next(t for t, v in trace if v <= target)
+    res = dict(merit_start=f0, target=target, jax_adam=dict(seconds=t_target, seconds_total=t_adam,
+                                                            evaluations=adam_steps, best=target, reached=True),
+               n_variables=int(vec0.size), max_seconds=max_seconds)
+
+    class _Stop(Exception):
+        pass
+
+    def run(jac_mode):
+        state = dict(n=0, best=np.inf, t_hit=None)
+        t_start = time.perf_counter()
+
+        def fun(v):
+            state["n"] += 1
+            if time.perf_counter() - t_start > max_seconds:
+                raise _Stop
+            if jac_mode == "jax":
+                val, g = vg_jit(unflat(v))
+                val = float(val)
+                gv = np.concatenate([np.asarray(x, dtype=np.float64).ravel()
+                                     for x in jax.tree_util.tree_leaves(g)])
+            else:
+                val = float(f_jit(unflat(v)))
+            if not math.isfinite(val):
+                val = 1e6  # unstable loop: a large finite value keeps L-BFGS-B's line search going
+            if val < state["best"]:
+                state["best"] = val
+            if val <= target and state["t_hit"] is None:
+                state["t_hit"] = time.perf_counter() - t_start
+                raise _Stop
+            return (val, np.where(np.isfinite(gv), gv, 0.0)) if jac_mode == "jax" else val
+
+        try:
+            if jac_mode == "jax":
+                so.minimize(fun, vec0, jac=True, method="L-BFGS-B", options=dict(maxiter=100000))
+            else:
+                so.minimize(fun, vec0, jac="2-point", method="L-BFGS-B", options=dict(maxiter=100000))
+        except _Stop:
+            pass
+        el = time.perf_counter() - t_start
+        return dict(seconds=state["t_hit"] if state["t_hit"] is not None else el, evaluations=state["n"],
+                    best=state["best"], reached=state["t_hit"] is not None)
+
+    res["scipy_lbfgsb_finite_differences"] = run("fd")
+    res["scipy_lbfgsb_jax_gradient"] = run("jax")
+    return res
+
+
+# ----------------------------------------------------------------------------- the experiment
+def _tolist(x):
+    return np.asarray(x, dtype=np.float64).tolist()
+
+
+def _closed_loop_metrics(design: Design, K, prob: Problem, refs: dict, n_modes_reduced: int) -> dict:
+    """Paper-metric statistics of ``K`` on ``design``'s 6-mode and full-order (< 2 kHz) plants.
+
+    ``attenuation_db`` is ``20 log10(paper design's open-loop RMS / this closed-loop RMS)``
+    per sensor (so a design whose own open loop is worse cannot inflate it);
+    ``attenuation_db_own`` is this design's own open/closed ratio (the paper's
+    definition for a fixed structure).  Same for the RWA centroid translation and the
+    force transmitted to the base.
+    """
+    from .response import attenuation_db
+    from .statespace import reduced_plant
+
+    out = {}
+    for tag, red in (("reduced", reduced_plant(design, n_modes=n_modes_reduced)),
+                     ("full_order", reduced_plant(design, f_max_hz=2000.0))):
+        cz = jnp.concatenate([red.Cz_rwa[:3], red.Cz_base], axis=0)
+        op = steady_state_covariance(red.plant, jnp.zeros_like(K), prob.tau, prob.W, cz)
+        cl = steady_state_covariance(red.plant, K, prob.tau, prob.W, cz)
+        ref = refs[tag]
+        out[tag] = dict(
+            n_states=int(red.plant.n_states),
+            attenuation_db=_tolist(attenuation_db(ref["sensors"], cl.sensor_rms)),
+            attenuation_db_own=_tolist(attenuation_db(op.sensor_rms, cl.sensor_rms)),
+            rwa_attenuation_db=_tolist(attenuation_db(ref["outputs"][:3], cl.output_rms[:3])),
+            rwa_attenuation_db_own=_tolist(attenuation_db(op.output_rms[:3], cl.output_rms[:3])),
+            base_force_attenuation_db=_tolist(attenuation_db(ref["outputs"][3:], cl.output_rms[3:])),
+            base_force_attenuation_db_own=_tolist(attenuation_db(op.output_rms[3:], cl.output_rms[3:])),
+            sensor_rms_open_v=_tolist(op.sensor_rms), sensor_rms_closed_v=_tolist(cl.sensor_rms),
+            rwa_rms_closed_m=_tolist(cl.output_rms[:3]), base_force_rms_closed_n=_tolist(cl.output_rms[3:]),
+            actuator_peak_3sigma_v=_tolist(cl.actuator_peak),
+            spectral_radius=float(cl.spectral_radius), stable=bool(cl.stable))
+    return out
+
+
+def _open_refs(paper: Design, prob: Problem, n_modes_reduced: int) -> dict:
+    from .statespace import reduced_plant
+
+    refs = {}
+    for tag, red in (("reduced", reduced_plant(paper, n_modes=n_modes_reduced)),
+                     ("full_order", reduced_plant(paper, f_max_hz=2000.0))):
+        cz = jnp.concatenate([red.Cz_rwa[:3], red.Cz_base], axis=0)
+        K0 = jnp.zeros((prob.N, red.plant.n_inputs, red.plant.n_outputs), dtype=red.plant.A.dtype)
+        op = steady_state_covariance(red.plant, K0, prob.tau, prob.W, cz)
+        refs[tag] = dict(sensors=np.asarray(op.sensor_rms), outputs=np.asarray(op.output_rms))
+    return refs
+
+
+def _design_summary(design: Design) -> dict:
+    g, s, p = design.geometry, design.sections, design.piezo
+    return dict(radius_m=_tolist(g.radius), fold_angle_rad=_tolist(g.fold_angle),
+                vertical_lengths_m=_tolist(g.vertical_lengths), horizontal_lengths_m=_tolist(g.horizontal_lengths),
+                width_m=_tolist(s.width), thickness_m=_tolist(s.thickness), piezo_thickness_m=_tolist(p.thickness),
+                piezo_start=_tolist(p.start), piezo_extent=_tolist(p.extent))
+
+
+def _figures(out: Path, prob: Problem, res: OptResult, history: dict, dpi: int, pareto_res=None):
+    from . import plot
+
+    h = {"objective (dB re paper open loop)": history["objective_db"],
+         "worst normalised constraint": history["worst_constraint"],
+         **{f"g: {k}": history[k] for k in CONSTRAINT_NAMES}}
+    fig = plot.plot_history(h, title=f"Optimisation history (objective: {prob.objective})")
+    plot.save(fig, out / "history.png", dpi)
+    f = np.logspace(1.0, np.log10(3000.0), 300)
+    m0 = jax.jit(lambda d: design_model(d, prob.n_modes))(res.design0)
+    m1 = jax.jit(lambda d: design_model(d, prob.n_modes))(res.design)
+    for name, cz0, cz1, labels, unit in (
+            ("rwa", m0.Cz_rwa, m1.Cz_rwa, ["x", "y", "z"], "dB re 1 m/N"),
+            ("sensors", None, None, [f"sensor {i + 1}" for i in range(8)], "dB re 1 V/N")):
+        H0 = np.asarray(pof_frf_(m0.plant, res.K0, prob.tau, f, cz0))
+        H1 = np.asarray(pof_frf_(m1.plant, res.K, prob.tau, f, cz1))
+        fig = plot.plot_frf(f, H0, H1, labels=labels, input_labels=["Fx", "Fy", "Fz"],
+                            title=f"Disturbance to {'RWA centroid translation' if name == 'rwa' else 'sensors'}"
+                                  ", closed loop: initial vs optimised", ylabel=f"|H| ({unit})",
+                            legend=("initial", "optimised"))
+        plot.save(fig, out / f"frf_{name}_before_after.png", dpi)
+    with plot._style():
+        fig = plot._figure((11.0, 5.0))
+        for i, (d, t) in enumerate(((res.design0, "initial design"), (res.design, "optimised design"))):
+            ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+            plot.plot_geometry(d, ax=ax, labels=False, title=t)
+    plot.save(fig, out / "geometry_before_after.png", dpi)
+    if pareto_res:
+        _pareto_figure(out, pareto_res, dpi)
+
+
+def pof_frf_(plant, K, tau, f, Cz=None):
+    from .response import pof_frf
+
+    return pof_frf(plant, K, tau, f, Cz)
+
+
+def _pareto_figure(out: Path, pres: dict, dpi: int):
+    from . import plot
+
+    with plot._style():
+        fig = plot._figure((9.0, 3.6))
+        for i, (key, xlabel) in enumerate((("voltage", "3-sigma voltage limit (V)"),
+                                           ("mass", "mass limit (x paper design)"))):
+            if key not in pres:
+                continue
+            ax = fig.add_subplot(1, 2, i + 1)
+            pts = pres[key]
+            x = [p["level"] for p in pts]
+            for lab, k in (("objective (-dB)", "objective_attenuation_db"),
+                           ("RWA x (dB)", "rwa_attenuation_db_x"), ("sensor 1 (dB)", "sensor1_attenuation_db"),
+                           ("sensor 5 (dB)", "sensor5_attenuation_db")):
+                ax.plot(x, [p[k] for p in pts], marker="o", label=lab)
+            feas = [p for p in pts if not p["feasible"]]
+            if feas:
+                ax.plot([p["level"] for p in feas], [p["objective_attenuation_db"] for p in feas], "kx",
+                        ms=9, label="infeasible")
+            if key == "voltage":
+                ax.set_xscale("log")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("attenuation re paper open loop (dB)")
+            ax.legend(frameon=False, fontsize=7)
+        fig.suptitle("Pareto study: attenuation vs constraint level")
+    plot.save(fig, out / "pareto.png", dpi)
+
+
+def _pareto_points(prob, limits, res, field, levels, cfg_get, scale=1.0):
+    pts_raw = pareto(prob, res.params, limits, field, [v * scale for v in levels],
+                     steps=cfg_get("optimize.pareto_steps"), outer=2, learning_rate=0.3 * cfg_get("optimize.learning_rate"),
+                     gain_lr=cfg_get("optimize.gain_lr"), lam0=res.lam, mu0=res.mu,
+                     batch=cfg_get("optimize.pareto_batch"), quiet=True)
+    ev = functools.partial(evaluate_jit, prob=prob)
+    pts = []
+    for lvl, (v, p, _J, _g) in zip(levels, pts_raw, strict=True):
+        lim = _stack_limits(limits, field, [v])
+        lim = jax.tree_util.tree_map(lambda x: x[0], lim)
+        d = to_design(p, prob.base)
+        Jv, gv, aux = ev(d, gains_of(p), limits=lim)
+        rep = constraint_report(aux, lim, prob.tau)
+        feas = all(r["satisfied"] for k, r in rep.items() if r.get("enforced"))
+        cz_ref = np.concatenate([prob.ref["rwa"], prob.ref["base"]])
+        m = jax.jit(lambda d_: design_model(d_, prob.n_modes))(d)
+        cov = steady_state_covariance(m.plant, gains_of(p), prob.tau, prob.W,
+                                      jnp.concatenate([m.Cz_rwa, m.Cz_base], axis=0))
+        att_s = 20 * np.log10(prob.ref["sensors"] / np.asarray(cov.sensor_rms))
+        att_o = 20 * np.log10(cz_ref / np.asarray(cov.output_rms))
+        pts.append(dict(level=float(lvl), limit_si=float(v), objective=float(Jv),
+                        objective_attenuation_db=float(-10 * np.log10(float(Jv))), feasible=feas,
+                        worst_constraint=float(np.max(np.asarray(gv))),
+                        rwa_attenuation_db_x=float(att_o[0]), rwa_attenuation_db=att_o[:3].tolist(),
+                        base_force_attenuation_db=att_o[3:].tolist(), sensor_attenuation_db=att_s.tolist(),
+                        sensor1_attenuation_db=float(att_s[0]), sensor5_attenuation_db=float(att_s[4]),
+                        voltage_3sigma_v=float(np.max(np.asarray(aux["actuator_peak"]))),
+                        mass_kg=float(aux["mass"])))
+    return pts
+
+
+def run_optimize(cfg: dict, out_dir, quiet: bool = False) -> dict:
+    """The joint design optimisation experiment (``jaxplat run optimize --out DIR``).
+
+    Writes ``summary.json``, ``history.json``, ``design.json`` (the optimised design,
+    :func:`jaxplat.io.save_design`), ``model.json``, ``plant.npz`` (6-mode reduced plant of
+    the optimised design), ``plant_full.npz`` (every mode below 2 kHz), ``controller.npz``
+    (``K``, ``K_initial``, ``tau``, ``N``) and the figures ``history.png``,
+    ``frf_rwa_before_after.png``, ``frf_sensors_before_after.png``,
+    ``geometry_before_after.png`` (and ``pareto.png``, ``pareto.json`` with
+    ``optimize.pareto = true``).  docs/optimize.md describes every entry.
+    """
+    from . import io
+
+    t_start = time.perf_counter()
+    timings = {}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    bar_quiet = bool(quiet or not get("optimize.progress"))
+    base = cfgmod.design_from_config(cfg)
+    prob, limits = make_problem(cfg, base)
+    n_red = int(get("controller.n_modes"))
+    m_, p_ = 8, 8
+    K0 = dvf_gains(prob.N, m_, p_, float(get("optimize.initial_gain"))).astype(base.geometry.radius.dtype)
+    params0 = init_params(base, K0, mode=get("optimize.mode"))
+    if get("optimize.frozen"):
+        params0 = params0.replace(frozen=True)
+    timings["setup_s"] = time.perf_counter() - t_start
+    log.info("optimize: objective %s, mode %s, %d design-model modes, tau = %.4g s, N = %d",
+             prob.objective, params0.mode, prob.n_modes, prob.tau, prob.N)
+
+    # no NaN at the (symmetric) start: value and gradient finite
+    dt = base.geometry.radius.dtype
+    v0, g0 = jax.jit(jax.value_and_grad(lambda p: _merit(p, jnp.zeros(7, dtype=dt), jnp.asarray(1.0, dtype=dt),
+                                                         prob, limits)[0]))(params0)
+    start_finite = bool(np.isfinite(float(v0)) and all(bool(jnp.all(jnp.isfinite(x)))
+                                                       for x in jax.tree_util.tree_leaves(g0)))
+
+    t0 = time.perf_counter()
+    res = optimize(prob, limits, params0, steps=get("optimize.steps"), outer=get("optimize.outer"),
+                   learning_rate=get("optimize.learning_rate"), gain_lr=get("optimize.gain_lr"),
+                   lbfgs_steps=get("optimize.lbfgs_steps"), mu0=get("optimize.mu0"),
+                   mu_max=get("optimize.mu_max"), quiet=bar_quiet)
+    timings["optimisation_s"] = time.perf_counter() - t0
+
+    J0, gv0, aux0 = evaluate_jit(res.design0, res.K0, prob, limits)
+    J1, gv1, aux1 = evaluate_jit(res.design, res.K, prob, limits)
+    pzt_lim = float(get("optimize.pzt_stress_limit"))
+    cons0 = constraint_report(aux0, limits, prob.tau, pzt_lim)
+    cons1 = constraint_report(aux1, limits, prob.tau, pzt_lim)
+
+    t0 = time.perf_counter()
+    refs = _open_refs(prob.paper, prob, n_red)
+    met0 = _closed_loop_metrics(res.design0, res.K0, prob, refs, n_red)
+    met1 = _closed_loop_metrics(res.design, res.K, prob, refs, n_red)
+    timings["evaluation_s"] = time.perf_counter() - t0
+
+    paper_ref = None
+    if get("optimize.paper_reference"):
+        from .pipeline import paper_problem, voltage_limited_design
+
+        t0 = time.perf_counter()
+        pp = paper_problem(prob.paper, n_modes=n_red, tau=prob.tau, N=prob.N, Q=get("controller.Q"),
+                           R=get("controller.R"), rms=get("disturbance.rms"), f_max=get("disturbance.f_max"))
+        res_v, r_scale = voltage_limited_design(pp, float(get("optimize.voltage_limit")),
+                                                get("controller.steps"), get("controller.learning_rate"))
+        paper_ref = dict(description="paper design, POF with the paper's weights and R scaled so that the "
+                                     "worst 3-sigma voltage meets the voltage limit (pipeline.voltage_limited_design)",
+                         R_scale=float(r_scale), **_closed_loop_metrics(prob.paper, res_v.K, prob, refs, n_red))
+        timings["paper_reference_s"] = time.perf_counter() - t0
+
+    grad = None
+    if get("optimize.gradient_check"):
+        t0 = time.perf_counter()
+        grad = gradient_check(prob, limits, res.design, res.K, quiet=bar_quiet)
+        timings["gradient_check_s"] = time.perf_counter() - t0
+        log.info("gradient check: max relative error %.2e over %d entries", grad["max_rel_error"],
+                 grad["n_entries"])
+
+    pareto_res = None
+    if get("optimize.pareto"):
+        t0 = time.perf_counter()
+        pareto_res = dict(
+            batch=get("optimize.pareto_batch"), steps=get("optimize.pareto_steps"),
+            voltage=_pareto_points(prob, limits, res, "voltage", _tolist(get("optimize.pareto_voltages")), get),
+            mass=_pareto_points(prob, limits, res, "mass", _tolist(get("optimize.pareto_mass_ratios")), get,
+                                scale=prob.mass_paper))
+        timings["pareto_s"] = time.perf_counter() - t0
+        (out / "pareto.json").write_text(json.dumps(pareto_res, indent=2))
+
+    baseline = None
+    if get("optimize.baseline"):
+        t0 = time.perf_counter()
+        baseline = scipy_baseline(prob, limits, params0, gain_lr=get("optimize.gain_lr"),
+                                  learning_rate=get("optimize.learning_rate"),
+                                  max_seconds=float(get("optimize.baseline_seconds")))
+        timings["baseline_s"] = time.perf_counter() - t0
+
+    # files
+    from .statespace import reduced_plant
+
+    red = reduced_plant(res.design, n_modes=n_red)
+    full = reduced_plant(res.design, f_max_hz=2000.0)
+    io.save_design(res.design, out / "design.json")
+    io.export_json(res.design, out / "model.json")
+    io.save_statespace(out / "plant.npz", red.plant, noise_psd=np.asarray(prob.W))
+    io.save_statespace(out / "plant_full.npz", full.plant, noise_psd=np.asarray(prob.W))
+    io.save_npz(out / "controller.npz", K=np.asarray(res.K), K_initial=np.asarray(res.K0),
+                tau=np.asarray(prob.tau), N=np.asarray(prob.N))
+    (out / "history.json").write_text(json.dumps(res.history))
+    if get("output.plots"):
+        t0 = time.perf_counter()
+        _figures(out, prob, res, res.history, get("output.dpi"), pareto_res)
+        timings["plots_s"] = time.perf_counter() - t0
+
+    enforced_ok = all(v["satisfied"] for v in cons1.values() if v.get("enforced"))
+    att1 = np.asarray(met1["reduced"]["attenuation_db"])
+    targets = dict(constraints_satisfied=enforced_ok, no_nan_at_start=start_finite,
+                   full_order_stable=met1["full_order"]["stable"])
+    if paper_ref is not None:
+        att_p = np.asarray(paper_ref["reduced"]["attenuation_db"])
+        targets["attenuation_10db_more_every_sensor"] = bool(np.all(att1 >= att_p + 10.0))
+        targets["attenuation_gain_db_vs_paper_50v"] = (att1 - att_p).tolist()
+    if grad is not None:
+        targets["gradient_within_1e-5"] = bool(grad["max_rel_error"] <= 1e-5)
+    summary = dict(
+        objective_name=prob.objective,
+        objective_definition=("mean over the outputs of (closed-loop RMS / paper design's open-loop RMS)^2 "
+                              f"on the {prob.n_modes}-mode design model"),
+        mode=params0.mode, frozen=bool(params0.frozen),
+        objective_initial=float(J0), objective_final=float(J1),
+        objective_db_initial=float(10 * np.log10(float(J0))), objective_db_final=float(10 * np.log10(float(J1))),
+        attenuation_db_initial=met0["reduced"]["attenuation_db"],
+        attenuation_db_final=met1["reduced"]["attenuation_db"],
+        attenuation_definition=("20 log10(paper design's open-loop sensor RMS / closed-loop sensor RMS), "
+                                "6-mode reduced plant, 1 N RMS (0-1 kHz) white force at node 1 per axis, "
+                                "as in the paper run; *_own: the design's own open/closed ratio"),
+        attenuation_db_own_initial=met0["reduced"]["attenuation_db_own"],
+        attenuation_db_own_final=met1["reduced"]["attenuation_db_own"],
+        initial=met0, final=met1, paper_reference=paper_ref,
+        constraints=cons1, constraints_initial=cons0,
+        multipliers={k: float(v) for k, v in zip(CONSTRAINT_NAMES, res.lam, strict=True)}, penalty=res.mu,
+        gradient_check=grad, pareto=pareto_res, baseline=baseline, targets=targets,
+        design_initial=_design_summary(res.design0), design_final=_design_summary(res.design),
+        frequencies_hz_initial=_tolist(aux0["f_hz"]), frequencies_hz_final=_tolist(aux1["f_hz"]),
+        tau=prob.tau, N=prob.N, n_modes_design_model=prob.n_modes,
+        load_case=dict(load_factor_g=float(get("optimize.load_factor")), force_n=prob.load,
+                       directions=["x", "y", "z"], applied_at="node 1 (RWA centroid)"),
+        mass_paper_kg=prob.mass_paper,
+        steps=dict(adam=len(res.history["objective"]) - 0, outer=get("optimize.outer"),
+                   lbfgs=get("optimize.lbfgs_steps")),
+        timings=timings)
+    summary["wall_time_s"] = time.perf_counter() - t_start
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _main(argv=None) -> int:  # pragma: no cover - developer entry point
+    """``python -m jaxplat.optimize bench|baseline``: the measurements of docs/optimize.md."""
+    import argparse
+
+    jax.config.update("jax_enable_x64", True)
+    ap = argparse.ArgumentParser(prog="python -m jaxplat.optimize")
+    ap.add_argument("what", choices=("bench", "baseline"))
+    ap.add_argument("--levels", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=4)
+    ap.add_argument("--timeout", type=float, default=600.0)
+    ap.add_argument("--seconds", type=float, default=240.0)
+    ap.add_argument("--adam-steps", type=int, default=150)
+    a = ap.parse_args(argv)
+    if a.what == "bench":
+        print(json.dumps(benchmark_batching(a.levels, a.steps, a.timeout), indent=2))
+    else:
+        prob, limits = make_problem({})
+        p0 = init_params(prob.base, dvf_gains(prob.N, 8, 8, 30.0))
+        print(json.dumps(scipy_baseline(prob, limits, p0, adam_steps=a.adam_steps, max_seconds=a.seconds),
+                         indent=2))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(_main())

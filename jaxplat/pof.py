@@ -369,6 +369,7 @@ def _design_core(sys, C, Q, R, F, P_dev, X0, K_init, *, steps, learning_rate, lb
 
     def safe_obj(theta, theta_safe):
         """J/J_ref where rho < rho_max, +inf elsewhere (no NaN in the gradient)."""
+        # stop_gradient: ok is a boolean branch selector; no derivative through eigvals
         ok = jax.lax.stop_gradient(rho_of(theta)) < rho_max
         t = jnp.where(ok, theta, theta_safe)
         val = raw_cost(t) / j_ref

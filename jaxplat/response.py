@@ -327,6 +327,9 @@ def steady_state_covariance(plant: Plant, K, tau, W, Cz=None, Dz=None) -> Covari
     q_tau, ss = jax.lax.scan(noise_step, jnp.zeros((n, n), dtype=dtype), None, length=n_sub)
     q_tau = 0.5 * (q_tau + q_tau.T)
 
+    # stop_gradient: rho only selects the stable branch below; eigvals' derivative is
+    # undefined where eigenvalue moduli tie (conjugate pairs always do), so it must not
+    # enter the gradient.  CovarianceResult.spectral_radius is therefore not differentiable.
     rho = spectral_radius(jax.lax.stop_gradient(a_cl))
     stable = rho < 1.0
     a_safe = jnp.where(stable, a_cl, jnp.zeros_like(a_cl))
