@@ -45,9 +45,9 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 
+from jaxplat.discrete import zoh
 from jaxplat.linalg import dlyap, spectral_radius
 from jaxplat.statespace import Plant
 
@@ -71,29 +71,10 @@ __all__ = [
 # ---------------------------------------------------------------------------
 
 
-def _zoh(a, b, dt):
-    """Exact zero-order-hold discretisation ``(Phi, Gamma)`` of ``x' = a x + b v``.
-
-    ``expm([[a, b], [0, 0]] dt) = [[Phi, Gamma], [0, I]]``.  Private helper (to be
-    unified with :mod:`jaxplat.discrete`).
-
-    Args:
-        a: (n, n) 1/s.  b: (n, r).  dt: step, s.
-
-    Returns:
-        ``Phi`` (n, n), ``Gamma`` (n, r).
-    """
-    n, r = b.shape
-    top = jnp.concatenate([a, b], axis=1)
-    big = jnp.concatenate([top, jnp.zeros((r, n + r), dtype=top.dtype)], axis=0) * dt
-    e = jsl.expm(big)
-    return e[:n, :n], e[:n, n:]
-
-
 def _fast_system(plant: Plant, dt):
     """``Phi, Gamma_u, Gamma_w`` of the plant sampled at ``dt`` (one expm)."""
     m = plant.B.shape[1]
-    phi, g = _zoh(plant.A, jnp.concatenate([plant.B, plant.E], axis=1), dt)
+    phi, g = zoh(plant.A, jnp.concatenate([plant.B, plant.E], axis=1), dt)
     return phi, g[:, :m], g[:, m:]
 
 
