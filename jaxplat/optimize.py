@@ -126,6 +126,9 @@ _OPT_FIELDS = {
                                     "translation, or the force transmitted to the base"),
     "optimize.n_modes": Field("int", 14, lo=1, hi=60,
                               doc="modes of the design model (14 = every mode below 2 kHz of the paper design)"),
+    "optimize.stability_modes": Field("int", 22, lo=6, hi=60,
+                                      doc="decay-rate constraint on the truncations 6, 10, 14, ... up to this "
+                                          "many modes (robustness to spillover)"),
     "optimize.steps": Field("int", 900, lo=0, doc="Adam steps in total (split over the outer iterations)"),
     "optimize.outer": Field("int", 6, lo=1, doc="augmented-Lagrangian outer iterations"),
     "optimize.learning_rate": Field("float", 0.05, lo=0.0, lo_open=True,
@@ -443,6 +446,22 @@ def design_model(design: Design, n_modes: int = 14) -> DesignModel:
                        K=Kc, T=T, data=data)
 
 
+def truncate(model: DesignModel, r: int):
+    """The first ``r`` modal coordinates of a design model: ``(plant, Cz_rwa, Cz_base)``.
+
+    Exact at the current design (the projected matrices are diagonal there); keep
+    ``r`` at a cluster boundary (6 + 4 k for this platform: the local piezo-beam modes
+    come in groups of four, one per folded beam).
+    """
+    n = model.plant.A.shape[0] // 2
+    if r > n:
+        raise ValueError(f"truncate: the model has {n} modes, asked for {r}")
+    idx = np.r_[0:r, n:n + r]
+    p = model.plant
+    plant = Plant(A=p.A[np.ix_(idx, idx)], B=p.B[idx], C=p.C[:, idx], E=p.E[idx])
+    return plant, model.Cz_rwa[:, idx], model.Cz_base[:, idx]
+
+
 def platform_mass(design: Design, data: dict | None = None):
     """Mass of the folded beams and their PZT layers, kg (the RWA and the load board excluded)."""
     data = data if data is not None else element_data(design)
@@ -573,7 +592,10 @@ class Problem:
         paper: the paper design (reference of every normalisation).
         tau, N: POF sampling (fixed during the optimisation: the paper run's 0.127 ms, 4).
         W: (3, 3) disturbance intensity, N^2 s (1 N RMS over 0-1 kHz per axis).
-        n_modes: modes of the design model.
+        n_modes: modes of the design model (objective and voltages).
+        stab_orders: truncations (numbers of modes) of the design model on which the
+            closed loop must meet the decay-rate constraint (robustness to the modes
+            left out of the objective's model: spillover).
         objective: "sensors" | "rwa" | "base".
         ref: open-loop RMS of the paper design on the design model: ``sensors`` (8,) V,
             ``rwa`` (3,) m, ``base`` (3,) N.
@@ -591,7 +613,8 @@ class Problem:
     N: int
     W: jax.Array
     n_modes: int = 14
-    objective: str = "sensors"
+    stab_orders: tuple = (6, 10, 14, 18, 22)
+    objective: str = "rwa"
     ref: dict = dataclasses.field(default_factory=dict)
     mass_paper: float = 0.0
     load: float = 0.0
@@ -612,14 +635,6 @@ def _soft_min(x, t):
     return m - t * jnp.log(jnp.sum(jnp.exp(-(x - m) / t)))
 
 
-def _cz(prob: Problem, model: DesignModel):
-    if prob.objective == "rwa":
-        return model.Cz_rwa
-    if prob.objective == "base":
-        return model.Cz_base
-    return jnp.concatenate([model.Cz_rwa, model.Cz_base], axis=0)
-
-
 def design_part(design: Design, prob: Problem, limits: Limits):
     """The design-only part of :func:`evaluate`: model, static response, mass, first frequency.
 
@@ -627,7 +642,7 @@ def design_part(design: Design, prob: Problem, limits: Limits):
         ``(model, g_design, aux)`` with ``g_design`` the normalised
         ``static_deflection, beam_stress, platform_mass, first_frequency`` constraints.
     """
-    model = design_model(design, prob.n_modes)
+    model = design_model(design, max(prob.n_modes, *prob.stab_orders))
     ks = prob.ks
     st = static_response(design, prob.load, model)
     g_d = _ks_max(st["deflection"] / limits.deflection, ks) - 1.0
@@ -650,8 +665,10 @@ def control_part(model: DesignModel, design: Design, K, prob: Problem, limits: L
         ``(J, g_control, aux)`` with ``g_control`` the normalised
         ``actuator_voltage_3sigma, pzt_field, decay_rate`` constraints.
     """
-    cz = _cz(prob, model)
-    cov = steady_state_covariance(model.plant, K, prob.tau, prob.W, cz)
+    plant, cz_rwa, cz_base = truncate(model, prob.n_modes)
+    cz = cz_rwa if prob.objective == "rwa" else cz_base if prob.objective == "base" else \
+        jnp.concatenate([cz_rwa, cz_base], axis=0)
+    cov = steady_state_covariance(plant, K, prob.tau, prob.W, cz)
     if prob.objective == "sensors":
         ratio = cov.sensor_rms / prob.ref["sensors"]
     elif prob.objective == "rwa":
@@ -664,14 +681,18 @@ def control_part(model: DesignModel, design: Design, K, prob: Problem, limits: L
     ks = prob.ks
     g_v = _ks_max(v3 / limits.voltage, ks) - 1.0
     g_e = _ks_max(v3 / hp / limits.field, ks) - 1.0
-    sys = sample(model.plant, prob.tau, prob.N)
-    a_cl = closed_loop(sys, K, model.plant.C)
-    lam = jnp.linalg.eigvals(a_cl)
-    sigma = -0.5 * jnp.log(jnp.real(lam) ** 2 + jnp.imag(lam) ** 2) / prob.tau
+    sig_list = []
+    for r in prob.stab_orders:
+        p_r = truncate(model, r)[0]
+        sys = sample(p_r, prob.tau, prob.N)
+        lam = jnp.linalg.eigvals(closed_loop(sys, K, p_r.C))
+        sig_list.append(-0.5 * jnp.log(jnp.real(lam) ** 2 + jnp.imag(lam) ** 2) / prob.tau)
+    sigma = jnp.concatenate(sig_list)
     sig_soft = _soft_min(sigma, prob.decay_soft)
     g_r = 1.0 - sig_soft / limits.decay_min
     aux = dict(sensor_rms=cov.sensor_rms, output_rms=cov.output_rms, actuator_peak=v3,
                actuator_rms=cov.actuator_rms, field=v3 / hp, decay=sigma, decay_soft=sig_soft,
+               decay_by_order=jnp.stack([jnp.min(x) for x in sig_list]),
                stable=cov.stable, spectral_radius=cov.spectral_radius)
     return J, jnp.stack([g_v, g_e, g_r]), aux
 
@@ -710,10 +731,12 @@ def _exact_values(aux) -> dict:
     )
 
 
-def constraint_report(aux, limits: Limits, tau: float, pzt_stress_limit: float | None = None) -> dict:
+def constraint_report(aux, limits: Limits, tau: float, pzt_stress_limit: float | None = None,
+                      orders=None) -> dict:
     """``name -> {value, limit, unit, satisfied, kind}`` from the exact (not smoothed) values.
 
-    ``decay_rate`` is also given as the equivalent spectral radius per tau.
+    ``decay_rate`` is also given as the equivalent spectral radius per tau (and, with
+    ``orders`` = ``Problem.stab_orders``, per truncation of the design model).
     """
     ex = _exact_values(aux)
     fields = ("voltage", "field", "deflection", "stress", "mass", "f1_min", "decay_min")
@@ -729,6 +752,9 @@ def constraint_report(aux, limits: Limits, tau: float, pzt_stress_limit: float |
                       satisfied=sat, enforced=True)
     rho = float(np.max(np.exp(-np.asarray(aux["decay"]) * tau)))
     out["decay_rate"]["spectral_radius"] = rho
+    if "decay_by_order" in aux and orders is not None:
+        out["decay_rate"]["by_truncation"] = {str(r): float(v) for r, v in
+                                              zip(orders, np.asarray(aux["decay_by_order"]), strict=True)}
     out["decay_rate"]["spectral_radius_limit"] = float(np.exp(-lim["decay_rate"] * tau))
     out["closed_loop_stable"] = dict(value=float(np.asarray(aux["spectral_radius"])), limit=1.0, unit="",
                                      kind="max", satisfied=bool(np.asarray(aux["stable"])), enforced=True)
@@ -786,7 +812,9 @@ def make_problem(cfg: dict | None = None, base: Design | None = None) -> tuple[P
     n_modes = int(get("optimize.n_modes"))
     s_rms, r_rms, b_rms, mass = _open_loop_reference(paper, n_modes, tau, N, W)
     load = float(np.asarray(base.rwa.mass)) * float(get("optimize.load_factor")) * STANDARD_GRAVITY
-    prob = Problem(base=base, paper=paper, tau=tau, N=N, W=W, n_modes=n_modes,
+    n_stab = int(get("optimize.stability_modes"))
+    orders = tuple(sorted({r for r in range(6, n_stab + 1, 4)} | {n_stab}))
+    prob = Problem(base=base, paper=paper, tau=tau, N=N, W=W, n_modes=n_modes, stab_orders=orders,
                    objective=get("optimize.objective"),
                    ref=dict(sensors=np.asarray(s_rms), rwa=np.asarray(r_rms), base=np.asarray(b_rms)),
                    mass_paper=float(mass), load=load)
@@ -1155,25 +1183,52 @@ def _check_vector(J, g):
     return jnp.concatenate([jnp.log(J)[None], g])
 
 
-def gradient_check(prob: Problem, limits: Limits, design: Design, K, *, rel_step: float = 1e-6,
-                   floor: float = 1e-6, quiet: bool = True) -> dict:
+def _central(value, li, x, xa, j, hh):
+    xp = xa.reshape(-1).copy()
+    xm = xp.copy()
+    xp[j] += hh
+    xm[j] -= hh
+    fp = value(li, jnp.asarray(xp.reshape(xa.shape), dtype=x.dtype))
+    fm = value(li, jnp.asarray(xm.reshape(xa.shape), dtype=x.dtype))
+    return (fp - fm) / (2 * hh)
+
+
+def gradient_check(prob: Problem, limits: Limits, design: Design, K, *, rel_step: float = 1e-3,
+                   floor: float = 1e-4, quiet: bool = True) -> dict:
     """Central-difference check of the Jacobian of ``[log J, g]`` w.r.t. every design leaf and every gain.
 
     ``F(design, K) = [log J, g_1 .. g_7]`` (8 outputs; ``log J`` is what the optimiser
     differentiates).  The reverse-mode Jacobian (``jax.jacrev`` through the whole
-    pipeline) is compared with ``(F(x + h e_j) - F(x - h e_j)) / 2h`` for every scalar
-    entry of every leaf of the :class:`~jaxplat.design.Design` (materials, RWA and damping
-    included) and every entry of ``K``, with ``h = rel_step * max(|x_j|, 1e-3 max|leaf|)``.
-    The finite differences of the gains reuse the design's model (it does not depend on
-    ``K``), those of the design leaves rebuild everything.
+    pipeline) is compared with central differences for every scalar entry ``x_j`` of
+    every leaf of the :class:`~jaxplat.design.Design` (materials, RWA and damping
+    included) and every entry of ``K``.  Entry scale ``s_j = max(|x_j|, 1e-3 max|leaf|)``,
+    step ``h = rel_step * s_j`` (piezo start/extent: at most a quarter of the distance to
+    the edge of ``0 <= start``, ``start + extent <= 1``, where the patch is clipped to its
+    beam, a kink); the central differences at ``h`` and ``h/2`` are
+    Richardson-extrapolated, ``fd = (4 D(h/2) - D(h)) / 3``.  The finite differences of
+    the gains reuse the design's model (it does not depend on ``K``).
 
-    Relative error of entry (o, j): ``|ad - fd| / max(|ad|, |fd|, floor * max_j |ad_oj|)``,
-    i.e. derivatives below ``floor`` of output o's largest one are compared on that
-    scale (noise-level entries cannot dominate).  Needs float64.
+    Errors are measured on scaled sensitivities ``a = s_j dF_o/dx_j``:
+    ``rel = |a_ad - a_fd| / max(|a_ad|, |a_fd|, floor * S_o)`` with ``S_o`` the largest
+    ``|a_ad|`` of output o (sensitivities below ``floor`` of the largest are judged
+    against ``floor * S_o``).
+
+    Finite differences have their own error: round-off ``noise_o / h`` (``noise_o``,
+    the change of output o under a 1e-13 relative perturbation of every input, is
+    ~1e-11 for ``log J`` and ~1e-9 for the decay rate, whose eigenvalues are divided
+    by tau) plus truncation (estimated by ``|D(h/2) - D(h)| / 3``).  An entry is
+    *resolved* when that estimate is below 1e-6 of the compared magnitude.
+
+    Headline ``max_rel_error``: the largest over the 8 outputs of the norm-wise
+    relative error of that output's whole gradient, ``||a_ad - a_fd||_2 / ||a_ad||_2``
+    over all entries (scaled sensitivities).  Also ``max_rel_error_entrywise_resolved``
+    (largest entry-wise error among resolved entries; ``per_output``/``per_leaf`` give
+    where), ``max_rel_error_entrywise_all`` (over every entry, dominated by
+    finite-difference noise on negligible sensitivities) and ``n_unresolved``.
 
     Returns:
-        dict with ``max_rel_error``, ``n_entries``, ``worst`` (leaf, index, output, ad, fd),
-        ``per_leaf`` (max error per leaf), ``seconds``.
+        dict with the errors above, ``normwise_rel_error`` per output, ``n_entries``,
+        ``worst`` (leaf, index, output, ad, fd), ``noise``, ``seconds``.
     """
     t0 = time.perf_counter()
 
@@ -1198,11 +1253,27 @@ def gradient_check(prob: Problem, limits: Limits, design: Design, K, *, rel_step
     jac_leaves = jax.tree_util.tree_leaves(jd) + [jk]
     x_leaves = list(leaves_d) + [K]
     n_out = len(_CHECK_OUTPUTS)
-    scale = np.zeros(n_out)
-    for jl in jac_leaves:
-        a = np.abs(np.asarray(jl)).reshape(n_out, -1)
-        if a.size:
-            scale = np.maximum(scale, a.max(axis=1))
+    # round-off level of every output
+    f0 = np.asarray(Fj(design, K))
+    rng = np.random.default_rng(0)
+    noise = np.zeros(n_out)
+    for _ in range(3):
+        pert = [jnp.asarray(np.asarray(x) * (1 + 1e-13 * rng.standard_normal(np.shape(x))), dtype=x.dtype)
+                for x in x_leaves]
+        d_p = jax.tree_util.tree_unflatten(treedef, pert[:-1])
+        noise = np.maximum(noise, np.abs(np.asarray(Fj(d_p, pert[-1])) - f0))
+    noise = np.maximum(noise, 1e-15 * np.maximum(np.abs(f0), 1.0))
+
+    def scales(xa):
+        lmax = float(np.max(np.abs(xa))) if xa.size else 0.0
+        return np.maximum(np.maximum(np.abs(xa.reshape(-1)), 1e-3 * lmax), 1e-300)
+
+    S = np.zeros(n_out)
+    for x, jl in zip(x_leaves, jac_leaves, strict=True):
+        xa = np.asarray(x, dtype=np.float64)
+        if xa.size:
+            a = np.abs(np.asarray(jl).reshape(n_out, -1)) * scales(xa)[None, :]
+            S = np.maximum(S, a.max(axis=1))
 
     def value(li, x_new):
         if li < len(leaves_d):
@@ -1211,42 +1282,68 @@ def gradient_check(prob: Problem, limits: Limits, design: Design, K, *, rel_step
             return np.asarray(Fj(jax.tree_util.tree_unflatten(treedef, ls), K))
         return np.asarray(FK(model, gd, x_new))
 
-    worst = dict(rel_error=0.0)
+    worst: dict = dict(rel_error=0.0)
+    worst_all = 0.0
+    n_unres = 0
+    sq_diff = np.zeros(n_out)
+    sq_ad = np.zeros(n_out)
     per_leaf = {}
+    per_out = np.zeros(n_out)
+    per_out_at = [None] * n_out
     n_entries = sum(int(np.size(x)) for x in x_leaves)
     bar = _Progress(n_entries, quiet, label="gradient check")
     done = 0
     for li, (x, jl, name) in enumerate(zip(x_leaves, jac_leaves, names, strict=True)):
         xa = np.asarray(x, dtype=np.float64)
         ja = np.asarray(jl).reshape(n_out, -1)
-        lmax = float(np.max(np.abs(xa))) if xa.size else 0.0
+        sc = scales(xa)
         err_leaf = 0.0
+        if name.endswith(".piezo.start") or name.endswith(".piezo.extent"):
+            # stay inside 0 <= start, start + extent <= 1 (the patch is clipped to its beam there)
+            free_end = 1.0 - np.asarray(design.piezo.start) - np.asarray(design.piezo.extent)
+            margin = np.minimum(np.abs(xa.reshape(-1)), free_end)
+        else:
+            margin = np.full(xa.size, np.inf)
         for j in range(xa.size):
-            xj = xa.reshape(-1)[j]
-            h = rel_step * max(abs(xj), 1e-3 * lmax, 1e-12)
-            xp = xa.reshape(-1).copy()
-            xm = xp.copy()
-            xp[j] += h
-            xm[j] -= h
-            fp = value(li, jnp.asarray(xp.reshape(xa.shape), dtype=x.dtype))
-            fm = value(li, jnp.asarray(xm.reshape(xa.shape), dtype=x.dtype))
-            fd = (fp - fm) / (2 * h)
-            ad = ja[:, j]
-            den = np.maximum(np.maximum(np.abs(ad), np.abs(fd)), floor * scale)
+            h = min(rel_step * sc[j], 0.25 * margin[j])
+            d1 = _central(value, li, x, xa, j, h)
+            d2 = _central(value, li, x, xa, j, 0.5 * h)
+            fd = (4.0 * d2 - d1) / 3.0
+            fd_err = (noise / (0.5 * h) + np.abs(d2 - d1) / 3.0) * sc[j]
+            a_ad, a_fd = ja[:, j] * sc[j], fd * sc[j]
+            den = np.maximum(np.maximum(np.abs(a_ad), np.abs(a_fd)), floor * S)
             den = np.where(den > 0, den, 1.0)
-            rel = np.abs(ad - fd) / den
+            rel = np.abs(a_ad - a_fd) / den
             rel = np.where(np.isfinite(rel), rel, np.inf)
-            o = int(np.argmax(rel))
-            err_leaf = max(err_leaf, float(rel[o]))
-            if rel[o] > worst["rel_error"]:
-                worst = dict(rel_error=float(rel[o]), leaf=name, index=int(j), output=_CHECK_OUTPUTS[o],
-                             ad=float(ad[o]), fd=float(fd[o]))
+            worst_all = max(worst_all, float(np.max(rel)))
+            sq_diff += (a_ad - a_fd) ** 2
+            sq_ad += a_ad**2
+            resolved = fd_err <= 1e-6 * den
+            n_unres += int(np.sum(~resolved))
+            rel_r = np.where(resolved, rel, 0.0)
+            for o_ in np.nonzero(rel_r > per_out)[0]:
+                per_out_at[int(o_)] = (name, int(j))
+            per_out = np.maximum(per_out, rel_r)
+            o = int(np.argmax(rel_r))
+            err_leaf = max(err_leaf, float(rel_r[o]))
+            if rel_r[o] > worst["rel_error"]:
+                worst = dict(rel_error=float(rel_r[o]), leaf=name, index=int(j), output=_CHECK_OUTPUTS[o],
+                             ad=float(ja[o, j]), fd=float(fd[o]), scaled_ad=float(a_ad[o]),
+                             scaled_fd=float(a_fd[o]), output_scale=float(S[o]))
             done += 1
             bar.update(done, f"max rel err {worst['rel_error']:.2e}")
         per_leaf[name] = err_leaf
     bar.close()
-    return dict(max_rel_error=worst["rel_error"], n_entries=n_entries, worst=worst, per_leaf=per_leaf,
-                rel_step=rel_step, floor=floor, outputs=list(_CHECK_OUTPUTS),
+    normwise = np.sqrt(sq_diff) / np.maximum(np.sqrt(sq_ad), 1e-300)
+    return dict(max_rel_error=float(np.max(normwise)),
+                normwise_rel_error={k: float(v) for k, v in zip(_CHECK_OUTPUTS, normwise, strict=True)},
+                max_rel_error_entrywise_resolved=worst["rel_error"],
+                max_rel_error_entrywise_all=worst_all, n_entries=n_entries,
+                n_outputs=n_out, n_unresolved=n_unres, worst=worst, per_leaf=per_leaf,
+                per_output={k: dict(max_rel_error=float(v), at=a) for k, v, a in
+                            zip(_CHECK_OUTPUTS, per_out, per_out_at, strict=True)},
+                noise={k: float(v) for k, v in zip(_CHECK_OUTPUTS, noise, strict=True)},
+                rel_step=rel_step, floor=floor, outputs=list(_CHECK_OUTPUTS), output_scales=S.tolist(),
                 seconds=time.perf_counter() - t0)
 
 
@@ -1479,13 +1576,13 @@ def _figures(out: Path, prob: Problem, res: OptResult, history: dict, dpi: int, 
     fig = plot.plot_history(h, title=f"Optimisation history (objective: {prob.objective})")
     plot.save(fig, out / "history.png", dpi)
     f = np.logspace(1.0, np.log10(3000.0), 300)
-    m0 = jax.jit(lambda d: design_model(d, prob.n_modes))(res.design0)
-    m1 = jax.jit(lambda d: design_model(d, prob.n_modes))(res.design)
+    p0, r0, _ = truncate(jax.jit(lambda d: design_model(d, prob.n_modes))(res.design0), prob.n_modes)
+    p1, r1, _ = truncate(jax.jit(lambda d: design_model(d, prob.n_modes))(res.design), prob.n_modes)
     for name, cz0, cz1, labels, unit in (
-            ("rwa", m0.Cz_rwa, m1.Cz_rwa, ["x", "y", "z"], "dB re 1 m/N"),
+            ("rwa", r0, r1, ["x", "y", "z"], "dB re 1 m/N"),
             ("sensors", None, None, [f"sensor {i + 1}" for i in range(8)], "dB re 1 V/N")):
-        H0 = np.asarray(pof_frf_(m0.plant, res.K0, prob.tau, f, cz0))
-        H1 = np.asarray(pof_frf_(m1.plant, res.K, prob.tau, f, cz1))
+        H0 = np.asarray(pof_frf_(p0, res.K0, prob.tau, f, cz0))
+        H1 = np.asarray(pof_frf_(p1, res.K, prob.tau, f, cz1))
         fig = plot.plot_frf(f, H0, H1, labels=labels, input_labels=["Fx", "Fy", "Fz"],
                             title=f"Disturbance to {'RWA centroid translation' if name == 'rwa' else 'sensors'}"
                                   ", closed loop: initial vs optimised", ylabel=f"|H| ({unit})",
@@ -1548,7 +1645,7 @@ def _pareto_points(prob, limits, res, field, levels, cfg_get, scale=1.0):
         lim = jax.tree_util.tree_map(lambda x: x[0], lim)
         d = to_design(p, prob.base)
         Jv, gv, aux = ev(d, gains_of(p), limits=lim)
-        rep = constraint_report(aux, lim, prob.tau)
+        rep = constraint_report(aux, lim, prob.tau, orders=prob.stab_orders)
         feas = all(r["satisfied"] for k, r in rep.items() if r.get("enforced"))
         cz_ref = np.concatenate([prob.ref["rwa"], prob.ref["base"]])
         m = jax.jit(lambda d_: design_model(d_, prob.n_modes))(d)
@@ -1615,8 +1712,8 @@ def run_optimize(cfg: dict, out_dir, quiet: bool = False) -> dict:
     J0, gv0, aux0 = evaluate_jit(res.design0, res.K0, prob, limits)
     J1, gv1, aux1 = evaluate_jit(res.design, res.K, prob, limits)
     pzt_lim = float(get("optimize.pzt_stress_limit"))
-    cons0 = constraint_report(aux0, limits, prob.tau, pzt_lim)
-    cons1 = constraint_report(aux1, limits, prob.tau, pzt_lim)
+    cons0 = constraint_report(aux0, limits, prob.tau, pzt_lim, prob.stab_orders)
+    cons1 = constraint_report(aux1, limits, prob.tau, pzt_lim, prob.stab_orders)
 
     t0 = time.perf_counter()
     refs = _open_refs(prob.paper, prob, n_red)

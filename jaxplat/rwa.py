@@ -549,20 +549,35 @@ def run_rwa(cfg: dict, out_dir, quiet: bool = False) -> dict:
     ``summary.json``, ``sweep.npz`` and ``waterfall.png``, ``waterfall_base_force.png``,
     ``campbell.png``, ``sweep_rms.png``.
     """
-    from . import io
-    from .pipeline import _design, paper_problem
+    from .montecarlo import _Watchdog
 
     t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
     design = cfgmod.design_from_config(cfg)
+
+    wd = _Watchdog(300.0, None, "rwa")
+    try:
+        return _run_rwa(cfg, out, quiet, design, wd, t_start)
+    finally:
+        wd.close()
+
+
+def _run_rwa(cfg, out, quiet, design, wd, t_start):
+    from . import io
+    from .pipeline import _design, paper_problem
+
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    wd.phase("nominal problem")
+    log.info("rwa: building the nominal problem and designing the POF controller")
     prob = paper_problem(design, n_modes=get("controller.n_modes"), tau=get("controller.tau"),
                          N=get("controller.N"), samples_per_period=get("controller.samples_per_period"),
                          Q=get("controller.Q"), R=get("controller.R"), rms=get("disturbance.rms"),
                          f_max=get("disturbance.f_max"))
     res = _design(prob, 1.0, get("controller.steps"), get("controller.learning_rate"))
     K = res.K
+    wd.phase("sweep")
+    log.info("rwa: sweep of %d speeds", int(_get(cfg, "rwa.n_rpm")))
     which = _get(cfg, "rwa.plant")
     red = prob.reduced if which == "reduced" else prob.full
     plant = wheel_plant(red, design.n_sub)
@@ -601,6 +616,8 @@ def run_rwa(cfg: dict, out_dir, quiet: bool = False) -> dict:
     check = None
     secs = float(_get(cfg, "rwa.check_seconds"))
     if secs > 0:
+        wd.phase("time-simulation check")
+        log.info("rwa: time-simulation check at %.0f rpm", float(_get(cfg, "rwa.check_rpm")))
         rpm_c = float(_get(cfg, "rwa.check_rpm"))
         H = harmonic_table(wheel)[0].size
         phases = np.asarray(jax.random.uniform(jax.random.PRNGKey(int(get("disturbance.seed"))), (H,),
@@ -641,6 +658,7 @@ def run_rwa(cfg: dict, out_dir, quiet: bool = False) -> dict:
     if get("output.plots"):
         from .plot import save
 
+        wd.phase("plots")
         dpi = int(get("output.dpi"))
         fmax = float(_get(cfg, "rwa.f_max_plot"))
         save(plot_waterfall(sw_o, sw_c, mode_f, f_max=fmax), out / "waterfall.png", dpi)

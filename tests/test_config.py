@@ -143,7 +143,8 @@ def test_builtin_configs_load_and_resolve():
         cfg = load_config(name)
         assert cfg["experiment"]["kind"] == name
         r = resolved_config(cfg)
-        assert set(r) == {"experiment", "design", "controller", "disturbance", "output"}
+        # the base sections; experiment modules may register more (config.extend_schema)
+        assert {"experiment", "design", "controller", "disturbance", "output"} <= set(r)
         json.dumps(r)  # serialisable
     r = resolved_config(load_config("paper"))
     c = r["controller"]
