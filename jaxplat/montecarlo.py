@@ -103,6 +103,7 @@ __all__ = [
     "time_simulation_check",
     "run_montecarlo",
     "DEFAULTS",
+    "set_blas_threads",
 ]
 
 log = logging.getLogger("jaxplat")
@@ -404,6 +405,45 @@ def make_sample_fn(nominal: Design, K, tau, W, scatter: Scatter, seed: int = 0, 
     return fn
 
 
+# --------------------------------------------------------------------------- BLAS threads
+
+
+def set_blas_threads(n: int = 1) -> list:
+    """Set the thread count of every loaded OpenBLAS (NumPy's and SciPy's) at run time.
+
+    jaxlib's CPU LAPACK kernels (Cholesky, eigh, LU, ...) call SciPy's OpenBLAS.  On a
+    small, oversubscribed machine (2 cores shared with other jobs) its worker threads
+    stall for ~140 ms per call (measured: a 144 x 144 LU took 0.16 ms with 1 thread and a
+    140-ms median with the default) -- a Monte Carlo over many small problems wants 1
+    thread.  Equivalent to starting the process with ``OPENBLAS_NUM_THREADS=1``.
+    Linux only (finds the libraries in ``/proc/self/maps``); elsewhere returns ``[]``.
+
+    Returns:
+        The ``library:symbol`` pairs that were called.
+    """
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as f:
+            paths = {ln.split()[-1] for ln in f if "/" in ln and "openblas" in ln.rsplit("/", 1)[-1].lower()}
+    except OSError:
+        return []
+    done = []
+    for path in sorted(paths):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for sym in ("scipy_openblas_set_num_threads", "scipy_openblas_set_num_threads64_",
+                    "openblas_set_num_threads", "openblas_set_num_threads64_"):
+            fn = getattr(lib, sym, None)
+            if fn is not None:
+                fn(ctypes.c_int(int(n)))
+                done.append(f"{os.path.basename(path)}:{sym}")
+                break
+    return done
+
+
 # --------------------------------------------------------------------------- progress and watchdog
 
 
@@ -555,7 +595,8 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
                     return jax.vmap(fn)(idx)
                 return jax.lax.map(fn, idx, batch_size=min(bs, idx.shape[0]))
 
-            prog = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=P("samples"), out_specs=P("samples")))
+            prog = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=P("samples"), out_specs=P("samples"),
+                                         check_vma=False))
             wd.phase("compile")
             t0 = time.perf_counter()
             compiled = prog.lower(jax.ShapeDtypeStruct((chunk_used,), jnp.int32, sharding=sh)).compile()
@@ -778,6 +819,7 @@ DEFAULTS = {
     "montecarlo.timeout_s": 1800.0,
     "montecarlo.redesign_steps": 100,
     "montecarlo.redesign_lbfgs_steps": 50,
+    "montecarlo.blas_threads": 1,
 }
 for _f in dataclasses.fields(Scatter):
     DEFAULTS[f"montecarlo.scatter.{_f.name}"] = _f.default
@@ -823,6 +865,7 @@ def _register_schema():
                                       doc="dump tracebacks and exit 124 past this per chunk (0 = off) [1800]"),
         "montecarlo.redesign_steps": Field("int", None, lo=0, doc="Adam steps of a per-sample re-design [100]"),
         "montecarlo.redesign_lbfgs_steps": Field("int", None, lo=0, doc="L-BFGS steps of a re-design [50]"),
+        "montecarlo.blas_threads": Field("int", None, lo=0, doc="OpenBLAS threads during the run (0 = leave) [1]"),
     }
     for f in dataclasses.fields(Scatter):
         unit = "m" if f.name.endswith("_tol") else ""
@@ -939,6 +982,8 @@ def run_montecarlo(cfg: dict, out_dir, quiet: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
     s = settings_from_config(cfg)
+    if int(s["montecarlo.blas_threads"]) > 0:
+        set_blas_threads(int(s["montecarlo.blas_threads"]))
     design = cfgmod.design_from_config(cfg)
     prob = paper_problem(design, n_modes=get("controller.n_modes"), tau=get("controller.tau"),
                          N=get("controller.N"), samples_per_period=get("controller.samples_per_period"),

@@ -121,7 +121,7 @@ _OPT_FIELDS = {
     "optimize.mode": Field("choice", "symmetric", choices=("symmetric", "free"),
                            doc="symmetric: one value per beam class shared by the 4 folded beams; "
                                "free: every design entry independent"),
-    "optimize.objective": Field("choice", "rwa", choices=("sensors", "rwa", "base"),
+    "optimize.objective": Field("choice", "base", choices=("sensors", "rwa", "base"),
                                 doc="closed-loop RMS to minimise: the 8 sensors, the RWA centroid "
                                     "translation, or the force transmitted to the base"),
     "optimize.n_modes": Field("int", 14, lo=1, hi=60,
@@ -451,15 +451,22 @@ def truncate(model: DesignModel, r: int):
 
     Exact at the current design (the projected matrices are diagonal there); keep
     ``r`` at a cluster boundary (6 + 4 k for this platform: the local piezo-beam modes
-    come in groups of four, one per folded beam).
+    come in groups of four, one per folded beam).  The state is balanced to
+    ``[omega eta, eta_dot]`` (a similarity transform: transfer functions, covariances
+    of the outputs and closed-loop eigenvalues are unchanged), so that ``A`` has entries
+    of order ``omega`` instead of ``omega^2``: the ZOH exponential of a stiff design's
+    high modes (tens of kHz) stays accurate.
     """
     n = model.plant.A.shape[0] // 2
     if r > n:
         raise ValueError(f"truncate: the model has {n} modes, asked for {r}")
     idx = np.r_[0:r, n:n + r]
     p = model.plant
-    plant = Plant(A=p.A[np.ix_(idx, idx)], B=p.B[idx], C=p.C[:, idx], E=p.E[idx])
-    return plant, model.Cz_rwa[:, idx], model.Cz_base[:, idx]
+    w = jnp.sqrt(jnp.maximum(model.omega2[:r], 1e-30))
+    s = jnp.concatenate([w, jnp.ones_like(w)])
+    A = p.A[np.ix_(idx, idx)] * s[:, None] / s[None, :]
+    plant = Plant(A=A, B=p.B[idx] * s[:, None], C=p.C[:, idx] / s[None, :], E=p.E[idx] * s[:, None])
+    return plant, model.Cz_rwa[:, idx] / s[None, :], model.Cz_base[:, idx] / s[None, :]
 
 
 def platform_mass(design: Design, data: dict | None = None):
@@ -635,6 +642,36 @@ def _soft_min(x, t):
     return m - t * jnp.log(jnp.sum(jnp.exp(-(x - m) / t)))
 
 
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def decay_rates(a, tau):
+    """Decay rates ``sigma_i = -ln|lambda_i(a)| / tau`` (1/s) of a discrete-time matrix.
+
+    The derivative is the first-order eigenvalue perturbation
+    ``d lambda_i = (V^-1 da V)_ii``, with the terms of eigenvalues whose eigenvector
+    matrix is numerically singular (a defective, e.g. symmetry-repeated, eigenvalue of
+    a non-normal closed loop) set to zero instead of NaN.  JAX's own ``eigvals``
+    derivative turns such a point into NaN gradients everywhere, even where the
+    eigenvalue's weight in the objective is zero (0 * inf).
+    """
+    lam = jnp.linalg.eigvals(a)
+    return -0.5 * jnp.log(jnp.real(lam) ** 2 + jnp.imag(lam) ** 2) / tau
+
+
+@decay_rates.defjvp
+def _decay_rates_jvp(tau, primals, tangents):
+    (a,), (da,) = primals, tangents
+    w, v = jnp.linalg.eig(a)
+    vinv = jnp.linalg.inv(v)
+    ok = jnp.all(jnp.isfinite(vinv), axis=1) & jnp.all(jnp.isfinite(v), axis=0)
+    vinv = jnp.where(ok[:, None], vinv, 0.0)
+    vv = jnp.where(ok[None, :], v, 0.0)
+    dw = jnp.einsum("ij,jk,ki->i", vinv, da.astype(v.dtype), vv)
+    mod2 = jnp.real(w) ** 2 + jnp.imag(w) ** 2
+    sigma = -0.5 * jnp.log(mod2) / tau
+    dsigma = -jnp.real(jnp.conj(w) * dw) / mod2 / tau
+    return sigma, jnp.where(ok, dsigma, 0.0)
+
+
 def design_part(design: Design, prob: Problem, limits: Limits):
     """The design-only part of :func:`evaluate`: model, static response, mass, first frequency.
 
@@ -678,15 +715,18 @@ def control_part(model: DesignModel, design: Design, K, prob: Problem, limits: L
     J = jnp.mean(ratio**2)
     hp = design.piezo.thickness
     v3 = cov.actuator_peak
+    # 3 sigma on every sub-interval (N, m): the KS over both keeps the derivative when
+    # sub-intervals tie (equal gains, e.g. the direct-velocity-feedback start), where the
+    # max over sub-intervals inside actuator_peak has a kink
+    v3_l = 3.0 * cov.actuator_rms_per_sub
     ks = prob.ks
-    g_v = _ks_max(v3 / limits.voltage, ks) - 1.0
-    g_e = _ks_max(v3 / hp / limits.field, ks) - 1.0
+    g_v = _ks_max(v3_l / limits.voltage, ks) - 1.0
+    g_e = _ks_max(v3_l / hp[None, :] / limits.field, ks) - 1.0
     sig_list = []
     for r in prob.stab_orders:
         p_r = truncate(model, r)[0]
         sys = sample(p_r, prob.tau, prob.N)
-        lam = jnp.linalg.eigvals(closed_loop(sys, K, p_r.C))
-        sig_list.append(-0.5 * jnp.log(jnp.real(lam) ** 2 + jnp.imag(lam) ** 2) / prob.tau)
+        sig_list.append(decay_rates(closed_loop(sys, K, p_r.C), prob.tau))
     sigma = jnp.concatenate(sig_list)
     sig_soft = _soft_min(sigma, prob.decay_soft)
     g_r = 1.0 - sig_soft / limits.decay_min
@@ -921,10 +961,17 @@ class _Progress:
             sys.stderr.flush()
 
 
-def _make_step(prob: Problem, sched, gain_lr: float = 1.0, b1=0.9, b2=0.999):
+_ADAM_B2 = 0.99
+_CLIP_NORM = 10.0
+
+
+def _make_step(prob: Problem, sched, gain_lr: float = 1.0, b1=0.9, b2=_ADAM_B2, clip=_CLIP_NORM):
     """One Adam step on the merit with rejection of non-finite (unstable) points.
 
     ``gain_lr`` multiplies the step of the gains relative to the design variables.
+    The gradient is clipped to a global norm ``clip`` first: close to the stability
+    boundary it is orders of magnitude larger than elsewhere and would otherwise
+    freeze Adam's second-moment estimate (``b2 = 0.99``: a memory of ~100 steps).
     """
     adam = optax.scale_by_adam(b1=b1, b2=b2)
 
@@ -933,6 +980,9 @@ def _make_step(prob: Problem, sched, gain_lr: float = 1.0, b1=0.9, b2=0.999):
         (val, (J, g, aux)), grad = jax.value_and_grad(_merit, has_aux=True)(params, lam, mu, prob, limits)
         finite = jnp.isfinite(val) & jax.tree_util.tree_reduce(
             lambda a, x: a & jnp.all(jnp.isfinite(x)), grad, jnp.asarray(True))
+        gnorm = jnp.sqrt(jax.tree_util.tree_reduce(lambda a, x: a + jnp.sum(jnp.where(jnp.isfinite(x), x, 0.0) ** 2),
+                                                   grad, jnp.asarray(0.0, dtype=val.dtype)))
+        grad = jax.tree_util.tree_map(lambda x: x * jnp.minimum(1.0, clip / jnp.maximum(gnorm, 1e-300)), grad)
         upd, new_state = adam.update(grad, opt_state, params)
         upd = upd.replace(gains=upd.gains * gain_lr)
         lr = sched(count)
@@ -952,7 +1002,7 @@ def _make_step(prob: Problem, sched, gain_lr: float = 1.0, b1=0.9, b2=0.999):
 def _al_update(lam, mu, g, prev_viol, mu_max, gamma=4.0):
     viol = float(np.max(np.maximum(g, 0.0)))
     lam = np.maximum(0.0, lam + mu * g)
-    if viol > 0.5 * prev_viol and viol > 1e-4:
+    if viol > 1e-3 or (viol > 0.5 * prev_viol and viol > 1e-4):
         mu = min(mu * gamma, mu_max)
     return lam, mu, viol
 
@@ -965,16 +1015,18 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
     * ``outer`` outer iterations of ``steps // outer`` Adam steps each on
       ``log J + PHR(g; lam, mu)``; learning rate ``learning_rate`` with a cosine decay to
       5 % over all the Adam steps; multipliers ``lam <- max(0, lam + mu g)`` after each
-      outer iteration, and ``mu <- 4 mu`` (up to ``mu_max``) when the worst violation did
-      not halve.
+      outer iteration, and ``mu <- 4 mu`` (up to ``mu_max``) when the worst violation
+      exceeds 1e-3 or did not halve.  Adam's moments restart with each outer iteration.
     * A step that reaches a non-finite merit (closed loop unstable, or a mechanism) is
       rejected and the step scale halved.
     * ``lbfgs_steps`` steps of ``optax.lbfgs`` (backtracking line search) on the final
       merit with the multipliers frozen; kept only if they lower the merit.
 
     Returns:
-        :class:`OptResult` (the final point is the best feasible-or-least-violating
-        iterate of the last outer iteration).
+        :class:`OptResult`.  The final point is the best iterate of the last outer
+        iteration (feasible first, then lowest merit); if that one violates a
+        constraint, the iterate with the lowest objective among all feasible ones
+        (every smooth, conservative ``g <= 0``) of the whole run, when there is one.
     """
     t0 = time.perf_counter()
     n_inner = max(steps // outer, 1) if steps > 0 else 0
@@ -984,7 +1036,7 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
     dt = prob.base.geometry.radius.dtype
     lam = np.zeros(len(CONSTRAINT_NAMES))
     mu = float(mu0)
-    opt_state = optax.scale_by_adam().init(params0)
+    opt_state = optax.scale_by_adam(b2=_ADAM_B2).init(params0)
     carry = (params0, params0, opt_state, jnp.asarray(0), jnp.asarray(1.0, dtype=dt))
     hist = {k: [] for k in ("objective", "objective_db", "merit", "worst_constraint", "step_scale",
                             "mu", *CONSTRAINT_NAMES)}
@@ -992,6 +1044,7 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
     prev_viol = np.inf
     it = 0
     best = None
+    best_feasible = None  # (J, params): lowest objective among iterates with every smooth g <= 0
 
     def record(val, J, g, scale):
         J = float(J)
@@ -1007,6 +1060,8 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
 
     for o in range(outer):
         best = None
+        # a new subproblem: restart Adam's moments from the current point
+        carry = (carry[0], carry[1], optax.scale_by_adam(b2=_ADAM_B2).init(carry[0]), carry[3], carry[4])
         for _ in range(n_inner):
             carry, (val, J, g, finite, scale) = step(carry, jnp.asarray(lam, dtype=dt), jnp.asarray(mu, dtype=dt),
                                                      limits)
@@ -1018,12 +1073,17 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
                 key = (max(float(np.max(g_np)), 0.0) > 1e-3, float(val))
                 if best is None or key < best[0]:
                     best = (key, carry[1], g_np)
+                if float(np.max(g_np)) <= 0.0 and (best_feasible is None or float(J) < best_feasible[0]):
+                    best_feasible = (float(J), carry[1])
             worst = int(np.argmax(g_np))
             bar.update(it, f"obj {hist['objective_db'][-1]:7.2f} dB  worst {CONSTRAINT_NAMES[worst]} "
                            f"{g_np[worst]:+.3f}  mu {mu:.0f}")
-        if best is not None and o < outer - 1:
-            lam, mu, prev_viol = _al_update(lam, mu, best[2], prev_viol, mu_max)
+        if o < outer - 1 and np.all(np.isfinite(g_np)):
+            # multiplier update at the end of the subproblem (its last iterate)
+            lam, mu, prev_viol = _al_update(lam, mu, g_np, prev_viol, mu_max)
     params = best[1] if best is not None else carry[0]
+    if best_feasible is not None and (best is None or float(np.max(best[2])) > 0.0):
+        params = best_feasible[1]
 
     if lbfgs_steps > 0:
         params = _lbfgs_polish(prob, limits, params, lam, mu, lbfgs_steps, bar, record, it)
@@ -1096,27 +1156,29 @@ def run_al(prob: Problem, params0: Params, limits: Limits, *, steps: int = 60, o
     inf = jnp.asarray(jnp.inf, dtype=dt)
 
     def inner(c, _):
-        carry, lam, mu, best = c
+        carry, lam, mu, best, g_last = c
         carry, (val, J, g, finite, _) = step(carry, lam, mu, limits)
         viol = jnp.maximum(jnp.max(g), 0.0)
         key_new = jnp.where(finite, jnp.where(viol > 1e-3, 1e6 + viol, val), inf)
         better = key_new < best[0]
         best = jax.tree_util.tree_map(lambda n_, o_: jnp.where(better, n_, o_),
                                       (key_new, carry[1], J, g), best)
-        return (carry, lam, mu, best), None
+        g_last = jnp.where(finite, g, g_last)
+        return (carry, lam, mu, best, g_last), None
 
     def outer_body(c, _):
         carry, lam, mu, prev = c
         best0 = (inf, carry[0], inf, jnp.full(nc, jnp.inf, dtype=dt))
-        (carry, lam, mu, best), _ = jax.lax.scan(inner, (carry, lam, mu, best0), None, length=n_inner)
-        g = best[3]
+        carry = (carry[0], carry[1], optax.scale_by_adam(b2=_ADAM_B2).init(carry[0]), carry[3], carry[4])
+        (carry, lam, mu, best, g), _ = jax.lax.scan(inner, (carry, lam, mu, best0, jnp.zeros(nc, dtype=dt)),
+                                                    None, length=n_inner)
         viol = jnp.max(jnp.maximum(g, 0.0))
         gf = jnp.where(jnp.isfinite(g), g, 0.0)
         lam_n = jnp.maximum(0.0, lam + mu * gf)
-        mu_n = jnp.where((viol > 0.5 * prev) & (viol > 1e-4), jnp.minimum(mu * 4.0, mu_max), mu)
+        mu_n = jnp.where((viol > 1e-3) | ((viol > 0.5 * prev) & (viol > 1e-4)), jnp.minimum(mu * 4.0, mu_max), mu)
         return (carry, lam_n, mu_n, viol), best
 
-    carry = (params0, params0, optax.scale_by_adam().init(params0), jnp.asarray(0),
+    carry = (params0, params0, optax.scale_by_adam(b2=_ADAM_B2).init(params0), jnp.asarray(0),
              jnp.asarray(1.0, dtype=dt))
     init = (carry, lam, jnp.asarray(mu0, dtype=dt), inf)
     _, bests = jax.lax.scan(outer_body, init, None, length=outer)
@@ -1448,7 +1510,8 @@ def scipy_baseline(prob: Problem, limits: Limits, params0: Params, *, adam_steps
     jax.block_until_ready(vg_jit(params0))
     sched = optax.cosine_decay_schedule(learning_rate, max(adam_steps, 1), alpha=0.05)
     step = jax.jit(_make_step(prob, sched, gain_lr))
-    carry = (params0, params0, optax.scale_by_adam().init(params0), jnp.asarray(0), jnp.asarray(1.0, dtype=dt))
+    carry = (params0, params0, optax.scale_by_adam(b2=_ADAM_B2).init(params0), jnp.asarray(0),
+             jnp.asarray(1.0, dtype=dt))
     jax.block_until_ready(step(carry, lam, mu_j, limits)[0][0].gains)  # compile
     f0 = float(f_jit(params0))
     t0 = time.perf_counter()

@@ -251,6 +251,12 @@ def mean_square(y):
 # --------------------------------------------------------------------------- sweep
 
 
+@jax.jit
+def _sweep_chunk(A, B, C, E, K, tau, f, w, Cz):
+    _, y = _harmonic_core(A, B, C, E, K, tau, f, w, Cz, False)
+    return jnp.abs(zeroth_harmonic(y, f, tau)), mean_square(y)
+
+
 def sweep(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, Cz, chunk: int = 4096) -> dict:
     """Wheel-speed sweep: per speed and harmonic, zeroth-harmonic amplitudes and mean squares.
 
@@ -282,9 +288,10 @@ def sweep(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, Cz, chunk: int = 4096
         m = fi.size
         fp = np.concatenate([fi, np.zeros(chunk - m)]) if m < chunk and S * H > chunk else fi
         wp = np.concatenate([w[sl], np.zeros((fp.size - m, 6))]) if fp.size > m else w[sl]
-        _, y = harmonic_response(plant, K, tau, fp, wp, Cz)
-        h0[sl] = np.abs(np.asarray(zeroth_harmonic(y, fp, tau)))[:m]
-        ms[sl] = np.asarray(mean_square(y))[:m]
+        a0, b0 = _sweep_chunk(plant.A, plant.B, plant.C, plant.E, jnp.asarray(K), jnp.asarray(tau, plant.A.dtype),
+                              jnp.asarray(fp, plant.A.dtype), jnp.asarray(wp), jnp.asarray(Cz))
+        h0[sl] = np.asarray(a0)[:m]
+        ms[sl] = np.asarray(b0)[:m]
     h0 = h0.reshape(S, H, r)
     ms = ms.reshape(S, H, r)
     return dict(rpm=rpm, freqs_hz=f.reshape(S, H), amplitude=a.reshape(S, H), h0_abs=h0, ms=ms,
@@ -300,19 +307,26 @@ def mode_crossings(freqs_hz, wheel: HarmonicWheel, rpm_max: float, rpm_min: floa
     """Speeds where harmonic lines ``h rpm / 60`` cross the modes.
 
     Returns:
-        ``fundamental``: one entry per mode with ``rpm = 60 f`` and whether it lies in the
-        range; ``in_range``: every (type, h, mode) crossing inside ``[rpm_min, rpm_max]``.
+        ``fundamental``: one entry per distinct mode frequency (a repeated pair is one
+        entry listing both ``modes``) with ``rpm = 60 f`` and whether it lies in the range;
+        ``in_range``: every (type, h, modes) crossing inside ``[rpm_min, rpm_max]``.
     """
     h, _, _, kind = harmonic_table(wheel)
     f = np.asarray(freqs_hz, dtype=np.float64)
-    fund = [dict(mode=j + 1, frequency_hz=float(fj), rpm=float(60 * fj),
-                 in_range=bool(rpm_min <= 60 * fj <= rpm_max)) for j, fj in enumerate(f)]
+    groups = []  # repeated pairs (rock, horizontal) reported once, with both mode numbers
+    for j, fj in enumerate(f):
+        if groups and abs(fj - groups[-1][1]) <= 1e-6 * abs(fj):
+            groups[-1][0].append(j + 1)
+        else:
+            groups.append(([j + 1], float(fj)))
+    fund = [dict(modes=g, frequency_hz=fj, rpm=60.0 * fj, in_range=bool(rpm_min <= 60 * fj <= rpm_max))
+            for g, fj in groups]
     cross = []
     for hi, ki in sorted(set(zip(h.tolist(), kind.tolist(), strict=True))):
-        for j, fj in enumerate(f):
+        for g, fj in groups:
             r = 60.0 * fj / hi
             if rpm_min <= r <= rpm_max:
-                cross.append(dict(type=TYPES[ki], h=float(hi), mode=j + 1, frequency_hz=float(fj), rpm=float(r)))
+                cross.append(dict(type=TYPES[ki], h=float(hi), modes=g, frequency_hz=fj, rpm=float(r)))
     cross.sort(key=lambda x: x["rpm"])
     return dict(fundamental=fund, in_range=cross)
 
@@ -476,6 +490,7 @@ DEFAULTS = {
     "rwa.check_rpm": 3000.0,
     "rwa.check_seconds": 0.1,
     "rwa.f_max_plot": 700.0,
+    "rwa.blas_threads": 1,
 }
 
 
@@ -495,6 +510,8 @@ def _register_schema():
                                doc="speed of the time-simulation check [3000]"),
         "rwa.check_seconds": Field("float", None, lo=0.0, unit="s", doc="simulated time of the check (0 = off) [0.1]"),
         "rwa.f_max_plot": Field("float", None, lo=0.0, lo_open=True, unit="Hz", doc="waterfall frequency axis [700]"),
+        "rwa.blas_threads": Field("int", None, lo=0, doc="OpenBLAS threads during the run (0 = leave; "
+                                                        "see jaxplat.montecarlo.set_blas_threads) [1]"),
     }, replace=True)
 
 
@@ -549,8 +566,10 @@ def run_rwa(cfg: dict, out_dir, quiet: bool = False) -> dict:
     ``summary.json``, ``sweep.npz`` and ``waterfall.png``, ``waterfall_base_force.png``,
     ``campbell.png``, ``sweep_rms.png``.
     """
-    from .montecarlo import _Watchdog
+    from .montecarlo import _Watchdog, set_blas_threads
 
+    if int(_get(cfg, "rwa.blas_threads")) > 0:
+        set_blas_threads(int(_get(cfg, "rwa.blas_threads")))
     t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,251 @@
+"""Joint design optimisation (jaxplat.optimize): parameters, model, constraints, gradients, loop."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxplat import optimize as opt
+from jaxplat.design import paper_design
+from jaxplat.pof import dvf_gains
+
+pytestmark = pytest.mark.timeout(600)
+
+
+@pytest.fixture(scope="module")
+def small():
+    """A cheap problem: 6-mode design model, decay constraint on the 6-mode loop only."""
+    prob, limits = opt.make_problem({"optimize": {"n_modes": 6, "stability_modes": 6, "objective": "rwa"}})
+    K0 = dvf_gains(prob.N, 8, 8, 30.0)
+    return prob, limits, K0
+
+
+# ----------------------------------------------------------------------------- parameters
+@pytest.mark.parametrize("mode", ["symmetric", "free"])
+def test_to_design_reproduces_start_and_respects_bounds(mode):
+    d = paper_design()
+    K = dvf_gains(4, 8, 8, 30.0)
+    p = opt.init_params(d, K, mode=mode)
+    d2 = opt.to_design(p, d)
+    np.testing.assert_allclose(d2.sections.width, d.sections.width, rtol=1e-12)
+    np.testing.assert_allclose(d2.sections.thickness, d.sections.thickness, rtol=1e-12)
+    np.testing.assert_allclose(d2.geometry.vertical_lengths, d.geometry.vertical_lengths, rtol=1e-12)
+    np.testing.assert_allclose(d2.geometry.radius, d.geometry.radius, rtol=1e-12)
+    np.testing.assert_allclose(d2.piezo.thickness, d.piezo.thickness, rtol=1e-12)
+    # full coverage is moved 0.1 % of the box inside (a sigmoid never reaches 0 or 1)
+    np.testing.assert_allclose(d2.piezo.start, 0.0005, rtol=1e-9)
+    assert np.all(np.asarray(d2.piezo.start + d2.piezo.extent) < 1.0)
+    np.testing.assert_allclose(opt.gains_of(p), K, rtol=1e-14)
+    if mode == "symmetric":
+        assert p.width_v.shape == (1,) and p.vertical_lengths.shape == (3,) and p.piezo_start.shape == (2,)
+    else:
+        assert p.width_v.shape == (12,) and p.vertical_lengths.shape == (4, 3) and p.piezo_start.shape == (8,)
+    # any unconstrained value maps inside the box
+    b = p.bounds
+    for big in (-40.0, 40.0):
+        q = jax.tree_util.tree_map(lambda x, big=big: jnp.full_like(x, big), p)
+        dq = opt.to_design(q, d)
+        w = np.asarray(dq.sections.width)
+        assert np.all(w >= b.width[0]) and np.all(w <= b.width[1])
+        s, e = np.asarray(dq.piezo.start), np.asarray(dq.piezo.extent)
+        assert np.all(s >= 0) and np.all(s + e <= 1.0 + 1e-12)
+        assert np.all(np.asarray(dq.geometry.horizontal_lengths) <= b.horizontal_length[1])
+
+
+def test_config_keys_registered():
+    from jaxplat import config
+
+    assert config.SCHEMA["optimize.voltage_limit"].default == 50.0
+    cfg = config.load_config("optimize")
+    assert config.get(cfg, "experiment.kind") == "optimize"
+    assert config.get(cfg, "optimize.objective") == "base"
+    with pytest.raises(config.ConfigError, match="optimize.objective"):
+        config.apply_overrides(cfg, ["optimize.objective=nonsense"])
+
+
+# ----------------------------------------------------------------------------- model and constraints
+def test_design_model_equals_reduced_plant():
+    from jaxplat.response import steady_state_covariance
+    from jaxplat.statespace import reduced_plant
+
+    d = paper_design()
+    m = jax.jit(lambda d: opt.design_model(d, 14))(d)
+    red = reduced_plant(d, f_max_hz=2000.0)
+    assert red.plant.n_states == 28
+    K = dvf_gains(4, 8, 8, 3.0)
+    W = 5e-4 * jnp.eye(3)
+    a = steady_state_covariance(m.plant, K, 1.2731449751433237e-4, W, m.Cz_base)
+    b = steady_state_covariance(red.plant, K, 1.2731449751433237e-4, W, red.Cz_base)
+    np.testing.assert_allclose(a.sensor_rms, b.sensor_rms, rtol=1e-8)
+    np.testing.assert_allclose(a.output_rms, b.output_rms, rtol=1e-8)
+    np.testing.assert_allclose(np.sqrt(m.omega2[:6]) / (2 * np.pi), red.omega[:6] / (2 * np.pi), rtol=1e-10)
+
+
+def _stiff_verticals():
+    """Paper geometry with (nearly) rigid vertical segments and (nearly) massless, compliant PZT."""
+    d = paper_design()
+    v = np.array([e - 1 for e in (1, 2, 3, 4, 9, 10, 11, 12, 17, 18, 19, 20)])
+    w = d.sections.width.at[v].set(0.06)
+    t = d.sections.thickness.at[v].set(0.06)
+    pzt = dataclasses.replace(d.pzt, E=jnp.asarray(1e-3), G=jnp.asarray(1e-3), rho=jnp.asarray(1e-3))
+    return dataclasses.replace(d, sections=dataclasses.replace(d.sections, width=w, thickness=t), pzt=pzt)
+
+
+def test_static_response_vs_folded_guided_beam():
+    """Vertical load on four folded beams whose vertical segments are rigid.
+
+    Each folded beam is two horizontal segments (length L, out and back) between a
+    guided end (the RWA, no rotation by symmetry) and a clamp.  The lever arm of the
+    load goes 0 -> L -> 0 along the strip, so compatibility gives the guiding moment
+    P L / 2, |M| = P L / 2 at every segment end, sigma = M / (b h^2 / 6) = 3 P L / (b h^2),
+    and the unit-load method the deflection P L^3 / (6 E I) per folded beam
+    (P = F / 4): delta = F L^3 / (24 E I).
+    """
+    d = _stiff_verticals()
+    F = 1000.0
+    st = jax.jit(lambda d: opt.static_response(d, F, opt.design_model(d, 6)))(d)
+    E, b, h, L = 73.1e9, 0.02, 0.005, 0.055
+    I = b * h**3 / 12
+    delta = F * L**3 / (24 * E * I)
+    np.testing.assert_allclose(st["displacement"][2, 2], delta, rtol=2e-3)  # load along +z
+    np.testing.assert_allclose(st["deflection"][2], delta, rtol=2e-3)
+    sigma = 3 * (F / 4) * L / (b * h**2)
+    horiz = np.array([e - 1 for e in (5, 6, 7, 8, 13, 14, 15, 16)])
+    s = np.asarray(st["stress"])[2][horiz]  # both ends of every horizontal segment
+    # smoothed |.| adds at most 3 x 0.1 MPa
+    np.testing.assert_allclose(s, sigma, rtol=3e-3, atol=4e5)
+
+
+def test_static_response_paper_design_symmetry_and_mass():
+    d = paper_design()
+    st = jax.jit(lambda d: opt.static_response(d, 1961.33, opt.design_model(d, 6)))(d)
+    defl = np.asarray(st["deflection"])
+    np.testing.assert_allclose(defl[0], defl[1], rtol=1e-9)  # x and y load cases by symmetry
+    assert 5e-4 < defl[2] < 1e-3 and 5e-4 < defl[0] < 1e-3  # 0.85 mm vertical, 0.73 mm lateral at 20 g
+    mass = float(opt.platform_mass(d))
+    lv = 2 * 0.01380950202 + 0.005
+    hand = 2790 * 0.02 * 0.005 * 4 * (lv + 2 * 0.055) + 7800 * 2 * 0.02 * 0.001 * 8 * 0.055
+    np.testing.assert_allclose(mass, hand, rtol=1e-9)
+
+
+def test_constraints_at_paper_design(small):
+    prob, limits, K0 = small
+    J, g, aux = opt.evaluate_jit(prob.base, K0, prob, limits)
+    rep = opt.constraint_report(aux, limits, prob.tau, 50e6, prob.stab_orders)
+    assert set(opt.CONSTRAINT_NAMES) <= set(rep)
+    for name in opt.CONSTRAINT_NAMES:
+        r = rep[name]
+        assert r["satisfied"], (name, r)
+        assert set(r) >= {"value", "limit", "satisfied"}
+    # smooth aggregates are conservative: g >= exact normalised value
+    ex = rep["actuator_voltage_3sigma"]["value"] / 50.0 - 1.0
+    assert float(g[0]) >= ex - 1e-12
+    f1 = rep["first_frequency"]["value"]
+    np.testing.assert_allclose(f1, 46.01, rtol=1e-3)
+    assert float(aux["f1_soft"]) <= f1 and float(aux["f1_soft"]) >= f1 - 0.5 * np.log(6) - 1e-9
+    np.testing.assert_allclose(rep["platform_mass"]["limit"], 1.1 * prob.mass_paper, rtol=1e-12)
+    np.testing.assert_allclose(rep["decay_rate"]["spectral_radius_limit"], np.exp(-5.0 * prob.tau), rtol=1e-12)
+
+
+# ----------------------------------------------------------------------------- gradients
+def test_merit_gradient_vs_central_differences(small):
+    """Directional derivatives of the whole merit (objective + AL terms) in free mode at the
+    symmetric start (repeated pairs split by the perturbation), Richardson central differences."""
+    prob, limits, K0 = small
+    p = opt.init_params(prob.base, K0, mode="free")
+    lam = jnp.asarray([0.1, 0.0, 0.2, 0.3, 0.0, 0.1, 0.05])
+    mu = jnp.asarray(10.0)
+
+    def f(q):
+        return opt._merit(q, lam, mu, prob, limits)[0]
+
+    fj = jax.jit(f)
+    val, grad = jax.jit(jax.value_and_grad(f))(p)
+    assert np.isfinite(float(val))
+    leaves = jax.tree_util.tree_leaves(grad)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in leaves), "NaN/inf gradient at the symmetric start"
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        v = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.standard_normal(np.shape(x))), p)
+        ad = sum(float(jnp.sum(a * b)) for a, b in zip(jax.tree_util.tree_leaves(grad),
+                                                           jax.tree_util.tree_leaves(v), strict=True))
+
+        def at(t, v=v):
+            return float(fj(jax.tree_util.tree_map(lambda x, y: x + t * y, p, v)))
+
+        h = 1e-3
+        d1 = (at(h) - at(-h)) / (2 * h)
+        d2 = (at(h / 2) - at(-h / 2)) / h
+        fd = (4 * d2 - d1) / 3
+        assert abs(ad - fd) <= 1e-5 * abs(fd) + 1e-9, (ad, fd)
+
+
+def test_gradient_check_reports_small_error(small):
+    prob, limits, K0 = small
+    d = paper_design()
+    # a non-symmetric, partially covered design so that nothing sits on a kink
+    d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, start=d.piezo.start + 0.1,
+                                                         extent=d.piezo.extent - 0.3))
+    res = opt.gradient_check(prob, limits, d, K0 * 1.3, quiet=True)
+    assert res["n_entries"] == 107 + 256
+    assert res["max_rel_error"] < 1e-5, res["normwise_rel_error"]
+    assert res["max_rel_error_entrywise_resolved"] < 1e-4
+
+
+# ----------------------------------------------------------------------------- the loop
+def test_short_optimisation_decreases_objective_and_stays_feasible(small, tmp_path):
+    from jaxplat import io
+
+    prob, limits, K0 = small
+    p0 = opt.init_params(prob.base, K0)
+    res = opt.optimize(prob, limits, p0, steps=24, outer=2, learning_rate=0.03, gain_lr=2.0, lbfgs_steps=0,
+                       quiet=True)
+    J0, g0, _ = opt.evaluate_jit(res.design0, res.K0, prob, limits)
+    J1, g1, aux = opt.evaluate_jit(res.design, res.K, prob, limits)
+    assert float(J1) < 0.9 * float(J0)
+    assert float(np.max(np.asarray(g0))) <= 0.0
+    rep = opt.constraint_report(aux, limits, prob.tau)
+    assert all(r["satisfied"] for r in rep.values()), rep
+    assert len(res.history["objective"]) == 24
+    # design.json round trip of the optimised design
+    path = io.save_design(res.design, tmp_path / "design.json")
+    back = io.load_design(path)
+    for a, b in zip(jax.tree_util.tree_leaves(res.design), jax.tree_util.tree_leaves(back), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    J2, _, _ = opt.evaluate_jit(back, res.K, prob, limits)
+    assert float(J2) == float(J1)
+
+
+def test_progress_bar_quiet(capsys):
+    bar = opt._Progress(3, quiet=True)
+    bar.update(1, "x", force=True)
+    bar.close()
+    assert capsys.readouterr().err == ""
+    bar = opt._Progress(3, quiet=False)
+    bar.update(3, "obj -3 dB", force=True)
+    bar.close()
+    err = capsys.readouterr().err
+    assert "3/3" in err and "obj -3 dB" in err
+
+
+@pytest.mark.slow
+def test_run_optimize_end_to_end(tmp_path):
+    import json
+
+    from jaxplat import config, io
+    from jaxplat.pipeline import RUNNERS
+
+    cfg = config.apply_overrides(config.load_config("optimize"), [
+        "optimize.steps=12", "optimize.outer=2", "optimize.gradient_check=false",
+        "optimize.paper_reference=false", "output.plots=true"])
+    s = RUNNERS["optimize"](config.resolved_config(cfg), tmp_path, quiet=True)
+    for f in ("summary.json", "design.json", "model.json", "plant.npz", "plant_full.npz", "controller.npz",
+              "history.png", "frf_rwa_before_after.png", "geometry_before_after.png"):
+        assert (tmp_path / f).exists(), f
+    s2 = json.loads((tmp_path / "summary.json").read_text())
+    assert len(s2["attenuation_db_final"]) == 8 and len(s2["attenuation_db_initial"]) == 8
+    assert s["objective_final"] <= s["objective_initial"]
+    assert {"value", "limit", "satisfied"} <= set(s2["constraints"]["actuator_voltage_3sigma"])
+    io.load_design(tmp_path / "design.json")
