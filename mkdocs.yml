@@ -62,6 +62,10 @@ nav:
   - Getting started: getting_started.md
   - The model: model.md
   - Paper reproduction: paper_reproduction.md
+  - Design optimisation: optimize.md
+  - Reaction-wheel sweeps: rwa.md
+  - Monte Carlo: montecarlo.md
+  - Performance: performance.md
   - Theory:
       - Frame elements and assembly: theory/frame.md
       - Constraints: theory/constraints.md

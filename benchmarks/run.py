@@ -138,7 +138,6 @@ def jax_objective(prob: Problem, eigensolver="full"):
 def bench_core(prob: Problem, repeats: int, fd: bool = True) -> dict:
     import jax
     import numpy as np
-
     import scipy_reference as sr
 
     f = jax_objective(prob)
@@ -177,7 +176,6 @@ def bench_core(prob: Problem, repeats: int, fd: bool = True) -> dict:
 def _fd(prob, p, K, g_design, g_K, n_design, n_gain, t_grad):
     """Central differences in SciPy over every supported design scalar and every gain."""
     import numpy as np
-
     import scipy_reference as sr
 
     keys = {  # reference parameter -> path of the design leaf
@@ -212,8 +210,10 @@ def _fd(prob, p, K, g_design, g_K, n_design, n_gain, t_grad):
                 q[k] = arr.reshape(base.shape) if base.ndim else float(arr[0])
                 vals.append(sr.forward_cost(q, K, prob.tau, prob.q, prob.r, prob.w))
                 n_ev += 1
-            fd_vals.append((vals[0] - vals[1]) / (2 * h))
-            ad_vals.append(float(ad[i]))
+            # compared as relative sensitivities x dJ/dx: the raw entries span 20 decades
+            # (E ~ 7e10 Pa against a damping coefficient of 2e-4 s)
+            fd_vals.append(x0 * (vals[0] - vals[1]) / (2 * h))
+            ad_vals.append(x0 * float(ad[i]))
     t_design = time.perf_counter() - t0
     # gains: the plant is reused (only the lifted cost is re-evaluated)
     pl = sr.reduced_plant(p, 6)
@@ -222,7 +222,9 @@ def _fd(prob, p, K, g_design, g_K, n_design, n_gain, t_grad):
     t1 = time.perf_counter()
     gk_fd = np.zeros(K.size)
     for i in range(K.size):
-        h = 1e-6 * max(abs(K.reshape(-1)[i]), 1e-3)
+        # one step for every gain, relative to the largest: the DVF start has exact zeros,
+        # and a step relative to |K_i| (1e-9 there) is pure round-off (cost ~1e5)
+        h = 1e-6 * float(np.max(np.abs(K)))
         vals = []
         for s in (1.0, -1.0):
             Kp = K.copy().reshape(-1)
@@ -245,7 +247,10 @@ def _fd(prob, p, K, g_design, g_K, n_design, n_gain, t_grad):
                 ad_speedup_vs_fd=t_fd / t_grad,
                 ad_vs_fd_max_rel_diff_design=float(np.max(rel_design[big])) if big.any() else None,
                 ad_vs_fd_median_rel_diff_design=float(np.median(rel_design[big])) if big.any() else None,
-                ad_vs_fd_max_rel_diff_gains=float(np.max(rel_gain)))
+                ad_vs_fd_n_design_compared=int(big.sum()),
+                ad_vs_fd_normwise_rel_diff_design=float(np.linalg.norm(fd_vals - ad_vals) / np.linalg.norm(ad_vals)),
+                ad_vs_fd_max_rel_diff_gains=float(np.max(rel_gain[np.abs(gk) > 1e-6 * np.max(np.abs(gk))])),
+                ad_vs_fd_normwise_rel_diff_gains=float(np.linalg.norm(gk_fd - gk) / np.linalg.norm(gk)))
 
 
 def bench_stages(prob: Problem, repeats: int) -> dict:
@@ -253,8 +258,8 @@ def bench_stages(prob: Problem, repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
-
     import scipy_reference as sr
+
     from jaxplat.constraints import constrained_matrices
     from jaxplat.discrete import sample
     from jaxplat.linalg import generalized_eigh_lowest
@@ -297,16 +302,19 @@ def bench_stages(prob: Problem, repeats: int) -> dict:
 def bench_montecarlo(prob: Problem, n: int, repeats: int, strategies: bool = True) -> dict:
     import jax
     import numpy as np
-
     import scipy_reference as sr
+
     from jaxplat import montecarlo as mc
 
     study = mc.MonteCarloStudy(nominal=prob.design, K=prob.K, tau=prob.tau, W=prob.W)
     fn = study.sample_fn()
     out = {}
     if strategies:
-        out["strategies"] = mc.measure_strategies(fn, n=n, batch_sizes=(1, 4, 8), repeats=repeats,
-                                                  timeout_s=600.0)
+        out["strategies"] = {}
+        for strat, b in (("loop", 1), ("map", 1), ("map", 4), ("map", 8), ("vmap", 1)):
+            name = strat if strat != "map" else f"map(batch_size={b})"
+            print(f"  strategy {name} ...", file=sys.stderr, flush=True)
+            out["strategies"][name] = _strategy_subprocess(strat, b, n, repeats)
     times = []
     res = None
     for _ in range(repeats):
@@ -322,11 +330,56 @@ def bench_montecarlo(prob: Problem, n: int, repeats: int, strategies: bool = Tru
     sp = [sr.montecarlo_sample(q, K, prob.tau, prob.w) for q in params]
     t_sp = (time.perf_counter() - t0) / n
     att_sp = np.array([a for a, _ in sp])
-    diff = float(np.max(np.abs(att_sp - np.asarray(res["attenuation_db"]))))
+    rho_sp = np.array([r for _, r in sp])
+    stable = np.asarray(res["stable"], dtype=bool)
+    # an unstable loop has no stationary RMS (jaxplat: -inf; SciPy's Lyapunov solve returns
+    # a meaningless number), so the attenuations are compared on the stable samples only
+    diff = float(np.max(np.abs(att_sp[stable] - np.asarray(res["attenuation_db"])[stable]))) if stable.any() else None
     out.update(per_sample_jaxplat_s=t_jax, per_sample_scipy_s=t_sp, montecarlo_speedup_vs_scipy=t_sp / t_jax,
-               samples=n, attenuation_max_abs_diff_db=diff, strategy=mc.DEFAULTS["montecarlo.strategy"],
+               samples=n, samples_stable=int(stable.sum()),
+               stability_agrees=bool(np.array_equal(stable, rho_sp < 1.0)),
+               attenuation_max_abs_diff_db=diff, strategy=mc.DEFAULTS["montecarlo.strategy"],
                batch_size=mc.DEFAULTS["montecarlo.batch_size"], devices=len(jax.devices()))
     return out
+
+
+STRATEGY_TIMEOUT_S = 240.0
+
+
+def _strategy_subprocess(strategy: str, batch_size: int, n: int, repeats: int) -> dict:
+    """One Monte Carlo batching strategy, timed in its own process.
+
+    A batched LAPACK call can deadlock on jaxlib 0.10 (docs/montecarlo.md); a hang is
+    recorded as ``{"error": "hung ..."}`` instead of taking the whole benchmark with it.
+    """
+    import subprocess
+
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--_strategy", strategy, "--_batch-size",
+           str(batch_size), "--mc-samples", str(n), "--repeats", str(repeats)]
+    t0 = time.perf_counter()
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=STRATEGY_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        return dict(error=f"hung: no result after {STRATEGY_TIMEOUT_S:.0f} s (killed)")
+    if p.returncode != 0:
+        return dict(error=f"exit status {p.returncode}: {p.stderr.strip().splitlines()[-1:]}",
+                    wall_s=time.perf_counter() - t0)
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _strategy_worker(strategy: str, batch_size: int, n: int, repeats: int) -> dict:
+    from jaxplat import montecarlo as mc
+
+    prob = Problem(1)
+    study = mc.MonteCarloStudy(nominal=prob.design, K=prob.K, tau=prob.tau, W=prob.W)
+    fn = study.sample_fn()
+    times, comp = [], None
+    for _ in range(repeats):
+        _, tm = mc.run_batched(fn, n, chunk=n, strategy=strategy, batch_size=batch_size, progress=False,
+                               watchdog_s=None, timeout_s=None)
+        times.append(tm["run_s"])
+        comp = tm["compile_s"] if comp is None else comp
+    return dict(per_sample_s=statistics.median(times) / n, compile_s=comp)
 
 
 def bench_scaling(n_subs, repeats: int, grad_max_nsub: int = 16) -> list:
@@ -350,8 +403,8 @@ def bench_scaling(n_subs, repeats: int, grad_max_nsub: int = 16) -> list:
         fe = jax.jit(generalized_eigh_lowest)
         fs = jax.jit(lambda k, m: subspace_eigh(k, m, 6))
         r = max(1, repeats if ns <= 4 else 1)
-        row["eigh_full_s"] = _median_time(lambda: fe(Kc, Mc), r)
-        row["eigh_subspace_s"] = _median_time(lambda: fs(Kc, Mc), r)
+        row["eigh_full_s"] = _median_time(lambda fe=fe, Kc=Kc, Mc=Mc: fe(Kc, Mc), r)
+        row["eigh_subspace_s"] = _median_time(lambda fs=fs, Kc=Kc, Mc=Mc: fs(Kc, Mc), r)
         for solver in ("full", "subspace"):
             f = jax_objective(prob, solver)
             fwd = jax.jit(f)
@@ -359,13 +412,14 @@ def bench_scaling(n_subs, repeats: int, grad_max_nsub: int = 16) -> list:
             fwd_c = fwd.lower(prob.design, prob.K).compile()
             row[f"compile_forward_{solver}_s"] = time.perf_counter() - t0
             row[f"cost_{solver}"] = float(fwd_c(prob.design, prob.K))
-            row[f"forward_{solver}_s"] = _median_time(lambda fwd_c=fwd_c: fwd_c(prob.design, prob.K), r)
+            row[f"forward_{solver}_s"] = _median_time(lambda fwd_c=fwd_c, d=prob.design, k=prob.K: fwd_c(d, k), r)
             if ns <= grad_max_nsub:
                 grad = jax.jit(jax.grad(f, argnums=(0, 1)))
                 t0 = time.perf_counter()
                 grad_c = grad.lower(prob.design, prob.K).compile()
                 row[f"compile_gradient_{solver}_s"] = time.perf_counter() - t0
-                row[f"gradient_{solver}_s"] = _median_time(lambda grad_c=grad_c: grad_c(prob.design, prob.K), r)
+                row[f"gradient_{solver}_s"] = _median_time(
+                    lambda grad_c=grad_c, d=prob.design, k=prob.K: grad_c(d, k), r)
             print(f"  n_sub={ns} {solver}: forward {row[f'forward_{solver}_s'] * 1e3:.1f} ms"
                   + (f", gradient {row[f'gradient_{solver}_s'] * 1e3:.1f} ms" if f"gradient_{solver}_s" in row else ""),
                   file=sys.stderr, flush=True)
@@ -377,8 +431,8 @@ def bench_scaling(n_subs, repeats: int, grad_max_nsub: int = 16) -> list:
 def bench_eig_accuracy() -> dict:
     """Relative error of SciPy's direct and inverse generalised eigh vs jaxplat (n_sub = 1)."""
     import numpy as np
-
     import scipy_reference as sr
+
     from jaxplat.design import paper_design
     from jaxplat.modal import modes
 
@@ -421,11 +475,17 @@ def main(argv=None) -> int:
     ap.add_argument("--mc-samples", type=int, default=None)
     ap.add_argument("--no-fd", action="store_true", help="skip the finite-difference gradient")
     ap.add_argument("--no-scaling", action="store_true", help="skip the mesh-subdivision table")
+    ap.add_argument("--_strategy", default=None, help=argparse.SUPPRESS)  # internal: one MC strategy
+    ap.add_argument("--_batch-size", type=int, default=1, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    if args._strategy:
+        print(json.dumps(_strategy_worker(args._strategy, args._batch_size, args.mc_samples or 16,
+                                          args.repeats or 2)))
+        return 0
     repeats = args.repeats or (3 if args.quick else 7)
     n_mc = args.mc_samples or (16 if args.quick else 64)
     n_subs = (1, 2, 4) if args.quick else (1, 2, 4, 8, 16)
@@ -473,7 +533,10 @@ def main(argv=None) -> int:
     if "strategies" in res["montecarlo"]:
         print("\nMonte Carlo per-sample time by strategy:")
         for k, v in res["montecarlo"]["strategies"].items():
-            print(f"  {k:22s} {v['per_sample_s'] * 1e3:8.2f} ms/sample  (compile {v['compile_s']:.1f} s)")
+            if "error" in v:
+                print(f"  {k:22s} {v['error']}")
+            else:
+                print(f"  {k:22s} {v['per_sample_s'] * 1e3:8.2f} ms/sample  (compile {v['compile_s']:.1f} s)")
     if args.json:
         print(json.dumps(res, default=float))
     return 0

@@ -24,8 +24,10 @@ What is computed per sample (:func:`evaluate_design`)
 -----------------------------------------------------
 Assembly, constraints, the generalised eigenproblem (full, or the partial
 subspace solver :func:`subspace_eigh`), the 6-mode reduced plant (Eq. 39-47) and
-the exact stationary covariance of the POF loop under the white-noise
-disturbance (:func:`jaxplat.response.steady_state_covariance`), open loop and
+the exact stationary covariance of the POF loop under the disturbance
+(:func:`jaxplat.response.steady_state_covariance`; ``jaxplat run montecarlo`` uses
+the paper run's band-limited force, the Butterworth shaping filter ``filt``, so a
+nominal sample reproduces ``jaxplat run paper`` exactly), open loop and
 closed loop with POF gains ``K``: sensor attenuation (dB), RWA-centroid
 translation attenuation, closed-loop spectral radius and stability.  The
 controller is fixed (robustness of a given design: ``tau``, ``N`` and ``K`` of
@@ -43,14 +45,18 @@ Batching and devices (:func:`run_batched`)
 The samples are processed in chunks (bounded memory); each chunk is a 1-D array of
 sample indices sharded over all devices with a 1-D :class:`jax.sharding.Mesh`
 (axis ``"samples"``) and :class:`~jax.sharding.NamedSharding`, and
-:func:`jax.shard_map` runs the per-device part: ``lax.map(..., batch_size=b)``
+:func:`jax.shard_map` runs the per-device part: ``lax.map(..., batch_size=1)``
 (default), ``vmap``, or (``strategy="loop"``) a Python loop of jitted calls on
-one device.  ``lax.map`` was chosen by measurement on 2 CPU cores
-(docs/performance.md, :func:`measure_strategies`): ``vmap`` of the whole
-assembly + eigh + covariance is slower than a loop here, and DESIGN.md sec. 3
-records ``jit(vmap(grad(...)))`` hangs on CPU.  With ``lax.map`` the inner batch
-has the same size ``b`` on every device, so per-sample results, and hence the
-statistics, are identical on 1 and 4 devices (tested).
+one device.  The default is forced by a deadlock, not only chosen by speed
+(docs/performance.md, :func:`measure_strategies`): jaxlib 0.10's CPU LAPACK kernels
+(Cholesky, triangular solve, eigh, LU) fan a *batched* call out over the intra-op
+thread pool and block waiting for it, so two batched LAPACK calls running at once
+(two devices, or two independent ops of one program) can occupy every pool thread
+and wait forever -- the hang DESIGN.md sec. 3 records for ``jit(vmap(grad(...)))``.
+Reproduced here: ``lax.map(batch_size=2)`` on 4 host devices hung 4 of 4 runs,
+``batch_size=1`` finished 4 of 4 (native stacks in docs/montecarlo.md).  With
+batch size 1 every LAPACK call has a batch of one and runs inline.  Sample ``i``
+gives the same results on 1 and 4 devices to ~1e-12 relative (tested).
 
 Never silently hung: a watchdog thread reports a chunk (or the compilation) that
 runs longer than ``watchdog_s`` and, with ``timeout_s``, dumps every thread's
@@ -189,13 +195,14 @@ def sample_design(nominal: Design, key, scatter: Scatter) -> Design:
 
 
 def _subspace_forward(K, M, k, p, iters):
-    """Lowest ``k`` modes of ``K phi = lam M phi`` by subspace iteration on the inverse problem.
+    """All ``p`` Ritz pairs of ``K phi = lam M phi`` by subspace iteration on the inverse problem.
 
     With ``K = L L^T`` the operator ``B = L^-1 M L^-T`` (never formed: two triangular
     solves and one product with M per application) has eigenvalues ``mu = 1/lam``;
     block power iteration on ``p`` vectors with QR re-orthonormalisation converges to
     the ``k`` largest ``mu`` at the rate ``lam_k / lam_{p+1}`` per iteration, followed
-    by a Rayleigh-Ritz step.
+    by a Rayleigh-Ritz step.  Returns ascending ``lam`` (p,), mass-normalised ``phi``
+    (n, p) and the Cholesky factor.
     """
     n = K.shape[0]
     dt = K.dtype
@@ -216,7 +223,7 @@ def _subspace_forward(K, M, k, p, iters):
     BY = apply_b(Y)
     H = Y.T @ BY
     mu, V = jnp.linalg.eigh(0.5 * (H + H.T))
-    mu, V = mu[::-1][:k], V[:, ::-1][:, :k]
+    mu, V = mu[::-1], V[:, ::-1]
     ok = mu > 0
     mu_safe = jnp.where(ok, mu, 1.0)
     lam = jnp.where(ok, 1.0 / mu_safe, jnp.inf)
@@ -227,16 +234,17 @@ def _subspace_forward(K, M, k, p, iters):
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4, 5))
 def _subspace_eigh(K, M, k, p, iters, adj_iters):
     lam, phi, _ = _subspace_forward(K, M, k, p, iters)
-    return lam, phi
+    return lam[:k], phi[:, :k]
 
 
 def _subspace_fwd(K, M, k, p, iters, adj_iters):
     lam, phi, L = _subspace_forward(K, M, k, p, iters)
-    return (lam, phi), (L, M, lam, phi)
+    return (lam[:k], phi[:, :k]), (L, K, M, lam, phi)
 
 
 def _subspace_bwd(k, p, iters, adj_iters, res, cot):
-    L, M, lam, phi = res
+    L, K, M, lam_all, phi_all = res
+    lam, phi = lam_all[:k], phi_all[:, :k]
     lam_bar, phi_bar = cot
     # within the retained set (F_ij = 1 / (lam_i - lam_j), zero inside a cluster)
     D = lam[:, None] - lam[None, :]
@@ -245,26 +253,49 @@ def _subspace_bwd(k, p, iters, adj_iters, res, cot):
     F = jnp.where(ok, 1.0 / jnp.where(ok, D, 1.0), 0.0)
     G = phi_bar.T @ phi  # G[i, j] = phibar_i . phi_j
     X = (G * F).T
+    # inside a cluster (and on the diagonal) only the symmetric part of phi_j^T M dphi_i is
+    # defined: -phi_j^T dM phi_i / 2 (from the M-orthonormality); the rotation part is dropped
+    Hm = (G * jnp.where(ok, 0.0, 1.0)).T
     Kb = phi @ (jnp.diag(lam_bar) + X) @ phi.T
-    Mb = -phi @ (jnp.diag(lam_bar * lam) + X * lam[None, :] + 0.5 * jnp.diag(jnp.diagonal(G))) @ phi.T
+    Mb = -phi @ (jnp.diag(lam_bar * lam) + X * lam[None, :] + 0.5 * Hm) @ phi.T
 
-    # out of the retained subspace: a_i in the M-complement with (K - lam_i M) a_i = P^T phibar_i,
-    # by the fixed point a <- P K^-1 (P^T phibar + lam M a) (rate lam_i / lam_{k+1}).
-    def pt(v):
+    # Out of the retained subspace: a_i, M-orthogonal to the retained modes, with
+    # (K - lam_i M) a_i = P^T phibar_i.  Split a = Ye c + r over the other p - k Ritz
+    # vectors Ye (Ritz values th) and the M-complement r of all p; block Gauss-Seidel:
+    # c = (Ye^T b - (K Ye)^T r) / (th - lam) exactly (Ye^T K Ye = diag th), then one
+    # preconditioned Richardson step on P^T (K - lam M) r = P^T t, t = b - (K - lam M) Ye c,
+    # whose rate is ~ lam_i / lam_{p+1} (not lam_i / lam_{k+1}).
+    Ye, th = phi_all[:, k:], lam_all[k:]
+    KYe, MYe = K @ Ye, M @ Ye
+    Y = phi_all
+
+    def pt_k(v):
         return v - M @ (phi @ (phi.T @ v))
 
-    def pn(v):
-        return v - phi @ (phi.T @ (M @ v))
+    def pn_all(v):
+        return v - Y @ (Y.T @ (M @ v))
+
+    def pt_all(v):
+        return v - M @ (Y @ (Y.T @ v))
 
     def kinv(v):
         return jsl.cho_solve((L, True), v)
 
-    b = pt(phi_bar)
+    b = pt_k(phi_bar)
+    den = th[:, None] - lam[None, :]
 
-    def body(_, a):
-        return pn(kinv(b + (M @ a) * lam[None, :]))
+    def step(r):
+        c = (Ye.T @ b - KYe.T @ r) / den
+        t = b - KYe @ c + (MYe @ c) * lam[None, :]
+        # preconditioned Richardson on the projected equation (exact at convergence even
+        # when the last Ritz vectors of the block are not converged)
+        res = t - K @ r + (M @ r) * lam[None, :]
+        return c, r + pn_all(kinv(pt_all(res)))
 
-    a = jax.lax.fori_loop(0, adj_iters, body, pn(kinv(b)))
+    r0 = jnp.zeros_like(b)
+    r = jax.lax.fori_loop(0, adj_iters, lambda _, r: step(r)[1], r0)
+    c, r = step(r)
+    a = Ye @ c + r
     Kb = Kb - a @ phi.T
     Mb = Mb + (a * lam[None, :]) @ phi.T
     return 0.5 * (Kb + Kb.T), 0.5 * (Mb + Mb.T)
@@ -298,8 +329,10 @@ def subspace_eigh(K, M, k: int, *, p: int | None = None, iters: int = 12, adj_it
     :func:`jaxplat.linalg.sym_eigh`, and ``-phi_i^T dM phi_i / 2`` along ``phi_i``) and
     its M-orthogonal complement, obtained from the adjoint equation
     ``(K - lam_i M) a_i = P^T phibar_i`` on the complement, solved with the Cholesky
-    factor by a fixed point that converges at the rate ``lam_i / lam_{k+1}``.  Exact for
-    subspace-invariant objectives when no cluster is split (keep pairs whole).
+    factor: the other ``p - k`` Ritz vectors are handled exactly (Galerkin) and the rest
+    by a fixed point that converges at the rate ``lam_i / lam_{p+1}`` (block Gauss-Seidel
+    between the two).  Exact for subspace-invariant objectives when no cluster is split
+    (keep pairs whole) and the iterations have converged.
     """
     k = int(k)
     p = max(2 * k, k + 8) if p is None else int(p)
@@ -315,7 +348,17 @@ def modal_model(design: Design, n_modes: int = 6, eigensolver: str = "full"):
     """Reduced modal plant of a (possibly traced) design, without the concrete checks.
 
     Same model as :func:`jaxplat.statespace.reduced_plant` (Eq. 39-47) but lean (no
-    base-force output) and with a choice of eigensolver.
+    base-force output), with a choice of eigensolver, and written in a **basis-invariant**
+    form: with the retained (mass-normalised) modes Phi,
+    ``K_r = Phi^T K Phi``, ``M_r = Phi^T M Phi``, ``C_r = a K_r + b M_r`` (Rayleigh) and
+    ``A = [[0, I], [-M_r^-1 K_r, -M_r^-1 C_r]]``, ``B = [0; M_r^-1 Phi^T h]``,
+    ``E = [0; M_r^-1 Phi^T B_f]``, ``C = [0, P^T Phi]``.  The values equal the diagonal
+    form (``K_r = diag(omega^2)``, ``M_r = I`` to round-off), but the derivative is exact
+    at exactly repeated eigenvalues in *every* direction: the diagonal form weights each
+    member of a pair by its own eigenvalue, whose derivative in a symmetry-breaking
+    direction depends on the arbitrary basis inside the pair (the within-pair terms that
+    any eigh derivative must drop), while ``Phi^T K Phi`` only depends on the subspace
+    (tested against finite differences in tests/test_montecarlo.py).
 
     Returns:
         ``(plant, omega, Cz_rwa)``: :class:`~jaxplat.statespace.Plant` (2 n_modes states),
@@ -323,7 +366,7 @@ def modal_model(design: Design, n_modes: int = 6, eigensolver: str = "full"):
     """
     from .constraints import constrained_matrices
     from .piezo import actuator_matrix, sensor_matrix
-    from .statespace import modal_plant, rayleigh_zeta
+    from .statespace import Plant
 
     K, M, T, cmap = constrained_matrices(design)
     if eigensolver == "full":
@@ -334,24 +377,40 @@ def modal_model(design: Design, n_modes: int = 6, eigensolver: str = "full"):
     else:
         raise ValueError(f"eigensolver must be 'full' or 'subspace', got {eigensolver!r}")
     omega = jnp.sqrt(lam)
-    zeta = rayleigh_zeta(omega, design.damping)
+    r = n_modes
+    Kr = phi.T @ K @ phi
+    Mr = phi.T @ M @ phi
+    Kr, Mr = 0.5 * (Kr + Kr.T), 0.5 * (Mr + Mr.T)
+    Cr = design.damping.stiffness_coef * Kr + design.damping.mass_coef * Mr
     h = actuator_matrix(design, T)
     Pm = sensor_matrix(design, T)
     node1 = np.array([cmap.reduced_index(6 * cmap.master_node + d) for d in range(6)])
-    plant = modal_plant(omega, zeta, phi.T @ h, Pm.T @ phi, phi[node1[:3], :].T)
-    Cz = jnp.concatenate([phi[node1, :], jnp.zeros((6, n_modes), dtype=phi.dtype)], axis=1)
-    return plant, omega, Cz
+    rhs = jnp.concatenate([Kr, Cr, phi.T @ h, phi[node1[:3], :].T], axis=1)
+    sol = jnp.linalg.solve(Mr, rhs)
+    mk, mc_, bm, em = sol[:, :r], sol[:, r:2 * r], sol[:, 2 * r:2 * r + h.shape[1]], sol[:, 2 * r + h.shape[1]:]
+    z = jnp.zeros((r, r), dtype=phi.dtype)
+    A = jnp.block([[z, jnp.eye(r, dtype=phi.dtype)], [-mk, -mc_]])
+    B = jnp.concatenate([jnp.zeros_like(bm), bm], axis=0)
+    E = jnp.concatenate([jnp.zeros_like(em), em], axis=0)
+    cm = Pm.T @ phi
+    C = jnp.concatenate([jnp.zeros_like(cm), cm], axis=1)
+    Cz = jnp.concatenate([phi[node1, :], jnp.zeros((6, r), dtype=phi.dtype)], axis=1)
+    return Plant(A=A, B=B, C=C, E=E), omega, Cz
 
 
 def evaluate_design(design: Design, K, tau, W, n_modes: int = 6, eigensolver: str = "full",
                     controller: str = "fixed", Q=None, R=None, redesign_steps: int = 100,
-                    redesign_lbfgs_steps: int = 50) -> dict:
+                    redesign_lbfgs_steps: int = 50, filt=None) -> dict:
     """Open- vs closed-loop stationary statistics of one design (pure JAX).
 
     Args:
         design: the platform (may be traced).
         K: (N, m, p) POF gains of the fixed controller (also the shape/N of a re-design).
-        tau: output period, s.  W: (3, 3) disturbance intensity, N^2 s.
+        tau: output period, s.  W: (3, 3) disturbance intensity, N^2 s (of the white
+            noise that drives ``filt`` when a filter is given).
+        filt: optional :class:`~jaxplat.disturbance.ShapingFilter` (the paper run's
+            band limit, :func:`~jaxplat.disturbance.band_limit_filter`); ``None``: the
+            force at node 1 is white with intensity ``W``.
         controller: ``"fixed"`` (use K) or ``"redesign"`` (design_pof on this plant with
             Q, R, the lifted disturbance covariance as X0; needs Q and R).
 
@@ -365,6 +424,11 @@ def evaluate_design(design: Design, K, tau, W, n_modes: int = 6, eigensolver: st
     from .response import attenuation_db, steady_state_covariance
 
     plant, omega, Cz = modal_model(design, n_modes, eigensolver)
+    if filt is not None:  # band-limited disturbance: state [x, x_f], as pipeline.PaperProblem.shaped
+        from .disturbance import shaped_plant
+
+        plant = shaped_plant(plant, filt)
+        Cz = jnp.concatenate([Cz, jnp.zeros((Cz.shape[0], filt.Af.shape[0]), dtype=Cz.dtype)], axis=1)
     if controller == "redesign":
         from .discrete import sample
         from .pof import design_pof
@@ -521,6 +585,21 @@ class _Watchdog:
 # --------------------------------------------------------------------------- batched runner
 
 
+def _jaxlib_version() -> str:
+    import jaxlib
+
+    return getattr(jaxlib, "__version__", "0")
+
+
+def _lapack_batch_deadlock_risk() -> bool:
+    """jaxlib 0.10.0 .. 0.11.0 fan batched CPU LAPACK calls out over the intra-op pool and block."""
+    try:
+        v = tuple(int(x) for x in _jaxlib_version().split(".")[:3])
+    except ValueError:
+        return True
+    return (0, 10, 0) <= v < (0, 11, 1)
+
+
 def _to_host(tree):
     if jax.process_count() > 1:  # pragma: no cover - multi-host only
         from jax.experimental import multihost_utils
@@ -529,7 +608,7 @@ def _to_host(tree):
     return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
 
 
-def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_size: int = 4,
+def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_size: int = 1,
                 devices=None, progress: bool = True, label: str = "montecarlo",
                 watchdog_s: float | None = 120.0, timeout_s: float | None = None):
     """Evaluate ``fn(i)`` for ``i = 0 .. n-1`` in chunks sharded over devices.
@@ -537,8 +616,11 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
     Args:
         fn: ``fn(i) -> PyTree of arrays`` for an int32 scalar ``i`` (pure JAX).
         n: number of samples.
-        chunk: samples per chunk (rounded up to a multiple of the device count); memory
-            is bounded by one chunk's outputs and intermediates.
+        chunk: samples per device per chunk (a chunk holds ``chunk * n_devices`` samples).
+            Memory per device is bounded by one chunk whatever the device count.  Sample
+            ``i`` is the same on any number of devices; its results agree to round-off
+            (~1e-12 relative: XLA compiles the partitioned and the 1-device programs with
+            different fusion orders), tested on 1 vs 4 devices.
         strategy: ``"map"`` (``lax.map(fn, idx, batch_size=batch_size)`` on each device's
             shard), ``"vmap"`` (``vmap(fn)`` on each shard) or ``"loop"`` (Python loop of a
             jitted ``fn``, first device only).
@@ -556,6 +638,10 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
     n = int(n)
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
+    if (strategy == "vmap" or (strategy == "map" and int(batch_size) > 1)) and _lapack_batch_deadlock_risk():
+        log.warning("%s: strategy=%s%s batches LAPACK calls; jaxlib %s can deadlock on them (docs/montecarlo.md); "
+                    "the watchdog will report it", label, strategy,
+                    f"(batch_size={batch_size})" if strategy == "map" else "", _jaxlib_version())
     devices = list(jax.devices() if devices is None else devices)
     nd = len(devices)
     wd = _Watchdog(watchdog_s, timeout_s, label)
@@ -585,7 +671,7 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
             nd_used = 1
             chunk_used = int(chunk)
         elif strategy in ("map", "vmap"):
-            chunk_used = max(nd, int(math.ceil(int(chunk) / nd)) * nd)
+            chunk_used = max(1, int(chunk)) * nd  # the per-device program is the same for any nd
             mesh = Mesh(np.asarray(devices), ("samples",))
             sh = NamedSharding(mesh, P("samples"))
             bs = int(batch_size)
@@ -593,6 +679,8 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
             def local(idx):
                 if strategy == "vmap":
                     return jax.vmap(fn)(idx)
+                if bs <= 1:  # a plain scan: no vmap of the LAPACK calls at all
+                    return jax.lax.map(fn, idx)
                 return jax.lax.map(fn, idx, batch_size=min(bs, idx.shape[0]))
 
             prog = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=P("samples"), out_specs=P("samples"),
@@ -723,6 +811,7 @@ class MonteCarloStudy:
     W: jax.Array
     scatter: Scatter = Scatter()
     seed: int = 0
+    filt: object = None  # ShapingFilter of the disturbance (None: white force, intensity W)
     n_modes: int = 6
     eigensolver: str = "full"
     controller: str = "fixed"
@@ -732,7 +821,7 @@ class MonteCarloStudy:
     redesign_lbfgs_steps: int = 50
 
     def sample_fn(self):
-        kw = dict(n_modes=self.n_modes, eigensolver=self.eigensolver, controller=self.controller)
+        kw = dict(n_modes=self.n_modes, eigensolver=self.eigensolver, controller=self.controller, filt=self.filt)
         if self.controller == "redesign":
             kw.update(Q=self.Q, R=self.R, redesign_steps=self.redesign_steps,
                       redesign_lbfgs_steps=self.redesign_lbfgs_steps)
@@ -758,15 +847,16 @@ def run_study(study: MonteCarloStudy, n: int, **kw):
 
 
 def time_simulation_check(study: MonteCarloStudy, samples, seconds: float = 0.5,
-                          disturbance_seed: int = 0, transient_s: float = 0.1) -> dict:
+                          disturbance_seed: int = 0, transient_s: float = 0.5) -> dict:
     """Time-simulated vs covariance attenuation for a few samples (fixed controller).
 
     Sample ``i``'s white-noise realisation uses the key
     ``fold_in(fold_in(PRNGKey(disturbance_seed), i), 1)``; ``seconds`` of simulation
-    after ``transient_s``.  Returns per-sample attenuations (dB) and the largest
+    after ``transient_s`` (0.5 s: the open loop's slowest mode, 46 Hz at 1.8 % damping,
+    decays at 8.4 1/s, so its variance transient is down to e^-8 by then).  Returns per-sample attenuations (dB) and the largest
     difference; with 0.5 s it is a statistical check (a few tenths of a dB).
     """
-    from .disturbance import band_limited_white_noise
+    from .disturbance import band_limited_white_noise, shaped_plant
     from .response import attenuation_db, simulate_pof, steady_state_covariance
 
     K = jnp.asarray(study.K)
@@ -782,6 +872,8 @@ def time_simulation_check(study: MonteCarloStudy, samples, seconds: float = 0.5,
     def one(i):
         d = sample_design(study.nominal, sample_key(study.seed, i), study.scatter)
         plant, _, _ = modal_model(d, study.n_modes, study.eigensolver)
+        if study.filt is not None:  # the filter's white input xi drives the augmented plant
+            plant = shaped_plant(plant, study.filt)
         key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(disturbance_seed), i), 1)
         w = band_limited_white_noise(key, nsteps, delta, jnp.diag(W))
         ro = simulate_pof(plant, jnp.zeros_like(K), tau, w, store_states=False).y[n_skip * N:]
@@ -807,13 +899,13 @@ def time_simulation_check(study: MonteCarloStudy, samples, seconds: float = 0.5,
 DEFAULTS = {
     "montecarlo.samples": 256,
     "montecarlo.chunk": 64,
-    "montecarlo.batch_size": 4,
+    "montecarlo.batch_size": 1,
     "montecarlo.strategy": "map",
     "montecarlo.controller": "fixed",
     "montecarlo.eigensolver": "full",
     "montecarlo.scale": 1.0,
-    "montecarlo.sim_samples": 4,
-    "montecarlo.sim_seconds": 0.5,
+    "montecarlo.sim_samples": 2,
+    "montecarlo.sim_seconds": 8.0,
     "montecarlo.progress": True,
     "montecarlo.watchdog_s": 120.0,
     "montecarlo.timeout_s": 1800.0,
@@ -845,9 +937,10 @@ def _register_schema():
     fields = {
         "montecarlo.samples": Field("int", None, lo=1, doc=f"number of samples [{d['montecarlo.samples']}] "
                                                         "(CLI: --samples N)"),
-        "montecarlo.chunk": Field("int", None, lo=1, doc=f"samples per chunk (memory bound) [{d['montecarlo.chunk']}]"),
-        "montecarlo.batch_size": Field("int", None, lo=1, doc="lax.map batch size per device "
-                                                            f"[{d['montecarlo.batch_size']}]"),
+        "montecarlo.chunk": Field("int", None, lo=1, doc="samples per device per chunk (memory bound) "
+                                                       f"[{d['montecarlo.chunk']}]"),
+        "montecarlo.batch_size": Field("int", None, lo=1, doc="lax.map batch size per device; > 1 risks the "
+                                                            "jaxlib 0.10 LAPACK deadlock [1]"),
         "montecarlo.strategy": Field("choice", None, choices=("map", "vmap", "loop"),
                                      doc="batching: lax.map | vmap | loop of jitted calls [map]"),
         "montecarlo.controller": Field("choice", None, choices=("fixed", "redesign"),
@@ -855,9 +948,9 @@ def _register_schema():
         "montecarlo.eigensolver": Field("choice", None, choices=("full", "subspace"),
                                         doc="full eigh or subspace iteration for the lowest modes [full]"),
         "montecarlo.scale": Field("float", None, lo=0.0, doc="factor on every sigma/tolerance (0 = nominal) [1]"),
-        "montecarlo.sim_samples": Field("int", None, lo=0, doc="samples re-checked by time simulation [4]"),
+        "montecarlo.sim_samples": Field("int", None, lo=0, doc="samples re-checked by time simulation [2]"),
         "montecarlo.sim_seconds": Field("float", None, lo=0.0, lo_open=True, unit="s",
-                                        doc="simulated time of that check [0.5]"),
+                                        doc="simulated time of that check [8]"),
         "montecarlo.progress": Field("bool", None, doc="progress bar on stderr [true]"),
         "montecarlo.watchdog_s": Field("float", None, lo=0.0, unit="s",
                                        doc="warn when a chunk runs longer (0 = off) [120]"),
@@ -997,7 +1090,7 @@ def run_montecarlo(cfg: dict, out_dir, quiet: bool = False) -> dict:
     t_design = time.perf_counter() - t_start
     log.info("nominal design: attenuation %s dB (%.1f s)", np.round(ev["attenuation_db"], 2), t_design)
     study = MonteCarloStudy(
-        nominal=design, K=res.K, tau=prob.tau, W=prob.W, scatter=scatter_from_config(cfg),
+        nominal=design, K=res.K, tau=prob.tau, W=prob.W, filt=prob.filt, scatter=scatter_from_config(cfg),
         seed=int(get("experiment.seed")), n_modes=int(prob.reduced.n_modes),
         eigensolver=s["montecarlo.eigensolver"], controller=s["montecarlo.controller"],
         Q=prob.Q, R=prob.R, redesign_steps=int(s["montecarlo.redesign_steps"]),

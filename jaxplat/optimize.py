@@ -65,6 +65,7 @@ from .design import (
     validate_design,
 )
 from .discrete import sample
+from .disturbance import ShapingFilter, band_limit_filter, shaped_plant
 from .frame import assemble_elements, element_data, element_matrices, mesh, scatter, transform
 from .linalg import generalized_eigh_lowest
 from .piezo import actuator_matrix, sensor_matrix
@@ -105,6 +106,22 @@ log = logging.getLogger("jaxplat")
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
 
+
+def shaped_covariance(plant: Plant, K, tau, W, Cz, filt: ShapingFilter | None):
+    """:func:`~jaxplat.response.steady_state_covariance` under the band-limited disturbance.
+
+    ``filt`` (:func:`~jaxplat.disturbance.band_limit_filter`) is appended to the plant's
+    disturbance input (:func:`~jaxplat.disturbance.shaped_plant`) and ``Cz`` (r, n) is
+    padded with zeros for the filter states, exactly as ``jaxplat run paper`` evaluates
+    a controller (``pipeline.evaluate_controller``); ``W`` is then the intensity of the
+    filter's white input.  ``filt = None``: white force of intensity ``W`` held at the
+    fast step (flat far beyond the band).
+    """
+    if filt is not None:
+        plant = shaped_plant(plant, filt)
+        Cz = jnp.concatenate([Cz, jnp.zeros((Cz.shape[0], filt.Af.shape[0]), dtype=Cz.dtype)], axis=1)
+    return steady_state_covariance(plant, K, tau, W, Cz)
+
 #: Constraint order in every vector ``g`` (``g <= 0`` is feasible; each normalised by its limit).
 CONSTRAINT_NAMES = (
     "actuator_voltage_3sigma",
@@ -126,14 +143,14 @@ _OPT_FIELDS = {
                                     "translation, or the force transmitted to the base"),
     "optimize.n_modes": Field("int", 14, lo=1, hi=60,
                               doc="modes of the design model (14 = every mode below 2 kHz of the paper design)"),
-    "optimize.stability_modes": Field("int", 22, lo=6, hi=60,
+    "optimize.stability_modes": Field("int", 18, lo=6, hi=60,
                                       doc="decay-rate constraint on the truncations 6, 10, 14, ... up to this "
                                           "many modes (robustness to spillover)"),
     "optimize.steps": Field("int", 900, lo=0, doc="Adam steps in total (split over the outer iterations)"),
     "optimize.outer": Field("int", 6, lo=1, doc="augmented-Lagrangian outer iterations"),
     "optimize.learning_rate": Field("float", 0.05, lo=0.0, lo_open=True,
                                     doc="peak Adam learning rate (unconstrained parameters, cosine decay)"),
-    "optimize.lbfgs_steps": Field("int", 20, lo=0, doc="L-BFGS polishing steps on the final merit"),
+    "optimize.lbfgs_steps": Field("int", 0, lo=0, doc="L-BFGS polishing steps on the final merit (0: off)"),
     "optimize.mu0": Field("float", 10.0, lo=0.0, lo_open=True, doc="initial penalty of the augmented Lagrangian"),
     "optimize.mu_max": Field("float", 1e4, lo=0.0, lo_open=True, doc="largest penalty"),
     "optimize.voltage_limit": Field("float", 50.0, lo=0.0, lo_open=True, unit="V",
@@ -161,6 +178,8 @@ _OPT_FIELDS = {
                                       lo_open=True, unit="V", doc="voltage limits of the Pareto study"),
     "optimize.pareto_mass_ratios": Field("array", [0.7, 0.85, 1.0, 1.1, 1.3], shape=(5,), lo=0.0,
                                          lo_open=True, doc="mass limits (x paper) of the Pareto study"),
+    "optimize.pareto_scale_field": Field("bool", True,
+                                         doc="voltage Pareto: scale the PZT field limit with the voltage limit"),
     "optimize.pareto_batch": Field("choice", "loop", choices=("loop", "lax_map", "vmap"),
                                    doc="how Pareto points are batched (see docs/optimize.md for timings)"),
     "optimize.initial_gain": Field("float", 30.0, lo=0.0, lo_open=True, unit="V/V",
@@ -599,6 +618,7 @@ class Problem:
         paper: the paper design (reference of every normalisation).
         tau, N: POF sampling (fixed during the optimisation: the paper run's 0.127 ms, 4).
         W: (3, 3) disturbance intensity, N^2 s (1 N RMS over 0-1 kHz per axis).
+        filt: the band-limiting shaping filter of the paper run (None: held white noise).
         n_modes: modes of the design model (objective and voltages).
         stab_orders: truncations (numbers of modes) of the design model on which the
             closed loop must meet the decay-rate constraint (robustness to the modes
@@ -619,8 +639,9 @@ class Problem:
     tau: float
     N: int
     W: jax.Array
+    filt: ShapingFilter | None = None
     n_modes: int = 14
-    stab_orders: tuple = (6, 10, 14, 18, 22)
+    stab_orders: tuple = (6, 10, 14, 18)
     objective: str = "rwa"
     ref: dict = dataclasses.field(default_factory=dict)
     mass_paper: float = 0.0
@@ -705,7 +726,7 @@ def control_part(model: DesignModel, design: Design, K, prob: Problem, limits: L
     plant, cz_rwa, cz_base = truncate(model, prob.n_modes)
     cz = cz_rwa if prob.objective == "rwa" else cz_base if prob.objective == "base" else \
         jnp.concatenate([cz_rwa, cz_base], axis=0)
-    cov = steady_state_covariance(plant, K, prob.tau, prob.W, cz)
+    cov = shaped_covariance(plant, K, prob.tau, prob.W, cz, prob.filt)
     if prob.objective == "sensors":
         ratio = cov.sensor_rms / prob.ref["sensors"]
     elif prob.objective == "rwa":
@@ -807,11 +828,11 @@ def constraint_report(aux, limits: Limits, tau: float, pzt_stress_limit: float |
 
 # ----------------------------------------------------------------------------- set-up
 @functools.partial(jax.jit, static_argnums=(1, 2, 3))
-def _open_loop_reference(paper: Design, n_modes: int, tau: float, N: int, W):
+def _open_loop_reference(paper: Design, n_modes: int, tau: float, N: int, W, filt):
     model = design_model(paper, n_modes)
     K0 = jnp.zeros((N, model.plant.n_inputs, model.plant.n_outputs), dtype=model.plant.A.dtype)
     cz = jnp.concatenate([model.Cz_rwa, model.Cz_base], axis=0)
-    cov = steady_state_covariance(model.plant, K0, tau, W, cz)
+    cov = shaped_covariance(model.plant, K0, tau, W, cz, filt)
     return cov.sensor_rms, cov.output_rms[:3], cov.output_rms[3:], platform_mass(paper, model.data)
 
 
@@ -850,11 +871,12 @@ def make_problem(cfg: dict | None = None, base: Design | None = None) -> tuple[P
     paper = paper_design(base.n_sub, dtype=base.geometry.radius.dtype)
     tau, N, W = sampling(paper, cfg)
     n_modes = int(get("optimize.n_modes"))
-    s_rms, r_rms, b_rms, mass = _open_loop_reference(paper, n_modes, tau, N, W)
+    filt = band_limit_filter(get("disturbance.f_max"), q=W.shape[0])  # as pipeline.PaperProblem
+    s_rms, r_rms, b_rms, mass = _open_loop_reference(paper, n_modes, tau, N, W, filt)
     load = float(np.asarray(base.rwa.mass)) * float(get("optimize.load_factor")) * STANDARD_GRAVITY
     n_stab = int(get("optimize.stability_modes"))
     orders = tuple(sorted({r for r in range(6, n_stab + 1, 4)} | {n_stab}))
-    prob = Problem(base=base, paper=paper, tau=tau, N=N, W=W, n_modes=n_modes, stab_orders=orders,
+    prob = Problem(base=base, paper=paper, tau=tau, N=N, W=W, filt=filt, n_modes=n_modes, stab_orders=orders,
                    objective=get("optimize.objective"),
                    ref=dict(sensors=np.asarray(s_rms), rwa=np.asarray(r_rms), base=np.asarray(b_rms)),
                    mass_paper=float(mass), load=load)
@@ -866,32 +888,6 @@ def make_problem(cfg: dict | None = None, base: Design | None = None) -> tuple[P
                     mass=a(get("optimize.mass_ratio") * float(mass)), f1_min=a(get("optimize.f1_min")),
                     decay_min=a(get("optimize.decay_rate_min")))
     return prob, limits
-
-
-def dvf_start(design: Design, prob: Problem, v_target: float, iters: int = 40):
-    """Direct-velocity-feedback POF gains ``K_l = -g I`` whose worst 3-sigma voltage is ``v_target``.
-
-    Bisection on ``log g`` on the design model (collocated rate feedback: stable on the
-    14-mode plant over the whole range tried).  Returns ``(K, g)``.
-    """
-    model = design_model(design, prob.n_modes)
-    N, m, p = prob.N, model.plant.n_inputs, model.plant.n_outputs
-
-    @jax.jit
-    def peak(lg):
-        K = dvf_gains(N, m, p, jnp.exp(lg))
-        cov = steady_state_covariance(model.plant, K, prob.tau, prob.W)
-        return jnp.where(cov.stable, jnp.max(cov.actuator_peak), jnp.inf)
-
-    lo, hi = math.log(1e-3), math.log(1e3)
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        if float(peak(mid)) <= v_target:
-            lo = mid
-        else:
-            hi = mid
-    g = math.exp(lo)
-    return dvf_gains(N, m, p, g), g
 
 
 # ----------------------------------------------------------------------------- augmented Lagrangian
@@ -1008,7 +1004,7 @@ def _al_update(lam, mu, g, prev_viol, mu_max, gamma=4.0):
 
 
 def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240, outer: int = 6,
-             learning_rate: float = 0.05, gain_lr: float = 1.0, lbfgs_steps: int = 20, mu0: float = 10.0,
+             learning_rate: float = 0.05, gain_lr: float = 1.0, lbfgs_steps: int = 0, mu0: float = 10.0,
              mu_max: float = 1e4, quiet: bool = False) -> OptResult:
     """Augmented-Lagrangian optimisation of the merit with Adam (and an L-BFGS polish).
 
@@ -1186,16 +1182,27 @@ def run_al(prob: Problem, params0: Params, limits: Limits, *, steps: int = 60, o
     return last[1], last[2], last[3]
 
 
-def _stack_limits(limits: Limits, field: str, values) -> Limits:
+def _stack_limits(limits: Limits, field: str, values, scale_field: bool = False) -> Limits:
+    """``limits`` stacked ``len(values)`` times with ``field`` set to ``values``.
+
+    ``scale_field`` (only with ``field == "voltage"``): the PZT field limit is scaled by
+    the same factor as the voltage limit, so that a higher voltage level is not simply
+    capped by ``field * h_p`` (0.3 kV/mm x 2 mm = 60 V at the thickest layer allowed).
+    """
     n = len(values)
     d = {f.name: jnp.broadcast_to(getattr(limits, f.name), (n,)) for f in dataclasses.fields(Limits)}
-    d[field] = jnp.asarray(np.asarray(values, dtype=np.float64), dtype=limits.voltage.dtype)
+    v = jnp.asarray(np.asarray(values, dtype=np.float64), dtype=limits.voltage.dtype)
+    d[field] = v
+    if scale_field:
+        if field != "voltage":
+            raise ValueError(f"scale_field applies to the voltage level only, got field={field!r}")
+        d["field"] = limits.field * v / limits.voltage
     return Limits(**d)
 
 
 def pareto(prob: Problem, params0: Params, limits: Limits, field: str, values, *, steps: int = 60,
            outer: int = 3, learning_rate: float = 0.03, gain_lr: float = 3.0, lam0=None, mu0: float = 10.0,
-           batch: str = "loop", quiet: bool = True):
+           batch: str = "loop", quiet: bool = True, scale_field: bool = False):
     """Optimise at each level ``values`` of one constraint (``Limits`` field ``field``).
 
     Every point starts from ``params0`` (warm start, e.g. the main optimum) and runs
@@ -1211,7 +1218,7 @@ def pareto(prob: Problem, params0: Params, limits: Limits, field: str, values, *
                       gain_lr=gain_lr, lam0=lam0, mu0=mu0)
 
     run = jax.jit(one)
-    stacked = _stack_limits(limits, field, values)
+    stacked = _stack_limits(limits, field, values, scale_field)
     if batch in ("vmap", "lax_map"):
         if batch == "vmap":
             res = jax.jit(jax.vmap(one))(stacked)
@@ -1421,21 +1428,45 @@ print(json.dumps(o._bench_worker(method, n_levels, steps)))
 
 
 def _bench_worker(method: str, n_levels: int, steps: int) -> dict:
-    """One timing of :func:`pareto` batching (run in a subprocess by :func:`benchmark_batching`)."""
+    """One timing of the batched AL loop (run in a subprocess by :func:`benchmark_batching`).
+
+    The same jitted program is called twice: the first call includes compilation, the
+    second is the run time alone.
+    """
     from .pof import dvf_gains as _dvf
 
     prob, limits = make_problem({})
     p0 = init_params(prob.base, _dvf(prob.N, 8, 8, 30.0))
     levels = list(np.linspace(25.0, 100.0, n_levels))
+    stacked = _stack_limits(limits, "voltage", levels)
+
+    def one(lim):
+        return run_al(prob, p0, lim, steps=steps, outer=1)
+
+    if method == "loop":
+        f = jax.jit(one)
+
+        def call():
+            return [f(jax.tree_util.tree_map(lambda x, i=i: x[i], stacked)) for i in range(n_levels)]
+    elif method == "lax_map":
+        fm = jax.jit(lambda s: jax.lax.map(one, s))
+
+        def call():
+            return fm(stacked)
+    else:
+        fv = jax.jit(jax.vmap(one))
+
+        def call():
+            return fv(stacked)
+
     t0 = time.perf_counter()
-    res = pareto(prob, p0, limits, "voltage", levels, steps=steps, outer=1, batch=method)
-    jax.block_until_ready(res[-1][2])
+    jax.block_until_ready(call())
     t1 = time.perf_counter()
-    res = pareto(prob, p0, limits, "voltage", levels, steps=steps, outer=1, batch=method)
-    jax.block_until_ready(res[-1][2])
+    res = call()
+    jax.block_until_ready(res)
     t2 = time.perf_counter()
-    return dict(method=method, n_levels=n_levels, steps=steps, first_call_s=t1 - t0, second_call_s=t2 - t1,
-                J=[float(r[2]) for r in res])
+    J = [float(r[1]) for r in res] if method == "loop" else [float(x) for x in np.asarray(res[1])]
+    return dict(method=method, n_levels=n_levels, steps=steps, first_call_s=t1 - t0, second_call_s=t2 - t1, J=J)
 
 
 def benchmark_batching(n_levels: int = 2, steps: int = 4, timeout: float = 600.0,
@@ -1591,8 +1622,8 @@ def _closed_loop_metrics(design: Design, K, prob: Problem, refs: dict, n_modes_r
     for tag, red in (("reduced", reduced_plant(design, n_modes=n_modes_reduced)),
                      ("full_order", reduced_plant(design, f_max_hz=2000.0))):
         cz = jnp.concatenate([red.Cz_rwa[:3], red.Cz_base], axis=0)
-        op = steady_state_covariance(red.plant, jnp.zeros_like(K), prob.tau, prob.W, cz)
-        cl = steady_state_covariance(red.plant, K, prob.tau, prob.W, cz)
+        op = shaped_covariance(red.plant, jnp.zeros_like(K), prob.tau, prob.W, cz, prob.filt)
+        cl = shaped_covariance(red.plant, K, prob.tau, prob.W, cz, prob.filt)
         ref = refs[tag]
         out[tag] = dict(
             n_states=int(red.plant.n_states),
@@ -1617,7 +1648,7 @@ def _open_refs(paper: Design, prob: Problem, n_modes_reduced: int) -> dict:
                      ("full_order", reduced_plant(paper, f_max_hz=2000.0))):
         cz = jnp.concatenate([red.Cz_rwa[:3], red.Cz_base], axis=0)
         K0 = jnp.zeros((prob.N, red.plant.n_inputs, red.plant.n_outputs), dtype=red.plant.A.dtype)
-        op = steady_state_covariance(red.plant, K0, prob.tau, prob.W, cz)
+        op = shaped_covariance(red.plant, K0, prob.tau, prob.W, cz, prob.filt)
         refs[tag] = dict(sensors=np.asarray(op.sensor_rms), outputs=np.asarray(op.output_rms))
     return refs
 
@@ -1697,14 +1728,15 @@ def _pareto_figure(out: Path, pres: dict, dpi: int):
 
 
 def _pareto_points(prob, limits, res, field, levels, cfg_get, scale=1.0):
+    sf = field == "voltage" and bool(cfg_get("optimize.pareto_scale_field"))
     pts_raw = pareto(prob, res.params, limits, field, [v * scale for v in levels],
                      steps=cfg_get("optimize.pareto_steps"), outer=2, learning_rate=0.3 * cfg_get("optimize.learning_rate"),
                      gain_lr=cfg_get("optimize.gain_lr"), lam0=res.lam, mu0=res.mu,
-                     batch=cfg_get("optimize.pareto_batch"), quiet=True)
+                     batch=cfg_get("optimize.pareto_batch"), quiet=True, scale_field=sf)
     ev = functools.partial(evaluate_jit, prob=prob)
     pts = []
     for lvl, (v, p, _J, _g) in zip(levels, pts_raw, strict=True):
-        lim = _stack_limits(limits, field, [v])
+        lim = _stack_limits(limits, field, [v], sf)
         lim = jax.tree_util.tree_map(lambda x: x[0], lim)
         d = to_design(p, prob.base)
         Jv, gv, aux = ev(d, gains_of(p), limits=lim)
@@ -1712,8 +1744,8 @@ def _pareto_points(prob, limits, res, field, levels, cfg_get, scale=1.0):
         feas = all(r["satisfied"] for k, r in rep.items() if r.get("enforced"))
         cz_ref = np.concatenate([prob.ref["rwa"], prob.ref["base"]])
         m = jax.jit(lambda d_: design_model(d_, prob.n_modes))(d)
-        cov = steady_state_covariance(m.plant, gains_of(p), prob.tau, prob.W,
-                                      jnp.concatenate([m.Cz_rwa, m.Cz_base], axis=0))
+        cov = shaped_covariance(m.plant, gains_of(p), prob.tau, prob.W,
+                                jnp.concatenate([m.Cz_rwa, m.Cz_base], axis=0), prob.filt)
         att_s = 20 * np.log10(prob.ref["sensors"] / np.asarray(cov.sensor_rms))
         att_o = 20 * np.log10(cz_ref / np.asarray(cov.output_rms))
         pts.append(dict(level=float(lvl), limit_si=float(v), objective=float(Jv),
@@ -1723,6 +1755,9 @@ def _pareto_points(prob, limits, res, field, levels, cfg_get, scale=1.0):
                         base_force_attenuation_db=att_o[3:].tolist(), sensor_attenuation_db=att_s.tolist(),
                         sensor1_attenuation_db=float(att_s[0]), sensor5_attenuation_db=float(att_s[4]),
                         voltage_3sigma_v=float(np.max(np.asarray(aux["actuator_peak"]))),
+                        field_limit_v_per_m=float(lim.field),
+                        active_constraints=[k for k, gi in zip(CONSTRAINT_NAMES, np.asarray(gv), strict=True)
+                                            if gi > -0.01],
                         mass_kg=float(aux["mass"])))
     return pts
 
@@ -1777,6 +1812,17 @@ def run_optimize(cfg: dict, out_dir, quiet: bool = False) -> dict:
     pzt_lim = float(get("optimize.pzt_stress_limit"))
     cons0 = constraint_report(aux0, limits, prob.tau, pzt_lim, prob.stab_orders)
     cons1 = constraint_report(aux1, limits, prob.tau, pzt_lim, prob.stab_orders)
+
+    stab_check = {}
+    for tag, d_, k_ in (("initial", res.design0, res.K0), ("final", res.design, res.K)):
+        m30 = jax.jit(lambda d: design_model(d, 30))(d_)
+        rho = {}
+        for r in range(6, 31, 4):
+            p_r = truncate(m30, r)[0]
+            rho[str(r)] = float(np.max(np.abs(np.linalg.eigvals(np.asarray(
+                closed_loop(sample(p_r, prob.tau, prob.N), k_, p_r.C))))))
+        stab_check[tag] = dict(spectral_radius_by_truncation=rho,
+                               frequencies_hz=_tolist(np.sqrt(np.asarray(m30.omega2[:30])) / (2 * np.pi)))
 
     t0 = time.perf_counter()
     refs = _open_refs(prob.paper, prob, n_red)
@@ -1866,7 +1912,7 @@ def run_optimize(cfg: dict, out_dir, quiet: bool = False) -> dict:
                                 "as in the paper run; *_own: the design's own open/closed ratio"),
         attenuation_db_own_initial=met0["reduced"]["attenuation_db_own"],
         attenuation_db_own_final=met1["reduced"]["attenuation_db_own"],
-        initial=met0, final=met1, paper_reference=paper_ref,
+        initial=met0, final=met1, paper_reference=paper_ref, stability_by_truncation=stab_check,
         constraints=cons1, constraints_initial=cons0,
         multipliers={k: float(v) for k, v in zip(CONSTRAINT_NAMES, res.lam, strict=True)}, penalty=res.mu,
         gradient_check=grad, pareto=pareto_res, baseline=baseline, targets=targets,

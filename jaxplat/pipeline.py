@@ -447,8 +447,11 @@ def run_paper(cfg: dict, out_dir, quiet: bool = False) -> dict:
 
 RUNNERS = {"paper": run_paper}
 from .rwa import run_rwa as _run_rwa  # noqa: E402
+
 RUNNERS["rwa"] = _run_rwa
 from .montecarlo import run_montecarlo as _run_montecarlo  # noqa: E402
+
 RUNNERS["montecarlo"] = _run_montecarlo
 from .optimize import run_optimize as _run_optimize  # noqa: E402
+
 RUNNERS["optimize"] = _run_optimize

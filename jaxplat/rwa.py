@@ -182,33 +182,35 @@ def _harmonic_core(A, B, C, E, K, tau, freqs_hz, w_hat, Cz, held):
     phi, gam_all = _expm_zoh(A, jnp.concatenate([B, E], axis=1), dt)
     gu, gw = gam_all[:, : B.shape[1]], gam_all[:, B.shape[1]:]
     cdt = jnp.result_type(A.dtype, jnp.complex64)
-    om = 2.0 * jnp.pi * freqs_hz
-    e = (w_hat.astype(cdt) @ E.T.astype(cdt))  # (F, n): E w_hat
-    eye = jnp.eye(n, dtype=cdt)
-    ejd = jnp.exp(1j * om * dt)
-    # continuous sinusoid over one fast step: G(w) = (jw I - A)^-1 (e^{jw dt} I - Phi) E
-    rhs = ejd[:, None] * e - e @ phi.T.astype(cdt)
-    lhs = 1j * om[:, None, None] * eye[None] - A.astype(cdt)[None]
-    g_cont = jnp.linalg.solve(lhs, rhs[..., None])[..., 0]
-    g_held = w_hat.astype(cdt) @ gw.T.astype(cdt)
-    g = jnp.where(held, g_held, g_cont)  # (F, n)
 
     def lift(mm, kl):
         return phi @ mm + gu @ kl @ C, mm
 
-    m_last, ms = jax.lax.scan(lift, jnp.eye(n, dtype=A.dtype), K)
-    a_cl = m_last
+    a_cl, ms = jax.lax.scan(lift, jnp.eye(n, dtype=A.dtype), K)  # ms: M_0 .. M_{N-1}
+    eye = jnp.eye(n, dtype=cdt)
+    phic, acl, msc, czc = phi.astype(cdt), a_cl.astype(cdt), ms.astype(cdt), Cz.astype(cdt)
 
-    def acc(s, l):
-        return s @ phi.T.astype(cdt) + g * jnp.exp(1j * om * l * dt)[:, None], s
+    # One frequency at a time (lax.map without batching): jaxlib 0.10's CPU LAPACK kernels
+    # fan a *batched* solve out over the intra-op pool and block on it, which deadlocks
+    # when two such solves run concurrently (docs/montecarlo.md); unbatched calls run inline.
+    def one(args):
+        om, w = args
+        e = E.astype(cdt) @ w
+        ejd = jnp.exp(1j * om * dt)
+        # continuous sinusoid over one fast step: G(w) = (jw I - A)^-1 (e^{jw dt} I - Phi) E
+        g_cont = jnp.linalg.solve(1j * om * eye - A.astype(cdt), ejd * e - phic @ e)
+        g = jnp.where(held, gw.astype(cdt) @ w, g_cont)
+        s = jnp.zeros_like(g)
+        ss = []
+        for l in range(n_sub):
+            ss.append(s)
+            s = phic @ s + g * jnp.exp(1j * om * l * dt)
+        xhat = jnp.linalg.solve(jnp.exp(1j * om * tau) * eye - acl, s)
+        xl = jnp.einsum("lij,j->li", msc, xhat) + jnp.stack(ss)
+        return xhat, jnp.einsum("ri,li->lr", czc, xl)
 
-    s_n, ss = jax.lax.scan(acc, jnp.zeros_like(g), jnp.arange(n_sub, dtype=A.dtype))  # ss (N, F, n)
-    z = jnp.exp(1j * om * tau)
-    lhs2 = z[:, None, None] * eye[None] - a_cl.astype(cdt)[None]
-    xhat = jnp.linalg.solve(lhs2, s_n[..., None])[..., 0]  # (F, n)
-    xl = jnp.einsum("lij,fj->lfi", ms.astype(cdt), xhat) + ss  # (N, F, n)
-    yl = jnp.einsum("ri,lfi->flr", Cz.astype(cdt), xl)  # (F, N, r)
-    return xhat, yl
+    om = 2.0 * jnp.pi * freqs_hz
+    return jax.lax.map(one, (om, w_hat.astype(cdt)))
 
 
 def harmonic_response(plant: Plant, K, tau, freqs_hz, w_hat, Cz, input: str = "continuous"):
@@ -253,8 +255,11 @@ def mean_square(y):
 
 @jax.jit
 def _sweep_chunk(A, B, C, E, K, tau, f, w, Cz):
-    _, y = _harmonic_core(A, B, C, E, K, tau, f, w, Cz, False)
-    return jnp.abs(zeroth_harmonic(y, f, tau)), mean_square(y)
+    xhat, y = _harmonic_core(A, B, C, E, K, tau, f, w, Cz, False)
+    # actuator voltages: POF holds u_l = K_l y(k tau) over sub-interval l, and the
+    # sensor sample y(k tau) has the complex amplitude C x_hat, so u_l = K_l C x_hat
+    u = jnp.einsum("lmp,pn,fn->flm", K.astype(xhat.dtype), C.astype(xhat.dtype), xhat)  # (F, N, m)
+    return jnp.abs(zeroth_harmonic(y, f, tau)), mean_square(y), mean_square(u), jnp.max(jnp.abs(u), axis=1)
 
 
 def sweep(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, Cz, chunk: int = 4096) -> dict:
@@ -270,7 +275,10 @@ def sweep(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, Cz, chunk: int = 4096
         dict of NumPy arrays: ``rpm`` (S,), ``freqs_hz`` (S, H), ``amplitude`` (S, H) of the
         disturbance (N or N m), ``h0_abs`` (S, H, r) amplitude of each harmonic in each
         output (zeroth harmonic), ``ms`` (S, H, r) exact mean squares, ``rms`` (S, r) =
-        ``sqrt(sum_H ms)``, ``h``, ``kind``.
+        ``sqrt(sum_H ms)``, ``h``, ``kind``; actuator voltages (held, ``u_l = K_l C x``):
+        ``voltage_rms`` (S, m), RMS over time expected over the random phases, and
+        ``voltage_peak_bound`` (S, m), ``sum_H max_l |u_l|``, the peak when every
+        harmonic's phase lines up (an upper bound on any phase draw).
     """
     h, c, d, kind = harmonic_table(wheel)
     rpm = np.asarray(rpm, dtype=np.float64)
@@ -281,6 +289,9 @@ def sweep(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, Cz, chunk: int = 4096
     r = np.asarray(Cz).shape[0]
     h0 = np.empty((S * H, r))
     ms = np.empty((S * H, r))
+    m_in = np.asarray(K).shape[1]
+    vms = np.empty((S * H, m_in))
+    vpk = np.empty((S * H, m_in))
     for s0 in range(0, S * H, chunk):
         sl = slice(s0, min(s0 + chunk, S * H))
         fi = f[sl]
@@ -288,14 +299,20 @@ def sweep(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, Cz, chunk: int = 4096
         m = fi.size
         fp = np.concatenate([fi, np.zeros(chunk - m)]) if m < chunk and S * H > chunk else fi
         wp = np.concatenate([w[sl], np.zeros((fp.size - m, 6))]) if fp.size > m else w[sl]
-        a0, b0 = _sweep_chunk(plant.A, plant.B, plant.C, plant.E, jnp.asarray(K), jnp.asarray(tau, plant.A.dtype),
-                              jnp.asarray(fp, plant.A.dtype), jnp.asarray(wp), jnp.asarray(Cz))
+        a0, b0, c0, d0 = _sweep_chunk(plant.A, plant.B, plant.C, plant.E, jnp.asarray(K),
+                                      jnp.asarray(tau, plant.A.dtype), jnp.asarray(fp, plant.A.dtype),
+                                      jnp.asarray(wp), jnp.asarray(Cz))
         h0[sl] = np.asarray(a0)[:m]
         ms[sl] = np.asarray(b0)[:m]
+        vms[sl] = np.asarray(c0)[:m]
+        vpk[sl] = np.asarray(d0)[:m]
     h0 = h0.reshape(S, H, r)
     ms = ms.reshape(S, H, r)
+    vms = vms.reshape(S, H, m_in)
+    vpk = vpk.reshape(S, H, m_in)
     return dict(rpm=rpm, freqs_hz=f.reshape(S, H), amplitude=a.reshape(S, H), h0_abs=h0, ms=ms,
-                rms=np.sqrt(ms.sum(axis=1)), h=h, kind=kind)
+                rms=np.sqrt(ms.sum(axis=1)), h=h, kind=kind, voltage_rms=np.sqrt(vms.sum(axis=1)),
+                voltage_peak_bound=vpk.sum(axis=1))
 
 
 def rss(rms, sl):
@@ -335,7 +352,7 @@ def mode_crossings(freqs_hz, wheel: HarmonicWheel, rpm_max: float, rpm_min: floa
 
 
 def simulate_wheel(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, phases, seconds, Cz=None,
-                   steady_start: bool = True):
+                   steady_start: bool = True, voltages: bool = False):
     """Exact time simulation of the POF loop under a continuous harmonic wheel disturbance.
 
     The harmonics are generated by an exosystem appended to the plant (one undamped
@@ -347,7 +364,8 @@ def simulate_wheel(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, phases, seco
 
     Returns:
         ``(t, z, z_pred)``: fast instants (T,), simulated outputs (T, r) (``Cz`` or the
-        sensors) and the prediction ``Re(sum_i a_i e^{j phi_i} y_{i,l} e^{j w_i k tau})``.
+        sensors) and the prediction ``Re(sum_i a_i e^{j phi_i} y_{i,l} e^{j w_i k tau})``;
+        with ``voltages=True`` also the held actuator voltages (T, m).
     """
     from .response import simulate_pof
 
@@ -387,6 +405,8 @@ def simulate_wheel(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, phases, seco
     k = np.arange(n_per)
     rot = np.exp(1j * om[None, :] * k[:, None] * float(tau))  # (P, H)
     zp = np.real(np.einsum("ph,hlr->plr", rot, np.asarray(y))).reshape(n_per * N, -1)
+    if voltages:  # the held actuator voltages (T, m) as well
+        return np.asarray(sim.t), z, zp, np.asarray(sim.u)
     return np.asarray(sim.t), z, zp
 
 
@@ -468,8 +488,9 @@ def plot_sweep(rpm, groups: dict):
         fig = _figure((6.4, 2.2 * len(groups) + 0.4))
         axs = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
         for ax, (name, (o, c, unit)) in zip(axs, groups.items(), strict=True):
-            ax.semilogy(rpm, np.maximum(o, 1e-300), label="open loop")
-            ax.semilogy(rpm, np.maximum(c, 1e-300), ls="--", label="closed loop (POF)")
+            # zero RMS (the wheel at rest) has no place on a log axis: leave it out
+            ax.semilogy(rpm, np.where(np.asarray(o) > 0, o, np.nan), label="open loop")
+            ax.semilogy(rpm, np.where(np.asarray(c) > 0, c, np.nan), ls="--", label="closed loop (POF)")
             ax.set_ylabel(f"RMS ({unit})")
             ax.set_title(name)
         axs[0].legend()
@@ -663,6 +684,10 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
         **blk_o, **blk_c,
         attenuation_db=dict((k, [None if not np.isfinite(x) else float(x) for x in v]) for k, v in att.items()),
         worst_case_speed=worst_case,
+        closed_actuator_rms_v=sw_c["voltage_rms"].tolist(),
+        closed_actuator_peak_bound_v=sw_c["voltage_peak_bound"].tolist(),
+        closed_actuator_worst=dict(rms=worst(np.max(sw_c["voltage_rms"], axis=1)),
+                                   peak_bound=worst(np.max(sw_c["voltage_peak_bound"], axis=1))),
         crossings=cross,
         time_simulation_check=check,
         notes=("RMS over the fast instants of the sampled-data loop, expected over the random harmonic "

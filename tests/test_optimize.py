@@ -149,6 +149,29 @@ def test_constraints_at_paper_design(small):
     np.testing.assert_allclose(rep["decay_rate"]["spectral_radius_limit"], np.exp(-5.0 * prob.tau), rtol=1e-12)
 
 
+def test_objective_uses_the_paper_runs_band_limited_disturbance(small):
+    """The optimiser's sensor RMS and voltages are the paper run's (Butterworth-shaped force).
+
+    A held white force is flat to 1/(2 Delta) = 15.7 kHz and over-weights the local piezo-beam
+    modes; the paper run evaluates with the shaping filter, and so must the optimiser.
+    """
+    from jaxplat.pipeline import evaluate_controller, paper_problem
+
+    prob, limits, K0 = small
+    pp = paper_problem(paper_design())
+    assert (pp.tau, pp.N) == (prob.tau, prob.N)
+    np.testing.assert_allclose(np.asarray(pp.W), np.asarray(prob.W), rtol=1e-15)
+    ev = evaluate_controller(pp, K0)
+    _, _, aux = opt.evaluate_jit(paper_design(), K0, prob, limits)  # 6-mode design model
+    np.testing.assert_allclose(np.asarray(aux["sensor_rms"]), ev["sensor_rms_closed"], rtol=1e-8)
+    np.testing.assert_allclose(np.max(np.asarray(aux["actuator_peak"])), max(ev["actuator_peak_3sigma"]), rtol=1e-8)
+    np.testing.assert_allclose(prob.ref["sensors"], ev["sensor_rms_open"], rtol=1e-8)
+    # without the filter the same loop reads differently (so the test can fail)
+    red = opt.design_model(paper_design(), 6)
+    white = opt.shaped_covariance(red.plant, K0, prob.tau, prob.W, red.Cz_rwa, None)
+    assert abs(float(white.sensor_rms[0]) / ev["sensor_rms_closed"][0] - 1.0) > 1e-3
+
+
 # ----------------------------------------------------------------------------- gradients
 def test_merit_gradient_vs_central_differences(small):
     """Directional derivatives of the whole merit (objective + AL terms) in free mode at the
@@ -182,6 +205,7 @@ def test_merit_gradient_vs_central_differences(small):
         assert abs(ad - fd) <= 1e-5 * abs(fd) + 1e-9, (ad, fd)
 
 
+@pytest.mark.slow
 def test_gradient_check_reports_small_error(small):
     prob, limits, K0 = small
     d = paper_design()

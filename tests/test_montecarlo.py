@@ -1,0 +1,231 @@
+"""Monte Carlo robustness studies (jaxplat.montecarlo)."""
+
+import io
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxplat import montecarlo as mc
+from jaxplat.constraints import constrained_matrices
+from jaxplat.design import paper_design
+from jaxplat.discrete import choose_tau_N, sample
+from jaxplat.linalg import generalized_eigh_lowest
+from jaxplat.pof import dvf_gains
+from jaxplat.statespace import reduced_plant
+
+mc.set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _dvf_problem():
+    red = reduced_plant(paper_design(), 6)
+    tau, N = choose_tau_N(red.plant, samples_per_period=40.0)
+    s = sample(red.plant, tau, N)
+    g = 0.5 / float(jnp.linalg.norm(red.plant.C @ s.Gamma_tau, ord=2))
+    return tau, dvf_gains(N, 8, 8, g)
+
+
+@pytest.fixture(scope="module")
+def dvf():
+    return _dvf_problem()
+
+
+def test_sample_design_deterministic_and_nominal_at_zero_scatter():
+    d0 = paper_design()
+    k = mc.sample_key(7, 3)
+    a = mc.sample_design(d0, k, mc.Scatter())
+    b = mc.sample_design(d0, mc.sample_key(7, 3), mc.Scatter())
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    z = mc.sample_design(d0, k, mc.Scatter().scaled(0.0))
+    for x, y in zip(jax.tree_util.tree_leaves(z), jax.tree_util.tree_leaves(d0), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    c = mc.sample_design(d0, mc.sample_key(7, 4), mc.Scatter())
+    assert not np.array_equal(np.asarray(a.sections.thickness), np.asarray(c.sections.thickness))
+    assert np.all(np.abs(np.asarray(a.sections.thickness) - 0.005) <= 5e-5)
+    assert float(a.aluminium.G / a.aluminium.E) == pytest.approx(float(d0.aluminium.G / d0.aluminium.E))
+
+
+def _projector(phi, M):
+    return phi @ phi.T @ M
+
+
+def _fd(f, x, e, eps=1e-8):
+    return (f(x + eps * e) - f(x - eps * e)) / (2 * eps)
+
+
+@pytest.mark.timeout(180)
+def test_subspace_eigh_values_and_gradient():
+    """Partial eigensolver: same lowest modes; gradients = full eigh = finite differences."""
+    d0 = paper_design()
+    d1 = mc.sample_design(d0, mc.sample_key(0, 1), mc.Scatter())  # symmetry broken
+    rng = np.random.default_rng(5)
+    for d in (d0, d1):
+        K, M, _, _ = constrained_matrices(d)
+        lf, pf = generalized_eigh_lowest(K, M)
+        ls, ps = mc.subspace_eigh(K, M, 6)
+        np.testing.assert_allclose(np.asarray(ls), np.asarray(lf[:6]), rtol=1e-11)
+        P = _projector(pf[:, :6], M)
+        np.testing.assert_allclose(np.asarray(_projector(ps, M)), np.asarray(P), atol=1e-8 * float(jnp.max(jnp.abs(P))))
+        h = jax.random.normal(jax.random.PRNGKey(1), (K.shape[0], 3))
+
+        def obj(K, M, solver, h=h):
+            lam, phi = generalized_eigh_lowest(K, M) if solver == "full" else mc.subspace_eigh(K, M, 6)
+            lam, phi = lam[:6], phi[:, :6]
+            g = phi.T @ h
+            # subspace invariant: the cluster sums of lambda, a projector, and the basis-invariant
+            # reduced compliance h^T Phi (Phi^T K Phi)^-1 Phi^T h
+            return (jnp.sum(lam) / 1e5 + jnp.sum(g**2) * 1e3
+                    + 1e3 * jnp.sum(g * jnp.linalg.solve(phi.T @ K @ phi, g)))
+
+        E = rng.normal(size=K.shape)
+        E = jnp.asarray(E + E.T)
+        gf = jax.grad(obj, argnums=(0, 1))(K, M, "full")
+        gs = jax.grad(obj, argnums=(0, 1))(K, M, "subspace")
+        fdM = float(_fd(lambda m, K=K: obj(K, m, "full"), M, E))
+        fdK = float(_fd(lambda k, M=M: obj(k, M, "full"), K, E * 1e3, eps=1e-8)) / 1e3
+        for g in (gf, gs):
+            assert float(jnp.sum(g[1] * E)) == pytest.approx(fdM, rel=1e-5)
+            assert float(jnp.sum(g[0] * E)) == pytest.approx(fdK, rel=1e-4)
+        for a, b in zip(gs, gf, strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-8 * float(jnp.max(jnp.abs(b))))
+
+
+@pytest.mark.timeout(120)
+def test_modal_model_gradient_exact_at_the_symmetric_design(dvf):
+    """The basis-invariant reduced plant has exact gradients in a symmetry-breaking direction."""
+    tau, K = dvf
+    from jaxplat.pof import pof_cost
+
+    def cost(t, solver):
+        d = paper_design()
+        d = d.replace(sections=d.sections.__class__(width=d.sections.width, thickness=t))
+        plant, _, _ = mc.modal_model(d, 6, solver)
+        s = sample(plant, tau, K.shape[0])
+        X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(K.shape[0]), 5e-4 * jnp.eye(3) / s.delta) @ s.Gamma_w_lift.T
+        return pof_cost(K, s, plant.C, 1e12 * jnp.eye(12), 0.5 * jnp.eye(8), X0=X0)
+
+    t0 = paper_design().sections.thickness
+    e = jnp.zeros(20).at[4].set(1e-4)  # one piezo beam only: breaks the four-fold symmetry
+    fd = float((cost(t0 + 1e-3 * e, "full") - cost(t0 - 1e-3 * e, "full")) / 2e-3)
+    for solver in ("full", "subspace"):
+        g = jax.grad(cost)(t0, solver)
+        assert float(jnp.dot(g, e)) == pytest.approx(fd, rel=1e-5)
+
+
+@pytest.mark.timeout(240)
+def test_batched_strategies_agree_and_progress(dvf):
+    tau, K = dvf
+    study = mc.MonteCarloStudy(nominal=paper_design(), K=K, tau=tau, W=5e-4 * jnp.eye(3), seed=3)
+    fn = study.sample_fn()
+    buf = io.StringIO()
+    a, ta = mc.run_batched(fn, 6, chunk=4, strategy="map", batch_size=1, progress=False)
+    b, _ = mc.run_batched(fn, 6, chunk=6, strategy="loop", progress=False)
+    assert ta["chunk"] == 4 * len(jax.devices()) and len(ta["chunk_s"]) == -(-6 // ta["chunk"])
+    for k in a:
+        np.testing.assert_allclose(np.asarray(a[k], float), np.asarray(b[k], float), rtol=1e-10, err_msg=k)
+    assert a["attenuation_db"].shape == (6, 8) and a["stable"].all()
+    bar = mc._Progress(10, "mc", True, stream=buf)
+    bar.update(5)
+    bar.close()
+    assert "5/10" in buf.getvalue()
+    st = mc.statistics(a)
+    assert st["samples"] == 6 and st["stable_fraction"] == 1.0
+    assert st["attenuation_db_quantiles"]["p5"] <= st["attenuation_db_quantiles"]["p50"] <= \
+        st["attenuation_db_quantiles"]["p95"]
+    assert st["worst_case"]["min_attenuation_db"] == pytest.approx(float(np.min(a["attenuation_db"])))
+
+
+_DEVICE_SCRIPT = textwrap.dedent("""
+    import json, sys
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    sys.path.insert(0, {tests!r})
+    from test_montecarlo import _dvf_problem
+    from jaxplat import montecarlo as mc
+    from jaxplat.design import paper_design
+    mc.set_blas_threads(1)
+    tau, K = _dvf_problem()
+    study = mc.MonteCarloStudy(nominal=paper_design(), K=K, tau=tau, W=5e-4 * jnp.eye(3), seed=11)
+    out, stats, timing = mc.run_study(study, 10, chunk=3, strategy="map", batch_size=1, progress=False,
+                                      timeout_s=240)
+    print(json.dumps(dict(devices=len(jax.devices()), x64=bool(jnp.zeros(()).dtype == jnp.float64),
+                          timing_devices=timing["devices"], att=np.asarray(out["attenuation_db"]).tolist(),
+                          quantiles=stats["attenuation_db_quantiles"], stable=stats["stable_fraction"])))
+""")
+
+
+@pytest.mark.timeout(300)
+def test_same_statistics_on_1_and_4_devices(tmp_path):
+    script = tmp_path / "mc4.py"
+    script.write_text(_DEVICE_SCRIPT.format(tests=str(ROOT / "tests")))
+    res = {}
+    for nd in (1, 4):
+        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={nd}", JAX_ENABLE_X64="1",
+                   JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
+        p = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=280)
+        assert p.returncode == 0, p.stderr[-3000:]
+        res[nd] = json.loads(p.stdout.strip().splitlines()[-1])
+    assert res[1]["devices"] == 1 and res[4]["devices"] == 4 and res[4]["timing_devices"] == 4
+    assert res[1]["x64"] and res[4]["x64"]
+    # Same samples, same statistics.  Not bitwise: XLA compiles the partitioned 4-device
+    # program and the 1-device one differently (fusion order), and the attenuation inherits
+    # ~1e-12 relative round-off from the ill-conditioned Lyapunov solves (measured 1.3e-12).
+    np.testing.assert_allclose(res[4]["att"], res[1]["att"], rtol=1e-10, atol=0)
+    assert res[4]["stable"] == res[1]["stable"]
+    for q in ("p5", "p50", "p95"):
+        assert res[4]["quantiles"][q] == pytest.approx(res[1]["quantiles"][q], rel=1e-10)
+
+
+@pytest.mark.timeout(60)
+def test_watchdog_ends_a_hung_run(tmp_path):
+    """A chunk that never finishes is reported and the process exits (status 124), not hung silently."""
+    script = tmp_path / "hang.py"
+    script.write_text(textwrap.dedent("""
+        import time, jax, jax.numpy as jnp
+        from jaxplat import montecarlo as mc
+        def fn(i):
+            return jax.pure_callback(lambda x: (time.sleep(30), x)[1], jax.ShapeDtypeStruct((), jnp.int32), i,
+                                     vmap_method="sequential")
+        mc.run_batched(fn, 2, chunk=2, strategy="map", batch_size=1, progress=False, watchdog_s=0.5, timeout_s=2)
+    """))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    p = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=55)
+    assert p.returncode == 124
+    assert "exceeded timeout_s" in p.stderr and "still running" in p.stderr
+
+
+@pytest.mark.timeout(300)
+def test_run_montecarlo_cli_nominal_reproduces_paper_attenuation(tmp_path):
+    """Zero scatter: every sample is the nominal design and reproduces evaluate_controller of the paper run."""
+    from jaxplat.cli import main
+
+    out = tmp_path / "mc"
+    rc = main(["run", "montecarlo", "--out", str(out), "-q", "--set", "montecarlo.samples=3",
+               "--set", "montecarlo.scale=0", "--set", "montecarlo.chunk=4", "--set", "montecarlo.batch_size=1",
+               "--set", "montecarlo.sim_samples=1", "--set", "montecarlo.sim_seconds=8.0",
+               "--set", "controller.steps=40"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    for k in ("samples", "devices", "attenuation_db_quantiles", "stable_fraction", "throughput_samples_per_s"):
+        assert k in s
+    assert s["samples"] == 3 and s["devices"] == len(jax.devices()) and s["stable_fraction"] == 1.0
+    nominal = np.asarray(s["nominal"]["attenuation_db"])
+    samples = np.load(out / "samples.npz")
+    np.testing.assert_allclose(samples["attenuation_db"], np.tile(nominal, (3, 1)), rtol=1e-9)
+    for q in ("p5", "p50", "p95"):
+        assert s["attenuation_db_quantiles"][q] == pytest.approx(nominal.min(), rel=1e-9)
+    assert s["time_simulation_check"]["max_abs_difference_db"] < 1.0  # statistical: 8 s of one realisation
+    for png in ("hist_min_attenuation.png", "hist_attenuation_per_sensor.png", "hist_frequencies.png",
+                "hist_spectral_radius.png"):
+        assert (out / png).stat().st_size > 1000

@@ -1,0 +1,156 @@
+"""Reaction-wheel harmonic response and wheel-speed sweep (jaxplat.rwa)."""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxplat import rwa
+from jaxplat.design import paper_design
+from jaxplat.discrete import choose_tau_N, sample
+from jaxplat.disturbance import HarmonicWheel, ithaco_e_wheel, wheel_disturbance
+from jaxplat.linalg import spectral_radius
+from jaxplat.montecarlo import set_blas_threads
+from jaxplat.pof import closed_loop, dvf_gains
+from jaxplat.response import frf, pof_frf
+from jaxplat.statespace import reduced_plant
+
+set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    red = reduced_plant(paper_design(), 6)
+    tau, N = choose_tau_N(red.plant, samples_per_period=40.0)
+    s = sample(red.plant, tau, N)
+    g = 0.5 / float(jnp.linalg.norm(red.plant.C @ s.Gamma_tau, ord=2))
+    K = dvf_gains(N, 8, 8, g)
+    assert float(spectral_radius(closed_loop(s, K, red.plant.C))) < 1.0
+    return dict(red=red, plant=rwa.wheel_plant(red), Cz=rwa.output_matrix(red), tau=tau, N=N, K=K)
+
+
+def test_disturbance_matrix_forces_and_torques(setup):
+    red, pl = setup["red"], setup["plant"]
+    np.testing.assert_array_equal(np.asarray(pl.E[:, :3]), np.asarray(red.plant.E))
+    idx = rwa.node1_dofs(1)
+    assert idx.tolist() == [0, 1, 2, 3, 4, 5]
+    np.testing.assert_array_equal(np.asarray(pl.E[6:, 3:]), np.asarray(red.phi[3:6, :].T))
+    assert rwa.output_matrix(red).shape == (17, 12) and len(rwa.OUTPUT_LABELS) == 17
+
+
+def test_complex_representation_matches_wheel_disturbance():
+    wh = ithaco_e_wheel()
+    h, c, d, kind = rwa.harmonic_table(wh)
+    assert h.size == 29 and d.shape == (29, 6)
+    ph = np.random.default_rng(3).uniform(0, 2 * np.pi, h.size)
+    t = np.linspace(0.0, 0.05, 501)
+    a = rwa.wheel_force_history(wh, 2400.0, t, ph)
+    b = np.asarray(wheel_disturbance(wh, 2400.0, jnp.asarray(t), phases=(ph[kind == 0], ph[kind == 1], ph[kind == 2])))
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.max(np.abs(b)))
+
+
+def test_open_loop_is_continuous_frf_and_held_is_pof_frf(setup):
+    pl, Cz, tau, K = setup["plant"], setup["Cz"], setup["tau"], setup["K"]
+    f = np.array([5.0, 46.01, 100.0, 197.9, 420.0, 630.0])
+    w = np.tile(np.eye(6)[1], (f.size, 1)).astype(complex)
+    _, y = rwa.harmonic_response(pl, jnp.zeros_like(K), tau, f, w, Cz)
+    h0 = np.asarray(rwa.zeroth_harmonic(y, f, tau))
+    A, E = np.asarray(pl.A), np.asarray(pl.E)
+    Hc = np.stack([np.asarray(Cz) @ np.linalg.solve(2j * np.pi * fi * np.eye(12) - A, E[:, 1]) for fi in f])
+    np.testing.assert_allclose(h0, Hc, rtol=0, atol=1e-10 * np.abs(Hc).max())
+    # every sub-instant equals the continuous response (the open loop is LTI)
+    rot = np.exp(-2j * np.pi * f[:, None] * np.arange(y.shape[1])[None, :] * tau / y.shape[1])
+    np.testing.assert_allclose(np.asarray(y) * rot[..., None], np.repeat(Hc[:, None], y.shape[1], 1),
+                               rtol=0, atol=1e-10 * np.abs(Hc).max())
+    np.testing.assert_allclose(h0[:, :8], np.asarray(frf(pl, f))[:, :, 1], rtol=1e-9)
+    # held input: the zeroth harmonic is jaxplat.response.pof_frf
+    _, yh = rwa.harmonic_response(pl, K, tau, f, w, Cz, input="held")
+    Hp = np.asarray(pof_frf(pl, K, tau, f, Cz))[:, :, 1]
+    np.testing.assert_allclose(np.asarray(rwa.zeroth_harmonic(yh, f, tau)), Hp, rtol=0, atol=1e-12 * np.abs(Hp).max())
+    # Parseval over a period: the mean square is at least the zeroth harmonic's
+    _, yc = rwa.harmonic_response(pl, K, tau, f, w, Cz)
+    ms = np.asarray(rwa.mean_square(yc))
+    assert np.all(ms >= 0.5 * np.abs(np.asarray(rwa.zeroth_harmonic(yc, f, tau))) ** 2 * (1 - 1e-12))
+
+
+@pytest.mark.timeout(240)
+def test_harmonic_model_matches_time_simulation(setup):
+    """Exact simulation (wheel as an exosystem) vs the predicted steady state, open and closed loop."""
+    pl, Cz, tau, K = setup["plant"], setup["Cz"], setup["tau"], setup["K"]
+    wh = ithaco_e_wheel()
+    ph = np.random.default_rng(0).uniform(0, 2 * np.pi, 29)
+    for Kx in (jnp.zeros_like(K), K):
+        t, z, zp = rwa.simulate_wheel(pl, Kx, tau, wh, 3000.0, ph, 0.03, Cz)
+        scale = np.max(np.abs(zp), axis=0)
+        assert np.max(np.abs(z - zp) / scale) < 1e-8
+        # and without the steady start, the transient dies out to the same waveform
+    t, z, zp = rwa.simulate_wheel(pl, K, tau, wh, 3000.0, ph, 1.0, Cz, steady_start=False)
+    tail = t > 0.7
+    scale = np.max(np.abs(zp[tail]), axis=0)
+    assert np.max(np.abs(z[tail] - zp[tail]) / scale) < 1e-3
+
+
+@pytest.mark.timeout(240)
+def test_rms_formula_matches_simulated_rms(setup):
+    """sqrt(sum_i mean_l |y_il|^2 / 2) = time RMS over the fast instants (distinct frequencies)."""
+    pl, Cz, tau, K = setup["plant"], setup["Cz"], setup["tau"], setup["K"]
+    w0 = ithaco_e_wheel()
+    e = jnp.zeros((0,))
+    sel = np.array([6, 7, 9])  # torque h = 5.2, 5.4, 5.81: every frequency distinct from the radial ones
+    wh = HarmonicWheel(w0.radial_force_h, w0.radial_force_c, e, e, w0.radial_torque_h[sel], w0.radial_torque_c[sel])
+    assert len(set(np.round(np.concatenate([np.asarray(wh.radial_force_h), np.asarray(wh.radial_torque_h)]), 6))) == 13
+    rpm = 3000.0  # every h has two decimals: all harmonics and beats complete whole cycles in 2 s
+    ph = np.random.default_rng(1).uniform(0, 2 * np.pi, 13)
+    sw = rwa.sweep(pl, K, tau, wh, np.array([rpm]), Cz)
+    t, z, zp, u = rwa.simulate_wheel(pl, K, tau, wh, rpm, ph, 2.0, Cz, voltages=True)
+    rms_sim = np.sqrt(np.mean(z**2, axis=0))
+    # actuator voltages: the sweep's RMS and its all-phases-aligned peak bound
+    np.testing.assert_allclose(sw["voltage_rms"][0], np.sqrt(np.mean(u**2, axis=0)), rtol=1e-4)
+    assert np.all(np.max(np.abs(u), axis=0) <= sw["voltage_peak_bound"][0] * (1 + 1e-9))
+    # channels that the radial excitation does not reach (z, rz, base Fz) are round-off: skip them
+    groups = (slice(0, 8), slice(8, 11), slice(11, 14), slice(14, 17))
+    keep = np.concatenate([rms_sim[g] > 1e-6 * rms_sim[g].max() for g in groups])
+    assert keep.sum() >= 13
+    np.testing.assert_allclose(sw["rms"][0][keep], rms_sim[keep], rtol=1e-4)
+
+
+def test_sweep_and_crossings(setup):
+    pl, Cz, tau, K = setup["plant"], setup["Cz"], setup["tau"], setup["K"]
+    wh = ithaco_e_wheel()
+    rpm = np.linspace(0, 6000, 13)
+    so = rwa.sweep(pl, jnp.zeros_like(K), tau, wh, rpm, Cz, chunk=64)
+    sc = rwa.sweep(pl, K, tau, wh, rpm, Cz, chunk=64)
+    assert so["rms"].shape == (13, 17) and so["h0_abs"].shape == (13, 29, 17)
+    assert np.all(so["rms"][0] == 0.0)
+    assert np.all(np.isfinite(sc["rms"]))
+    # open loop: RMS from the amplitudes |H0| (LTI: no aliasing)
+    np.testing.assert_allclose(so["ms"], 0.5 * so["h0_abs"] ** 2, rtol=1e-9, atol=0)
+    # the same grid in one chunk or many
+    so2 = rwa.sweep(pl, jnp.zeros_like(K), tau, wh, rpm, Cz, chunk=4096)
+    np.testing.assert_allclose(so2["rms"], so["rms"], rtol=1e-12)
+    f = np.asarray(setup["red"].omega) / (2 * np.pi)
+    cr = rwa.mode_crossings(f, wh, 6000.0)
+    fund = cr["fundamental"]
+    assert [g["modes"] for g in fund] == [[1, 2], [3], [4], [5, 6]]
+    assert fund[0]["rpm"] == pytest.approx(60 * f[0]) and fund[0]["in_range"] and not fund[2]["in_range"]
+    assert all(0 <= c["rpm"] <= 6000 for c in cr["in_range"])
+
+
+@pytest.mark.timeout(300)
+def test_run_rwa_cli(tmp_path):
+    from jaxplat.cli import main
+
+    out = tmp_path / "rwa"
+    rc = main(["run", "rwa", "--out", str(out), "-q", "--set", "rwa.n_rpm=25", "--set", "controller.steps=30",
+               "--set", "rwa.check_seconds=0.01"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert len(s["rpm"]) == 25 and len(s["open_sensor_rms_v"]) == 25 and len(s["closed_sensor_rms_v"][0]) == 8
+    for k in ("open_base_force_rss_n", "closed_rwa_translation_rss_m", "worst_case_speed", "crossings",
+              "closed_actuator_rms_v", "closed_actuator_worst"):
+        assert k in s
+    assert s["time_simulation_check"]["closed"]["max_rel_error"] < 1e-8
+    assert s["worst_case_speed"]["sensor_rss_v"]["open"]["rpm"] == pytest.approx(2750.0)  # rock-mode crossing
+    for png in ("waterfall.png", "waterfall_base_force.png", "campbell.png", "sweep_rms.png"):
+        assert (out / png).stat().st_size > 1000
