@@ -82,6 +82,20 @@ from pathlib import Path
 
 import numpy as np
 
+
+def json_safe(obj):
+    """A result tree made strict-JSON safe: non-finite floats (an unstable loop's inf RMS)
+    become ``None`` and NumPy scalars become Python numbers; dicts, lists and tuples recurse."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
 __all__ = [
     "SCHEMA_VERSION",
     "model_dict",

@@ -53,9 +53,10 @@ one device.  The default is forced by a deadlock, not only chosen by speed
 thread pool and block waiting for it, so two batched LAPACK calls running at once
 (two devices, or two independent ops of one program) can occupy every pool thread
 and wait forever -- the hang DESIGN.md sec. 3 records for ``jit(vmap(grad(...)))``.
-Reproduced here: ``lax.map(batch_size=2)`` on 4 host devices hung 4 of 4 runs,
-``batch_size=1`` finished 4 of 4 (native stacks in docs/montecarlo.md).  With
-batch size 1 every LAPACK call has a batch of one and runs inline.  Sample ``i``
+Reproduced here (docs/montecarlo.md, docs/performance.md): on one device
+``lax.map(batch_size=8)`` hung in one benchmark run and ``batch_size=4`` in the next,
+a ``vmap`` of the optimisation loop hung at 0 % CPU, and ``batch_size=1`` never hung.
+With batch size 1 every LAPACK call has a batch of one and runs inline.  Sample ``i``
 gives the same results on 1 and 4 devices to ~1e-12 relative (tested).
 
 Never silently hung: a watchdog thread reports a chunk (or the compilation) that
@@ -91,6 +92,7 @@ from jax.sharding import PartitionSpec as P
 from . import config as cfgmod
 from .config import Field, extend_schema
 from .design import PZT, RWA, Aluminium, Damping, Design
+from .io import json_safe
 from .linalg import DEGENERACY_RTOL, generalized_eigh_lowest
 
 __all__ = [
@@ -988,17 +990,6 @@ def scatter_from_config(cfg: dict) -> Scatter:
 # --------------------------------------------------------------------------- runner
 
 
-def _json_safe(obj):
-    """Non-finite floats -> None (strict JSON); NumPy scalars -> Python."""
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        obj = obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
 
 
 
@@ -1133,5 +1124,5 @@ def run_montecarlo(cfg: dict, out_dir, quiet: bool = False) -> dict:
     io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
     if get("output.plots"):
         _histograms(out, samples, stats, int(get("output.dpi")), float(min(ev["attenuation_db"])))
-    (out / "summary.json").write_text(json.dumps(_json_safe(summary), indent=1, allow_nan=False))
+    (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=1, allow_nan=False))
     return summary

@@ -27,6 +27,7 @@ from .disturbance import (
     shaped_plant,
     white_noise_intensity,
 )
+from .io import json_safe
 from .modal import (
     PAPER_MODE_KINDS,
     PAPER_TABLE3_ANSYS,
@@ -263,15 +264,6 @@ def _stat_check(prob: PaperProblem, K, key, n_runs=8, seconds=8.0):
     return out
 
 
-def json_safe(obj):
-    """Replace non-finite floats (an unstable loop's inf RMS) by None so the JSON is strict."""
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
 
 
 def _savefig(fig, path, dpi):

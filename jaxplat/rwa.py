@@ -56,12 +56,13 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 
 from . import config as cfgmod
 from .config import Field, extend_schema
+from .discrete import zoh
 from .disturbance import HarmonicWheel, imbalance_wheel, ithaco_e_wheel
+from .io import json_safe
 from .statespace import Plant
 
 __all__ = [
@@ -167,19 +168,12 @@ def wheel_force_history(wheel: HarmonicWheel, rpm, t, phases):
     return np.real(np.einsum("th,h,hq->tq", e, a, d))
 
 
-def _expm_zoh(A, B, dt):
-    n, r = B.shape
-    blk = jnp.zeros((n + r, n + r), dtype=A.dtype).at[:n, :n].set(A).at[:n, n:].set(B)
-    e = jsl.expm(blk * dt)
-    return e[:n, :n], e[:n, n:]
-
-
 @jax.jit
 def _harmonic_core(A, B, C, E, K, tau, freqs_hz, w_hat, Cz, held):
     n_sub = K.shape[0]
     dt = tau / n_sub
     n = A.shape[0]
-    phi, gam_all = _expm_zoh(A, jnp.concatenate([B, E], axis=1), dt)
+    phi, gam_all = zoh(A, jnp.concatenate([B, E], axis=1), dt)
     gu, gw = gam_all[:, : B.shape[1]], gam_all[:, B.shape[1]:]
     cdt = jnp.result_type(A.dtype, jnp.complex64)
 
@@ -553,17 +547,6 @@ def wheel_from_config(cfg) -> HarmonicWheel:
 # --------------------------------------------------------------------------- runner
 
 
-def _json_safe(obj):
-    """Non-finite floats -> None (strict JSON); NumPy scalars -> Python."""
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        obj = obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
 
 
 
@@ -716,7 +699,7 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
             "RWA centroid translation": (rss(sw_o["rms"], slice(8, 11)), rss(sw_c["rms"], slice(8, 11)), "m"),
             "force transmitted to the base": (rss(sw_o["rms"], BASE_FORCE), rss(sw_c["rms"], BASE_FORCE), "N"),
         }), out / "sweep_rms.png", dpi)
-    (out / "summary.json").write_text(json.dumps(_json_safe(summary), indent=1, allow_nan=False))
+    (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=1, allow_nan=False))
     if not quiet:
         wc = worst_case["sensor_rss_v"]
         log.info("rwa: worst sensor speed open %.0f rpm, closed %.0f rpm", wc["open"]["rpm"], wc["closed"]["rpm"])
