@@ -41,7 +41,6 @@ import functools
 import json
 import logging
 import math
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -96,7 +95,6 @@ __all__ = [
     "run_al",
     "gradient_check",
     "pareto",
-    "benchmark_batching",
     "scipy_baseline",
     "run_optimize",
     "STANDARD_GRAVITY",
@@ -1416,84 +1414,6 @@ def gradient_check(prob: Problem, limits: Limits, design: Design, K, *, rel_step
                 seconds=time.perf_counter() - t0)
 
 
-# ----------------------------------------------------------------------------- batching benchmark
-_BENCH_CODE = r"""
-import json, sys, time
-import jax
-jax.config.update("jax_enable_x64", True)
-from jaxplat import optimize as o
-method, n_levels, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-print(json.dumps(o._bench_worker(method, n_levels, steps)))
-"""
-
-
-def _bench_worker(method: str, n_levels: int, steps: int) -> dict:
-    """One timing of the batched AL loop (run in a subprocess by :func:`benchmark_batching`).
-
-    The same jitted program is called twice: the first call includes compilation, the
-    second is the run time alone.
-    """
-    from .pof import dvf_gains as _dvf
-
-    prob, limits = make_problem({})
-    p0 = init_params(prob.base, _dvf(prob.N, 8, 8, 30.0))
-    levels = list(np.linspace(25.0, 100.0, n_levels))
-    stacked = _stack_limits(limits, "voltage", levels)
-
-    def one(lim):
-        return run_al(prob, p0, lim, steps=steps, outer=1)
-
-    if method == "loop":
-        f = jax.jit(one)
-
-        def call():
-            return [f(jax.tree_util.tree_map(lambda x, i=i: x[i], stacked)) for i in range(n_levels)]
-    elif method == "lax_map":
-        fm = jax.jit(lambda s: jax.lax.map(one, s))
-
-        def call():
-            return fm(stacked)
-    else:
-        fv = jax.jit(jax.vmap(one))
-
-        def call():
-            return fv(stacked)
-
-    t0 = time.perf_counter()
-    jax.block_until_ready(call())
-    t1 = time.perf_counter()
-    res = call()
-    jax.block_until_ready(res)
-    t2 = time.perf_counter()
-    J = [float(r[1]) for r in res] if method == "loop" else [float(x) for x in np.asarray(res[1])]
-    return dict(method=method, n_levels=n_levels, steps=steps, first_call_s=t1 - t0, second_call_s=t2 - t1, J=J)
-
-
-def benchmark_batching(n_levels: int = 2, steps: int = 4, timeout: float = 600.0,
-                       methods=("loop", "lax_map", "vmap")) -> list:
-    """Time the three ways of batching the optimisation over constraint levels.
-
-    Each method runs in its own Python subprocess with a wall-clock ``timeout`` (a
-    hang, as DESIGN.md section 3 reports for vmapped gradients through Cholesky + eigh
-    on this CPU, is recorded as ``"timeout"`` instead of blocking).  The first call
-    includes compilation, the second does not.
-
-    Returns:
-        list of dicts (``method``, ``first_call_s``, ``second_call_s``, ``J`` or ``error``).
-    """
-    out = []
-    for m in methods:
-        try:
-            r = subprocess.run([sys.executable, "-c", _BENCH_CODE, m, str(n_levels), str(steps)],
-                               capture_output=True, text=True, timeout=timeout, check=False)
-            lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
-            out.append(json.loads(lines[-1]) if r.returncode == 0 and lines else
-                       dict(method=m, error=(r.stderr.strip().splitlines() or ["failed"])[-1]))
-        except subprocess.TimeoutExpired:
-            out.append(dict(method=m, error=f"timeout after {timeout:g} s"))
-    return out
-
-
 # ----------------------------------------------------------------------------- SciPy baseline
 def _flatten_params(p: Params):
     leaves, treedef = jax.tree_util.tree_flatten(p)
@@ -1928,30 +1848,3 @@ def run_optimize(cfg: dict, out_dir, quiet: bool = False) -> dict:
     summary["wall_time_s"] = time.perf_counter() - t_start
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
-
-
-def _main(argv=None) -> int:  # pragma: no cover - developer entry point
-    """``python -m jaxplat.optimize bench|baseline``: the measurements of docs/optimize.md."""
-    import argparse
-
-    jax.config.update("jax_enable_x64", True)
-    ap = argparse.ArgumentParser(prog="python -m jaxplat.optimize")
-    ap.add_argument("what", choices=("bench", "baseline"))
-    ap.add_argument("--levels", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=4)
-    ap.add_argument("--timeout", type=float, default=600.0)
-    ap.add_argument("--seconds", type=float, default=240.0)
-    ap.add_argument("--adam-steps", type=int, default=150)
-    a = ap.parse_args(argv)
-    if a.what == "bench":
-        print(json.dumps(benchmark_batching(a.levels, a.steps, a.timeout), indent=2))
-    else:
-        prob, limits = make_problem({})
-        p0 = init_params(prob.base, dvf_gains(prob.N, 8, 8, 30.0))
-        print(json.dumps(scipy_baseline(prob, limits, p0, adam_steps=a.adam_steps, max_seconds=a.seconds),
-                         indent=2))
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(_main())
