@@ -17,6 +17,33 @@ def assert_trees_allclose(a, b, rtol=1e-7, atol=0.0):
                                    err_msg=f"leaf {i}")
 
 
+def paper_dvf_problem():
+    """The paper design's 6-mode plant, the paper run's sampling and a gentle DVF gain.
+
+    ``K_l = -g I`` with ``g = 0.5 / ||C Gamma_tau||`` (stable).  Returns a dict with
+    ``red`` (ReducedModel), ``tau``, ``N``, ``sys`` (sampled system) and ``K``.  A plain
+    function (not only a fixture) so that subprocess scripts can import it.
+    """
+    import jax.numpy as jnp
+
+    from jaxplat.design import paper_design
+    from jaxplat.discrete import choose_tau_N, sample
+    from jaxplat.pof import dvf_gains
+    from jaxplat.statespace import reduced_plant
+
+    red = reduced_plant(paper_design(), 6)
+    tau, N = choose_tau_N(red.plant, samples_per_period=40.0)
+    s = sample(red.plant, tau, N)
+    g = 0.5 / float(jnp.linalg.norm(red.plant.C @ s.Gamma_tau, ord=2))
+    return dict(red=red, tau=tau, N=N, sys=s, K=dvf_gains(N, 8, 8, g))
+
+
+@pytest.fixture(scope="session")
+def paper_dvf():
+    """:func:`paper_dvf_problem`, computed once per test session."""
+    return paper_dvf_problem()
+
+
 @pytest.fixture
 def toy_plant():
     """A small lightly damped modal plant shaped like the platform's.

@@ -12,10 +12,8 @@ import pytest
 
 from jaxplat import montecarlo as mc
 from jaxplat.design import paper_design
-from jaxplat.discrete import choose_tau_N, sample
 from jaxplat.modal import modes
-from jaxplat.pof import dvf_gains, pof_cost
-from jaxplat.statespace import reduced_plant
+from jaxplat.pof import pof_cost
 
 mc.set_blas_threads(1)
 
@@ -25,12 +23,8 @@ import scipy_reference as sr  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def prob():
-    red = reduced_plant(paper_design(), 6)
-    tau, N = choose_tau_N(red.plant, samples_per_period=40.0)
-    s = sample(red.plant, tau, N)
-    g = 0.5 / float(jnp.linalg.norm(red.plant.C @ s.Gamma_tau, ord=2))
-    return dict(red=red, tau=tau, N=N, K=dvf_gains(N, 8, 8, g), sys=s)
+def prob(paper_dvf):
+    return paper_dvf
 
 
 def test_reference_shares_no_code_with_jaxplat():

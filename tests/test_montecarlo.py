@@ -16,27 +16,17 @@ import pytest
 from jaxplat import montecarlo as mc
 from jaxplat.constraints import constrained_matrices
 from jaxplat.design import paper_design
-from jaxplat.discrete import choose_tau_N, sample
+from jaxplat.discrete import sample
 from jaxplat.linalg import generalized_eigh_lowest
-from jaxplat.pof import dvf_gains
-from jaxplat.statespace import reduced_plant
 
 mc.set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _dvf_problem():
-    red = reduced_plant(paper_design(), 6)
-    tau, N = choose_tau_N(red.plant, samples_per_period=40.0)
-    s = sample(red.plant, tau, N)
-    g = 0.5 / float(jnp.linalg.norm(red.plant.C @ s.Gamma_tau, ord=2))
-    return tau, dvf_gains(N, 8, 8, g)
-
-
 @pytest.fixture(scope="module")
-def dvf():
-    return _dvf_problem()
+def dvf(paper_dvf):
+    return paper_dvf["tau"], paper_dvf["K"]
 
 
 def test_sample_design_deterministic_and_nominal_at_zero_scatter():
@@ -151,11 +141,11 @@ _DEVICE_SCRIPT = textwrap.dedent("""
     import jax.numpy as jnp
     import numpy as np
     sys.path.insert(0, {tests!r})
-    from test_montecarlo import _dvf_problem
+    from conftest import paper_dvf_problem
     from jaxplat import montecarlo as mc
     from jaxplat.design import paper_design
     mc.set_blas_threads(1)
-    tau, K = _dvf_problem()
+    tau, K = (paper_dvf_problem()[k] for k in ("tau", "K"))
     study = mc.MonteCarloStudy(nominal=paper_design(), K=K, tau=tau, W=5e-4 * jnp.eye(3), seed=11)
     out, stats, timing = mc.run_study(study, 10, chunk=3, strategy="map", batch_size=1, progress=False,
                                       timeout_s=240)

@@ -7,25 +7,18 @@ import numpy as np
 import pytest
 
 from jaxplat import rwa
-from jaxplat.design import paper_design
-from jaxplat.discrete import choose_tau_N, sample
 from jaxplat.disturbance import HarmonicWheel, ithaco_e_wheel, wheel_disturbance
 from jaxplat.linalg import spectral_radius
 from jaxplat.montecarlo import set_blas_threads
-from jaxplat.pof import closed_loop, dvf_gains
+from jaxplat.pof import closed_loop
 from jaxplat.response import frf, pof_frf
-from jaxplat.statespace import reduced_plant
 
 set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
 
 
 @pytest.fixture(scope="module")
-def setup():
-    red = reduced_plant(paper_design(), 6)
-    tau, N = choose_tau_N(red.plant, samples_per_period=40.0)
-    s = sample(red.plant, tau, N)
-    g = 0.5 / float(jnp.linalg.norm(red.plant.C @ s.Gamma_tau, ord=2))
-    K = dvf_gains(N, 8, 8, g)
+def setup(paper_dvf):
+    red, tau, N, s, K = (paper_dvf[k] for k in ("red", "tau", "N", "sys", "K"))
     assert float(spectral_radius(closed_loop(s, K, red.plant.C))) < 1.0
     return dict(red=red, plant=rwa.wheel_plant(red), Cz=rwa.output_matrix(red), tau=tau, N=N, K=K)
 
