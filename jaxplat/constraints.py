@@ -43,6 +43,12 @@ class ConstraintMap:
     def n_dof(self) -> int:
         return len(self.free_dofs)
 
+    @property
+    def master_dofs(self) -> np.ndarray:
+        """(6,) reduced-vector positions of the master node's (node 1, the RWA centroid)
+        ``[ux, uy, uz, rx, ry, rz]``."""
+        return np.array([self.reduced_index(6 * self.master_node + d) for d in range(6)])
+
     def reduced_index(self, full_dof: int) -> int:
         """Position of a retained full-model DOF in the reduced vector."""
         hit = np.nonzero(self.free_dofs == full_dof)[0]
@@ -104,7 +110,7 @@ def lumped_mass_matrix(design: Design, cmap: ConstraintMap):
     """RWA mass and inertia at node 1 in the reduced DOF (n_red, n_red)."""
     r = design.rwa
     diag = jnp.concatenate([jnp.full((3,), 1.0, dtype=r.inertia.dtype) * r.mass, r.inertia])
-    dofs = np.array([cmap.reduced_index(6 * cmap.master_node + d) for d in range(6)])
+    dofs = cmap.master_dofs
     n = cmap.n_dof
     return jnp.zeros((n, n), dtype=diag.dtype).at[dofs, dofs].add(diag)
 

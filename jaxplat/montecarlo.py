@@ -386,7 +386,7 @@ def modal_model(design: Design, n_modes: int = 6, eigensolver: str = "full"):
     Cr = design.damping.stiffness_coef * Kr + design.damping.mass_coef * Mr
     h = actuator_matrix(design, T)
     Pm = sensor_matrix(design, T)
-    node1 = np.array([cmap.reduced_index(6 * cmap.master_node + d) for d in range(6)])
+    node1 = cmap.master_dofs
     rhs = jnp.concatenate([Kr, Cr, phi.T @ h, phi[node1[:3], :].T], axis=1)
     sol = jnp.linalg.solve(Mr, rhs)
     mk, mc_, bm, em = sol[:, :r], sol[:, r:2 * r], sol[:, 2 * r:2 * r + h.shape[1]], sol[:, 2 * r + h.shape[1]:]

@@ -442,7 +442,7 @@ def design_model(design: Design, n_modes: int = 14) -> DesignModel:
     Dr = design.damping.stiffness_coef * Kr + design.damping.mass_coef * Mr
     h = actuator_matrix(design, T)
     P = sensor_matrix(design, T)
-    node1 = np.array([cmap.reduced_index(6 * cmap.master_node + d) for d in range(6)])
+    node1 = cmap.master_dofs
     n_red = cmap.n_dof
     Bf = jnp.zeros((n_red, 3), dtype=V.dtype).at[node1[:3], np.arange(3)].set(1.0)
     r = n_modes
@@ -526,7 +526,7 @@ def static_response(design: Design, load, model: DesignModel | None = None, stre
     data = model.data
     msh = mesh(design.n_sub)
     cmap = constraint_map(msh)
-    node1 = np.array([cmap.reduced_index(6 * cmap.master_node + d) for d in range(3)])
+    node1 = cmap.master_dofs[:3]
     n_red = model.K.shape[0]
     f = jnp.zeros((n_red, 3), dtype=model.K.dtype).at[node1, np.arange(3)].set(load)
     q = jnp.linalg.solve(model.K, f)  # (n_red, 3)

@@ -110,7 +110,7 @@ def node1_dofs(n_sub: int = 1) -> np.ndarray:
     from .frame import mesh
 
     cmap = constraint_map(mesh(int(n_sub)))
-    return np.array([cmap.reduced_index(6 * cmap.master_node + d) for d in range(6)])
+    return cmap.master_dofs
 
 
 def disturbance_matrix(red, n_sub: int = 1):

@@ -189,7 +189,7 @@ def _reduced_core(design, n_modes, groups, moment_arm):
     P = sensor_matrix(design, m.T, moment_arm)
     cmap = m.cmap
     n_red = cmap.n_dof
-    node1 = np.array([cmap.reduced_index(6 * cmap.master_node + d) for d in range(6)])
+    node1 = cmap.master_dofs
     Bf = jnp.zeros((n_red, 3), dtype=phi.dtype).at[node1[:3], np.arange(3)].set(1.0)
     plant = modal_plant(omega, zeta, phi.T @ h, P.T @ phi, phi.T @ Bf)
     r = phi.shape[1]
