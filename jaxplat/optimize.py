@@ -463,6 +463,11 @@ def design_model(design: Design, n_modes: int = 14) -> DesignModel:
                        K=Kc, T=T, data=data)
 
 
+
+#: :func:`design_model` jit-compiled once per mode count (reporting and plots outside the loop).
+design_model_jit = jax.jit(design_model, static_argnums=1)
+
+
 def truncate(model: DesignModel, r: int):
     """The first ``r`` modal coordinates of a design model: ``(plant, Cz_rwa, Cz_base)``.
 
@@ -1590,8 +1595,8 @@ def _figures(out: Path, prob: Problem, res: OptResult, history: dict, dpi: int, 
     fig = plot.plot_history(h, title=f"Optimisation history (objective: {prob.objective})")
     plot.save(fig, out / "history.png", dpi)
     f = np.logspace(1.0, np.log10(3000.0), 300)
-    p0, r0, _ = truncate(jax.jit(lambda d: design_model(d, prob.n_modes))(res.design0), prob.n_modes)
-    p1, r1, _ = truncate(jax.jit(lambda d: design_model(d, prob.n_modes))(res.design), prob.n_modes)
+    p0, r0, _ = truncate(design_model_jit(res.design0, prob.n_modes), prob.n_modes)
+    p1, r1, _ = truncate(design_model_jit(res.design, prob.n_modes), prob.n_modes)
     for name, cz0, cz1, labels, unit in (
             ("rwa", r0, r1, ["x", "y", "z"], "dB re 1 m/N"),
             ("sensors", None, None, [f"sensor {i + 1}" for i in range(8)], "dB re 1 V/N")):
@@ -1663,7 +1668,7 @@ def _pareto_points(prob, limits, res, field, levels, cfg_get, scale=1.0):
         rep = constraint_report(aux, lim, prob.tau, orders=prob.stab_orders)
         feas = all(r["satisfied"] for k, r in rep.items() if r.get("enforced"))
         cz_ref = np.concatenate([prob.ref["rwa"], prob.ref["base"]])
-        m = jax.jit(lambda d_: design_model(d_, prob.n_modes))(d)
+        m = design_model_jit(d, prob.n_modes)
         cov = shaped_covariance(m.plant, gains_of(p), prob.tau, prob.W,
                                 jnp.concatenate([m.Cz_rwa, m.Cz_base], axis=0), prob.filt)
         att_s = 20 * np.log10(prob.ref["sensors"] / np.asarray(cov.sensor_rms))
@@ -1735,7 +1740,7 @@ def run_optimize(cfg: dict, out_dir, quiet: bool = False) -> dict:
 
     stab_check = {}
     for tag, d_, k_ in (("initial", res.design0, res.K0), ("final", res.design, res.K)):
-        m30 = jax.jit(lambda d: design_model(d, 30))(d_)
+        m30 = design_model_jit(d_, 30)
         rho = {}
         for r in range(6, 31, 4):
             p_r = truncate(m30, r)[0]
