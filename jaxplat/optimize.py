@@ -25,10 +25,11 @@ model (``K_r = diag(omega^2)``, ``M_r = I`` to round-off), but only the projecte
 has the exact derivative when a design change splits a repeated pair (rock,
 horizontal, the piezo-beam quadruplets): the degenerate-safe eigh keeps the
 subspace derivative exact, and the projection carries the within-pair coupling
-``V_c^T dK V_c`` that a diagonal ``d(omega^2)`` drops.  Measured on the paper
-design in free mode: the diagonal modal plant's sensor-RMS gradient w.r.t. one
-beam's radius is off by ~3e-4 relative, the projected one agrees with central
-differences to ~1e-8 (tests/test_optimize.py).
+``V_c^T dK V_c`` that a diagonal ``d(omega^2)`` drops.  Measured when this module was
+written, on the paper design in free mode: the diagonal modal plant's sensor-RMS
+gradient w.r.t. one beam's radius was off by ~3e-4 relative, the projected one agreed
+with central differences to ~1e-8.  tests/test_optimize.py checks the whole merit's
+gradient in free mode at the symmetric start against central differences (1e-5).
 
 The library never enables float64; call ``jax.config.update("jax_enable_x64", True)``
 (the CLI and the tests do).  The optimisation is only validated in float64.
