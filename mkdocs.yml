@@ -81,20 +81,29 @@ nav:
   - API reference:
       - Overview: api/index.md
       - jaxplat.design: api/design.md
+      - jaxplat.errors: api/errors.md
       - jaxplat.frame: api/frame.md
       - jaxplat.constraints: api/constraints.md
       - jaxplat.modal: api/modal.md
       - jaxplat.linalg: api/linalg.md
+      - jaxplat.subspace: api/subspace.md
+      - jaxplat.numerics: api/numerics.md
       - jaxplat.piezo: api/piezo.md
       - jaxplat.statespace: api/statespace.md
       - jaxplat.discrete: api/discrete.md
+      - jaxplat.lqr: api/lqr.md
       - jaxplat.pof: api/pof.md
       - jaxplat.disturbance: api/disturbance.md
       - jaxplat.response: api/response.md
-      - jaxplat.pipeline: api/pipeline.md
+      - jaxplat.paper: api/paper.md
+      - jaxplat.optim: api/optim.md
+      - jaxplat.scatter: api/scatter.md
+      - jaxplat.montecarlo: api/montecarlo.md
+      - jaxplat.batching: api/batching.md
+      - jaxplat.rwa: api/rwa.md
+      - jaxplat.runtime: api/runtime.md
       - jaxplat.config: api/config.md
+      - jaxplat.schema: api/schema.md
       - jaxplat.io: api/io.md
       - jaxplat.plot: api/plot.md
-      - jaxplat.optimize: api/optimize.md
-      - jaxplat.montecarlo: api/montecarlo.md
-      - jaxplat.rwa: api/rwa.md
+      - jaxplat.studies: api/studies.md

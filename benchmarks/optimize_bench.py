@@ -5,11 +5,11 @@ Usage::
     python benchmarks/optimize_bench.py bench --levels 4 --steps 10 --timeout 400
     python benchmarks/optimize_bench.py baseline --seconds 240
 
-``bench`` times the Pareto program (:func:`jaxplat.optimize.run_al` over constraint
+``bench`` times the Pareto program (:func:`jaxplat.optim.run_al` over constraint
 levels) three ways -- a Python loop of one jitted run, ``jax.lax.map`` and
 ``jax.vmap`` -- each in its own subprocess with a wall-clock timeout, so that a hang
 (DESIGN.md section 3: batched LAPACK calls on this CPU) is recorded as ``"timeout"``
-instead of blocking.  ``baseline`` runs :func:`jaxplat.optimize.scipy_baseline`.
+instead of blocking.  ``baseline`` runs :func:`jaxplat.optim.baseline.scipy_baseline`.
 
 This is an entry point: it switches float64 on itself (the library never does).
 """
@@ -29,8 +29,10 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from jaxplat import optimize as o  # noqa: E402
+from jaxplat import optim as o  # noqa: E402
+from jaxplat.optim.baseline import scipy_baseline  # noqa: E402
 from jaxplat.pof import dvf_gains  # noqa: E402
+from jaxplat.studies.optimize import problem_from_config  # noqa: E402
 
 
 def bench_worker(method: str, n_levels: int, steps: int) -> dict:
@@ -39,10 +41,10 @@ def bench_worker(method: str, n_levels: int, steps: int) -> dict:
     The same jitted program is called twice: the first call includes compilation, the
     second is the run time alone.
     """
-    prob, limits = o.make_problem({})
+    prob, limits = problem_from_config({"experiment": {"kind": "optimize"}})
     p0 = o.init_params(prob.base, dvf_gains(prob.N, 8, 8, 30.0))
     levels = list(np.linspace(25.0, 100.0, n_levels))
-    stacked = o._stack_limits(limits, "voltage", levels)
+    stacked = o.stack_limits(limits, "voltage", levels)
 
     def one(lim):
         return o.run_al(prob, p0, lim, steps=steps, outer=1)
@@ -110,9 +112,9 @@ def main(argv=None) -> int:
     if a.what == "bench":
         print(json.dumps(benchmark_batching(a.levels, a.steps, a.timeout), indent=2))
     else:
-        prob, limits = o.make_problem({})
+        prob, limits = problem_from_config({"experiment": {"kind": "optimize"}})
         p0 = o.init_params(prob.base, dvf_gains(prob.N, 8, 8, 30.0))
-        print(json.dumps(o.scipy_baseline(prob, limits, p0, adam_steps=a.adam_steps, max_seconds=a.seconds),
+        print(json.dumps(scipy_baseline(prob, limits, p0, adam_steps=a.adam_steps, max_seconds=a.seconds),
                          indent=2))
     return 0
 

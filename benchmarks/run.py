@@ -20,11 +20,11 @@ jaxplat call):
   (``fd_time_measured_s`` is what ran);
 * ``montecarlo_speedup_vs_scipy``: per-sample time of a SciPy loop (assembly, eigh,
   reduction, stationary covariance open and closed) / jaxplat batched
-  (:func:`jaxplat.montecarlo.run_batched`);
+  (:func:`jaxplat.batching.run_batched`);
 * ``compile_s``: first-call compile of the forward and of the gradient (the larger; both
   reported);
 * a mesh-subdivision table (n_sub 1..16: DOF, forward and gradient time with the full
-  eigensolver and with :func:`jaxplat.montecarlo.subspace_eigh`, and the eigensolvers
+  eigensolver and with :func:`jaxplat.subspace.subspace_eigh`, and the eigensolvers
   alone);
 * vmap vs lax.map vs loop per-sample Monte Carlo times;
 * a stage profile of both forwards.
@@ -121,13 +121,13 @@ def jax_objective(prob: Problem, eigensolver="full"):
     import jax.numpy as jnp
 
     from jaxplat.discrete import sample
-    from jaxplat.montecarlo import modal_model
     from jaxplat.pof import pof_cost
+    from jaxplat.statespace import projected_plant
 
     tau, N, Q, R, W = prob.tau, prob.N, prob.Q, prob.R, prob.W
 
     def f(design, K):
-        plant, _, _ = modal_model(design, 6, eigensolver)
+        plant = projected_plant(design, 6, eigensolver).plant
         s = sample(plant, tau, N)
         X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(N), W / s.delta) @ s.Gamma_w_lift.T
         return pof_cost(K, s, plant.C, Q, R, X0=X0)
@@ -263,12 +263,12 @@ def bench_stages(prob: Problem, repeats: int) -> dict:
     from jaxplat.constraints import constrained_matrices
     from jaxplat.discrete import sample
     from jaxplat.linalg import generalized_eigh_lowest
-    from jaxplat.montecarlo import modal_model
     from jaxplat.pof import pof_cost
+    from jaxplat.statespace import projected_plant
 
     d = prob.design
     Kc, Mc, T, _ = constrained_matrices(d)
-    plant, _, _ = jax.jit(modal_model, static_argnums=(1, 2))(d, 6, "full")
+    plant = projected_plant(d, 6, "full").plant
     s = sample(plant, prob.tau, prob.N)
     X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(prob.N), prob.W / s.delta) @ s.Gamma_w_lift.T
     st = {}
@@ -276,7 +276,7 @@ def bench_stages(prob: Problem, repeats: int) -> dict:
     st["assembly_constraints"] = _median_time(lambda: fa(d), repeats)
     fe = jax.jit(generalized_eigh_lowest)
     st["eigensolver_full"] = _median_time(lambda: fe(Kc, Mc), repeats)
-    fm = jax.jit(lambda d: modal_model(d, 6, "full")[0])
+    fm = jax.jit(lambda d: projected_plant(d, 6, "full").plant)
     st["reduced_plant_total"] = _median_time(lambda: fm(d), repeats)
     fs = jax.jit(lambda p: sample(p, prob.tau, prob.N))
     st["sampling_expm"] = _median_time(lambda: fs(plant), repeats)
@@ -305,6 +305,8 @@ def bench_montecarlo(prob: Problem, n: int, repeats: int, strategies: bool = Tru
     import scipy_reference as sr
 
     from jaxplat import montecarlo as mc
+    from jaxplat.batching import run_batched
+    from jaxplat.studies.fields import MONTECARLO as MC_FIELDS
 
     study = mc.MonteCarloStudy(nominal=prob.design, K=prob.K, tau=prob.tau, W=prob.W)
     fn = study.sample_fn()
@@ -318,8 +320,8 @@ def bench_montecarlo(prob: Problem, n: int, repeats: int, strategies: bool = Tru
     times = []
     res = None
     for _ in range(repeats):
-        res, tm = mc.run_batched(fn, n, chunk=n, strategy=mc.DEFAULTS["montecarlo.strategy"],
-                                 batch_size=mc.DEFAULTS["montecarlo.batch_size"], progress=False,
+        res, tm = run_batched(fn, n, chunk=n, strategy=MC_FIELDS["montecarlo.strategy"].default,
+                                 batch_size=MC_FIELDS["montecarlo.batch_size"].default, progress=False,
                                  watchdog_s=120.0, timeout_s=600.0)
         times.append(tm["run_s"])
     t_jax = statistics.median(times) / n
@@ -338,8 +340,8 @@ def bench_montecarlo(prob: Problem, n: int, repeats: int, strategies: bool = Tru
     out.update(per_sample_jaxplat_s=t_jax, per_sample_scipy_s=t_sp, montecarlo_speedup_vs_scipy=t_sp / t_jax,
                samples=n, samples_stable=int(stable.sum()),
                stability_agrees=bool(np.array_equal(stable, rho_sp < 1.0)),
-               attenuation_max_abs_diff_db=diff, strategy=mc.DEFAULTS["montecarlo.strategy"],
-               batch_size=mc.DEFAULTS["montecarlo.batch_size"], devices=len(jax.devices()))
+               attenuation_max_abs_diff_db=diff, strategy=MC_FIELDS["montecarlo.strategy"].default,
+               batch_size=MC_FIELDS["montecarlo.batch_size"].default, devices=len(jax.devices()))
     return out
 
 
@@ -369,13 +371,14 @@ def _strategy_subprocess(strategy: str, batch_size: int, n: int, repeats: int) -
 
 def _strategy_worker(strategy: str, batch_size: int, n: int, repeats: int) -> dict:
     from jaxplat import montecarlo as mc
+    from jaxplat.batching import run_batched
 
     prob = Problem(1)
     study = mc.MonteCarloStudy(nominal=prob.design, K=prob.K, tau=prob.tau, W=prob.W)
     fn = study.sample_fn()
     times, comp = [], None
     for _ in range(repeats):
-        _, tm = mc.run_batched(fn, n, chunk=n, strategy=strategy, batch_size=batch_size, progress=False,
+        _, tm = run_batched(fn, n, chunk=n, strategy=strategy, batch_size=batch_size, progress=False,
                                watchdog_s=None, timeout_s=None)
         times.append(tm["run_s"])
         comp = tm["compile_s"] if comp is None else comp
@@ -388,7 +391,7 @@ def bench_scaling(n_subs, repeats: int, grad_max_nsub: int = 16) -> list:
 
     from jaxplat.constraints import constrained_matrices
     from jaxplat.linalg import generalized_eigh_lowest
-    from jaxplat.montecarlo import subspace_eigh
+    from jaxplat.subspace import subspace_eigh
 
     base = Problem(1)
     rows = []

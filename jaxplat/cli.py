@@ -8,11 +8,14 @@
     jaxplat run    NAME|FILE.toml --out DIR [--set KEY=VALUE ...] [--quiet]
     jaxplat config [NAME|FILE.toml] [--set ...]      (print the resolved configuration)
 
-Every user error (bad configuration, bad value, missing file, missing optional
-component) prints one line ``jaxplat: error: ...`` on stderr and exits with
-status 2.  ``-q/--quiet`` silences progress messages, ``-v/--verbose`` enables
-debug logging (logger ``"jaxplat"``).  The command line runs in float64
-(``jax_enable_x64`` is switched on in :func:`main`; the library itself never does).
+Every user error (bad configuration or design: :class:`~jaxplat.errors.ConfigError`,
+:class:`~jaxplat.errors.DesignError`; a file that cannot be read or written) prints
+one line ``jaxplat: error: ...`` on stderr and exits with status 2.  Anything else is
+an internal error: one line ``jaxplat: internal error: ...`` and status 1
+(``--debug`` prints the traceback).  ``-q/--quiet`` silences progress messages,
+``-v/--verbose`` enables debug logging (logger ``"jaxplat"``).  The command line runs
+in float64 (``jax_enable_x64`` is switched on in :func:`main`; the library itself
+never does) and ends a batched run that hangs (:func:`jaxplat.runtime.exit_on_hang`).
 """
 
 from __future__ import annotations
@@ -25,7 +28,6 @@ import time
 from pathlib import Path
 
 from .config import (
-    ConfigError,
     apply_overrides,
     design_from_config,
     get,
@@ -34,6 +36,7 @@ from .config import (
     run_metadata,
     validate_config,
 )
+from .errors import ConfigError, DesignError
 
 __all__ = ["main", "build_parser", "UserError"]
 
@@ -55,8 +58,8 @@ class _Parser(argparse.ArgumentParser):
 # --------------------------------------------------------------------------- helpers
 def _one_line(e: BaseException) -> str:
     msg = str(e) or type(e).__name__
-    if isinstance(e, FileNotFoundError) and e.filename:
-        msg = f"{e.filename}: no such file or directory"
+    if isinstance(e, OSError) and e.filename:
+        msg = f"{e.filename}: {e.strerror or type(e).__name__}"
     return " ".join(msg.split())
 
 
@@ -91,9 +94,9 @@ def _design(cfg):
 
 
 def _modes(design, n):
-    from .io import _checked_modes
+    from .modal import checked_modes
 
-    return _checked_modes(design, n)
+    return checked_modes(design, n)
 
 
 def _use_agg() -> None:
@@ -103,46 +106,18 @@ def _use_agg() -> None:
     matplotlib.use("Agg")
 
 
-def _lazy(module: str, attr: str, what: str):
-    """Import ``module.attr`` or raise a one-line UserError naming what needs it."""
-    import importlib
-
-    try:
-        mod = importlib.import_module(module)
-    except ImportError as e:
-        raise UserError(f"{what} needs {module}, which is not available in this installation ({e})") from None
-    try:
-        return getattr(mod, attr)
-    except AttributeError:
-        raise UserError(f"{what} needs {module}.{attr}, which is not available in this installation") from None
-
-
 def _reduced_plant(design, cfg):
-    fn = _lazy("jaxplat.statespace", "reduced_plant", "this command")
-    import inspect
+    from .statespace import reduced_plant
 
-    kw = {}
-    try:
-        if "n_modes" in inspect.signature(fn).parameters:
-            kw["n_modes"] = int(get(cfg, "controller.n_modes"))
-    except (TypeError, ValueError):
-        pass
-    res = fn(design, **kw)
-    if isinstance(res, tuple):
-        res = res[0]
-    return res
-
-
-def _plant_of(res):
-    """The :class:`~jaxplat.statespace.Plant` of a ``reduced_plant`` result."""
-    return res.plant if hasattr(res, "plant") else res
+    return reduced_plant(design, n_modes=int(get(cfg, "controller.n_modes")))
 
 
 def _noise_intensity(cfg, q):
     import numpy as np
 
-    w_fn = _lazy("jaxplat.disturbance", "white_noise_intensity", "the disturbance model")
-    w = float(w_fn(float(get(cfg, "disturbance.rms")), float(get(cfg, "disturbance.f_max"))))
+    from .disturbance import white_noise_intensity
+
+    w = float(white_noise_intensity(float(get(cfg, "disturbance.rms")), float(get(cfg, "disturbance.f_max"))))
     return w * np.eye(q)
 
 
@@ -199,10 +174,8 @@ def cmd_export(args) -> int:
         path = io.export_apdl(design, out, n_modes=args.n_modes, element=args.element)
     elif fmt == "statespace":
         res = _reduced_plant(design, cfg)
-        plant = _plant_of(res)
-        q = int(plant.E.shape[1])
-        extra = {k: getattr(res, k) for k in ("omega", "zeta") if hasattr(res, k)}
-        path = io.save_statespace(out, plant, noise_psd=_noise_intensity(cfg, q), **extra)
+        q = int(res.plant.E.shape[1])
+        path = io.save_statespace(out, res.plant, noise_psd=_noise_intensity(cfg, q), omega=res.omega, zeta=res.zeta)
     else:  # pragma: no cover - argparse restricts choices
         raise UserError(f"unknown export format {fmt!r}")
     log.info("wrote %s", path)
@@ -226,8 +199,9 @@ def cmd_plot(args) -> int:
     if args.what == "modes":
         written.append(plot.save(plot.plot_modes(design, n=args.n_modes), out / "modes.png", dpi))
     if args.what == "frf":
-        frf = _lazy("jaxplat.response", "frf", "plot frf")
-        plant = _plant_of(_reduced_plant(design, cfg))
+        from .response import frf
+
+        plant = _reduced_plant(design, cfg).plant
         f_max = float(get(cfg, "disturbance.f_max"))
         freqs = np.geomspace(max(1.0, f_max / 1000.0), f_max, 1500)
         h = np.asarray(frf(plant, freqs, inputs="w"))
@@ -241,54 +215,33 @@ def cmd_plot(args) -> int:
 
 
 def cmd_config(args) -> int:
-    _import_pipeline()  # registers experiment-specific keys, if any
     cfg = load_config(args.experiment) if args.experiment else validate_config({}, "<defaults>")
     cfg = apply_overrides(cfg, args.set or [])
     if args.schema:
-        from .config import schema_table
+        from .config import kind_of, schema_table
 
-        print(schema_table())
+        print(schema_table(kind_of(cfg) if args.experiment else None))
         return 0
     print(json.dumps(resolved_config(cfg), indent=1))
     return 0
 
 
 def _write_json(path: Path, obj) -> None:
-    path.write_text(json.dumps(obj, indent=1, default=str) + "\n", encoding="utf-8")
+    from .io import write_text
 
-
-def _import_pipeline():
-    """``(module, None)`` or ``(None, ImportError)``.
-
-    Imported before a configuration is validated, so that the pipeline can register
-    its experiment-specific keys with :func:`jaxplat.config.extend_schema`.
-    """
-    import importlib
-
-    try:
-        return importlib.import_module("jaxplat.pipeline"), None
-    except ImportError as e:
-        return None, e
+    write_text(path, json.dumps(obj, indent=1, default=str) + "\n")
 
 
 def cmd_run(args) -> int:
-    pipeline, err = _import_pipeline()
+    from .studies import runner as study_runner
+
     cfg = load_config(args.experiment)
     overrides = list(args.set or [])
     if getattr(args, "samples", None) is not None:
         overrides.append(f"montecarlo.samples={args.samples}")
     cfg = apply_overrides(cfg, overrides)
     kind = get(cfg, "experiment.kind")
-    if pipeline is None:
-        raise UserError(f"jaxplat run (experiment kind {kind!r}) needs jaxplat.pipeline, which is not "
-                        f"available in this installation ({err})")
-    runners = getattr(pipeline, "RUNNERS", None)
-    if not isinstance(runners, dict):
-        raise UserError("jaxplat.pipeline defines no RUNNERS dict")
-    if kind not in runners:
-        raise UserError(f"no runner for experiment kind {kind!r} in jaxplat.pipeline.RUNNERS "
-                        f"(available: {', '.join(sorted(runners)) or 'none'})")
-    runner = runners[kind]
+    runner = study_runner(kind)
     _use_agg()
     resolved = resolved_config(cfg)
     out = Path(args.out)
@@ -327,11 +280,17 @@ def cmd_run(args) -> int:
 
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from importlib import metadata
+
+    try:
+        __version__ = metadata.version("jaxplat")
+    except metadata.PackageNotFoundError:  # pragma: no cover - source tree without install
+        __version__ = "unknown"
 
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     common.add_argument("-v", "--verbose", action="count", default=0, help="debug logging")
+    common.add_argument("--debug", action="store_true", help="print the traceback of an internal error")
     cfgopts = argparse.ArgumentParser(add_help=False)
     cfgopts.add_argument("--config", metavar="FILE", help="experiment TOML file or built-in name (design, ...)")
     cfgopts.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
@@ -390,17 +349,27 @@ def main(argv=None) -> int:
     except SystemExit as e:  # --help, --version, usage errors
         return int(e.code) if isinstance(e.code, int) else (0 if e.code is None else 2)
     _setup_logging(args)
+    from .runtime import exit_on_hang
+
     try:
-        return int(args.func(args) or 0)
-    except (ConfigError, UserError, ValueError, FileNotFoundError, IsADirectoryError,
-            PermissionError, NotADirectoryError) as e:
-        if getattr(args, "verbose", 0):
+        with exit_on_hang():
+            return int(args.func(args) or 0)
+    except (ConfigError, DesignError, UserError, OSError) as e:
+        if getattr(args, "verbose", 0) or getattr(args, "debug", False):
             log.debug("traceback", exc_info=True)
         sys.stderr.write(f"jaxplat: error: {_one_line(e)}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("jaxplat: interrupted\n")
         return 130
+    except Exception as e:  # an internal error: one line, status 1 (traceback with --debug)
+        if getattr(args, "debug", False):
+            import traceback
+
+            traceback.print_exc()
+        sys.stderr.write(f"jaxplat: internal error: {type(e).__name__}: {_one_line(e)} "
+                         "(please report it; --debug shows the traceback)\n")
+        return 1
 
 
 if __name__ == "__main__":

@@ -1,12 +1,15 @@
 """Experiment configurations in TOML: schema, loading, ``--set`` overrides, validation.
 
 A configuration is a nested ``dict`` as read from a TOML file.  Every valid key is
-described by :data:`SCHEMA`, a flat ``dict`` from the dotted key
-(``"design.piezo.thickness"``) to a :class:`Field` (type, shape, range, default,
-unit, documentation).  Sections are the dotted prefixes of the keys.  Anything
-not in the schema is an error that suggests the closest valid key; extend the
-schema with :func:`extend_schema` (e.g. a pipeline module registering the keys
-of its own ``[optimize]`` section).
+described by the schema of the configuration's experiment kind,
+:func:`schema_for` ``(kind) = BASE | jaxplat.studies.fields.FIELDS[kind]``: a flat
+``dict`` from the dotted key (``"design.piezo.thickness"``) to a
+:class:`~jaxplat.schema.Field` (type, shape, range, default, unit, documentation).
+Sections are the dotted prefixes of the keys.  Anything not in the schema is an error
+that suggests the closest valid key.  The schema is a value: nothing is registered at
+import time, so what a configuration accepts depends only on its ``experiment.kind``
+(a paper run's ``config.json`` holds only the paper's sections).  Old spellings that
+are still accepted: ``optimize.voltage_limit`` (now ``controller.voltage_limit``).
 
 Sections (all optional; defaults in brackets):
 
@@ -48,18 +51,12 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import datetime as _dt
 import difflib
 import json
 import math
-import os
-import platform
 import re
-import subprocess
-import sys
 from importlib import resources
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -71,13 +68,22 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     except ModuleNotFoundError:
         _toml = None
 
+from .errors import ConfigError, DesignError
+from .provenance import run_metadata  # noqa: F401 - re-exported (public since 0.1)
+from .schema import BASE, KINDS, MAX_INT, Field
+from .studies.fields import ALIASES
+from .studies.fields import FIELDS as STUDY_FIELDS
+
 __all__ = [
+    "run_metadata",
     "ConfigError",
     "Field",
     "SCHEMA",
+    "BASE",
     "KINDS",
     "BUILTIN_EXPERIMENTS",
-    "extend_schema",
+    "schema_for",
+    "kind_of",
     "sections",
     "load_config",
     "parse_config",
@@ -87,168 +93,39 @@ __all__ = [
     "resolved_config",
     "design_from_config",
     "get",
-    "run_metadata",
     "schema_table",
 ]
 
-KINDS = ("paper", "optimize", "montecarlo", "rwa")
 BUILTIN_EXPERIMENTS = KINDS
+#: The keys every experiment accepts (alias of :data:`jaxplat.schema.BASE`).
+SCHEMA = BASE
 
 
-class ConfigError(ValueError):
-    """A bad configuration value or file; the message is one line naming source, key and value."""
+def schema_for(kind: str) -> dict[str, Field]:
+    """The schema of an experiment kind: ``BASE | jaxplat.studies.fields.FIELDS[kind]`` (a new dict)."""
+    if kind not in STUDY_FIELDS:
+        raise ConfigError(f"experiment.kind = {_fmt(kind)}: expected one of {', '.join(KINDS)}")
+    return {**BASE, **STUDY_FIELDS[kind]}
 
 
-@dataclasses.dataclass(frozen=True)
-class Field:
-    """One valid configuration key.
+def kind_of(cfg: dict, source: str = "<config>") -> str:
+    """The experiment kind a configuration names (``"paper"`` when it names none)."""
+    exp = cfg.get("experiment", {}) if isinstance(cfg, dict) else {}
+    kind = exp.get("kind", BASE["experiment.kind"].default) if isinstance(exp, dict) else None
+    if not isinstance(kind, str) or kind not in STUDY_FIELDS:
+        raise ConfigError(f"{source}: experiment.kind = {_fmt(kind)}: expected one of "
+                          + ", ".join(f'"{k}"' for k in KINDS))
+    return kind
 
-    Attributes:
-        kind: ``"float"``, ``"int"``, ``"bool"``, ``"str"``, ``"choice"`` or ``"array"``
-            (a float array of ``shape``; scalars and nested lists broadcast to it).
-        default: default value; ``None`` for design leaves means "from ``paper_design``"
-            and otherwise "no default" (the key is then absent from the resolved config).
-        shape: leaf shape for ``kind == "array"``.
-        lo, hi: inclusive bounds (None: unbounded); ``lo_open``/``hi_open`` make them strict.
-        auto: the string ``"auto"`` is also accepted.
-        choices: allowed strings for ``kind == "choice"``.
-        unit: SI unit for messages and docs.
-        doc: one-line description.
-    """
-
-    kind: str
-    default: Any = None
-    shape: tuple | None = None
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-    auto: bool = False
-    choices: tuple = ()
-    unit: str = ""
-    doc: str = ""
-
-    def describe(self) -> str:
-        """Short human description of the accepted values, for error messages."""
-        if self.kind == "choice":
-            return "one of " + ", ".join(f'"{c}"' for c in self.choices)
-        base = {"float": "a number", "int": "an integer", "bool": "true or false",
-                "str": "a string", "array": "a number or a list of numbers"}[self.kind]
-        if self.kind == "array":
-            base = (f"a number or a nested list broadcastable to shape {self.shape}"
-                    if self.shape else "a number")
-        if self.unit:
-            base += f" ({self.unit})"
-        if self.auto:
-            base += ' or "auto"'
-        return base
-
-    def range_text(self) -> str:
-        parts = []
-        if self.lo is not None:
-            parts.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
-        if self.hi is not None:
-            parts.append(f"{'<' if self.hi_open else '<='} {self.hi:g}")
-        return " and ".join(parts)
-
-
-def _pos(unit="", doc="", shape=None):
-    return Field("array", None, shape=shape or (), lo=0.0, lo_open=True, unit=unit, doc=doc)
-
-
-def _nonneg(unit="", doc="", shape=None):
-    return Field("array", None, shape=shape or (), lo=0.0, unit=unit, doc=doc)
-
-
-def _finite(unit="", doc="", shape=None):
-    return Field("array", None, shape=shape or (), unit=unit, doc=doc)
-
-
-def _frac(doc="", shape=(8,)):
-    return Field("array", None, shape=shape, lo=0.0, hi=1.0, unit="fraction of beam length", doc=doc)
-
-
-#: Every valid key.  Extend with :func:`extend_schema`.
-SCHEMA: dict[str, Field] = {
-    # -- experiment
-    "experiment.kind": Field("choice", "paper", choices=KINDS, doc="which pipeline runs the experiment"),
-    "experiment.name": Field("str", None, doc="name recorded in the output (default: the file's stem)"),
-    "experiment.seed": Field("int", 0, lo=0, doc="master random seed of the experiment"),
-    # -- design
-    "design.n_sub": Field("int", 1, lo=1, hi=64, doc="finite elements per beam (1 = the paper's 20-element mesh)"),
-    "design.aluminium.E": _pos("Pa", "aluminium Young's modulus (Table 2: 73.1e9)"),
-    "design.aluminium.G": _pos("Pa", "aluminium shear modulus (Table 2: 30e9)"),
-    "design.aluminium.rho": _pos("kg/m^3", "aluminium density (Table 2: 2790)"),
-    "design.pzt.E": _pos("Pa", "PZT Young's modulus (Table 2: 109.9e9)"),
-    "design.pzt.G": _pos("Pa", "PZT shear modulus (not in the paper; E / 2.62)"),
-    "design.pzt.rho": _pos("kg/m^3", "PZT density (Table 2: 7800)"),
-    "design.pzt.d31": _finite("m/V", "PZT strain coefficient d31 (Table 2: 320e-12)"),
-    "design.geometry.radius": _pos("m", "distance of each folded beam's top from the axis", (4,)),
-    "design.geometry.rwa_height": _nonneg("m", "height of the RWA centroid above the beam tops"),
-    "design.geometry.fold_angle": _finite("rad", "direction of the first horizontal segment from radial", (4,)),
-    "design.geometry.vertical_lengths": _pos("m", "top, middle, bottom vertical segment lengths", (4, 3)),
-    "design.geometry.horizontal_lengths": _pos("m", "first and second horizontal (piezo) segment lengths", (4, 2)),
-    "design.sections.width": _pos("m", "strip width of each of the 20 beams", (20,)),
-    "design.sections.thickness": _pos("m", "aluminium thickness of each of the 20 beams", (20,)),
-    "design.piezo.thickness": _pos("m", "PZT layer thickness of each of the 8 pairs", (8,)),
-    "design.piezo.start": _frac("start of each PZT patch"),
-    "design.piezo.extent": _frac("length of each PZT patch (start + extent <= 1)"),
-    "design.piezo.gc": _nonneg("V/(C/s)", "sensor signal-conditioning gain G_c"),
-    "design.rwa.mass": _pos("kg", "RWA mass lumped at node 1 (paper: 10)"),
-    "design.rwa.inertia": _pos("kg m^2", "RWA inertia Ixx, Iyy, Izz (paper: 0.04, 0.04, 0.08)", (3,)),
-    "design.damping.stiffness_coef": _nonneg("s", "Rayleigh coefficient on K (paper's matrices: 2e-4)"),
-    "design.damping.mass_coef": _nonneg("1/s", "Rayleigh coefficient on M"),
-    # -- controller
-    "controller.tau": Field("float", "auto", lo=0.0, lo_open=True, auto=True, unit="s",
-                            doc="output sampling period tau"),
-    "controller.N": Field("int", "auto", lo=1, auto=True, doc="sub-intervals per tau (>= controllability index)"),
-    "controller.Q": Field("float", 1e12, lo=0.0, lo_open=True, doc="state weight: Q = value * I (paper: 1e12)"),
-    "controller.R": Field("float", 0.5, lo=0.0, lo_open=True, doc="input weight: R = value * I (paper: 0.5)"),
-    "controller.steps": Field("int", 300, lo=0, doc="gradient steps of the POF design"),
-    "controller.learning_rate": Field("float", 0.02, lo=0.0, lo_open=True, doc="learning rate of the POF design"),
-    "controller.n_modes": Field("int", 6, lo=1, doc="retained modes of the reduced plant"),
-    "controller.samples_per_period": Field("float", 40.0, lo=2.0, lo_open=True,
-                                           doc='tau = "auto": output samples per period of the fastest retained mode'),
-    "controller.voltage_limit": Field("float", 50.0, lo=0.0, lo_open=True, unit="V",
-                                      doc="actuator voltage limit (paper: 50 V)"),
-    # -- disturbance
-    "disturbance.rms": Field("float", 1.0, lo=0.0, unit="N", doc="RMS of each white-noise force at node 1"),
-    "disturbance.f_max": Field("float", 1000.0, lo=0.0, lo_open=True, unit="Hz", doc="band edge of the white noise"),
-    "disturbance.duration": Field("float", 1.0, lo=0.0, lo_open=True, unit="s", doc="simulated time"),
-    "disturbance.seed": Field("int", 0, lo=0, doc="seed of the disturbance realisation"),
-    # -- output
-    "output.plots": Field("bool", True, doc="write PNG figures"),
-    "output.dpi": Field("int", 120, lo=10, hi=1200, doc="resolution of the PNG figures"),
-}
 
 _DESIGN_PREFIX = "design."
 
 
-def extend_schema(fields: dict[str, Field], *, replace: bool = False) -> None:
-    """Register more valid keys (e.g. ``{"optimize.steps": Field("int", 100, lo=1)}``).
-
-    Raises:
-        ValueError: a key already exists (unless ``replace``), or a key would turn an
-            existing leaf into a section (or a section into a leaf).
-    """
-    for key, fld in fields.items():
-        if not isinstance(fld, Field):
-            raise ValueError(f"extend_schema: {key!r} must map to a Field, got {type(fld).__name__}")
-        if key in SCHEMA and not replace:
-            raise ValueError(f"extend_schema: key {key!r} already exists")
-        parts = key.split(".")
-        for i in range(1, len(parts)):
-            if ".".join(parts[:i]) in SCHEMA:
-                raise ValueError(f"extend_schema: {'.'.join(parts[:i])!r} is a key, not a section")
-        if any(k.startswith(key + ".") for k in SCHEMA):
-            raise ValueError(f"extend_schema: {key!r} is a section, not a key")
-    SCHEMA.update(fields)
-
-
-def sections() -> set:
-    """All section names (dotted prefixes of the schema's keys)."""
+def sections(schema: dict | None = None) -> set:
+    """All section names (dotted prefixes of the keys) of ``schema`` (default: every kind's)."""
+    keys = schema if schema is not None else {k for kd in KINDS for k in schema_for(kd)}
     out = set()
-    for key in SCHEMA:
+    for key in keys:
         parts = key.split(".")
         for i in range(1, len(parts)):
             out.add(".".join(parts[:i]))
@@ -279,21 +156,25 @@ def _bad(source, key, value, problem) -> ConfigError:
     return ConfigError(f"{source}: {key} = {_fmt(value)}: {problem}")
 
 
-def _suggest(key: str) -> str:
+def _suggest(key: str, schema: dict) -> str:
     """' (did you mean 'x'?)' for the closest valid key or section, else a hint."""
-    candidates = sorted(SCHEMA) + sorted(sections())
+    other = [kd for kd in KINDS if key in schema_for(kd) or key in sections(schema_for(kd))]
+    if other:
+        return (f" (it belongs to experiment kind {', '.join(repr(k) for k in other)}: set experiment.kind, "
+                f"or run that experiment)")
+    candidates = sorted(schema) + sorted(sections(schema))
     last = key.rsplit(".", 1)[-1]
-    same_leaf = [k for k in SCHEMA if k.rsplit(".", 1)[-1] == last]
+    same_leaf = [k for k in schema if k.rsplit(".", 1)[-1] == last]
     if len(same_leaf) == 1:
         return f" (did you mean '{same_leaf[0]}'?)"
     close = difflib.get_close_matches(key, candidates, n=1, cutoff=0.6)
     if close:
         return f" (did you mean '{close[0]}'?)"
     parent = key.rsplit(".", 1)[0] if "." in key else ""
-    if parent in sections():
-        names = sorted({k[len(parent) + 1:].split(".")[0] for k in SCHEMA if k.startswith(parent + ".")})
+    if parent in sections(schema):
+        names = sorted({k[len(parent) + 1:].split(".")[0] for k in schema if k.startswith(parent + ".")})
         return f" (valid keys in [{parent}]: {', '.join(names)})"
-    tops = sorted({k.split(".")[0] for k in SCHEMA})
+    tops = sorted({k.split(".")[0] for k in schema})
     return f" (valid sections: {', '.join(tops)})"
 
 
@@ -373,6 +254,8 @@ def _check_value(fld: Field, key: str, value, source):
     if kind == "int":
         if not (isinstance(value, int) and not isinstance(value, bool)):
             raise _bad(source, key, value, f"expected {fld.describe()}")
+        if fld.hi is None and abs(value) > MAX_INT:
+            raise _bad(source, key, value, f"must be <= {MAX_INT}")
     elif kind == "float":
         if not _is_number(value):
             raise _bad(source, key, value, f"expected {fld.describe()}")
@@ -386,23 +269,45 @@ def _check_value(fld: Field, key: str, value, source):
     return value
 
 
-def _flatten(cfg: dict, source: str, prefix: str = "") -> dict:
-    """Dotted-key view of a nested config, checking unknown keys and table/leaf mismatches."""
+def _flatten(cfg: dict, source: str, schema: dict | None = None, prefix: str = "", aliases=None) -> dict:
+    """Dotted-key view of a nested config, checking unknown keys and table/leaf mismatches.
+
+    Old spellings (:data:`jaxplat.studies.fields.ALIASES`) are mapped to their new keys.
+    """
     if not isinstance(cfg, dict):
         raise ConfigError(f"{source}: the configuration must be a table, got {type(cfg).__name__}")
-    secs = sections()
+    if schema is None:
+        kind = kind_of(cfg, source)
+        schema, aliases = schema_for(kind), ALIASES.get(kind, {})
+    aliases = aliases or {}
+    secs = sections(schema) | sections(aliases)
     flat = {}
     for k, v in cfg.items():
         key = f"{prefix}{k}"
-        if key in SCHEMA:
+        if key in aliases:
+            new = aliases[key]
+            if new in flat and flat[new] != v:
+                raise ConfigError(f"{source}: {key} = {_fmt(v)} is the old spelling of {new}, "
+                                  f"which is also given ({_fmt(flat[new])}): give one")
+            flat[new] = v
+        elif key in schema:
+            if key in flat and flat[key] != v:
+                old = [a for a, n in aliases.items() if n == key]
+                raise ConfigError(f"{source}: {key} = {_fmt(v)}: also given as {old[0] if old else key} = "
+                                  f"{_fmt(flat[key])}: give one")
             flat[key] = v
         elif key in secs:
             if not isinstance(v, dict):
                 raise ConfigError(f"{source}: {key} = {_fmt(v)}: '{key}' is a section; "
                                   f"expected a table [{key}]")
-            flat.update(_flatten(v, source, key + "."))
+            for k2, v2 in _flatten(v, source, schema, key + ".", aliases).items():
+                if k2 in flat and flat[k2] != v2:
+                    old = [a for a, n in aliases.items() if n == k2]
+                    raise ConfigError(f"{source}: {k2} = {_fmt(v2)} is also given as "
+                                      f"{old[0] if old else k2} = {_fmt(flat[k2])}: give one")
+                flat[k2] = v2
         else:
-            raise ConfigError(f"{source}: unknown key '{key}'{_suggest(key)}")
+            raise ConfigError(f"{source}: unknown key '{key}'{_suggest(key, schema)}")
     return flat
 
 
@@ -416,9 +321,10 @@ def validate_config(cfg: dict, source: str = "<config>") -> dict:
         ConfigError: the first problem found, as one line naming ``source``, the key
             and the value.
     """
+    schema = schema_for(kind_of(cfg, source))
     flat = _flatten(cfg, source)
     for key, value in flat.items():
-        _check_value(SCHEMA[key], key, value, source)
+        _check_value(schema[key], key, value, source)
     if any(k.startswith(_DESIGN_PREFIX) for k in flat):
         design_from_config(cfg, source, _checked=True)
     return cfg
@@ -530,11 +436,25 @@ def apply_overrides(cfg: dict, overrides, source: str = "--set") -> dict:
     out = copy.deepcopy(cfg)
     for text in overrides or ():
         key, value = parse_override(text, source)
-        if key in sections():
+        if key == "experiment.kind":
+            _check_value(BASE[key], key, value, source)
+        kind = value if key == "experiment.kind" else kind_of(out, "<config>")
+        SCHEMA = schema_for(kind)  # noqa: N806
+        aliases = ALIASES.get(kind, {})
+        key = aliases.get(key, key)
+        if key in sections(SCHEMA):
             raise ConfigError(f"{source}: '{key}' is a section, not a key; set one of its keys, "
                               f"e.g. {sorted(k for k in SCHEMA if k.startswith(key + '.'))[0]}=...")
         if key not in SCHEMA:
-            raise ConfigError(f"{source}: unknown key '{key}'{_suggest(key)}")
+            raise ConfigError(f"{source}: unknown key '{key}'{_suggest(key, SCHEMA)}")
+        old = [a for a, n in aliases.items() if n == key]
+        for a in old:  # an override replaces the old spelling too
+            parts_a = a.split(".")
+            node_a = out
+            for p_ in parts_a[:-1]:
+                node_a = node_a.get(p_, {}) if isinstance(node_a, dict) else {}
+            if isinstance(node_a, dict):
+                node_a.pop(parts_a[-1], None)
         parts = key.split(".")
         node = out
         for i, p in enumerate(parts[:-1]):
@@ -548,11 +468,35 @@ def apply_overrides(cfg: dict, overrides, source: str = "--set") -> dict:
 
 
 def get(cfg: dict, key: str):
-    """Value of a dotted key in ``cfg``, or its schema default (design leaves: None)."""
+    """Value of a dotted key in ``cfg``, or its schema default (design leaves: None).
+
+    Raises:
+        KeyError: ``key`` is not a key of the configuration's experiment kind (a
+            programming error, not a user's).
+    """
+    kind = kind_of(cfg)
+    schema = schema_for(kind)
+    key = ALIASES.get(kind, {}).get(key, key)
+    if key not in schema:
+        raise KeyError(f"{key!r} is not a configuration key of experiment kind {kind!r}")
     node = cfg
     for p in key.split("."):
         if not isinstance(node, dict) or p not in node:
-            return SCHEMA[key].default if key in SCHEMA else None
+            old = [a for a, n in ALIASES.get(kind, {}).items() if n == key]
+            for a in old:
+                v = _lookup(cfg, a)
+                if v is not None:
+                    return v
+            return schema[key].default
+        node = node[p]
+    return node
+
+
+def _lookup(cfg: dict, key: str):
+    node = cfg
+    for p in key.split("."):
+        if not isinstance(node, dict) or p not in node:
+            return None
         node = node[p]
     return node
 
@@ -587,12 +531,11 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
 
     from .design import paper_design, validate_design
 
+    SCHEMA = schema_for(kind_of(cfg, source))  # noqa: N806
+    flat = _flatten(cfg, source)
     if not _checked:
-        flat = _flatten(cfg, source)
         for key, value in flat.items():
             _check_value(SCHEMA[key], key, value, source)
-    else:
-        flat = _flatten(cfg, source)
     n_sub = flat.get("design.n_sub", SCHEMA["design.n_sub"].default)
     design = paper_design(int(n_sub))
     for key, value in flat.items():
@@ -618,7 +561,7 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
                           "must be <= 1 (each patch must end on its beam)")
     try:
         validate_design(design)
-    except ValueError as e:
+    except DesignError as e:
         raise ConfigError(f"{source}: {e}") from None
     return design
 
@@ -643,7 +586,7 @@ def resolved_config(cfg: dict) -> dict:
     flat = _flatten(cfg, "<config>")
     design = design_from_config(cfg, "<config>", _checked=True)
     out: dict = {}
-    for key, fld in SCHEMA.items():
+    for key, fld in schema_for(kind_of(cfg)).items():
         if key in flat:
             value = flat[key]
             if fld.kind == "array":
@@ -662,66 +605,14 @@ def resolved_config(cfg: dict) -> dict:
     return out
 
 
-def schema_table() -> str:
-    """The schema as a plain-text table (key, type, range, default, doc)."""
+def schema_table(kind: str | None = None) -> str:
+    """The schema of ``kind`` (default: every kind's keys) as a plain-text table (key, type, range, default, doc)."""
     rows = []
-    for key, f in SCHEMA.items():
+    schema = schema_for(kind) if kind is not None else {k: f for kd in KINDS for k, f in schema_for(kd).items()}
+    for key, f in schema.items():
         typ = f.kind + (str(f.shape) if f.kind == "array" and f.shape else "") + ("|auto" if f.auto else "")
         default = "paper_design" if (f.default is None and key.startswith(_DESIGN_PREFIX)) else _fmt(f.default)
         rng = f.range_text() if f.kind != "choice" else "|".join(f.choices)
         rows.append((key, typ, rng, default, (f"[{f.unit}] " if f.unit else "") + f.doc))
     w = [max(len(r[i]) for r in rows) for i in range(4)]
     return "\n".join(f"{r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:<{w[2]}}  {r[3]:<{w[3]}}  {r[4]}" for r in rows)
-
-
-# --------------------------------------------------------------------------- metadata
-_PACKAGES = ("jax", "jaxlib", "numpy", "scipy", "optax", "matplotlib", "jaxplat")
-
-
-def _git_revision() -> str | None:
-    if os.environ.get("JAXPLAT_NO_GIT"):
-        return None
-    try:
-        here = Path(__file__).resolve().parent
-        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
-                           timeout=5, check=False)
-        rev = r.stdout.strip()
-        return rev if r.returncode == 0 and re.fullmatch(r"[0-9a-f]{7,64}", rev) else None
-    except (OSError, subprocess.SubprocessError, ValueError):
-        return None
-
-
-def run_metadata() -> dict:
-    """Provenance of a run: package versions, Python, platform, git revision, timestamp.
-
-    The git revision comes from ``git rev-parse HEAD`` in the package directory and
-    is ``None`` when git or a repository is not available (or when the environment
-    variable ``JAXPLAT_NO_GIT`` is set).
-    """
-    from importlib import metadata
-
-    versions = {}
-    for name in _PACKAGES:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = None
-    meta = {
-        "timestamp": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "python": sys.version.split()[0],
-        "python_implementation": platform.python_implementation(),
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "packages": versions,
-        "git_revision": _git_revision(),
-        "argv": list(sys.argv),
-    }
-    try:
-        import jax
-
-        meta["jax_backend"] = jax.default_backend()
-        meta["jax_devices"] = [str(d) for d in jax.devices()]
-        meta["jax_enable_x64"] = bool(jax.config.jax_enable_x64)
-    except Exception:  # pragma: no cover - metadata must never fail a run
-        pass
-    return meta

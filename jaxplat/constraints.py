@@ -14,13 +14,15 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .design import CLAMPED_NODES, LINKED_NODES, RWA_NODE, Design, validate_design
-from .frame import Mesh, assemble, mesh, node_coordinates
+from .frame import Mesh, assemble_elements, element_data, mesh, node_coordinates, scatter
 
-__all__ = ["ConstraintMap", "constraint_map", "link_transformation", "constrain", "constrained_matrices"]
+__all__ = ["ConstraintMap", "FEModel", "constraint_map", "link_transformation", "constrain",
+           "constrained_matrices", "fe_model"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,20 +30,31 @@ class ConstraintMap:
     """Static bookkeeping of the constrained model.
 
     Attributes:
-        free_dofs: (n_red,) full-model DOF indices retained, in order (node 1 first).
+        free_dof_tuple: full-model DOF indices retained, in order (node 1 first), as a
+            tuple so that the map is hashable static metadata (:attr:`free_dofs` is the
+            (n_red,) array view).
         slave_nodes, master_node, clamped_nodes: 0-based node indices.
         n_full: DOF of the unconstrained model.
     """
 
-    free_dofs: np.ndarray
+    free_dof_tuple: tuple
     slave_nodes: tuple
     master_node: int
     clamped_nodes: tuple
     n_full: int
 
+    def __post_init__(self):
+        # accept any integer sequence; keep a tuple of ints (hashable, value-compared)
+        object.__setattr__(self, "free_dof_tuple", tuple(int(d) for d in self.free_dof_tuple))
+
+    @property
+    def free_dofs(self) -> np.ndarray:
+        """(n_red,) full-model DOF indices retained, in order (node 1 first)."""
+        return np.asarray(self.free_dof_tuple, dtype=np.int64)
+
     @property
     def n_dof(self) -> int:
-        return len(self.free_dofs)
+        return len(self.free_dof_tuple)
 
     @property
     def master_dofs(self) -> np.ndarray:
@@ -131,6 +144,39 @@ def constrain(design: Design, K, M, cmap: ConstraintMap | None = None):
     return 0.5 * (Kc + Kc.T), 0.5 * (Mc + Mc.T), T
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FEModel:
+    """The assembled and constrained finite-element model of one design.
+
+    Attributes:
+        K_full: (n_full, n_full) unconstrained stiffness (for the support reactions).
+        K, M: (n_red, n_red) constrained stiffness and mass (RWA lumped at node 1).
+        T: (n_full, n_red) constraint transformation, ``q_full = T q_red``.
+        data: element data (:func:`jaxplat.frame.element_data`, without the static mesh).
+        cmap: static DOF bookkeeping.
+    """
+
+    K_full: jax.Array
+    K: jax.Array
+    M: jax.Array
+    T: jax.Array
+    data: dict
+    cmap: ConstraintMap = dataclasses.field(metadata=dict(static=True))
+
+
+def fe_model(design: Design) -> FEModel:
+    """Element data, assembly and constraints of ``design`` (pure; works under jit/grad/vmap)."""
+    msh = mesh(design.n_sub)
+    cmap = constraint_map(msh)
+    data = element_data(design, msh)
+    ke, me = assemble_elements(data)
+    K_full, M_full = scatter(msh, ke), scatter(msh, me)
+    Kc, Mc, T = constrain(design, K_full, M_full, cmap)
+    data = {k: v for k, v in data.items() if k != "mesh"}
+    return FEModel(K_full=K_full, K=Kc, M=Mc, T=T, data=data, cmap=cmap)
+
+
 def constrained_matrices(design: Design):
     """``assemble`` + ``constrain``: the constrained model (102 DOF for ``n_sub = 1``).
 
@@ -138,7 +184,5 @@ def constrained_matrices(design: Design):
         ``(K, M, T, cmap)``.
     """
     validate_design(design)
-    K, M = assemble(design)
-    cmap = constraint_map(mesh(design.n_sub))
-    Kc, Mc, T = constrain(design, K, M, cmap)
-    return Kc, Mc, T, cmap
+    fe = fe_model(design)
+    return fe.K, fe.M, fe.T, fe.cmap

@@ -5,7 +5,7 @@ leaf in SI units and is differentiable; topology (node and element numbering of
 Fig. 3, which beams carry piezo pairs, Table 1, the mesh subdivision) is static
 metadata.
 
-Numbering (Fig. 3 as reconstructed in DESIGN.md section 2), folded beam
+Numbering (Fig. 3 as reconstructed in docs/model.md), folded beam
 ``k = 0..3`` at azimuth ``k * 90 deg``:
 
 =========  =========================================  =====================
@@ -32,6 +32,8 @@ from dataclasses import field, replace
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from .errors import DesignError
 
 __all__ = [
     "Aluminium",
@@ -269,7 +271,7 @@ def _is_concrete(x) -> bool:
 
 
 def validate_design(design: Design) -> Design:
-    """Check a design; raise ``ValueError`` naming the parameter and the bad value.
+    """Check a design; raise :class:`~jaxplat.errors.DesignError` naming the parameter and the bad value.
 
     Static checks (topology) always run.  Value checks (positive sizes, finite
     numbers, fractions in range) run whenever the leaves are concrete, i.e.
@@ -280,16 +282,16 @@ def validate_design(design: Design) -> Design:
         The design, unchanged.
     """
     if not isinstance(design.n_sub, int) or design.n_sub < 1:
-        raise ValueError(f"design.n_sub must be a positive integer, got {design.n_sub!r}")
+        raise DesignError(f"design.n_sub must be a positive integer, got {design.n_sub!r}")
     beams = tuple(design.piezo.beams)
     for b in beams:
         if b not in HORIZONTAL_BEAMS:
-            raise ValueError(
+            raise DesignError(
                 f"design.piezo.beams: beam {b!r} does not exist or is not a horizontal (piezo) beam; "
                 f"valid beams are {HORIZONTAL_BEAMS}"
             )
     if len(set(beams)) != len(beams):
-        raise ValueError(f"design.piezo.beams: repeated beam in {beams}")
+        raise DesignError(f"design.piezo.beams: repeated beam in {beams}")
     shapes = {
         "geometry.radius": (N_FOLDED,),
         "geometry.rwa_height": (),
@@ -308,7 +310,7 @@ def validate_design(design: Design) -> Design:
         for part in name.split("."):
             obj = getattr(obj, part)
         if tuple(jnp.shape(obj)) != shape:
-            raise ValueError(f"design.{name} must have shape {shape}, got {tuple(jnp.shape(obj))}")
+            raise DesignError(f"design.{name} must have shape {shape}, got {tuple(jnp.shape(obj))}")
 
     positive = [
         "aluminium.E", "aluminium.G", "aluminium.rho", "pzt.E", "pzt.G", "pzt.rho",
@@ -326,14 +328,14 @@ def validate_design(design: Design) -> Design:
             continue
         v = np.asarray(obj)
         if not np.all(np.isfinite(v)):
-            raise ValueError(f"design.{name} must be finite, got {v.tolist()}")
+            raise DesignError(f"design.{name} must be finite, got {v.tolist()}")
         if name in positive and np.any(v <= 0):
-            raise ValueError(f"design.{name} must be > 0, got {v.tolist()}")
+            raise DesignError(f"design.{name} must be > 0, got {v.tolist()}")
         if name in nonneg and np.any(v < 0):
-            raise ValueError(f"design.{name} must be >= 0, got {v.tolist()}")
+            raise DesignError(f"design.{name} must be >= 0, got {v.tolist()}")
     s, e = design.piezo.start, design.piezo.extent
     if _is_concrete(s) and _is_concrete(e):
         end = np.asarray(s) + np.asarray(e)
         if np.any(end > 1 + 1e-12):
-            raise ValueError(f"design.piezo: start + extent must be <= 1 (fraction of beam length), got {end.tolist()}")
+            raise DesignError(f"design.piezo: start + extent must be <= 1 (fraction of beam length), got {end.tolist()}")
     return design

@@ -11,19 +11,19 @@ is sampled in two ways (paper Eq. 51-53):
   ``U = [u_0; u_1; ...; u_{N-1}]`` (one held value per sub-interval) and
   ``Gamma_lift = [Phi^{N-1} Gamma, ..., Phi Gamma, Gamma]`` (Eq. 53, the paper's
   ``Gamma_tau``).  With the input held over the whole of ``tau`` the input matrix is
-  ``Gamma_tau = sum_i Phi^i Gamma`` (REFERENCES.md; used for the state-feedback
+  ``Gamma_tau = sum_i Phi^i Gamma`` (Werner & Furuta; used for the state-feedback
   reference design).
 
 Functions:
 
-* :func:`zoh` -- ``(Phi, Gamma)`` by the block exponential (DESIGN.md sec. 3 "ZOH").
+* :func:`zoh` -- ``(Phi, Gamma)`` by the block exponential (checked against SciPy's cont2discrete).
 * :func:`zoh_noise_covariance` -- Van Loan's exact covariance of integrated white noise.
 * :func:`sample` -> :class:`SampledSystem` -- everything POF needs (jit/vmap friendly).
 * :func:`controllability_index`, :func:`pathological_sampling`, :func:`check_sampling`,
   :func:`choose_tau_N` -- concrete (NumPy) checks and the sampling rule.
 
 The JAX functions are pure and work under ``jit``, ``grad`` and ``vmap``; they follow
-the dtype of their inputs (enable float64 for the platform's numbers, DESIGN.md sec. 3:
+the dtype of their inputs (enable float64 for the platform's numbers:
 the model spans 1e-4 .. 1e12, float32 loses the small ZOH terms).
 """
 
@@ -39,9 +39,11 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
+from jaxplat.errors import SamplingError
 from jaxplat.statespace import Plant
 
 __all__ = [
+    "resolve_sampling",
     "zoh",
     "zoh_noise_covariance",
     "SampledSystem",
@@ -63,7 +65,7 @@ def zoh(A, B, dt):
     """Zero-order-hold discretisation of ``x' = A x + B u`` over ``dt``.
 
     Computed as one matrix exponential of the block
-    ``[[A, B], [0, 0]] * dt = expm -> [[Phi, Gamma], [0, I]]`` (DESIGN.md sec. 3), so
+    ``[[A, B], [0, 0]] * dt = expm -> [[Phi, Gamma], [0, I]]`` (Van Loan), so
     ``Phi = e^{A dt}`` and ``Gamma = int_0^dt e^{A s} ds B``.  The same function gives
     the held-disturbance matrix ``Gamma_w = zoh(A, E, dt)[1]``.
 
@@ -289,7 +291,7 @@ def controllability_index(Phi, Gamma, rtol: float = 1e-10, *, scale_states: bool
     for nu in range(1, n + 1):
         if _rank(krylov[:, : nu * m], rtol) == n:
             return nu
-    raise ValueError(
+    raise SamplingError(
         f"(Phi, Gamma) is not controllable: rank of the controllability matrix is "
         f"{_rank(krylov, rtol)} < n={n} (rtol={rtol})"
     )
@@ -370,7 +372,7 @@ def _required_index(plant, tau, N, rank_rtol):
 def check_sampling(plant: Plant, tau, N: int, *, rtol: float = 1e-6, rank_rtol: float = 1e-10):
     """Validate ``(tau, N)`` for periodic output feedback; raise ``ValueError`` if bad.
 
-    Checks (paper Sec. 5.1, REFERENCES.md "Periodic output feedback"):
+    Checks (paper Sec. 5.1; Werner & Furuta, periodic output feedback):
 
     1. ``tau > 0`` and ``N >= 1`` an integer.
     2. ``tau`` is not pathological for ``A`` (:func:`pathological_sampling`); this also
@@ -396,21 +398,21 @@ def check_sampling(plant: Plant, tau, N: int, *, rtol: float = 1e-6, rank_rtol: 
     """
     tau = float(tau)
     if not (tau > 0.0 and math.isfinite(tau)):
-        raise ValueError(f"tau must be a positive finite period, got tau={tau!r}")
+        raise SamplingError(f"tau must be a positive finite period, got tau={tau!r}")
     if int(N) != N or N < 1:
-        raise ValueError(f"N must be a positive integer, got N={N!r}")
+        raise SamplingError(f"N must be a positive integer, got N={N!r}")
     N = int(N)
     rep = pathological_sampling(plant.A, tau, rtol)
     if rep.pathological:
         i, j, k = rep.pairs[0]
-        raise ValueError(
+        raise SamplingError(
             f"tau={tau:.6g} s is pathological: eigenvalues {rep.eigvals[i]:.6g} and "
             f"{rep.eigvals[j]:.6g} differ by 2*pi*{k}/tau in their imaginary parts, so "
             f"the tau system loses controllability/observability; choose another tau"
         )
     nu, nu_delta, nu_tau = _required_index(plant, tau, N, rank_rtol)
     if N < nu:
-        raise ValueError(
+        raise SamplingError(
             f"N={N} is below the controllability index nu={nu} of the sampled plant "
             f"(tau={tau:.6g} s; index of (Phi, Gamma) = {nu_delta}, of (Phi_tau, Gamma) = "
             f"{nu_tau}); the lifted input matrix cannot have full row rank: use N >= {nu}"
@@ -457,7 +459,7 @@ def choose_tau_N(
             real dynamics to set a time scale, or it is uncontrollable.
     """
     if samples_per_period <= 2.0:
-        raise ValueError(
+        raise SamplingError(
             f"samples_per_period={samples_per_period} must exceed 2 (Nyquist of the fastest mode)"
         )
     lam = np.linalg.eigvals(np.asarray(plant.A, dtype=float))
@@ -466,7 +468,7 @@ def choose_tau_N(
         if omega_max == 0.0:
             omega_max = float(np.max(np.abs(lam)))
     if not omega_max > 0.0:
-        raise ValueError("cannot set a time scale: A has only zero eigenvalues; pass omega_max")
+        raise SamplingError("cannot set a time scale: A has only zero eigenvalues; pass omega_max")
     tau = 2.0 * np.pi / (samples_per_period * omega_max)
     N = max(int(n_min), 1)
     for _ in range(plant.A.shape[0] + 1):
@@ -475,4 +477,24 @@ def choose_tau_N(
             check_sampling(plant, tau, N, rank_rtol=rank_rtol)
             return float(tau), int(N)
         N = nu
-    raise ValueError(f"could not find N for tau={tau:.6g} s")  # pragma: no cover
+    raise SamplingError(f"could not find N for tau={tau:.6g} s")  # pragma: no cover
+
+
+def resolve_sampling(plant: Plant, tau="auto", N="auto", samples_per_period: float = 40.0):
+    """The paper run's sampling rule: ``(tau, N)`` with ``"auto"`` entries resolved.
+
+    ``"auto"`` uses :func:`choose_tau_N` on ``plant`` (the 6-mode design model) with
+    ``samples_per_period`` (default 40: the output Nyquist frequency, 3.9 kHz for the
+    paper design, lies above every mode of the 2 kHz spillover plant); the result is
+    checked with :func:`check_sampling`.  The one sampling rule of the package (the
+    paper run, the optimiser and the Monte Carlo use it).
+
+    Returns:
+        ``(tau, N)``: seconds (float) and sub-intervals (int).
+    """
+    if tau == "auto" or N == "auto":
+        t_auto, n_auto = choose_tau_N(plant, samples_per_period=samples_per_period)
+        tau = t_auto if tau == "auto" else float(tau)
+        N = n_auto if N == "auto" else int(N)
+    check_sampling(plant, tau, N)
+    return float(tau), int(N)

@@ -1,7 +1,7 @@
 """Disturbance models: band-limited white noise and reaction-wheel harmonics.
 
 Two models of what the reaction wheel assembly (RWA) does to node 1 of the
-platform (paper Sec. 5.2; DESIGN.md section 4):
+platform (paper Sec. 5.2; docs/rwa.md):
 
 * **Band-limited white noise** (the paper's Sec. 5.3 simulation, done here the
   way Simulink's "Band-Limited White Noise" block does it).  Each of the ``q``
@@ -238,7 +238,7 @@ def imbalance_wheel(Us_gcm, Ud_gcm2, dtype=None) -> HarmonicWheel:
     Returns:
         A :class:`HarmonicWheel` with one radial-force and one radial-torque
         harmonic and empty axial arrays.  E.g. Honeywell HR16-100: Us = 4.8 g cm,
-        Ud = 15.4 g cm^2 (REFERENCES.md); the E-wheel's Us = 0.716 g cm gives
+        Ud = 15.4 g cm^2 (docs/rwa.md); the E-wheel's Us = 0.716 g cm gives
         ``radial_force_c = 7.852e-8`` N/rpm^2, its tabulated fundamental.
     """
     us = jnp.asarray(Us_gcm, dtype=dtype) * 1e-5  # kg m

@@ -6,7 +6,7 @@ problem, so that the lowest modes keep full relative accuracy however stiff
 the short segments are (:func:`jaxplat.linalg.generalized_eigh_lowest`;
 ``jax.numpy.linalg.eigh`` has no ``b=``) -- and solved by
 :func:`jaxplat.linalg.sym_eigh`, whose derivative stays finite at the exactly
-repeated rock and horizontal pairs (DESIGN.md section 3).  Quantities that
+repeated rock and horizontal pairs (docs/model.md).  Quantities that
 depend only on a whole cluster's subspace have exact gradients; keep clusters
 whole when truncating modes (:func:`cluster_safe_count`).
 """
@@ -21,10 +21,11 @@ import numpy as np
 
 from .constraints import ConstraintMap, constrained_matrices, constraint_map
 from .design import Design, validate_design
+from .errors import DesignError
 from .frame import mesh
 from .linalg import generalized_eigh_lowest
 
-__all__ = ["Modes", "modes", "frequencies_hz", "classify_modes", "cluster_safe_count", "MODE_KINDS",
+__all__ = ["Modes", "modes", "eigenvalues", "checked_modes", "frequencies_hz", "classify_modes", "cluster_safe_count", "MODE_KINDS",
            "PAPER_TABLE3_ANSYS", "PAPER_TABLE3_EQUATION", "PAPER_MODE_KINDS"]
 
 MODE_KINDS = ("rock", "vertical", "torsion", "horizontal")
@@ -96,7 +97,7 @@ def modes(design: Design, n_modes: int | None = None, check: bool = True) -> Mod
         lam_np = np.asarray(lam)
         if not np.all(np.isfinite(np.asarray(phi[:, :1]))) or not np.isfinite(lam_np[0]) \
                 or lam_np[0] <= (2 * np.pi * 1e-3) ** 2:
-            raise ValueError(
+            raise DesignError(
                 f"structure has rigid-body/mechanism modes: lowest omega^2 = {lam_np[0]:.3e} "
                 "(stiffness not positive definite; check supports and connectivity)"
             )
@@ -105,11 +106,28 @@ def modes(design: Design, n_modes: int | None = None, check: bool = True) -> Mod
     return Modes(omega2=lam, phi=phi, K=K, M=M, T=T, cmap=cmap)
 
 
-@jax.jit
-def _modes_core(design: Design):
-    K, M, T, _ = constrained_matrices(design)
-    lam, phi = generalized_eigh_lowest(K, M)
-    return lam, phi, K, M, T
+def eigenvalues(design: Design):
+    """Every eigenvalue omega^2 of the constrained model, (rad/s)^2, ascending (no checks)."""
+    validate_design(design)
+    return _modes_core(design)[0]
+
+
+def checked_modes(design: Design, n_modes: int) -> Modes:
+    """:func:`modes` for reporting: ``n_modes`` within ``1 .. n_dof`` and every value finite.
+
+    Raises:
+        DesignError: ``n_modes`` out of range, or a non-finite frequency or shape (a design
+            whose stiffness or mass cannot be factorised, e.g. ``E = 1e308``).
+    """
+    validate_design(design)
+    n_dof = constraint_map(mesh(design.n_sub)).n_dof
+    if isinstance(n_modes, bool) or int(n_modes) != n_modes or not 1 <= int(n_modes) <= n_dof:
+        raise DesignError(f"n_modes = {n_modes!r}: must be an integer in 1..{n_dof} (the constrained model's DOF)")
+    m = modes(design, int(n_modes))
+    if not (np.all(np.isfinite(np.asarray(m.omega2))) and np.all(np.isfinite(np.asarray(m.phi)))):
+        raise DesignError("the modal analysis gave non-finite frequencies or mode shapes: the stiffness or mass "
+                          "matrix cannot be factorised at this design (check E, G, rho and the section sizes)")
+    return m
 
 
 def frequencies_hz(design: Design, n_modes: int = 6):

@@ -1,6 +1,6 @@
 """Periodic output feedback (POF): lifted LQ cost, stability and design by gradient.
 
-Paper Sec. 5.1, Eq. 49-55; DESIGN.md sec. 3 "POF"; REFERENCES.md "Periodic output
+Paper Sec. 5.1, Eq. 49-55; docs/theory (POF); Werner & Furuta, "Periodic output
 feedback".  Conventions (shared with :mod:`jaxplat.discrete`):
 
 * The output is sampled at ``t = k tau``; on sub-interval ``l`` (``k tau + l Delta <=
@@ -31,8 +31,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jaxplat.discrete import SampledSystem, sample, zoh
+from jaxplat.discrete import SampledSystem, sample
 from jaxplat.linalg import dlyap, spectral_radius
+from jaxplat.lqr import dlqr, state_feedback_lqr
+from jaxplat.numerics import ks_max, tree_select
 from jaxplat.statespace import Plant
 
 __all__ = [
@@ -72,84 +74,6 @@ def closed_loop(sys: SampledSystem, K, C):
     return sys.Phi_tau + sys.Gamma_lift @ K.reshape(N * m, p) @ C
 
 
-# ----------------------------------------------------------------------------- DLQR
-
-
-def _dare_sda(A, B, Q, R, iters):
-    """Stabilising solution of the DARE by the structured doubling algorithm.
-
-    ``P = A^T P A - A^T P B (R + B^T P B)^{-1} B^T P A + Q`` (no cross term).
-    Chu, Fan, Lin, Wang (2004): ``A_0 = A, G_0 = B R^{-1} B^T, H_0 = Q``;
-    ``A_{k+1} = A_k (I + G_k H_k)^{-1} A_k``,
-    ``G_{k+1} = G_k + A_k (I + G_k H_k)^{-1} G_k A_k^T``,
-    ``H_{k+1} = H_k + A_k^T H_k (I + G_k H_k)^{-1} A_k``;  ``H_k -> P`` quadratically
-    (error ~ rho(A - B F)^{2^{k+1}}).
-    """
-    n = A.shape[0]
-    eye = jnp.eye(n, dtype=A.dtype)
-    G = B @ jnp.linalg.solve(R, B.T)
-    G = 0.5 * (G + G.T)
-
-    def body(_, carry):
-        a, g, h = carry
-        w = eye + g @ h
-        wa = jnp.linalg.solve(w, a)  # W^{-1} A
-        wg = jnp.linalg.solve(w, g)  # W^{-1} G
-        a_new = a @ wa
-        g_new = g + a @ wg @ a.T
-        h_new = h + a.T @ h @ wa
-        return a_new, 0.5 * (g_new + g_new.T), 0.5 * (h_new + h_new.T)
-
-    _, _, h = jax.lax.fori_loop(0, iters, body, (A, G, Q))
-    return h
-
-
-def dlqr(Phi, Gamma, Q, R, S=None, *, iters: int = 64):
-    """Discrete-time LQR: ``u = -F x`` minimising ``sum x^T Q x + 2 x^T S u + u^T R u``.
-
-    Same convention and result as ``control.dlqr(Phi, Gamma, Q, R, S)`` (python-control
-    returns ``K`` with ``u = -K x``).  Pure JAX (jit/vmap/grad through the unrolled
-    iterations): the DARE is solved by the structured doubling algorithm with a fixed
-    number of doublings ``iters`` (64 covers closed-loop spectral radii up to
-    ``1 - 1e-15``), after normalising ``Q, S, R`` by ``||Q|| + ||R||`` (the gain is
-    invariant to a common scale; this keeps ``Q = 1e12 I`` harmless).
-
-    Args:
-        Phi: (n, n) discrete state matrix.
-        Gamma: (n, m) discrete input matrix.
-        Q: (n, n) state weight (symmetric PSD).
-        R: (m, m) input weight (symmetric PD).
-        S: optional (n, m) cross weight.
-        iters: number of doubling steps (static).
-
-    Returns:
-        ``(F, P)``: gain (m, n) with closed loop ``Phi - Gamma F`` and the DARE
-        solution (n, n); the optimal cost from ``x0`` is ``x0^T P x0``.
-    """
-    Phi = jnp.asarray(Phi)
-    Gamma = jnp.asarray(Gamma)
-    Q = jnp.asarray(Q)
-    R = jnp.asarray(R)
-    n, m = Gamma.shape
-    if S is None:
-        S = jnp.zeros((n, m), dtype=jnp.result_type(Phi, Gamma, Q, R))
-    return _dlqr(Phi, Gamma, Q, R, jnp.asarray(S), iters=int(iters))
-
-
-@functools.partial(jax.jit, static_argnames=("iters",))
-def _dlqr(Phi, Gamma, Q, R, S, *, iters):
-    scale = jnp.linalg.norm(Q) + jnp.linalg.norm(R)
-    qs, rs, ss = Q / scale, R / scale, S / scale
-    rinv_st = jnp.linalg.solve(rs, ss.T)  # R^{-1} S^T
-    a_ = Phi - Gamma @ rinv_st
-    q_ = qs - ss @ rinv_st
-    q_ = 0.5 * (q_ + q_.T)
-    p = _dare_sda(a_, Gamma, q_, rs, iters)
-    f = jnp.linalg.solve(rs + Gamma.T @ p @ Gamma, Gamma.T @ p @ Phi + ss.T)
-    return f, p * scale
-
-
-@jax.jit
 def held_input_weights(sys: SampledSystem, Q, R):
     """LQ weights of the tau system with ``u`` held over the whole period.
 
@@ -205,7 +129,7 @@ def least_squares_gain(sys: SampledSystem, F, C):
     Minimises ``|| Gamma_lift K_stack C + Gamma_tau F ||_F``, i.e. makes
     ``A_cl = Phi_tau + Gamma_lift K C`` as close as possible to ``Phi_tau - Gamma_tau F``:
     ``K_stack = -pinv(Gamma_lift) Gamma_tau F pinv(C)`` (exact when ``rank C = n`` and
-    ``Gamma_lift`` has full row rank; REFERENCES.md).
+    ``Gamma_lift`` has full row rank; Werner & Furuta).
 
     Args:
         sys: sampled system.
@@ -326,8 +250,7 @@ class POFResult:
 
 def _smooth_rho(a, beta):
     """Log-sum-exp upper bound of the spectral radius (>= rho, within log(n)/beta)."""
-    mod = jnp.abs(jnp.linalg.eigvals(a))
-    return jax.scipy.special.logsumexp(beta * mod) / beta
+    return ks_max(jnp.abs(jnp.linalg.eigvals(a)), beta)
 
 
 def _design_core(sys, C, Q, R, F, P_dev, X0, K_init, *, steps, learning_rate, lbfgs_steps,
@@ -356,7 +279,7 @@ def _design_core(sys, C, Q, R, F, P_dev, X0, K_init, *, steps, learning_rate, lb
         g = jax.grad(lambda t: _smooth_rho(closed_loop(sys, t * kscale, C), beta))(theta)
         upd, st_new = stab_opt.update(g, st, theta)
         theta_new = jnp.where(need, optax.apply_updates(theta, upd), theta)
-        st_new = jax.tree_util.tree_map(lambda a, b: jnp.where(need, a, b), st_new, st)
+        st_new = tree_select(need, st_new, st)
         return (theta_new, st_new), None
 
     (theta_s, _), _ = jax.lax.scan(stab_step, (theta0, stab_opt.init(theta0)), None,
@@ -388,7 +311,7 @@ def _design_core(sys, C, Q, R, F, P_dev, X0, K_init, *, steps, learning_rate, lb
         cand = theta + shrink * upd
         ok = (rho_of(cand) < rho_max) & ok_s
         theta_n = jnp.where(ok, cand, theta)
-        st_n = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), st_new, st)
+        st_n = tree_select(ok, st_new, st)
         shrink = jnp.where(ok, jnp.minimum(shrink * 1.2, 1.0), shrink * 0.5)
         better = val < best_val
         best = jnp.where(better, theta, best)
@@ -471,7 +394,7 @@ def design_pof(
 ) -> POFResult:
     """Design periodic-output-feedback gains by gradient descent on the Eq. 55 cost.
 
-    Algorithm (DESIGN.md sec. 3 "POF"):
+    Algorithm (docs/theory, POF):
 
     1. ``F``: stabilising DLQR of the tau system ``(Phi_tau, Gamma_tau)`` (input held
        over tau) with the exactly lifted weights (:func:`tau_state_feedback`).
@@ -580,27 +503,6 @@ def design_pof(
 
 
 # ----------------------------------------------------------------------------- baselines
-
-
-@jax.jit
-def state_feedback_lqr(plant: Plant, dt, Q, R):
-    """Full-state discrete LQR at rate ``dt`` (baseline / lower bound), ``u = -F x``.
-
-    ZOH-samples the plant at ``dt`` and solves :func:`dlqr` with the per-sample weights
-    ``Q, R`` (the same sampled cost as :func:`pof_cost`).  With ``dt = Delta`` its
-    optimal cost ``trace(P X0)`` is a lower bound of every POF cost with the same
-    ``Q, R`` (no deviation term): POF is one particular policy of the Delta system.
-
-    Args:
-        plant: continuous plant.
-        dt: sampling interval, s.
-        Q: (n, n) state weight; R: (m, m) input weight.
-
-    Returns:
-        ``(F, P)``: (m, n) gain and (n, n) DARE solution.
-    """
-    phi, gam = zoh(plant.A, plant.B, dt)
-    return dlqr(phi, gam, Q, R)
 
 
 def dvf_gains(N: int, m: int, p: int, g):

@@ -49,20 +49,15 @@ rad) and the total force transmitted to the base at nodes 22-25 (x, y, z in N).
 
 from __future__ import annotations
 
-import json
-import logging
-import time
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import config as cfgmod
-from .config import Field, extend_schema
+from .constraints import constraint_map
 from .discrete import zoh
-from .disturbance import HarmonicWheel, imbalance_wheel, ithaco_e_wheel
-from .io import json_safe
+from .disturbance import HarmonicWheel
+from .frame import mesh
+from .response import simulate_pof
 from .statespace import Plant
 
 __all__ = [
@@ -76,15 +71,13 @@ __all__ = [
     "sweep",
     "simulate_wheel",
     "wheel_force_history",
+    "rss",
     "mode_crossings",
-    "plot_waterfall",
-    "plot_campbell",
-    "plot_sweep",
-    "run_rwa",
-    "DEFAULTS",
+    "SENSORS",
+    "RWA_MOTION",
+    "BASE_FORCE",
+    "TYPES",
 ]
-
-log = logging.getLogger("jaxplat")
 
 #: Names of the 17 outputs of :func:`output_matrix`.
 OUTPUT_LABELS = tuple([f"sensor {i + 1}" for i in range(8)] + ["rwa x", "rwa y", "rwa z", "rwa rx", "rwa ry",
@@ -106,9 +99,6 @@ TYPES = tuple(_DIRS)
 
 def node1_dofs(n_sub: int = 1) -> np.ndarray:
     """Reduced-DOF indices of node 1's [ux, uy, uz, rx, ry, rz] (0..5 for the platform)."""
-    from .constraints import constraint_map
-    from .frame import mesh
-
     cmap = constraint_map(mesh(int(n_sub)))
     return cmap.master_dofs
 
@@ -361,8 +351,6 @@ def simulate_wheel(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, phases, seco
         sensors) and the prediction ``Re(sum_i a_i e^{j phi_i} y_{i,l} e^{j w_i k tau})``;
         with ``voltages=True`` also the held actuator voltages (T, m).
     """
-    from .response import simulate_pof
-
     h, c, d, _ = harmonic_table(wheel)
     keep = h * float(rpm) != 0
     h, c, d, phases = h[keep], c[keep], d[keep], np.asarray(phases)[keep]
@@ -402,306 +390,3 @@ def simulate_wheel(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, phases, seco
     if voltages:  # the held actuator voltages (T, m) as well
         return np.asarray(sim.t), z, zp, np.asarray(sim.u)
     return np.asarray(sim.t), z, zp
-
-
-# --------------------------------------------------------------------------- plots
-
-
-def plot_waterfall(sw_open: dict, sw_closed: dict | None, mode_freqs, *, group=SENSORS, f_max=None,
-                   title="Waterfall: sensor response to the wheel harmonics", unit="V"):
-    """Response vs wheel speed and frequency: each harmonic at ``(h rpm/60, rpm)``, coloured
-    by its amplitude (dB, root-sum-square over the ``group`` outputs), open | closed loop."""
-    from matplotlib import colors
-
-    from .plot import _figure, _style
-
-    sets = [("open loop", sw_open)] + ([("closed loop (POF)", sw_closed)] if sw_closed is not None else [])
-    amps = [np.sqrt(np.sum(s["h0_abs"][..., group] ** 2, axis=-1)) for _, s in sets]
-    db = [20 * np.log10(np.maximum(a, 1e-300)) for a in amps]
-    pos = np.concatenate([x[np.isfinite(x) & (a > 0)] for x, a in zip(db, amps, strict=True)])
-    vmax = float(np.max(pos)) if pos.size else 0.0
-    vmin = vmax - 80.0
-    f_all = sw_open["freqs_hz"]
-    f_max = float(np.max(f_all)) if f_max is None else float(f_max)
-    with _style():
-        fig = _figure((4.2 * len(sets) + 1.0, 4.2))
-        axs = fig.subplots(1, len(sets), sharey=True, squeeze=False)[0]
-        for ax, (name, s), d in zip(axs, sets, db, strict=True):
-            rpm = np.broadcast_to(s["rpm"][:, None], s["freqs_hz"].shape)
-            order = np.argsort(d.ravel())
-            sc = ax.scatter(s["freqs_hz"].ravel()[order], rpm.ravel()[order], c=d.ravel()[order], s=3,
-                            cmap="viridis", norm=colors.Normalize(vmin, vmax), linewidths=0)
-            for fm in mode_freqs:
-                ax.axvline(fm, color="#b2182b", lw=0.6, ls="--")
-            ax.set_xlim(0, f_max)
-            ax.set_xlabel("frequency (Hz)")
-            ax.set_title(name)
-        axs[0].set_ylabel("wheel speed (rpm)")
-        fig.colorbar(sc, ax=list(axs), label=f"amplitude (dB re 1 {unit})")
-        fig.suptitle(title)
-    return fig
-
-
-def plot_campbell(wheel: HarmonicWheel, rpm_max, mode_freqs, *, crossings=None, f_max=None, rpm_min=0.0):
-    """Campbell diagram: harmonic lines ``h rpm / 60`` vs the platform modes (dashed)."""
-    from .plot import _figure, _style
-
-    h, _, _, kind = harmonic_table(wheel)
-    colours = {0: "#4c6a8a", 1: "#e07b1a", 2: "#2ca02c"}
-    r = np.array([rpm_min, rpm_max], dtype=float)
-    f_max = float(max(np.max(mode_freqs) * 1.1, np.max(h) * rpm_max / 60.0 * 0.5)) if f_max is None else f_max
-    with _style():
-        fig = _figure((6.4, 4.4))
-        ax = fig.add_subplot(1, 1, 1)
-        seen = set()
-        for hi, ki in zip(h, kind, strict=True):
-            lab = TYPES[ki].replace("_", " ") if ki not in seen else None
-            seen.add(ki)
-            ax.plot(r, hi * r / 60.0, color=colours[ki], lw=0.8, alpha=0.8, label=lab)
-            ax.annotate(f"{hi:g}", (r[1], hi * r[1] / 60.0), fontsize=6, color=colours[ki],
-                        xytext=(2, 0), textcoords="offset points", annotation_clip=True)
-        for j, fm in enumerate(np.unique(np.round(mode_freqs, 6))):
-            ax.axhline(fm, color="#b2182b", lw=0.8, ls="--", label="platform modes" if j == 0 else None)
-        if crossings:
-            ax.plot([c["rpm"] for c in crossings], [c["frequency_hz"] for c in crossings], "o", ms=3,
-                    mfc="none", mec="k", label="crossings")
-        ax.set_xlim(rpm_min, rpm_max)
-        ax.set_ylim(0, f_max)
-        ax.set_xlabel("wheel speed (rpm)")
-        ax.set_ylabel("frequency (Hz)")
-        ax.set_title(f"Campbell diagram ({wheel.name or 'wheel'})")
-        ax.legend(loc="upper left", fontsize=7)
-    return fig
-
-
-def plot_sweep(rpm, groups: dict):
-    """RMS vs wheel speed, open vs closed: ``groups = {title: (open (S,), closed (S,), unit)}``."""
-    from .plot import _figure, _style
-
-    with _style():
-        fig = _figure((6.4, 2.2 * len(groups) + 0.4))
-        axs = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
-        for ax, (name, (o, c, unit)) in zip(axs, groups.items(), strict=True):
-            # zero RMS (the wheel at rest) has no place on a log axis: leave it out
-            ax.semilogy(rpm, np.where(np.asarray(o) > 0, o, np.nan), label="open loop")
-            ax.semilogy(rpm, np.where(np.asarray(c) > 0, c, np.nan), ls="--", label="closed loop (POF)")
-            ax.set_ylabel(f"RMS ({unit})")
-            ax.set_title(name)
-        axs[0].legend()
-        axs[-1].set_xlabel("wheel speed (rpm)")
-    return fig
-
-
-# --------------------------------------------------------------------------- configuration
-
-DEFAULTS = {
-    "rwa.rpm_min": 0.0,
-    "rwa.rpm_max": 6000.0,
-    "rwa.n_rpm": 601,
-    "rwa.wheel": "ithaco_e",
-    "rwa.Us_gcm": 4.8,
-    "rwa.Ud_gcm2": 15.4,
-    "rwa.plant": "reduced",
-    "rwa.check_rpm": 3000.0,
-    "rwa.check_seconds": 0.1,
-    "rwa.f_max_plot": 700.0,
-    "rwa.blas_threads": 1,
-}
-
-
-def _register_schema():
-    extend_schema({
-        "rwa.rpm_min": Field("float", None, lo=0.0, unit="rpm", doc="lowest wheel speed of the sweep [0]"),
-        "rwa.rpm_max": Field("float", None, lo=0.0, lo_open=True, unit="rpm", doc="highest wheel speed [6000]"),
-        "rwa.n_rpm": Field("int", None, lo=2, doc="speeds in the sweep [601]"),
-        "rwa.wheel": Field("choice", None, choices=("ithaco_e", "imbalance"),
-                           doc="harmonic table (Ithaco E-wheel) or static/dynamic imbalance only [ithaco_e]"),
-        "rwa.Us_gcm": Field("float", None, lo=0.0, unit="g cm", doc="static imbalance (wheel = imbalance) [4.8]"),
-        "rwa.Ud_gcm2": Field("float", None, lo=0.0, unit="g cm^2",
-                             doc="dynamic imbalance (wheel = imbalance) [15.4]"),
-        "rwa.plant": Field("choice", None, choices=("reduced", "full"),
-                           doc="evaluate on the 6-mode plant or on every mode below 2 kHz [reduced]"),
-        "rwa.check_rpm": Field("float", None, lo=0.0, lo_open=True, unit="rpm",
-                               doc="speed of the time-simulation check [3000]"),
-        "rwa.check_seconds": Field("float", None, lo=0.0, unit="s", doc="simulated time of the check (0 = off) [0.1]"),
-        "rwa.f_max_plot": Field("float", None, lo=0.0, lo_open=True, unit="Hz", doc="waterfall frequency axis [700]"),
-        "rwa.blas_threads": Field("int", None, lo=0, doc="OpenBLAS threads during the run (0 = leave; "
-                                                        "see jaxplat.montecarlo.set_blas_threads) [1]"),
-    }, replace=True)
-
-
-_register_schema()
-
-
-def _get(cfg, key):
-    v = cfgmod.get(cfg, key)
-    return DEFAULTS[key] if v is None else v
-
-
-def wheel_from_config(cfg) -> HarmonicWheel:
-    if _get(cfg, "rwa.wheel") == "imbalance":
-        return imbalance_wheel(float(_get(cfg, "rwa.Us_gcm")), float(_get(cfg, "rwa.Ud_gcm2")))
-    return ithaco_e_wheel()
-
-
-# --------------------------------------------------------------------------- runner
-
-
-
-
-
-def _summary_block(sw, prefix):
-    rms = sw["rms"]
-    return {
-        f"{prefix}sensor_rms_v": rms[:, SENSORS].tolist(),
-        f"{prefix}sensor_rss_v": rss(rms, SENSORS).tolist(),
-        f"{prefix}rwa_motion_rms": rms[:, RWA_MOTION].tolist(),
-        f"{prefix}rwa_translation_rss_m": rss(rms, slice(8, 11)).tolist(),
-        f"{prefix}rwa_rotation_rss_rad": rss(rms, slice(11, 14)).tolist(),
-        f"{prefix}base_force_rms_n": rms[:, BASE_FORCE].tolist(),
-        f"{prefix}base_force_rss_n": rss(rms, BASE_FORCE).tolist(),
-    }
-
-
-def run_rwa(cfg: dict, out_dir, quiet: bool = False) -> dict:
-    """``jaxplat run rwa``: wheel-speed sweep open vs closed loop with the paper's POF design.
-
-    The controller is designed as in ``jaxplat run paper`` (paper weights).  Writes
-    ``summary.json``, ``sweep.npz`` and ``waterfall.png``, ``waterfall_base_force.png``,
-    ``campbell.png``, ``sweep_rms.png``.
-    """
-    from .montecarlo import _Watchdog, set_blas_threads
-
-    if int(_get(cfg, "rwa.blas_threads")) > 0:
-        set_blas_threads(int(_get(cfg, "rwa.blas_threads")))
-    t_start = time.perf_counter()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    design = cfgmod.design_from_config(cfg)
-
-    wd = _Watchdog(300.0, None, "rwa")
-    try:
-        return _run_rwa(cfg, out, quiet, design, wd, t_start)
-    finally:
-        wd.close()
-
-
-def _run_rwa(cfg, out, quiet, design, wd, t_start):
-    from . import io
-    from .pipeline import _design, paper_problem
-
-    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
-    wd.phase("nominal problem")
-    log.info("rwa: building the nominal problem and designing the POF controller")
-    prob = paper_problem(design, n_modes=get("controller.n_modes"), tau=get("controller.tau"),
-                         N=get("controller.N"), samples_per_period=get("controller.samples_per_period"),
-                         Q=get("controller.Q"), R=get("controller.R"), rms=get("disturbance.rms"),
-                         f_max=get("disturbance.f_max"))
-    res = _design(prob, 1.0, get("controller.steps"), get("controller.learning_rate"))
-    K = res.K
-    wd.phase("sweep")
-    log.info("rwa: sweep of %d speeds", int(_get(cfg, "rwa.n_rpm")))
-    which = _get(cfg, "rwa.plant")
-    red = prob.reduced if which == "reduced" else prob.full
-    plant = wheel_plant(red, design.n_sub)
-    Cz = output_matrix(red)
-    wheel = wheel_from_config(cfg)
-    rpm = np.linspace(float(_get(cfg, "rwa.rpm_min")), float(_get(cfg, "rwa.rpm_max")), int(_get(cfg, "rwa.n_rpm")))
-    sw_o = sweep(plant, jnp.zeros_like(K), prob.tau, wheel, rpm, Cz)
-    sw_c = sweep(plant, K, prob.tau, wheel, rpm, Cz)
-    from .discrete import sample
-    from .linalg import spectral_radius
-    from .pof import closed_loop
-
-    sys_eval = prob.sys if which == "reduced" else sample(red.plant, prob.tau, prob.N)
-    rho = float(spectral_radius(closed_loop(sys_eval, K, red.plant.C)))
-    mode_f = np.asarray(prob.reduced.omega) / (2 * np.pi)
-    cross = mode_crossings(mode_f, wheel, rpm[-1], rpm[0])
-
-    def worst(vals):
-        v = np.asarray(vals)
-        i = int(np.argmax(v))
-        return dict(rpm=float(rpm[i]), value=float(v[i]))
-
-    blk_o, blk_c = _summary_block(sw_o, "open_"), _summary_block(sw_c, "closed_")
-    worst_case = {}
-    for name, key in (("sensor_rss_v", "sensor_rss_v"), ("rwa_translation_rss_m", "rwa_translation_rss_m"),
-                      ("base_force_rss_n", "base_force_rss_n")):
-        worst_case[name] = dict(open=worst(blk_o["open_" + key]), closed=worst(blk_c["closed_" + key]))
-    att = {}
-    for name, sl in (("sensor_rss", SENSORS), ("rwa_translation_rss", slice(8, 11)), ("base_force_rss", BASE_FORCE)):
-        o, c = rss(sw_o["rms"], sl), rss(sw_c["rms"], sl)
-        ok = (o > 0) & (c > 0)
-        db = np.full(o.shape, np.nan)
-        db[ok] = 20 * np.log10(o[ok] / c[ok])
-        att[name] = db
-    # time-simulation check at one speed
-    check = None
-    secs = float(_get(cfg, "rwa.check_seconds"))
-    if secs > 0:
-        wd.phase("time-simulation check")
-        log.info("rwa: time-simulation check at %.0f rpm", float(_get(cfg, "rwa.check_rpm")))
-        rpm_c = float(_get(cfg, "rwa.check_rpm"))
-        H = harmonic_table(wheel)[0].size
-        phases = np.asarray(jax.random.uniform(jax.random.PRNGKey(int(get("disturbance.seed"))), (H,),
-                                               maxval=2 * np.pi))
-        check = {}
-        for name, Kx in (("open", jnp.zeros_like(K)), ("closed", K)):
-            t, z, zp = simulate_wheel(plant, Kx, prob.tau, wheel, rpm_c, phases, secs, Cz)
-            scale = np.max(np.abs(zp), axis=0)
-            scale = np.where(scale > 0, scale, 1.0)
-            check[name] = dict(max_rel_error=float(np.max(np.abs(z - zp) / scale)),
-                               sim_rms_sensor_rss_v=float(rss(np.sqrt(np.mean(z**2, 0)), SENSORS)))
-        check["rpm"] = rpm_c
-        check["seconds"] = secs
-        check["note"] = ("exact simulation (wheel as exosystem) started in the predicted periodic steady "
-                         "state; max_rel_error is the largest deviation from the predicted waveform, per "
-                         "output relative to its peak")
-    summary = dict(
-        wheel=dict(name=wheel.name, unverified=list(wheel.unverified), kind=_get(cfg, "rwa.wheel")),
-        plant=which, n_states=int(plant.n_states), tau=prob.tau, N=prob.N,
-        closed_loop_spectral_radius=rho,
-        mode_frequencies_hz=mode_f.tolist(),
-        rpm=rpm.tolist(),
-        output_labels=list(OUTPUT_LABELS),
-        **blk_o, **blk_c,
-        attenuation_db=dict((k, [None if not np.isfinite(x) else float(x) for x in v]) for k, v in att.items()),
-        worst_case_speed=worst_case,
-        closed_actuator_rms_v=sw_c["voltage_rms"].tolist(),
-        closed_actuator_peak_bound_v=sw_c["voltage_peak_bound"].tolist(),
-        closed_actuator_worst=dict(rms=worst(np.max(sw_c["voltage_rms"], axis=1)),
-                                   peak_bound=worst(np.max(sw_c["voltage_peak_bound"], axis=1))),
-        crossings=cross,
-        time_simulation_check=check,
-        notes=("RMS over the fast instants of the sampled-data loop, expected over the random harmonic "
-               "phases: sqrt(sum_i a_i^2 mean_l |y_il|^2 / 2) (independent harmonics). Open loop = the "
-               "continuous FRF; closed loop = lifted periodic response (zeroth harmonic for the "
-               "waterfall, exact fast-instant mean square for RMS). See jaxplat/rwa.py."),
-    )
-    summary["wall_time_s"] = time.perf_counter() - t_start
-    io.save_npz(out / "sweep.npz", rpm=rpm, freqs_hz=sw_o["freqs_hz"], amplitude=sw_o["amplitude"],
-                h=sw_o["h"], kind=sw_o["kind"], h0_open=sw_o["h0_abs"], h0_closed=sw_c["h0_abs"],
-                rms_open=sw_o["rms"], rms_closed=sw_c["rms"], output_labels=np.asarray(OUTPUT_LABELS))
-    if get("output.plots"):
-        from .plot import save
-
-        wd.phase("plots")
-        dpi = int(get("output.dpi"))
-        fmax = float(_get(cfg, "rwa.f_max_plot"))
-        save(plot_waterfall(sw_o, sw_c, mode_f, f_max=fmax), out / "waterfall.png", dpi)
-        save(plot_waterfall(sw_o, sw_c, mode_f, group=BASE_FORCE, f_max=fmax, unit="N",
-                            title="Waterfall: force transmitted to the base (nodes 22-25)"),
-             out / "waterfall_base_force.png", dpi)
-        save(plot_campbell(wheel, rpm[-1], mode_f, crossings=cross["in_range"], f_max=fmax, rpm_min=rpm[0]),
-             out / "campbell.png", dpi)
-        save(plot_sweep(rpm, {
-            "sensors (root-sum-square of 8)": (rss(sw_o["rms"], SENSORS), rss(sw_c["rms"], SENSORS), "V"),
-            "RWA centroid translation": (rss(sw_o["rms"], slice(8, 11)), rss(sw_c["rms"], slice(8, 11)), "m"),
-            "force transmitted to the base": (rss(sw_o["rms"], BASE_FORCE), rss(sw_c["rms"], BASE_FORCE), "N"),
-        }), out / "sweep_rms.png", dpi)
-    (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=1, allow_nan=False))
-    if not quiet:
-        wc = worst_case["sensor_rss_v"]
-        log.info("rwa: worst sensor speed open %.0f rpm, closed %.0f rpm", wc["open"]["rpm"], wc["closed"]["rpm"])
-    return summary
-

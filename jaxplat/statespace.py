@@ -15,6 +15,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .constraints import fe_model
+from .design import validate_design
+from .linalg import generalized_eigh_lowest
+from .modal import cluster_safe_count, eigenvalues
+from .piezo import actuator_matrix, sensor_matrix
+from .subspace import subspace_eigh
+
 __all__ = ["Plant"]
 
 
@@ -81,7 +88,7 @@ class ReducedModel:
     """A reduced plant together with what produced it.
 
     Attributes:
-        plant: the :class:`Plant` (2r states).
+        plant: the :class:`Plant` (2r states, ``x = [eta, eta_dot]`` in the retained basis).
         omega: (r,) retained natural frequencies, rad/s.
         zeta: (r,) modal damping ratios.
         phi: (n_red, r) retained (mass-normalised) mode shapes on the constrained DOF.
@@ -90,6 +97,10 @@ class ReducedModel:
         Bf: (n_red, q) disturbance location (unit forces at node 1 along x, y, z).
         Cz_rwa: (6, 2r) RWA-centroid displacement (x, y, z in m; rx, ry, rz in rad) from the state.
         Cz_base: (3, 2r) total elastic force transmitted to the base (sum over nodes 22-25), N.
+        omega2: every eigenvalue the eigensolver returned, (rad/s)^2, ascending (all of the
+            constrained model with ``eigensolver="full"``, the ``r`` retained ones with
+            ``"subspace"``).
+        fe: the :class:`~jaxplat.constraints.FEModel` it was projected from.
     """
 
     plant: Plant
@@ -101,6 +112,8 @@ class ReducedModel:
     Bf: jax.Array
     Cz_rwa: jax.Array
     Cz_base: jax.Array
+    omega2: jax.Array
+    fe: object
 
     @property
     def n_modes(self) -> int:
@@ -124,29 +137,127 @@ def combine_pairs(phi, groups):
     return jnp.stack(cols, axis=1)
 
 
+EIGENSOLVERS = ("full", "subspace")
+
+
+FORMS = ("projected", "modal")
+
+
+@functools.partial(jax.jit, static_argnames=("n_modes", "eigensolver", "groups", "moment_arm", "form"))
+def projected_plant(design, n_modes: int, eigensolver: str = "full", groups=None,
+                    moment_arm: str = "centroid", form: str = "projected") -> ReducedModel:
+    """The one modal plant builder of the package (Eq. 39-47), pure JAX.
+
+    Assembly and constraints (:func:`jaxplat.constraints.fe_model`), the lowest modes
+    (``eigensolver="full"``: :func:`jaxplat.linalg.generalized_eigh_lowest`;
+    ``"subspace"``: :func:`jaxplat.subspace.subspace_eigh`) and a Rayleigh-Ritz
+    projection on the retained mass-normalised basis ``V`` (n_red, r):
+    ``K_r = V^T K V``, ``M_r = V^T M V``, ``D_r = a K_r + b M_r`` (Rayleigh) and
+    ``A = [[0, I], [-M_r^-1 K_r, -M_r^-1 D_r]]``, ``B = [0; M_r^-1 V^T h]``,
+    ``E = [0; M_r^-1 V^T B_f]``, ``C = [0, P^T V]``.
+
+    At the design the values are those of the diagonal modal form (``K_r = Omega^2``,
+    ``M_r = I`` to round-off), but the derivative is exact at exactly repeated
+    eigenvalues in every direction: the diagonal form weights each member of a pair by
+    its own eigenvalue, whose derivative in a symmetry-breaking direction depends on the
+    arbitrary basis inside the pair (the within-pair terms any eigh derivative must
+    drop), while ``V^T K V`` depends only on the subspace (tested against finite
+    differences in tests/test_statespace.py and tests/test_optimize.py).
+
+    Args:
+        design: the platform (may be traced).
+        n_modes: retained modes (static); keep repeated pairs whole
+            (:func:`jaxplat.modal.cluster_safe_count`).
+        eigensolver: ``"full"`` or ``"subspace"`` (static).
+        groups: static tuple of index tuples: the paper's pair combination
+            (:func:`combine_pairs`), ``None`` for the usual basis.
+        moment_arm: see :mod:`jaxplat.piezo`.
+        form: ``"projected"`` (above; the default, used by the optimiser and the Monte
+            Carlo) or ``"modal"``: the diagonal modal form of the paper, Eq. 44-47
+            (``K_r = diag(lambda)``, ``M_r = I``, ``D_r = diag(2 zeta omega)`` from the
+            eigenvalues themselves).  Same values to round-off; ``"modal"`` drops the
+            within-pair derivative terms, so use it for analysis of a fixed design (the
+            paper run), not for gradients through a split pair.
+
+    Returns:
+        :class:`ReducedModel`.
+    """
+    fe = fe_model(design)
+    K, M, T, cmap = fe.K, fe.M, fe.T, fe.cmap
+    if eigensolver == "full":
+        lam, phi = generalized_eigh_lowest(K, M)
+        V = phi[:, :n_modes]
+    elif eigensolver == "subspace":
+        lam, V = subspace_eigh(K, M, n_modes)
+    else:
+        raise ValueError(f"eigensolver must be one of {EIGENSOLVERS}, got {eigensolver!r}")
+    if groups is not None:
+        V = combine_pairs(V, groups)
+    if form not in FORMS:
+        raise ValueError(f"form must be one of {FORMS}, got {form!r}")
+    h = actuator_matrix(design, T, moment_arm)
+    P = sensor_matrix(design, T, moment_arm)
+    node1 = cmap.master_dofs
+    Bf = jnp.zeros((cmap.n_dof, 3), dtype=V.dtype).at[node1[:3], np.arange(3)].set(1.0)
+    r = V.shape[1]
+    zr = jnp.zeros((6, r), dtype=V.dtype)
+    Cz_rwa = jnp.concatenate([V[node1, :], zr], axis=1)
+    # elastic reaction at the clamped nodes: rows of K_full T for their DOF;
+    # force on the base = -(force the base exerts on the structure)
+    cdofs = np.array([6 * c + d for c in cmap.clamped_nodes for d in range(3)])
+    reac = (fe.K_full[cdofs, :] @ T @ V).reshape(len(cmap.clamped_nodes), 3, r)
+    Cz_base = jnp.concatenate([-jnp.sum(reac, axis=0), jnp.zeros((3, r), dtype=V.dtype)], axis=1)
+    if form == "modal":
+        w2 = lam[:r] if groups is None else jnp.stack([jnp.mean(lam[np.asarray(g)]) for g in groups])
+        omega = jnp.sqrt(w2)
+        zeta = rayleigh_zeta(omega, design.damping)
+        plant = modal_plant(omega, zeta, V.T @ h, P.T @ V, V.T @ Bf)
+        return ReducedModel(plant=plant, omega=omega, zeta=zeta, phi=V, h=h, P=P, Bf=Bf, Cz_rwa=Cz_rwa,
+                            Cz_base=Cz_base, omega2=lam, fe=fe)
+    Kr = V.T @ K @ V
+    Mr = V.T @ M @ V
+    Kr, Mr = 0.5 * (Kr + Kr.T), 0.5 * (Mr + Mr.T)
+    Dr = design.damping.stiffness_coef * Kr + design.damping.mass_coef * Mr
+    m = h.shape[1]
+    sol = jnp.linalg.solve(Mr, jnp.concatenate([Kr, Dr, V.T @ h, V.T @ Bf], axis=1))
+    z = jnp.zeros((r, r), dtype=V.dtype)
+    A = jnp.block([[z, jnp.eye(r, dtype=V.dtype)], [-sol[:, :r], -sol[:, r:2 * r]]])
+    B = jnp.concatenate([jnp.zeros((r, m), dtype=V.dtype), sol[:, 2 * r:2 * r + m]], axis=0)
+    E = jnp.concatenate([jnp.zeros((r, 3), dtype=V.dtype), sol[:, 2 * r + m:]], axis=0)
+    cm = P.T @ V
+    C = jnp.concatenate([jnp.zeros_like(cm), cm], axis=1)
+    omega = jnp.sqrt(jnp.diagonal(Kr) / jnp.diagonal(Mr))
+    return ReducedModel(plant=Plant(A=A, B=B, C=C, E=E), omega=omega, zeta=rayleigh_zeta(omega, design.damping),
+                        phi=V, h=h, P=P, Bf=Bf, Cz_rwa=Cz_rwa, Cz_base=Cz_base, omega2=lam, fe=fe)
+
+
 def reduced_plant(design, n_modes: int = 6, f_max_hz: float | None = None, combine: bool = False,
-                  moment_arm: str = "centroid") -> ReducedModel:
+                  moment_arm: str = "centroid", eigensolver: str = "full", form: str = "modal") -> ReducedModel:
     """Modal reduction of the platform to a state-space plant (Eq. 39-47).
+
+    :func:`projected_plant` (default ``form="modal"``, the paper's diagonal form) with
+    the concrete-design conveniences: the mode count is
+    rounded up so that no repeated pair is split (subspace invariance), ``f_max_hz``
+    picks every mode below a frequency, and ``combine`` finds the pairs.
 
     Args:
         design: the platform (:class:`jaxplat.design.Design`).
         n_modes: number of retained modes (static); rounded up so that no repeated
-            pair is split (subspace invariance, DESIGN.md section 3).
+            pair is split (concrete designs only).
         f_max_hz: if given (concrete design only), retain every mode below it instead
             (the higher-order "full" plant used for spillover).
         combine: use the paper's pair combination (8 states for 6 modes).
         moment_arm: see :mod:`jaxplat.piezo`.
+        eigensolver: ``"full"`` or ``"subspace"``.
+        form: ``"modal"`` or ``"projected"`` (:func:`projected_plant`).
 
     Returns:
         :class:`ReducedModel`; its ``plant`` has ``A = [[0, I], [-Omega^2, -2 zeta Omega]]``,
         ``B = [0; phi^T h]``, ``E = [0; phi^T B_f]``, ``C = [0, P^T phi]`` (Eq. 44-47)
-        with mass-normalised modes (``M_m = I``).
+        with mass-normalised modes (``M_m = I``) to round-off.
     """
-    from .design import validate_design
-    from .modal import _modes_core, cluster_safe_count
-
     validate_design(design)
-    omega2 = _modes_core(design)[0]
+    omega2 = eigenvalues(design)
     if f_max_hz is not None:
         if isinstance(omega2, jax.core.Tracer):
             raise ValueError("reduced_plant: f_max_hz needs a concrete design (not under jit/grad)")
@@ -167,42 +278,8 @@ def reduced_plant(design, n_modes: int = 6, f_max_hz: float | None = None, combi
             groups = tuple(groups)
     elif combine:
         raise ValueError("reduced_plant: combine=True needs a concrete design (pair detection)")
-    return _reduced_core(design, int(n_modes), groups, moment_arm)
+    return projected_plant(design, int(n_modes), eigensolver, groups, moment_arm, form)
 
 
-@functools.partial(jax.jit, static_argnums=(1, 2, 3))
-def _reduced_core(design, n_modes, groups, moment_arm):
-    from .frame import assemble
-    from .modal import modes
-    from .piezo import actuator_matrix, sensor_matrix
-
-    m = modes(design, check=False)
-    omega2 = m.omega2[:n_modes]
-    phi = m.phi[:, :n_modes]
-    if groups is not None:
-        phi = combine_pairs(phi, groups)
-        # each group's mean eigenvalue (the pair's common omega^2)
-        omega2 = jnp.stack([jnp.mean(omega2[np.asarray(g)]) for g in groups])
-    omega = jnp.sqrt(omega2)
-    zeta = rayleigh_zeta(omega, design.damping)
-    h = actuator_matrix(design, m.T, moment_arm)
-    P = sensor_matrix(design, m.T, moment_arm)
-    cmap = m.cmap
-    n_red = cmap.n_dof
-    node1 = cmap.master_dofs
-    Bf = jnp.zeros((n_red, 3), dtype=phi.dtype).at[node1[:3], np.arange(3)].set(1.0)
-    plant = modal_plant(omega, zeta, phi.T @ h, P.T @ phi, phi.T @ Bf)
-    r = phi.shape[1]
-    zr = jnp.zeros((6, r), dtype=phi.dtype)
-    Cz_rwa = jnp.concatenate([phi[node1, :], zr], axis=1)
-    # elastic reaction at the clamped nodes: rows of K_full T for their DOF
-    K_full, _ = assemble(design)
-    cdofs = np.array([6 * c + d for c in cmap.clamped_nodes for d in range(3)])
-    reac = (K_full[cdofs, :] @ m.T @ phi).reshape(len(cmap.clamped_nodes), 3, r)
-    # force on the base = -(force the base exerts on the structure)
-    Cz_base = jnp.concatenate([-jnp.sum(reac, axis=0), jnp.zeros((3, r), dtype=phi.dtype)], axis=1)
-    return ReducedModel(plant=plant, omega=omega, zeta=zeta, phi=phi, h=h, P=P, Bf=Bf,
-                        Cz_rwa=Cz_rwa, Cz_base=Cz_base)
-
-
-__all__ += ["ReducedModel", "reduced_plant", "rayleigh_zeta", "combine_pairs", "modal_plant"]
+__all__ += ["ReducedModel", "reduced_plant", "projected_plant", "rayleigh_zeta", "combine_pairs",
+            "modal_plant", "EIGENSOLVERS", "FORMS"]

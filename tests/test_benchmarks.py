@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from jaxplat import montecarlo as mc
+from jaxplat.runtime import set_blas_threads
 from jaxplat.design import paper_design
 from jaxplat.modal import modes
 from jaxplat.pof import pof_cost
 
-mc.set_blas_threads(1)
+set_blas_threads(1)
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))

@@ -97,13 +97,10 @@ def test_export_apdl_and_opensees(capsys, tmp_path):
     assert err == ""  # --quiet
 
 
-def test_run_missing_runner_is_one_line(capsys, tmp_path, monkeypatch):
-    fake = types.ModuleType("jaxplat.pipeline")
-    fake.RUNNERS = {}
-    monkeypatch.setitem(sys.modules, "jaxplat.pipeline", fake)
-    rc, _, err = _run(capsys, "run", "paper", "--out", str(tmp_path / "o"))
+def test_run_unknown_experiment_is_one_line(capsys, tmp_path):
+    rc, _, err = _run(capsys, "run", "nonsense", "--out", str(tmp_path / "o"))
     assert rc == 2
-    assert "no runner for experiment kind 'paper'" in _one_error_line(err)
+    assert "nonsense" in _one_error_line(err)
 
 
 def test_run_dispatches_and_records(capsys, tmp_path, monkeypatch):
@@ -115,9 +112,9 @@ def test_run_dispatches_and_records(capsys, tmp_path, monkeypatch):
         (out_dir / "result.txt").write_text("ok")
         return {"attenuation_db": 21.5}
 
-    fake = types.ModuleType("jaxplat.pipeline")
-    fake.RUNNERS = {"paper": runner}
-    monkeypatch.setitem(sys.modules, "jaxplat.pipeline", fake)
+    fake = types.ModuleType("jaxplat.studies.paper")
+    fake.run = runner
+    monkeypatch.setitem(sys.modules, "jaxplat.studies.paper", fake)
     out = tmp_path / "run1"
     rc, _, err = _run(capsys, "run", "paper", "--out", str(out), "--set", "disturbance.seed=7", "--quiet")
     assert rc == 0, err
@@ -134,19 +131,40 @@ def test_run_dispatches_and_records(capsys, tmp_path, monkeypatch):
     assert run["experiment"]["overrides"] == ["disturbance.seed=7"]
 
 
-def test_run_runner_value_error_is_one_line(capsys, tmp_path, monkeypatch):
+def test_run_runner_sampling_error_is_one_line(capsys, tmp_path, monkeypatch):
+    from jaxplat.errors import SamplingError
+
     monkeypatch.setenv("JAXPLAT_NO_GIT", "1")
 
     def runner(cfg, out_dir, quiet=False):
-        raise ValueError("N=2 is below the controllability index nu=3")
+        raise SamplingError("N=2 is below the controllability index nu=3")
 
-    fake = types.ModuleType("jaxplat.pipeline")
-    fake.RUNNERS = {"paper": runner}
-    monkeypatch.setitem(sys.modules, "jaxplat.pipeline", fake)
+    fake = types.ModuleType("jaxplat.studies.paper")
+    fake.run = runner
+    monkeypatch.setitem(sys.modules, "jaxplat.studies.paper", fake)
     rc, _, err = _run(capsys, "run", "paper", "--out", str(tmp_path / "o"), "--quiet")
     assert rc == 2
     assert "controllability index" in _one_error_line(err)
     assert json.loads((tmp_path / "o" / "run.json").read_text())["status"] == "failed"
+
+
+def test_internal_error_is_exit_1_and_one_line(capsys, tmp_path, monkeypatch):
+    """A bug (any exception that is not a user error) is not reported as a config mistake."""
+    monkeypatch.setenv("JAXPLAT_NO_GIT", "1")
+
+    def runner(cfg, out_dir, quiet=False):
+        raise ValueError("shapes (3,) and (4,) not aligned")
+
+    fake = types.ModuleType("jaxplat.studies.paper")
+    fake.run = runner
+    monkeypatch.setitem(sys.modules, "jaxplat.studies.paper", fake)
+    rc, _, err = _run(capsys, "run", "paper", "--out", str(tmp_path / "o"), "--quiet")
+    assert rc == 1
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("jaxplat: internal error:") and "not aligned" in lines[0]
+    rc, _, err = _run(capsys, "run", "paper", "--out", str(tmp_path / "o2"), "--quiet", "--debug")
+    assert rc == 1 and "Traceback" in err
 
 
 def test_config_command(capsys):

@@ -6,12 +6,9 @@ import numpy as np
 import pytest
 
 from jaxplat.config import (
-    SCHEMA,
     ConfigError,
-    Field,
     apply_overrides,
     design_from_config,
-    extend_schema,
     load_config,
     parse_override,
     resolved_config,
@@ -143,8 +140,9 @@ def test_builtin_configs_load_and_resolve():
         cfg = load_config(name)
         assert cfg["experiment"]["kind"] == name
         r = resolved_config(cfg)
-        # the base sections; experiment modules may register more (config.extend_schema)
-        assert {"experiment", "design", "controller", "disturbance", "output"} <= set(r)
+        # the base sections and the experiment's own section, nothing else
+        own = {name} - {"paper"}
+        assert set(r) == {"experiment", "design", "controller", "disturbance", "output"} | own
         json.dumps(r)  # serialisable
     r = resolved_config(load_config("paper"))
     c = r["controller"]
@@ -216,15 +214,31 @@ def test_apply_overrides_does_not_mutate():
     assert json.dumps(cfg, sort_keys=True) == before
 
 
-def test_extend_schema(monkeypatch):
-    monkeypatch.setitem(SCHEMA, "optimize.mass_budget", Field("float", 0.5, lo=0.0, unit="kg"))
-    assert validate_config({"optimize": {"mass_budget": 0.3}})
-    with pytest.raises(ConfigError, match="optimize.mass_budget"):
-        validate_config({"optimize": {"mass_budget": -1.0}}, "x.toml")
-    with pytest.raises(ValueError, match="already exists"):
-        extend_schema({"controller.Q": Field("float", 1.0)})
-    with pytest.raises(ValueError, match="is a key, not a section"):
-        extend_schema({"controller.Q.x": Field("float", 1.0)})
+def test_schema_is_a_value_per_kind():
+    """What a configuration accepts depends on its kind only, not on what was imported."""
+    from jaxplat.config import schema_for
+
+    with pytest.raises(ConfigError, match="'optimize'.*experiment kind 'optimize'"):
+        validate_config({"optimize": {"steps": 3}}, "x.toml")
+    assert validate_config({"experiment": {"kind": "optimize"}, "optimize": {"steps": 3}})
+    with pytest.raises(ConfigError, match="montecarlo.samples"):
+        apply_overrides(load_config("paper"), ["montecarlo.samples=4"])
+    s1, s2 = schema_for("optimize"), schema_for("optimize")
+    s1["optimize.new_key"] = None  # a copy: mutating it changes nothing
+    assert "optimize.new_key" not in s2
+
+
+def test_old_and_new_spelling_together_must_agree(tmp_path):
+    msg = _err_file(tmp_path, '[experiment]\nkind = "optimize"\n[controller]\nvoltage_limit = 40.0\n'
+                              '[optimize]\nvoltage_limit = 30.0\n')
+    assert "voltage_limit" in msg
+
+
+def test_integer_keys_have_an_upper_bound(tmp_path):
+    with pytest.raises(ConfigError, match="disturbance.seed"):
+        apply_overrides(load_config("paper"), ["disturbance.seed=99999999999999999999"])
+    with pytest.raises(ConfigError, match="montecarlo.samples"):
+        apply_overrides(load_config("montecarlo"), ["montecarlo.samples=1000000000000"])
 
 
 def test_run_metadata(monkeypatch):

@@ -533,7 +533,7 @@ def test_free_linked_platform_has_exactly_six_rigid_modes(platform):
     slaves = (1, 2, 3, 4)
     free_nodes = [n for n in range(25) if n not in slaves]
     cmap = constraints.ConstraintMap(
-        free_dofs=np.array([6 * n + c for n in free_nodes for c in range(6)], dtype=np.int64),
+        free_dof_tuple=np.array([6 * n + c for n in free_nodes for c in range(6)], dtype=np.int64),
         slave_nodes=slaves, master_node=0, clamped_nodes=(), n_full=150)
     xyz = frame.node_coordinates(d)
     T = np.asarray(constraints.link_transformation(xyz, cmap))

@@ -336,7 +336,7 @@ def test_opensees_script_text(model):
 
 def test_partial_coverage_is_split_for_uniform_element_codes(design):
     m = io.model_dict(_partial(design), frequencies=False)
-    nodes, els = io._uniform_pieces(m)
+    nodes, els = io.uniform_pieces(m)
     assert len(els) == 20 + 8 * 2 and len(nodes) == 25 + 8 * 2
     pieces = [e for e in els if e["source"] == 5]
     assert [p["L"] for p in pieces] == pytest.approx([0.011, 0.0275, 0.0165])

@@ -13,13 +13,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxplat import batching, runtime, scatter, subspace
 from jaxplat import montecarlo as mc
+from jaxplat.statespace import projected_plant
 from jaxplat.constraints import constrained_matrices
 from jaxplat.design import paper_design
 from jaxplat.discrete import sample
 from jaxplat.linalg import generalized_eigh_lowest
 
-mc.set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
+runtime.set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,15 +33,15 @@ def dvf(paper_dvf):
 
 def test_sample_design_deterministic_and_nominal_at_zero_scatter():
     d0 = paper_design()
-    k = mc.sample_key(7, 3)
-    a = mc.sample_design(d0, k, mc.Scatter())
-    b = mc.sample_design(d0, mc.sample_key(7, 3), mc.Scatter())
+    k = scatter.sample_key(7, 3)
+    a = scatter.sample_design(d0, k, scatter.Scatter())
+    b = scatter.sample_design(d0, scatter.sample_key(7, 3), scatter.Scatter())
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    z = mc.sample_design(d0, k, mc.Scatter().scaled(0.0))
+    z = scatter.sample_design(d0, k, scatter.Scatter().scaled(0.0))
     for x, y in zip(jax.tree_util.tree_leaves(z), jax.tree_util.tree_leaves(d0), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    c = mc.sample_design(d0, mc.sample_key(7, 4), mc.Scatter())
+    c = scatter.sample_design(d0, scatter.sample_key(7, 4), scatter.Scatter())
     assert not np.array_equal(np.asarray(a.sections.thickness), np.asarray(c.sections.thickness))
     assert np.all(np.abs(np.asarray(a.sections.thickness) - 0.005) <= 5e-5)
     assert float(a.aluminium.G / a.aluminium.E) == pytest.approx(float(d0.aluminium.G / d0.aluminium.E))
@@ -57,19 +59,19 @@ def _fd(f, x, e, eps=1e-8):
 def test_subspace_eigh_values_and_gradient():
     """Partial eigensolver: same lowest modes; gradients = full eigh = finite differences."""
     d0 = paper_design()
-    d1 = mc.sample_design(d0, mc.sample_key(0, 1), mc.Scatter())  # symmetry broken
+    d1 = scatter.sample_design(d0, scatter.sample_key(0, 1), scatter.Scatter())  # symmetry broken
     rng = np.random.default_rng(5)
     for d in (d0, d1):
         K, M, _, _ = constrained_matrices(d)
         lf, pf = generalized_eigh_lowest(K, M)
-        ls, ps = mc.subspace_eigh(K, M, 6)
+        ls, ps = subspace.subspace_eigh(K, M, 6)
         np.testing.assert_allclose(np.asarray(ls), np.asarray(lf[:6]), rtol=1e-11)
         P = _projector(pf[:, :6], M)
         np.testing.assert_allclose(np.asarray(_projector(ps, M)), np.asarray(P), atol=1e-8 * float(jnp.max(jnp.abs(P))))
         h = jax.random.normal(jax.random.PRNGKey(1), (K.shape[0], 3))
 
         def obj(K, M, solver, h=h):
-            lam, phi = generalized_eigh_lowest(K, M) if solver == "full" else mc.subspace_eigh(K, M, 6)
+            lam, phi = generalized_eigh_lowest(K, M) if solver == "full" else subspace.subspace_eigh(K, M, 6)
             lam, phi = lam[:6], phi[:, :6]
             g = phi.T @ h
             # subspace invariant: the cluster sums of lambda, a projector, and the basis-invariant
@@ -99,7 +101,7 @@ def test_modal_model_gradient_exact_at_the_symmetric_design(dvf):
     def cost(t, solver):
         d = paper_design()
         d = d.replace(sections=d.sections.__class__(width=d.sections.width, thickness=t))
-        plant, _, _ = mc.modal_model(d, 6, solver)
+        plant = projected_plant(d, 6, solver).plant
         s = sample(plant, tau, K.shape[0])
         X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(K.shape[0]), 5e-4 * jnp.eye(3) / s.delta) @ s.Gamma_w_lift.T
         return pof_cost(K, s, plant.C, 1e12 * jnp.eye(12), 0.5 * jnp.eye(8), X0=X0)
@@ -118,13 +120,13 @@ def test_batched_strategies_agree_and_progress(dvf):
     study = mc.MonteCarloStudy(nominal=paper_design(), K=K, tau=tau, W=5e-4 * jnp.eye(3), seed=3)
     fn = study.sample_fn()
     buf = io.StringIO()
-    a, ta = mc.run_batched(fn, 6, chunk=4, strategy="map", batch_size=1, progress=False)
-    b, _ = mc.run_batched(fn, 6, chunk=6, strategy="loop", progress=False)
+    a, ta = batching.run_batched(fn, 6, chunk=4, strategy="map", batch_size=1, progress=False)
+    b, _ = batching.run_batched(fn, 6, chunk=6, strategy="loop", progress=False)
     assert ta["chunk"] == 4 * len(jax.devices()) and len(ta["chunk_s"]) == -(-6 // ta["chunk"])
     for k in a:
         np.testing.assert_allclose(np.asarray(a[k], float), np.asarray(b[k], float), rtol=1e-10, err_msg=k)
     assert a["attenuation_db"].shape == (6, 8) and a["stable"].all()
-    bar = mc._Progress(10, "mc", True, stream=buf)
+    bar = runtime.Progress(10, "mc", True, stream=buf)
     bar.update(5)
     bar.close()
     assert "5/10" in buf.getvalue()
@@ -143,8 +145,9 @@ _DEVICE_SCRIPT = textwrap.dedent("""
     sys.path.insert(0, {tests!r})
     from conftest import paper_dvf_problem
     from jaxplat import montecarlo as mc
+    from jaxplat import runtime
     from jaxplat.design import paper_design
-    mc.set_blas_threads(1)
+    runtime.set_blas_threads(1)
     tau, K = (paper_dvf_problem()[k] for k in ("tau", "K"))
     study = mc.MonteCarloStudy(nominal=paper_design(), K=K, tau=tau, W=5e-4 * jnp.eye(3), seed=11)
     out, stats, timing = mc.run_study(study, 10, chunk=3, strategy="map", batch_size=1, progress=False,
@@ -187,7 +190,7 @@ def test_watchdog_ends_a_hung_run(tmp_path):
         def fn(i):
             return jax.pure_callback(lambda x: (time.sleep(30), x)[1], jax.ShapeDtypeStruct((), jnp.int32), i,
                                      vmap_method="sequential")
-        mc.run_batched(fn, 2, chunk=2, strategy="map", batch_size=1, progress=False, watchdog_s=0.5, timeout_s=2)
+        batching.run_batched(fn, 2, chunk=2, strategy="map", batch_size=1, progress=False, watchdog_s=0.5, timeout_s=2)
     """))
     env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
     p = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=55)

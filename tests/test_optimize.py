@@ -1,4 +1,4 @@
-"""Joint design optimisation (jaxplat.optimize): parameters, model, constraints, gradients, loop."""
+"""Joint design optimisation (jaxplat.optim, jaxplat.studies.optimize): parameters, model, constraints, gradients, loop."""
 
 import dataclasses
 
@@ -7,7 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplat import optimize as opt
+from jaxplat import optim as opt
+from jaxplat import runtime
+from jaxplat.studies.optimize import problem_from_config
 from jaxplat.design import paper_design
 from jaxplat.pof import dvf_gains
 
@@ -17,7 +19,8 @@ pytestmark = pytest.mark.timeout(600)
 @pytest.fixture(scope="module")
 def small():
     """A cheap problem: 6-mode design model, decay constraint on the 6-mode loop only."""
-    prob, limits = opt.make_problem({"optimize": {"n_modes": 6, "stability_modes": 6, "objective": "rwa"}})
+    prob, limits = problem_from_config({"experiment": {"kind": "optimize"},
+                                        "optimize": {"n_modes": 6, "stability_modes": 6, "objective": "rwa"}})
     K0 = dvf_gains(prob.N, 8, 8, 30.0)
     return prob, limits, K0
 
@@ -57,8 +60,12 @@ def test_to_design_reproduces_start_and_respects_bounds(mode):
 def test_config_keys_registered():
     from jaxplat import config
 
-    assert config.SCHEMA["optimize.voltage_limit"].default == 50.0
+    assert config.schema_for("optimize")["controller.voltage_limit"].default == 50.0
+    assert "optimize.objective" not in config.schema_for("paper")
     cfg = config.load_config("optimize")
+    # the old spelling of the voltage limit still works and means controller.voltage_limit
+    old = config.apply_overrides(cfg, ["optimize.voltage_limit=40"])
+    assert config.get(old, "controller.voltage_limit") == 40
     assert config.get(cfg, "experiment.kind") == "optimize"
     assert config.get(cfg, "optimize.objective") == "base"
     with pytest.raises(config.ConfigError, match="optimize.objective"):
@@ -155,7 +162,7 @@ def test_objective_uses_the_paper_runs_band_limited_disturbance(small):
     A held white force is flat to 1/(2 Delta) = 15.7 kHz and over-weights the local piezo-beam
     modes; the paper run evaluates with the shaping filter, and so must the optimiser.
     """
-    from jaxplat.pipeline import evaluate_controller, paper_problem
+    from jaxplat.paper import evaluate_controller, paper_problem
 
     prob, limits, K0 = small
     pp = paper_problem(paper_design())
@@ -168,7 +175,7 @@ def test_objective_uses_the_paper_runs_band_limited_disturbance(small):
     np.testing.assert_allclose(prob.ref["sensors"], ev["sensor_rms_open"], rtol=1e-8)
     # without the filter the same loop reads differently (so the test can fail)
     red = opt.design_model(paper_design(), 6)
-    white = opt.shaped_covariance(red.plant, K0, prob.tau, prob.W, red.Cz_rwa, None)
+    white = opt.shaped_covariance(red.plant, K0, prob.tau, prob.W, red.Cz_rwa[:3], None)
     assert abs(float(white.sensor_rms[0]) / ev["sensor_rms_closed"][0] - 1.0) > 1e-3
 
 
@@ -182,7 +189,7 @@ def test_merit_gradient_vs_central_differences(small):
     mu = jnp.asarray(10.0)
 
     def f(q):
-        return opt._merit(q, lam, mu, prob, limits)[0]
+        return opt.merit(q, lam, mu, prob, limits)[0]
 
     fj = jax.jit(f)
     val, grad = jax.jit(jax.value_and_grad(f))(p)
@@ -243,11 +250,11 @@ def test_short_optimisation_decreases_objective_and_stays_feasible(small, tmp_pa
 
 
 def test_progress_bar_quiet(capsys):
-    bar = opt._Progress(3, quiet=True)
+    bar = runtime.Progress(3, "optimize", enabled=False)
     bar.update(1, "x", force=True)
     bar.close()
     assert capsys.readouterr().err == ""
-    bar = opt._Progress(3, quiet=False)
+    bar = runtime.Progress(3, "optimize")
     bar.update(3, "obj -3 dB", force=True)
     bar.close()
     err = capsys.readouterr().err
@@ -259,12 +266,12 @@ def test_run_optimize_end_to_end(tmp_path):
     import json
 
     from jaxplat import config, io
-    from jaxplat.pipeline import RUNNERS
+    from jaxplat.studies import runner
 
     cfg = config.apply_overrides(config.load_config("optimize"), [
         "optimize.steps=12", "optimize.outer=2", "optimize.gradient_check=false",
         "optimize.paper_reference=false", "output.plots=true"])
-    s = RUNNERS["optimize"](config.resolved_config(cfg), tmp_path, quiet=True)
+    s = runner("optimize")(config.resolved_config(cfg), tmp_path, quiet=True)
     for f in ("summary.json", "design.json", "model.json", "plant.npz", "plant_full.npz", "controller.npz",
               "history.png", "frf_rwa_before_after.png", "geometry_before_after.png"):
         assert (tmp_path / f).exists(), f

@@ -1,4 +1,4 @@
-"""The paper experiment wiring (jaxplat.pipeline) and the band-limited disturbance."""
+"""The paper experiment (jaxplat.paper, jaxplat.studies.paper) and the band-limited disturbance."""
 
 import json
 
@@ -44,9 +44,9 @@ def test_shaped_plant_structure(toy_plant):
 
 @pytest.fixture(scope="module")
 def problem():
-    from jaxplat.pipeline import paper_problem
+    from jaxplat.paper import paper_problem
 
-    return paper_problem(paper_design())
+    return paper_problem(paperpaper_pof_design())
 
 
 def test_paper_problem_sampling_rule(problem):
@@ -64,9 +64,9 @@ def test_paper_problem_sampling_rule(problem):
 
 
 def test_paper_weights_design_is_stable_and_attenuates(problem):
-    from jaxplat.pipeline import _design, evaluate_controller
+    from jaxplat.paper import evaluate_controller, paper_pof_design
 
-    res = _design(problem, 1.0, steps=100)
+    res = paper_pof_design(problem, 1.0, steps=100)
     assert bool(res.stable)
     ev = evaluate_controller(problem, res.K)
     att = np.asarray(ev["attenuation_db"])
@@ -80,7 +80,7 @@ def test_paper_weights_design_is_stable_and_attenuates(problem):
 @pytest.mark.slow
 def test_run_paper_end_to_end(tmp_path):
     from jaxplat import config
-    from jaxplat.pipeline import run_paper
+    from jaxplat.studies.paper import run as run_paper
 
     cfg = config.apply_overrides(config.load_config("paper"), ["disturbance.duration=0.2"])
     s = run_paper(cfg, tmp_path)

@@ -9,7 +9,7 @@ import pytest
 from jaxplat import rwa
 from jaxplat.disturbance import HarmonicWheel, ithaco_e_wheel, wheel_disturbance
 from jaxplat.linalg import spectral_radius
-from jaxplat.montecarlo import set_blas_threads
+from jaxplat.runtime import set_blas_threads
 from jaxplat.pof import closed_loop
 from jaxplat.response import frf, pof_frf
 

@@ -14,6 +14,8 @@ import numpy as np
 
 __all__ = [
     "STYLE",
+    "style",
+    "figure",
     "plot_geometry",
     "plot_modes",
     "plot_frf",
@@ -49,21 +51,23 @@ _C_UNDEF = "#b4b4b4"  # undeformed frame
 _MM = 1e3
 
 
-def _style():
+def style():
+    """The package's matplotlib style as a temporary ``rc_context`` (``with style(): ...``)."""
     import matplotlib as mpl
 
     return mpl.rc_context(STYLE)
 
 
-def _figure(figsize):
+def figure(figsize):
+    """A new :class:`matplotlib.figure.Figure` (constrained layout, no pyplot state)."""
     from matplotlib.figure import Figure
 
     return Figure(figsize=figsize, layout="constrained")
 
 
 def _geometry_arrays(design):
-    from .design import CLAMPED_NODES, LINKED_NODES, RWA_NODE
-    from .frame import element_data
+    from ..design import CLAMPED_NODES, LINKED_NODES, RWA_NODE
+    from ..frame import element_data
 
     data = element_data(design)
     msh = data["mesh"]
@@ -154,9 +158,9 @@ def plot_geometry(design, ax=None, *, labels: bool = True, title: str | None = N
         The :class:`~matplotlib.figure.Figure`.
     """
     g = _geometry_arrays(design)
-    with _style():
+    with style():
         if ax is None:
-            fig = _figure((6.4, 5.4))
+            fig = figure((6.4, 5.4))
             ax = fig.add_subplot(1, 1, 1, projection="3d")
         else:
             fig = ax.figure
@@ -209,10 +213,9 @@ def plot_modes(design, n: int = 6, scale: float | None = None, *, ncols: int | N
     Returns:
         The :class:`~matplotlib.figure.Figure`; panel titles give frequency and kind.
     """
-    from .io import _checked_modes
-    from .modal import classify_modes
+    from ..modal import checked_modes, classify_modes
 
-    m = modes if modes is not None else _checked_modes(design, n)
+    m = modes if modes is not None else checked_modes(design, n)
     kinds = classify_modes(m, design)
     freqs = np.asarray(m.frequencies_hz, dtype=np.float64)
     n = min(n, len(freqs))
@@ -222,8 +225,8 @@ def plot_modes(design, n: int = 6, scale: float | None = None, *, ncols: int | N
     size = float(np.max(np.ptp(g["xyz"], axis=0)))
     ncols = ncols or min(3, n)
     nrows = int(np.ceil(n / ncols))
-    with _style():
-        fig = _figure((4.2 * ncols, 3.7 * nrows))
+    with style():
+        fig = figure((4.2 * ncols, 3.7 * nrows))
         for k in range(n):
             ax = fig.add_subplot(nrows, ncols, k + 1, projection="3d")
             u = full[:, k].reshape(n_nodes, 6)
@@ -275,8 +278,8 @@ def plot_frf(freqs_hz, H_open, H_closed=None, labels=None, *, input_labels=None,
     hc = _as3(H_closed) if H_closed is not None else None
     _, p, q = ho.shape
     labels = list(labels) if labels is not None else [f"output {i + 1}" for i in range(p)]
-    with _style():
-        fig = _figure((7.0, 2.4 * q + 0.6))
+    with style():
+        fig = figure((7.0, 2.4 * q + 0.6))
         axes = [fig.add_subplot(q, 1, j + 1) for j in range(q)]
         for j, ax in enumerate(axes):
             for i in range(p):
@@ -322,8 +325,8 @@ def plot_time_histories(t, Y, labels=None, title: str | None = None, ylabel: str
     c = y.shape[1]
     labels = list(labels) if labels is not None else [f"channel {i + 1}" for i in range(c)]
     nrows, ncols = _grid(c)
-    with _style():
-        fig = _figure((4.0 * ncols + 1.0, 1.7 * nrows + 0.8))
+    with style():
+        fig = figure((4.0 * ncols + 1.0, 1.7 * nrows + 0.8))
         axes = fig.subplots(nrows, ncols, sharex=True, squeeze=False)
         for i in range(nrows * ncols):
             ax = axes.flat[i]
@@ -363,8 +366,8 @@ def plot_psd(f, P, labels=None, title: str | None = None, ylabel: str = "PSD (V$
     labels = list(labels) if labels is not None else [f"channel {i + 1}" for i in range(c)]
     nrows, ncols = _grid(c)
     pos = f > 0
-    with _style():
-        fig = _figure((4.0 * ncols + 1.0, 1.8 * nrows + 0.8))
+    with style():
+        fig = figure((4.0 * ncols + 1.0, 1.8 * nrows + 0.8))
         axes = fig.subplots(nrows, ncols, sharex=True, squeeze=False)
         for i in range(nrows * ncols):
             ax = axes.flat[i]
@@ -411,8 +414,8 @@ def plot_history(history: dict, title: str | None = None, xlabel: str = "iterati
                          f"(keys: {sorted(history)})")
     n = len(series)
     nrows, ncols = _grid(n)
-    with _style():
-        fig = _figure((4.0 * ncols + 1.0, 2.0 * nrows + 0.6))
+    with style():
+        fig = figure((4.0 * ncols + 1.0, 2.0 * nrows + 0.6))
         axes = fig.subplots(nrows, ncols, sharex=False, squeeze=False)
         for i in range(nrows * ncols):
             ax = axes.flat[i]

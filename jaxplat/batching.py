@@ -1,0 +1,196 @@
+"""Evaluate a per-sample function over many samples, in chunks, sharded over devices.
+
+:func:`run_batched` is the one batching mechanism of the package (Monte Carlo,
+Pareto fronts, benchmarks).  Each chunk is a 1-D array of sample indices sharded over
+all devices with a 1-D :class:`jax.sharding.Mesh` (axis ``"samples"``) and
+:class:`~jax.sharding.NamedSharding`; :func:`jax.shard_map` runs the per-device part:
+``lax.map(..., batch_size=1)``, ``vmap``, or (``strategy="loop"``) a Python loop of
+jitted calls on one device.  See docs/batching.md for the jaxlib 0.10 CPU LAPACK
+deadlock that batched (``vmap``) LAPACK calls can hit, and how it is avoided.
+
+Pure: it never ends the process.  A :class:`jaxplat.runtime.Watchdog` passed in by an
+entry point reports (and, if that entry point asked for it, ends) a hung chunk.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from .runtime import Progress, Watchdog
+
+__all__ = ["run_batched", "measure_strategies", "lapack_batch_deadlock_risk", "STRATEGIES"]
+
+log = logging.getLogger("jaxplat")
+
+STRATEGIES = ("map", "vmap", "loop")
+
+
+def _jaxlib_version() -> str:
+    import jaxlib
+
+    return getattr(jaxlib, "__version__", "0")
+
+
+def lapack_batch_deadlock_risk() -> bool:
+    """jaxlib 0.10.0 .. 0.11.0 fan batched CPU LAPACK calls out over the intra-op pool and block."""
+    try:
+        v = tuple(int(x) for x in _jaxlib_version().split(".")[:3])
+    except ValueError:
+        return True
+    return (0, 10, 0) <= v < (0, 11, 1)
+
+
+def _to_host(tree):
+    if jax.process_count() > 1:  # pragma: no cover - multi-host only
+        from jax.experimental import multihost_utils
+
+        return jax.tree_util.tree_map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
+    return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
+
+
+def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_size: int = 1,
+                devices=None, progress: bool = True, label: str = "montecarlo",
+                watchdog_s: float | None = 120.0, timeout_s: float | None = None,
+                watchdog: Watchdog | None = None):
+    """Evaluate ``fn(i)`` for ``i = 0 .. n-1`` in chunks sharded over devices.
+
+    Args:
+        fn: ``fn(i) -> PyTree of arrays`` for an int32 scalar ``i`` (pure JAX).
+        n: number of samples.
+        chunk: samples per device per chunk (a chunk holds ``chunk * n_devices`` samples).
+            Memory per device is bounded by one chunk whatever the device count.  Sample
+            ``i`` is the same on any number of devices; its results agree to round-off
+            (~1e-12 relative: XLA compiles the partitioned and the 1-device programs with
+            different fusion orders), tested on 1 vs 4 devices.
+        strategy: ``"map"`` (``lax.map(fn, idx, batch_size=batch_size)`` on each device's
+            shard), ``"vmap"`` (``vmap(fn)`` on each shard) or ``"loop"`` (Python loop of a
+            jitted ``fn``, first device only).
+        batch_size: inner vectorisation width of ``"map"``.
+        devices: devices to use (default ``jax.devices()``: all of them, every process).
+        progress: progress bar on stderr.
+        watchdog_s: warn when the compilation or a chunk runs longer (None: off).
+        timeout_s: log an error when a chunk runs longer than this (None: off).  The
+            library never ends the process; an entry point that wants a hung run ended
+            passes its own ``watchdog`` (:class:`jaxplat.runtime.Watchdog` with
+            ``exit_on_timeout=True``), which then replaces ``watchdog_s``/``timeout_s``.
+        watchdog: an existing watchdog to report phases to (not closed here).
+
+    Returns:
+        ``(out, timing)``: ``out`` the PyTree of NumPy arrays with leading axis n (sample
+        order), ``timing`` a dict with ``compile_s``, ``run_s`` (after compilation),
+        ``chunk_s`` (list), ``devices``, ``chunk``, ``strategy``, ``batch_size``.
+    """
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    if (strategy == "vmap" or (strategy == "map" and int(batch_size) > 1)) and lapack_batch_deadlock_risk():
+        log.warning("%s: strategy=%s%s batches LAPACK calls; jaxlib %s can deadlock on them (docs/montecarlo.md); "
+                    "the watchdog will report it", label, strategy,
+                    f"(batch_size={batch_size})" if strategy == "map" else "", _jaxlib_version())
+    devices = list(jax.devices() if devices is None else devices)
+    nd = len(devices)
+    own_wd = watchdog is None
+    wd = Watchdog(watchdog_s, timeout_s, label) if own_wd else watchdog
+    bar = Progress(n, label, progress)
+    outs = []
+    chunk_s = []
+    try:
+        if strategy == "loop":
+            f = jax.jit(fn)
+            wd.phase("compile")
+            t0 = time.perf_counter()
+            compiled = f.lower(jnp.int32(0)).compile()
+            compile_s = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            done = 0
+            while done < n:
+                m = min(chunk, n - done)
+                wd.phase(f"samples {done}-{done + m - 1}")
+                tc = time.perf_counter()
+                part = [compiled(jnp.int32(i)) for i in range(done, done + m)]
+                part = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *part)
+                chunk_s.append(time.perf_counter() - tc)
+                outs.append(part)
+                done += m
+                bar.update(done, force=True)
+            run_s = time.perf_counter() - t1
+            nd_used = 1
+            chunk_used = int(chunk)
+        elif strategy in ("map", "vmap"):
+            chunk_used = max(1, int(chunk)) * nd  # the per-device program is the same for any nd
+            mesh = Mesh(np.asarray(devices), ("samples",))
+            sh = NamedSharding(mesh, P("samples"))
+            bs = int(batch_size)
+
+            def local(idx):
+                if strategy == "vmap":
+                    return jax.vmap(fn)(idx)
+                if bs <= 1:  # a plain scan: no vmap of the LAPACK calls at all
+                    return jax.lax.map(fn, idx)
+                return jax.lax.map(fn, idx, batch_size=min(bs, idx.shape[0]))
+
+            prog = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=P("samples"), out_specs=P("samples"),
+                                         check_vma=False))
+            wd.phase("compile")
+            t0 = time.perf_counter()
+            compiled = prog.lower(jax.ShapeDtypeStruct((chunk_used,), jnp.int32, sharding=sh)).compile()
+            compile_s = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            done = 0
+            k = 0
+            while done < n:
+                m = min(chunk_used, n - done)
+                idx = np.minimum(np.arange(done, done + chunk_used), n - 1).astype(np.int32)
+                arr = jax.make_array_from_callback((chunk_used,), sh, lambda ix, idx=idx: idx[ix])
+                wd.phase(f"chunk {k + 1}/{int(math.ceil(n / chunk_used))}")
+                tc = time.perf_counter()
+                res = _to_host(compiled(arr))
+                chunk_s.append(time.perf_counter() - tc)
+                outs.append(jax.tree_util.tree_map(lambda x, m=m: x[:m], res))
+                done += m
+                k += 1
+                bar.update(done, force=True)
+            run_s = time.perf_counter() - t1
+            nd_used = nd
+        else:
+            raise ValueError(f"strategy must be 'map', 'vmap' or 'loop', got {strategy!r}")
+    finally:
+        wd.phase(None)
+        if own_wd:
+            wd.close()
+        bar.close()
+    out = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *outs)
+    timing = dict(compile_s=compile_s, run_s=run_s, chunk_s=chunk_s, devices=nd_used, chunk=chunk_used,
+                  strategy=strategy, batch_size=int(batch_size) if strategy == "map" else None)
+    return out, timing
+
+
+def measure_strategies(fn, n: int = 32, batch_sizes=(1, 4, 8), repeats: int = 2, devices=None,
+                       include_vmap: bool = True, timeout_s: float | None = None) -> dict:
+    """Per-sample time of vmap, lax.map(batch_size=b) and a loop of jitted calls.
+
+    Each strategy is compiled once (``compile_s``) and then run ``repeats`` times over
+    ``n`` samples in one chunk; ``per_sample_s`` is the median run time / n.
+    """
+    res = {}
+    cases = [("loop", 1)] + [("map", b) for b in batch_sizes] + ([("vmap", None)] if include_vmap else [])
+    for strat, b in cases:
+        name = strat if b is None or strat == "loop" else f"map(batch_size={b})"
+        times = []
+        comp = None
+        for _ in range(repeats):
+            _, tm = run_batched(fn, n, chunk=n, strategy=strat, batch_size=b or 1, devices=devices,
+                                progress=False, watchdog_s=None, timeout_s=timeout_s)
+            times.append(tm["run_s"])
+            comp = tm["compile_s"] if comp is None else comp
+        res[name] = dict(per_sample_s=float(np.median(times)) / n, compile_s=float(comp))
+    return res
+

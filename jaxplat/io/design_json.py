@@ -1,0 +1,129 @@
+"""``design.json``: the exact, versioned round trip of a :class:`~jaxplat.design.Design`."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .. import design as dmod
+from ..design import Design, validate_design
+from ..errors import ConfigError
+from .files import write_text
+
+__all__ = ["DESIGN_SCHEMA_VERSION", "design_to_dict", "design_from_dict", "save_design", "load_design"]
+
+DESIGN_SCHEMA_VERSION = 1
+
+
+def _is_static(f) -> bool:
+    return bool(f.metadata.get("static", False))
+
+
+def design_to_dict(design) -> dict:
+    """Every leaf of a :class:`jaxplat.design.Design` as nested lists, plus its static fields.
+
+    Layout: ``{"schema_version": 1, "n_sub": int, "aluminium": {"E": ..., ...}, ...,
+    "piezo": {..., "beams": [5, 6, 7, 8, 13, 14, 15, 16]}}``.  Floats are written
+    with Python's shortest round-trip repr, so :func:`design_from_dict` restores
+    float64 leaves exactly.
+    """
+    out: dict = {"schema_version": DESIGN_SCHEMA_VERSION}
+    for f in dataclasses.fields(design):
+        v = getattr(design, f.name)
+        if _is_static(f):
+            out[f.name] = int(v) if isinstance(v, (int, np.integer)) else v
+            continue
+        sub = {}
+        for g in dataclasses.fields(v):
+            x = getattr(v, g.name)
+            if _is_static(g):
+                sub[g.name] = [int(t) for t in x] if isinstance(x, (tuple, list)) else x
+            else:
+                sub[g.name] = np.asarray(x, dtype=np.float64).tolist()
+        out[f.name] = sub
+    return out
+
+
+def design_from_dict(d: dict, dtype=None):
+    """Inverse of :func:`design_to_dict`; validates the result.
+
+    Args:
+        d: the dict.
+        dtype: leaf dtype (default: JAX's default float; float64 needs ``jax_enable_x64``).
+
+    Raises:
+        ValueError: missing or unknown keys, wrong shapes or values.
+    """
+    import jax.numpy as jnp
+
+    if not isinstance(d, dict):
+        raise ConfigError(f"design dict: expected a dict, got {type(d).__name__}")
+    ver = d.get("schema_version", DESIGN_SCHEMA_VERSION)
+    if ver != DESIGN_SCHEMA_VERSION:
+        raise ConfigError(f"design dict: unsupported schema_version {ver!r}")
+    dt = dtype or jnp.zeros(()).dtype
+    kwargs = {}
+    fields = {f.name: f for f in dataclasses.fields(Design)}
+    unknown = set(d) - set(fields) - {"schema_version"}
+    if unknown:
+        raise ConfigError(f"design dict: unknown key(s) {sorted(unknown)}; valid: {sorted(fields)}")
+    for name, f in fields.items():
+        if name not in d:
+            if _is_static(f):
+                continue  # keep the default
+            raise ConfigError(f"design dict: missing section {name!r}")
+        v = d[name]
+        if _is_static(f):
+            kwargs[name] = int(v)
+            continue
+        cls = f.type if isinstance(f.type, type) else _resolve_type(name)
+        sub_fields = {g.name: g for g in dataclasses.fields(cls)}
+        if not isinstance(v, dict):
+            raise ConfigError(f"design dict: {name!r} must be an object, got {type(v).__name__}")
+        unknown = set(v) - set(sub_fields)
+        if unknown:
+            raise ConfigError(f"design dict: unknown key(s) {sorted(unknown)} in {name!r}; "
+                             f"valid: {sorted(sub_fields)}")
+        sub = {}
+        for g_name, g in sub_fields.items():
+            if g_name not in v:
+                if _is_static(g):
+                    continue
+                raise ConfigError(f"design dict: missing key {name}.{g_name}")
+            x = v[g_name]
+            if _is_static(g):
+                sub[g_name] = tuple(int(t) for t in x)
+            else:
+                try:
+                    sub[g_name] = jnp.asarray(np.asarray(x, dtype=np.float64), dtype=dt)
+                except (TypeError, ValueError):
+                    raise ConfigError(f"design dict: {name}.{g_name} is not a numeric array: {x!r}") from None
+        kwargs[name] = cls(**sub)
+    return validate_design(Design(**kwargs))
+
+
+def _resolve_type(name: str):
+    return {"aluminium": dmod.Aluminium, "pzt": dmod.PZT, "geometry": dmod.Geometry,
+            "sections": dmod.Sections, "piezo": dmod.PiezoLayout, "rwa": dmod.RWA,
+            "damping": dmod.Damping}[name]
+
+
+def save_design(design, path) -> Path:
+    """Write ``design.json`` (:func:`design_to_dict`)."""
+    return write_text(path, json.dumps(design_to_dict(design), indent=1) + "\n")
+
+
+def load_design(path, dtype=None):
+    """Read a ``design.json`` written by :func:`save_design`."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}: not a valid JSON file: {e}") from None
+    try:
+        return design_from_dict(d, dtype)
+    except ValueError as e:
+        raise ConfigError(f"{path}: {e}") from None

@@ -1,0 +1,189 @@
+"""Figures of the studies: RWA sweeps (waterfall, Campbell, RMS vs speed), Monte Carlo
+histograms, the Pareto front and before/after geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib import colors
+
+from ..disturbance import HarmonicWheel
+from ..rwa import SENSORS, TYPES, harmonic_table
+from .base import figure, plot_geometry, style
+
+__all__ = ["plot_waterfall", "plot_campbell", "plot_sweep", "plot_montecarlo_histograms", "plot_pareto",
+           "plot_geometry_pair"]
+
+
+def plot_waterfall(sw_open: dict, sw_closed: dict | None, mode_freqs, *, group=SENSORS, f_max=None,
+                   title="Waterfall: sensor response to the wheel harmonics", unit="V"):
+    """Response vs wheel speed and frequency: each harmonic at ``(h rpm/60, rpm)``, coloured
+    by its amplitude (dB, root-sum-square over the ``group`` outputs), open | closed loop."""
+    sets = [("open loop", sw_open)] + ([("closed loop (POF)", sw_closed)] if sw_closed is not None else [])
+    amps = [np.sqrt(np.sum(s["h0_abs"][..., group] ** 2, axis=-1)) for _, s in sets]
+    db = [20 * np.log10(np.maximum(a, 1e-300)) for a in amps]
+    pos = np.concatenate([x[np.isfinite(x) & (a > 0)] for x, a in zip(db, amps, strict=True)])
+    vmax = float(np.max(pos)) if pos.size else 0.0
+    vmin = vmax - 80.0
+    f_all = sw_open["freqs_hz"]
+    f_max = float(np.max(f_all)) if f_max is None else float(f_max)
+    with style():
+        fig = figure((4.2 * len(sets) + 1.0, 4.2))
+        axs = fig.subplots(1, len(sets), sharey=True, squeeze=False)[0]
+        for ax, (name, s), d in zip(axs, sets, db, strict=True):
+            rpm = np.broadcast_to(s["rpm"][:, None], s["freqs_hz"].shape)
+            order = np.argsort(d.ravel())
+            sc = ax.scatter(s["freqs_hz"].ravel()[order], rpm.ravel()[order], c=d.ravel()[order], s=3,
+                            cmap="viridis", norm=colors.Normalize(vmin, vmax), linewidths=0)
+            for fm in mode_freqs:
+                ax.axvline(fm, color="#b2182b", lw=0.6, ls="--")
+            ax.set_xlim(0, f_max)
+            ax.set_xlabel("frequency (Hz)")
+            ax.set_title(name)
+        axs[0].set_ylabel("wheel speed (rpm)")
+        fig.colorbar(sc, ax=list(axs), label=f"amplitude (dB re 1 {unit})")
+        fig.suptitle(title)
+    return fig
+
+
+def plot_campbell(wheel: HarmonicWheel, rpm_max, mode_freqs, *, crossings=None, f_max=None, rpm_min=0.0):
+    """Campbell diagram: harmonic lines ``h rpm / 60`` vs the platform modes (dashed)."""
+    h, _, _, kind = harmonic_table(wheel)
+    colours = {0: "#4c6a8a", 1: "#e07b1a", 2: "#2ca02c"}
+    r = np.array([rpm_min, rpm_max], dtype=float)
+    f_max = float(max(np.max(mode_freqs) * 1.1, np.max(h) * rpm_max / 60.0 * 0.5)) if f_max is None else f_max
+    with style():
+        fig = figure((6.4, 4.4))
+        ax = fig.add_subplot(1, 1, 1)
+        seen = set()
+        for hi, ki in zip(h, kind, strict=True):
+            lab = TYPES[ki].replace("_", " ") if ki not in seen else None
+            seen.add(ki)
+            ax.plot(r, hi * r / 60.0, color=colours[ki], lw=0.8, alpha=0.8, label=lab)
+            ax.annotate(f"{hi:g}", (r[1], hi * r[1] / 60.0), fontsize=6, color=colours[ki],
+                        xytext=(2, 0), textcoords="offset points", annotation_clip=True)
+        for j, fm in enumerate(np.unique(np.round(mode_freqs, 6))):
+            ax.axhline(fm, color="#b2182b", lw=0.8, ls="--", label="platform modes" if j == 0 else None)
+        if crossings:
+            ax.plot([c["rpm"] for c in crossings], [c["frequency_hz"] for c in crossings], "o", ms=3,
+                    mfc="none", mec="k", label="crossings")
+        ax.set_xlim(rpm_min, rpm_max)
+        ax.set_ylim(0, f_max)
+        ax.set_xlabel("wheel speed (rpm)")
+        ax.set_ylabel("frequency (Hz)")
+        ax.set_title(f"Campbell diagram ({wheel.name or 'wheel'})")
+        ax.legend(loc="upper left", fontsize=7)
+    return fig
+
+
+def plot_sweep(rpm, groups: dict):
+    """RMS vs wheel speed, open vs closed: ``groups = {title: (open (S,), closed (S,), unit)}``."""
+    with style():
+        fig = figure((6.4, 2.2 * len(groups) + 0.4))
+        axs = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
+        for ax, (name, (o, c, unit)) in zip(axs, groups.items(), strict=True):
+            # zero RMS (the wheel at rest) has no place on a log axis: leave it out
+            ax.semilogy(rpm, np.where(np.asarray(o) > 0, o, np.nan), label="open loop")
+            ax.semilogy(rpm, np.where(np.asarray(c) > 0, c, np.nan), ls="--", label="closed loop (POF)")
+            ax.set_ylabel(f"RMS ({unit})")
+            ax.set_title(name)
+        axs[0].legend()
+        axs[-1].set_xlabel("wheel speed (rpm)")
+    return fig
+
+
+def plot_montecarlo_histograms(out: dict, stats: dict, nominal_att=None) -> dict:
+    """Monte Carlo histograms: ``{file stem: Figure}`` (minimum attenuation, per sensor,
+    natural frequencies, spectral radius); ``out`` the per-sample arrays, ``stats`` from
+    :func:`jaxplat.montecarlo.statistics`."""
+
+    att = np.asarray(out["attenuation_db"])
+    stable = np.asarray(out["stable"], bool)
+    amin = att.min(axis=1)[stable]
+    figs = {}
+    with style():
+        fig = figure((6.0, 3.6))
+        ax = fig.add_subplot(1, 1, 1)
+        if amin.size:
+            ax.hist(amin, bins=max(10, min(60, int(np.sqrt(amin.size) * 2))), color="#4c6a8a", alpha=0.85)
+        q = stats["attenuation_db_quantiles"]
+        for name, ls in (("p5", ":"), ("p50", "-"), ("p95", ":")):
+            if q[name] is not None:
+                ax.axvline(q[name], color="k", ls=ls, lw=1.0, label=f"{name} = {q[name]:.2f} dB")
+        if nominal_att is not None:
+            ax.axvline(nominal_att, color="#b2182b", lw=1.2, label=f"nominal = {nominal_att:.2f} dB")
+        ax.set_xlabel("minimum-over-sensors attenuation (dB)")
+        ax.set_ylabel("samples")
+        ax.set_title(f"Monte Carlo: {stats['samples']} samples, stable {100 * stats['stable_fraction']:.1f} %")
+        ax.legend()
+        figs["hist_min_attenuation"] = fig
+
+        fig = figure((8.0, 4.5))
+        axs = fig.subplots(2, 4, sharex=True)
+        for j, a in enumerate(axs.ravel()):
+            v = att[stable, j]
+            if v.size:
+                a.hist(v, bins=30, color="#e07b1a", alpha=0.85)
+            a.set_title(f"sensor {j + 1}")
+            if j >= 4:
+                a.set_xlabel("attenuation (dB)")
+        fig.suptitle("Attenuation per sensor (stable samples)")
+        figs["hist_attenuation_per_sensor"] = fig
+
+        fr = np.asarray(out["frequencies_hz"])
+        fig = figure((8.0, 4.5))
+        axs = fig.subplots(2, 3)
+        for j, a in enumerate(axs.ravel()[: fr.shape[1]]):
+            a.hist(fr[:, j], bins=30, color="#4c6a8a", alpha=0.85)
+            a.set_title(f"mode {j + 1}")
+            a.set_xlabel("frequency (Hz)")
+        fig.suptitle("Natural frequencies")
+        figs["hist_frequencies"] = fig
+
+        fig = figure((6.0, 3.4))
+        ax = fig.add_subplot(1, 1, 1)
+        ax.hist(np.asarray(out["spectral_radius"]), bins=40, color="#7f7f7f")
+        ax.axvline(1.0, color="#b2182b", lw=1.0, label="stability limit")
+        ax.set_xlabel("closed-loop spectral radius")
+        ax.set_ylabel("samples")
+        ax.legend()
+        figs["hist_spectral_radius"] = fig
+    return figs
+
+
+def plot_pareto(pres: dict):
+    """Pareto study: attenuation vs constraint level (``pres = {"voltage": [...], "mass": [...]}``,
+    the points of ``jaxplat run optimize``'s ``pareto.json``)."""
+    with style():
+        fig = figure((9.0, 3.6))
+        for i, (key, xlabel) in enumerate((("voltage", "3-sigma voltage limit (V)"),
+                                           ("mass", "mass limit (x paper design)"))):
+            if key not in pres:
+                continue
+            ax = fig.add_subplot(1, 2, i + 1)
+            pts = pres[key]
+            x = [p["level"] for p in pts]
+            for lab, k in (("objective (-dB)", "objective_attenuation_db"),
+                           ("RWA x (dB)", "rwa_attenuation_db_x"), ("sensor 1 (dB)", "sensor1_attenuation_db"),
+                           ("sensor 5 (dB)", "sensor5_attenuation_db")):
+                ax.plot(x, [p[k] for p in pts], marker="o", label=lab)
+            feas = [p for p in pts if not p["feasible"]]
+            if feas:
+                ax.plot([p["level"] for p in feas], [p["objective_attenuation_db"] for p in feas], "kx",
+                        ms=9, label="infeasible")
+            if key == "voltage":
+                ax.set_xscale("log")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("attenuation re paper open loop (dB)")
+            ax.legend(frameon=False, fontsize=7)
+        fig.suptitle("Pareto study: attenuation vs constraint level")
+    return fig
+
+
+def plot_geometry_pair(design0, design1, titles=("initial design", "optimised design")):
+    """Two designs side by side in 3-D (before/after an optimisation)."""
+    with style():
+        fig = figure((11.0, 5.0))
+        for i, (d, t) in enumerate(((design0, titles[0]), (design1, titles[1]))):
+            ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+            plot_geometry(d, ax=ax, labels=False, title=t)
+    return fig

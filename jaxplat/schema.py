@@ -1,0 +1,145 @@
+"""Configuration keys as values: :class:`Field` and the keys every experiment shares.
+
+A schema is a plain ``dict`` from a dotted key (``"design.piezo.thickness"``) to a
+:class:`Field`.  :data:`BASE` holds the sections every experiment has; each study
+adds its own section (:mod:`jaxplat.studies.fields`), and
+:func:`jaxplat.config.schema_for` combines them by experiment kind.  Nothing is
+registered at import time: what a configuration accepts depends only on its kind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+__all__ = ["Field", "BASE", "KINDS", "pos", "nonneg", "finite", "frac", "MAX_INT"]
+
+#: The built-in experiment kinds (``experiment.kind``; ``jaxplat run NAME``).
+KINDS = ("paper", "optimize", "montecarlo", "rwa")
+
+#: Upper bound of every integer key without a tighter one (counts, seeds): keeps every
+#: value inside int64 and far below what fits in memory.
+MAX_INT = 2**31 - 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """One valid configuration key.
+
+    Attributes:
+        kind: ``"float"``, ``"int"``, ``"bool"``, ``"str"``, ``"choice"`` or ``"array"``
+            (a float array of ``shape``; scalars and nested lists broadcast to it).
+        default: default value; ``None`` for design leaves means "from ``paper_design``"
+            and otherwise "no default" (the key is then absent from the resolved config).
+        shape: leaf shape for ``kind == "array"``.
+        lo, hi: inclusive bounds (None: unbounded); ``lo_open``/``hi_open`` make them strict.
+        auto: the string ``"auto"`` is also accepted.
+        choices: allowed strings for ``kind == "choice"``.
+        unit: SI unit for messages and docs.
+        doc: one-line description.
+    """
+
+    kind: str
+    default: Any = None
+    shape: tuple | None = None
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    auto: bool = False
+    choices: tuple = ()
+    unit: str = ""
+    doc: str = ""
+
+    def describe(self) -> str:
+        """Short human description of the accepted values, for error messages."""
+        if self.kind == "choice":
+            return "one of " + ", ".join(f'"{c}"' for c in self.choices)
+        base = {"float": "a number", "int": "an integer", "bool": "true or false",
+                "str": "a string", "array": "a number or a list of numbers"}[self.kind]
+        if self.kind == "array":
+            base = (f"a number or a nested list broadcastable to shape {self.shape}"
+                    if self.shape else "a number")
+        if self.unit:
+            base += f" ({self.unit})"
+        if self.auto:
+            base += ' or "auto"'
+        return base
+
+    def range_text(self) -> str:
+        parts = []
+        if self.lo is not None:
+            parts.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
+        if self.hi is not None:
+            parts.append(f"{'<' if self.hi_open else '<='} {self.hi:g}")
+        return " and ".join(parts)
+
+
+def pos(unit="", doc="", shape=None):
+    return Field("array", None, shape=shape or (), lo=0.0, lo_open=True, unit=unit, doc=doc)
+
+
+def nonneg(unit="", doc="", shape=None):
+    return Field("array", None, shape=shape or (), lo=0.0, unit=unit, doc=doc)
+
+
+def finite(unit="", doc="", shape=None):
+    return Field("array", None, shape=shape or (), unit=unit, doc=doc)
+
+
+def frac(doc="", shape=(8,)):
+    return Field("array", None, shape=shape, lo=0.0, hi=1.0, unit="fraction of beam length", doc=doc)
+
+
+#: The keys every experiment accepts (each study adds its own section: jaxplat.studies.fields).
+BASE: dict[str, Field] = {
+    # -- experiment
+    "experiment.kind": Field("choice", "paper", choices=KINDS, doc="which study runs the experiment"),
+    "experiment.name": Field("str", None, doc="name recorded in the output (default: the file's stem)"),
+    "experiment.seed": Field("int", 0, lo=0, doc="master random seed of the experiment"),
+    # -- design
+    "design.n_sub": Field("int", 1, lo=1, hi=64, doc="finite elements per beam (1 = the paper's 20-element mesh)"),
+    "design.aluminium.E": pos("Pa", "aluminium Young's modulus (Table 2: 73.1e9)"),
+    "design.aluminium.G": pos("Pa", "aluminium shear modulus (Table 2: 30e9)"),
+    "design.aluminium.rho": pos("kg/m^3", "aluminium density (Table 2: 2790)"),
+    "design.pzt.E": pos("Pa", "PZT Young's modulus (Table 2: 109.9e9)"),
+    "design.pzt.G": pos("Pa", "PZT shear modulus (not in the paper; E / 2.62)"),
+    "design.pzt.rho": pos("kg/m^3", "PZT density (Table 2: 7800)"),
+    "design.pzt.d31": finite("m/V", "PZT strain coefficient d31 (Table 2: 320e-12)"),
+    "design.geometry.radius": pos("m", "distance of each folded beam's top from the axis", (4,)),
+    "design.geometry.rwa_height": nonneg("m", "height of the RWA centroid above the beam tops"),
+    "design.geometry.fold_angle": finite("rad", "direction of the first horizontal segment from radial", (4,)),
+    "design.geometry.vertical_lengths": pos("m", "top, middle, bottom vertical segment lengths", (4, 3)),
+    "design.geometry.horizontal_lengths": pos("m", "first and second horizontal (piezo) segment lengths", (4, 2)),
+    "design.sections.width": pos("m", "strip width of each of the 20 beams", (20,)),
+    "design.sections.thickness": pos("m", "aluminium thickness of each of the 20 beams", (20,)),
+    "design.piezo.thickness": pos("m", "PZT layer thickness of each of the 8 pairs", (8,)),
+    "design.piezo.start": frac("start of each PZT patch"),
+    "design.piezo.extent": frac("length of each PZT patch (start + extent <= 1)"),
+    "design.piezo.gc": nonneg("V/(C/s)", "sensor signal-conditioning gain G_c"),
+    "design.rwa.mass": pos("kg", "RWA mass lumped at node 1 (paper: 10)"),
+    "design.rwa.inertia": pos("kg m^2", "RWA inertia Ixx, Iyy, Izz (paper: 0.04, 0.04, 0.08)", (3,)),
+    "design.damping.stiffness_coef": nonneg("s", "Rayleigh coefficient on K (paper's matrices: 2e-4)"),
+    "design.damping.mass_coef": nonneg("1/s", "Rayleigh coefficient on M"),
+    # -- controller
+    "controller.tau": Field("float", "auto", lo=0.0, lo_open=True, auto=True, unit="s",
+                            doc="output sampling period tau"),
+    "controller.N": Field("int", "auto", lo=1, auto=True, doc="sub-intervals per tau (>= controllability index)"),
+    "controller.Q": Field("float", 1e12, lo=0.0, lo_open=True, doc="state weight: Q = value * I (paper: 1e12)"),
+    "controller.R": Field("float", 0.5, lo=0.0, lo_open=True, doc="input weight: R = value * I (paper: 0.5)"),
+    "controller.steps": Field("int", 300, lo=0, doc="gradient steps of the POF design"),
+    "controller.learning_rate": Field("float", 0.02, lo=0.0, lo_open=True, doc="learning rate of the POF design"),
+    "controller.n_modes": Field("int", 6, lo=1, doc="retained modes of the reduced plant"),
+    "controller.samples_per_period": Field("float", 40.0, lo=2.0, lo_open=True,
+                                           doc='tau = "auto": output samples per period of the fastest retained mode'),
+    "controller.voltage_limit": Field("float", 50.0, lo=0.0, lo_open=True, unit="V",
+                                      doc="actuator voltage limit (paper: 50 V)"),
+    # -- disturbance
+    "disturbance.rms": Field("float", 1.0, lo=0.0, unit="N", doc="RMS of each white-noise force at node 1"),
+    "disturbance.f_max": Field("float", 1000.0, lo=0.0, lo_open=True, unit="Hz", doc="band edge of the white noise"),
+    "disturbance.duration": Field("float", 1.0, lo=0.0, lo_open=True, unit="s", doc="simulated time"),
+    "disturbance.seed": Field("int", 0, lo=0, doc="seed of the disturbance realisation"),
+    # -- output
+    "output.plots": Field("bool", True, doc="write PNG figures"),
+    "output.dpi": Field("int", 120, lo=10, hi=1200, doc="resolution of the PNG figures"),
+}

@@ -1,0 +1,142 @@
+"""The configuration keys of each study's own section, as values.
+
+Plain data (no study code is imported), so that :mod:`jaxplat.config` can build the
+schema of any experiment kind without importing the studies:
+``schema_for(kind) = BASE | FIELDS[kind]``.  Each study module re-exports its entry
+as ``FIELDS``.
+"""
+
+from __future__ import annotations
+
+from ..schema import Field
+
+# Choice lists of the library (literal here, so that reading a configuration imports no
+# numerical code; tests/test_structure.py checks they equal the library's constants).
+STRATEGIES = ("map", "vmap", "loop")  # jaxplat.batching.STRATEGIES
+PARETO_BATCHING = ("vmap", "lax_map", "loop")  # jaxplat.optim.PARETO_BATCHING
+EIGENSOLVERS = ("full", "subspace")  # jaxplat.statespace.EIGENSOLVERS
+#: (default, doc) of every jaxplat.scatter.Scatter field (checked against Scatter too).
+SCATTER_DEFAULTS = {
+    "aluminium_E": (0.01, "relative (log-normal) sigma of the aluminium E and G"),
+    "aluminium_rho": (0.005, "relative sigma of the aluminium density"),
+    "pzt_E": (0.05, "relative sigma of the PZT E and G"),
+    "pzt_rho": (0.02, "relative sigma of the PZT density"),
+    "pzt_d31": (0.10, "relative sigma of d31"),
+    "thickness_tol": (5e-5, "aluminium thickness tolerance, each beam (uniform +-)"),
+    "width_tol": (5e-5, "beam width tolerance, each beam (uniform +-)"),
+    "pzt_thickness_tol": (2.5e-5, "PZT layer thickness tolerance, each pair (uniform +-)"),
+    "length_tol": (1e-4, "segment length tolerance, each segment (uniform +-)"),
+    "damping": (0.20, "relative sigma of the Rayleigh coefficients (one factor)"),
+    "rwa_mass": (0.02, "relative sigma of the RWA mass"),
+    "rwa_inertia": (0.05, "relative sigma of each RWA inertia"),
+}
+
+__all__ = ["FIELDS", "ALIASES", "OPTIMIZE", "MONTECARLO", "RWA"]
+
+OPTIMIZE: dict[str, Field] = {
+    "optimize.mode": Field("choice", "symmetric", choices=("symmetric", "free"),
+                           doc="symmetric: one value per beam class shared by the 4 folded beams; "
+                               "free: every design entry independent"),
+    "optimize.objective": Field("choice", "base", choices=("sensors", "rwa", "base"),
+                                doc="closed-loop RMS to minimise: the 8 sensors, the RWA centroid "
+                                    "translation, or the force transmitted to the base"),
+    "optimize.n_modes": Field("int", 14, lo=1, hi=60,
+                              doc="modes of the design model (14 = every mode below 2 kHz of the paper design)"),
+    "optimize.stability_modes": Field("int", 18, lo=6, hi=60,
+                                      doc="decay-rate constraint on the truncations 6, 10, 14, ... up to this "
+                                          "many modes (robustness to spillover)"),
+    "optimize.steps": Field("int", 900, lo=0, doc="Adam steps in total (split over the outer iterations)"),
+    "optimize.outer": Field("int", 6, lo=1, doc="augmented-Lagrangian outer iterations"),
+    "optimize.learning_rate": Field("float", 0.05, lo=0.0, lo_open=True,
+                                    doc="peak Adam learning rate (unconstrained parameters, cosine decay)"),
+    "optimize.lbfgs_steps": Field("int", 0, lo=0, doc="L-BFGS polishing steps on the final merit (0: off)"),
+    "optimize.mu0": Field("float", 10.0, lo=0.0, lo_open=True, doc="initial penalty of the augmented Lagrangian"),
+    "optimize.mu_max": Field("float", 1e4, lo=0.0, lo_open=True, doc="largest penalty"),
+    "optimize.field_limit": Field("float", 0.3e6, lo=0.0, lo_open=True, unit="V/m",
+                                  doc="PZT field limit V/h_p (0.3 kV/mm reverse-field depoling, unverified)"),
+    "optimize.load_factor": Field("float", 20.0, lo=0.0, lo_open=True, unit="g",
+                                  doc="quasi-static launch load factor on the RWA mass"),
+    "optimize.allowable_stress": Field("float", 276e6, lo=0.0, lo_open=True, unit="Pa",
+                                       doc="allowable von Mises stress (2024-T3 yield 345 MPa / 1.25)"),
+    "optimize.deflection_limit": Field("float", 1.0e-3, lo=0.0, lo_open=True, unit="m",
+                                       doc="RWA centroid deflection limit under the launch load"),
+    "optimize.mass_ratio": Field("float", 1.10, lo=0.0, lo_open=True,
+                                 doc="platform mass limit as a multiple of the paper design's"),
+    "optimize.f1_min": Field("float", 40.0, lo=0.0, unit="Hz", doc="minimum first natural frequency"),
+    "optimize.decay_rate_min": Field("float", 5.0, lo=0.0, unit="1/s",
+                                     doc="minimum closed-loop decay rate, rho <= exp(-sigma_min tau)"),
+    "optimize.pzt_stress_limit": Field("float", 50e6, lo=0.0, lo_open=True, unit="Pa",
+                                       doc="PZT layer stress reported (not enforced) against this limit"),
+    "optimize.gradient_check": Field("bool", True, doc="central-difference check of the final gradient"),
+    "optimize.progress": Field("bool", True, doc="progress bar on stderr"),
+    "optimize.pareto": Field("bool", False, doc="run the Pareto study (attenuation vs voltage and vs mass)"),
+    "optimize.pareto_steps": Field("int", 60, lo=1, doc="Adam steps per Pareto point (warm start)"),
+    "optimize.pareto_voltages": Field("array", [12.5, 25.0, 50.0, 100.0, 200.0], shape=(5,), lo=0.0,
+                                      lo_open=True, unit="V", doc="voltage limits of the Pareto study"),
+    "optimize.pareto_mass_ratios": Field("array", [0.7, 0.85, 1.0, 1.1, 1.3], shape=(5,), lo=0.0,
+                                         lo_open=True, doc="mass limits (x paper) of the Pareto study"),
+    "optimize.pareto_scale_field": Field("bool", True,
+                                         doc="voltage Pareto: scale the PZT field limit with the voltage limit"),
+    "optimize.pareto_batch": Field("choice", "loop", choices=PARETO_BATCHING,
+                                   doc="how Pareto points are batched (see docs/optimize.md for timings)"),
+    "optimize.initial_gain": Field("float", 30.0, lo=0.0, lo_open=True, unit="V/V",
+                                   doc="start gains: direct velocity feedback K_l = -g I"),
+    "optimize.gain_lr": Field("float", 3.0, lo=0.0, lo_open=True,
+                              doc="step of the (normalised) gains relative to the design variables"),
+    "optimize.frozen": Field("bool", False, doc="gains-only optimisation (the design is not changed)"),
+    "optimize.paper_reference": Field("bool", True,
+                                      doc="also evaluate the paper design with its 50 V POF (jaxplat.paper)"),
+    "optimize.baseline": Field("bool", False, doc="also run the SciPy finite-difference baseline"),
+    "optimize.baseline_seconds": Field("float", 240.0, lo=0.0, lo_open=True, unit="s",
+                                       doc="time budget of the SciPy baseline"),
+}
+
+
+MONTECARLO: dict[str, Field] = {
+    "montecarlo.samples": Field("int", 256, lo=1, hi=10_000_000, doc="number of samples (CLI: --samples N)"),
+    "montecarlo.chunk": Field("int", 64, lo=1, hi=65536, doc="samples per device per chunk (memory bound)"),
+    "montecarlo.batch_size": Field("int", 1, lo=1, hi=65536, doc="lax.map batch size per device (strategy map)"),
+    "montecarlo.strategy": Field("choice", "map", choices=STRATEGIES,
+                                 doc="batching: lax.map | vmap | loop of jitted calls (docs/batching.md)"),
+    "montecarlo.controller": Field("choice", "fixed", choices=("fixed", "redesign"),
+                                   doc="nominal POF gains, or re-designed per sample"),
+    "montecarlo.eigensolver": Field("choice", "full", choices=EIGENSOLVERS,
+                                    doc="full eigh or subspace iteration for the lowest modes"),
+    "montecarlo.scale": Field("float", 1.0, lo=0.0, hi=100.0, doc="factor on every sigma/tolerance (0 = nominal)"),
+    "montecarlo.sim_samples": Field("int", 2, lo=0, hi=1000, doc="samples re-checked by time simulation"),
+    "montecarlo.sim_seconds": Field("float", 8.0, lo=0.0, lo_open=True, hi=600.0, unit="s",
+                                    doc="simulated time of that check"),
+    "montecarlo.progress": Field("bool", True, doc="progress bar on stderr"),
+    "montecarlo.watchdog_s": Field("float", 120.0, lo=0.0, unit="s", doc="warn when a chunk runs longer (0 = off)"),
+    "montecarlo.timeout_s": Field("float", 1800.0, lo=0.0, unit="s",
+                                  doc="dump tracebacks and exit 124 past this per chunk (0 = off)"),
+    "montecarlo.redesign_steps": Field("int", 100, lo=0, hi=100_000, doc="Adam steps of a per-sample re-design"),
+    "montecarlo.redesign_lbfgs_steps": Field("int", 50, lo=0, hi=100_000, doc="L-BFGS steps of a re-design"),
+    "montecarlo.blas_threads": Field("int", 1, lo=0, hi=1024, doc="OpenBLAS threads during the run (0 = leave)"),
+}
+for _name, (_default, _doc) in SCATTER_DEFAULTS.items():
+    MONTECARLO[f"montecarlo.scatter.{_name}"] = Field(
+        "float", _default, lo=0.0, unit="m" if _name.endswith("_tol") else "", doc=_doc)
+
+RWA: dict[str, Field] = {
+    "rwa.rpm_min": Field("float", 0.0, lo=0.0, hi=100_000.0, unit="rpm", doc="lowest wheel speed of the sweep"),
+    "rwa.rpm_max": Field("float", 6000.0, lo=0.0, lo_open=True, hi=100_000.0, unit="rpm", doc="highest wheel speed"),
+    "rwa.n_rpm": Field("int", 601, lo=2, hi=100_000, doc="speeds in the sweep"),
+    "rwa.wheel": Field("choice", "ithaco_e", choices=("ithaco_e", "imbalance"),
+                       doc="harmonic table (Ithaco E-wheel) or static/dynamic imbalance only"),
+    "rwa.Us_gcm": Field("float", 4.8, lo=0.0, unit="g cm", doc="static imbalance (wheel = imbalance)"),
+    "rwa.Ud_gcm2": Field("float", 15.4, lo=0.0, unit="g cm^2", doc="dynamic imbalance (wheel = imbalance)"),
+    "rwa.plant": Field("choice", "reduced", choices=("reduced", "full"),
+                       doc="evaluate on the 6-mode plant or on every mode below 2 kHz"),
+    "rwa.check_rpm": Field("float", 3000.0, lo=0.0, lo_open=True, hi=100_000.0, unit="rpm",
+                           doc="speed of the time-simulation check"),
+    "rwa.check_seconds": Field("float", 0.1, lo=0.0, hi=60.0, unit="s", doc="simulated time of the check (0 = off)"),
+    "rwa.f_max_plot": Field("float", 700.0, lo=0.0, lo_open=True, unit="Hz", doc="waterfall frequency axis"),
+    "rwa.blas_threads": Field("int", 1, lo=0, hi=1024, doc="OpenBLAS threads during the run (0 = leave)"),
+}
+
+#: Each kind's own section (the paper run has none beyond the base sections).
+FIELDS: dict[str, dict[str, Field]] = {"paper": {}, "optimize": OPTIMIZE, "montecarlo": MONTECARLO, "rwa": RWA}
+
+#: Old spellings still accepted (kind -> {old key: new key}); docs/getting_started.md lists them.
+ALIASES: dict[str, dict[str, str]] = {"optimize": {"optimize.voltage_limit": "controller.voltage_limit"}}

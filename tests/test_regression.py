@@ -1,0 +1,61 @@
+"""The four studies give the numbers they gave before the restructuring (issue: one way down).
+
+``tests/data/regression/*.json`` are the ``summary.json`` files of the quick runs below,
+recorded with the code before the restructuring (commit 0a24f0c).  Every number is
+compared with ``rtol = 1e-9`` and ``atol = 1e-9`` (the absolute floor only matters for
+quantities near zero, e.g. a 0.036 dB open/closed ratio of the untouched start design);
+timings are not compared.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from jaxplat import config
+from jaxplat.studies import runner
+
+DATA = Path(__file__).resolve().parent / "data" / "regression"
+
+QUICK = {
+    "paper": ("paper", ["disturbance.duration=0.2", "output.plots=false"]),
+    "optimize": ("optimize", ["optimize.steps=12", "optimize.outer=2", "optimize.gradient_check=false",
+                              "optimize.paper_reference=false", "output.plots=false"]),
+    "rwa": ("rwa", ["output.plots=false"]),
+    "mc": ("montecarlo", ["montecarlo.samples=16", "output.plots=false"]),
+}
+SKIP = ("wall_time", "timing", "throughput", "seconds", "_s", "design_time", "compile")
+
+
+def compare(a, b, path, out):
+    if any(k in path.rsplit("/", 1)[-1] for k in SKIP) or "/timing" in path or "timings" in path:
+        return
+    if isinstance(a, dict):
+        assert isinstance(b, dict), path
+        assert set(a) == set(b), (path, set(a) ^ set(b))
+        for k in a:
+            compare(a[k], b[k], f"{path}/{k}", out)
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            compare(x, y, f"{path}[{i}]", out)
+    elif isinstance(a, float) or isinstance(b, float):
+        if not math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-9):
+            out.append((path, a, b))
+    else:
+        assert a == b, (path, a, b)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(QUICK))
+def test_study_reproduces_the_numbers_from_before_the_restructuring(name, tmp_path):
+    kind, sets = QUICK[name]
+    cfg = config.apply_overrides(config.load_config(kind), sets)
+    s = runner(kind)(config.resolved_config(cfg), tmp_path, quiet=True)
+    got = json.loads((tmp_path / "summary.json").read_text())
+    ref = json.loads((DATA / f"{name}.json").read_text())
+    bad = []
+    compare(ref, got, name, bad)
+    assert not bad, bad[:10]
+    assert isinstance(s, dict)
