@@ -36,7 +36,8 @@ from .config import (
     run_metadata,
     validate_config,
 )
-from .errors import ConfigError, DesignError
+from .errors import ConfigError, DesignError, NonFiniteError
+from .rundir import RunDirectory
 
 __all__ = ["main", "build_parser", "UserError"]
 
@@ -45,6 +46,16 @@ log = logging.getLogger("jaxplat")
 
 class UserError(Exception):
     """An error that is the user's to fix: reported as one line, exit status 2."""
+
+
+class Terminated(BaseException):
+    """Raised in the main thread by the SIGTERM handler that :func:`main` installs."""
+
+
+def io_strict(obj, name):
+    from .io import strict_json
+
+    return strict_json(obj, name=name)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -106,6 +117,13 @@ def _use_agg() -> None:
     matplotlib.use("Agg")
 
 
+def _int_arg(name: str, value, lo: int, hi: int) -> int:
+    """A command-line integer within ``lo..hi`` (else a one-line ConfigError naming the option)."""
+    if value is None or isinstance(value, bool) or not lo <= int(value) <= hi:
+        raise ConfigError(f"{name} {value}: must be an integer in {lo}..{hi}")
+    return int(value)
+
+
 def _reduced_plant(design, cfg):
     from .statespace import reduced_plant
 
@@ -129,7 +147,7 @@ def cmd_modal(args) -> int:
 
     cfg = _config_from_args(args)
     design = _design(cfg)
-    n = int(args.n_modes)
+    n = _int_arg("--n-modes", args.n_modes, 1, 6 * 25 * 64)
     m = _modes(design, n)
     f = np.asarray(m.frequencies_hz, dtype=np.float64)
     kinds = list(classify_modes(m, design))
@@ -192,7 +210,7 @@ def cmd_plot(args) -> int:
     design = _design(cfg)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    dpi = int(args.dpi or get(cfg, "output.dpi"))
+    dpi = _int_arg("--dpi", args.dpi, 10, 1200) if args.dpi is not None else int(get(cfg, "output.dpi"))
     written = []
     if args.what in ("geometry", "modes"):
         written.append(plot.save(plot.plot_geometry(design), out / "geometry.png", dpi))
@@ -244,38 +262,48 @@ def cmd_run(args) -> int:
     runner = study_runner(kind)
     _use_agg()
     resolved = resolved_config(cfg)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    _write_json(out / "config.json", resolved)
+    rd = RunDirectory(args.out, overwrite=bool(getattr(args, "overwrite", False)))
+    out = rd.stage
+    rd.write_json("config.json", resolved)
     meta = run_metadata()
     run = {
         "experiment": {"kind": kind, "name": get(resolved, "experiment.name"), "source": str(args.experiment),
                        "overrides": overrides},
         "seeds": {"experiment": get(resolved, "experiment.seed"), "disturbance": get(resolved, "disturbance.seed")},
         "status": "running",
+        "output": str(Path(args.out)),
         **meta,
     }
-    _write_json(out / "run.json", run)
-    log.info("running %s experiment %r -> %s", kind, run["experiment"]["name"], out)
+    rd.write_json("run.json", run)
+    log.info("running %s experiment %r -> %s", kind, run["experiment"]["name"], args.out)
     t0 = time.perf_counter()
-    status = "failed"
+    status, result = "failed", None
     try:
         result = runner(resolved, out, quiet=bool(args.quiet))
         status = "ok"
+    except (KeyboardInterrupt, Terminated) as e:
+        status = "interrupted"
+        run["reason"] = "SIGTERM" if isinstance(e, Terminated) else "SIGINT (Ctrl-C)"
+        raise
+    except BaseException as e:
+        run["reason"] = f"{type(e).__name__}: {_one_line(e)}"
+        raise
     finally:
         run["status"] = status
         run["wall_time_s"] = round(time.perf_counter() - t0, 3)
         run["finished"] = run_metadata()["timestamp"]
-        _write_json(out / "run.json", run)
-    if isinstance(result, dict):
-        try:
-            json.dumps(result)
-            run["result"] = result
-            _write_json(out / "run.json", run)
-        except (TypeError, ValueError):
-            pass
+        run["files"] = sorted(p.name for p in out.iterdir() if p.name != "run.json") + ["run.json"]
+        if status == "ok" and isinstance(result, dict):
+            try:
+                run["result"] = json.loads(json.dumps(io_strict(result, name="result")))
+            except (TypeError, ValueError):
+                pass
+        rd.write_json("run.json", run)
+        where = rd.commit(status)
+        if status != "ok":
+            log.info("run %s; its run.json is in %s", status, where)
     log.info("done in %.1f s", run["wall_time_s"])
-    return int(result) if isinstance(result, int) and not isinstance(result, bool) else 0
+    return 0
 
 
 # --------------------------------------------------------------------------- parser
@@ -326,6 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("experiment", metavar="NAME|FILE.toml")
     r.add_argument("--out", required=True, metavar="DIR", help="output directory")
     r.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], help="override a key")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the previous run in a non-empty --out directory (other files are kept)")
     r.add_argument("--samples", type=int, metavar="N", default=None,
                    help="Monte Carlo samples (shorthand for --set montecarlo.samples=N)")
     r.set_defaults(func=cmd_run)
@@ -336,6 +366,23 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--schema", action="store_true", help="list every valid key instead")
     c.set_defaults(func=cmd_config)
     return p
+
+
+def _install_sigterm() -> None:
+    """SIGTERM raises :class:`Terminated` in the main thread, so ``run.json`` records it."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    try:
+        return signal.signal(signal.SIGTERM, handler)
+    except (ValueError, OSError):  # pragma: no cover - not the main interpreter
+        return None
 
 
 def main(argv=None) -> int:
@@ -351,10 +398,11 @@ def main(argv=None) -> int:
     _setup_logging(args)
     from .runtime import exit_on_hang
 
+    previous = _install_sigterm()
     try:
         with exit_on_hang():
             return int(args.func(args) or 0)
-    except (ConfigError, DesignError, UserError, OSError) as e:
+    except (ConfigError, DesignError, NonFiniteError, UserError, OSError) as e:
         if getattr(args, "verbose", 0) or getattr(args, "debug", False):
             log.debug("traceback", exc_info=True)
         sys.stderr.write(f"jaxplat: error: {_one_line(e)}\n")
@@ -362,6 +410,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("jaxplat: interrupted\n")
         return 130
+    except Terminated:
+        sys.stderr.write("jaxplat: terminated (SIGTERM)\n")
+        return 143
     except Exception as e:  # an internal error: one line, status 1 (traceback with --debug)
         if getattr(args, "debug", False):
             import traceback
@@ -370,6 +421,11 @@ def main(argv=None) -> int:
         sys.stderr.write(f"jaxplat: internal error: {type(e).__name__}: {_one_line(e)} "
                          "(please report it; --debug shows the traceback)\n")
         return 1
+    finally:
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

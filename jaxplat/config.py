@@ -71,7 +71,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 from .errors import ConfigError, DesignError
 from .provenance import run_metadata  # noqa: F401 - re-exported (public since 0.1)
 from .schema import BASE, KINDS, MAX_INT, Field
-from .studies.fields import ALIASES
+from .studies.fields import ALIASES, CROSS_CHECKS
 from .studies.fields import FIELDS as STUDY_FIELDS
 
 __all__ = [
@@ -199,10 +199,23 @@ def _numeric_leaves(v):
         yield v
 
 
+def _list_depth(v, limit: int = 8) -> int:
+    """Nesting depth of a list value, counted iteratively (stops past ``limit``)."""
+    depth, level = 0, [v]
+    while depth <= limit and any(isinstance(y, list) for y in level):
+        level = [x for y in level if isinstance(y, list) for x in y]
+        depth += 1
+    return depth
+
+
 def _as_array(fld: Field, key: str, value, source) -> np.ndarray:
     """Validate an array leaf and return it broadcast to the field's shape."""
     if isinstance(value, (dict,)):
         raise _bad(source, key, value, f"expected {fld.describe()}, got a table")
+    ndim = len(fld.shape or ())
+    if isinstance(value, list) and _list_depth(value) > max(ndim, 1):
+        raise ConfigError(f"{source}: {key}: lists nested more deeply than the value's {ndim} dimension(s) "
+                          f"(expected {fld.describe()})")
     for x in _numeric_leaves(value):
         if not _is_number(x):
             raise _bad(source, key, value, f"expected {fld.describe()}, found {type(x).__name__} {_fmt(x)}")
@@ -321,10 +334,16 @@ def validate_config(cfg: dict, source: str = "<config>") -> dict:
         ConfigError: the first problem found, as one line naming ``source``, the key
             and the value.
     """
-    schema = schema_for(kind_of(cfg, source))
+    kind = kind_of(cfg, source)
+    schema = schema_for(kind)
     flat = _flatten(cfg, source)
     for key, value in flat.items():
         _check_value(schema[key], key, value, source)
+    check = CROSS_CHECKS.get(kind)
+    if check is not None:
+        msg = check(lambda k: flat.get(k, schema[k].default))
+        if msg:
+            raise ConfigError(f"{source}: {msg}")
     if any(k.startswith(_DESIGN_PREFIX) for k in flat):
         design_from_config(cfg, source, _checked=True)
     return cfg
@@ -339,6 +358,10 @@ def parse_config(text: str, source: str = "<string>") -> dict:
         cfg = _toml.loads(text)
     except _toml.TOMLDecodeError as e:
         raise ConfigError(f"{source}: not a valid TOML file: {str(e).splitlines()[0]}") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: not a valid configuration: nested too deeply") from None
+    except ValueError as e:  # e.g. an integer of 5000 digits
+        raise ConfigError(f"{source}: not a valid configuration: {str(e).split(';')[0]}") from None
     return validate_config(cfg, source)
 
 
@@ -387,6 +410,8 @@ def load_config(name_or_path) -> dict:
                 cfg = json.loads(text)
             except json.JSONDecodeError as e:
                 raise ConfigError(f"{spec}: not a valid JSON file: {e}") from None
+            except RecursionError:
+                raise ConfigError(f"{spec}: not a valid configuration: nested too deeply") from None
             validate_config(cfg, source)
         else:
             cfg = parse_config(text, source)
@@ -414,13 +439,22 @@ def parse_override(text: str, source: str = "--set"):
         raise ConfigError(f"{source} {text!r}: bad key {key!r}; expected a dotted key such as design.piezo.thickness")
     if val == "":
         raise ConfigError(f"{source} {text!r}: missing value after '='")
+    if any(c in val for c in "\n\r\x00"):
+        raise ConfigError(f"{source} {text!r}: the value must be one line (one TOML value)")
     try:
-        value = _toml.loads(f"v = {val}")["v"]
+        parsed = _toml.loads(f"v = {val}")
     except _toml.TOMLDecodeError as e:
         if _BARE_RE.match(val) and val not in ("true", "false", "nan", "inf"):
-            value = val
+            parsed = {"v": val}
         else:
             raise ConfigError(f"{source} {text!r}: value is not a TOML value: {str(e).splitlines()[0]}") from None
+    except RecursionError:
+        raise ConfigError(f"{source} {key}: value nested too deeply") from None
+    except ValueError as e:  # e.g. an integer of 5000 digits
+        raise ConfigError(f"{source} {key}: not a usable value ({str(e).split(';')[0]})") from None
+    if set(parsed) != {"v"}:
+        raise ConfigError(f"{source} {key}: the value must be one TOML value, not more TOML")
+    value = parsed["v"]
     return key, value
 
 
@@ -563,6 +597,21 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
         validate_design(design)
     except DesignError as e:
         raise ConfigError(f"{source}: {e}") from None
+    from .frame import element_data  # the geometry the values describe (lengths of every element)
+
+    data = element_data(design)
+    xyz = np.asarray(data["xyz"], dtype=np.float64)
+    dist = np.linalg.norm(xyz[:, None, :] - xyz[None, :, :], axis=-1) + np.eye(len(xyz))
+    if not np.all(np.isfinite(dist)) or np.min(dist) < 1e-5:
+        i, j = np.unravel_index(int(np.argmin(np.where(np.isfinite(dist), dist, -1.0))), dist.shape)
+        raise ConfigError(f"{source}: design.geometry: nodes {i + 1} and {j + 1} are {dist[i, j]:.3g} m apart (at "
+                          "least 1e-5 m needed): the geometry collapses (check radius, fold_angle, rwa_height and "
+                          "the segment lengths)")
+    L = np.asarray(data["L"], dtype=np.float64)
+    if not np.all(np.isfinite(L)) or np.min(L) < 1e-5:
+        i = int(np.argmin(np.where(np.isfinite(L), L, -1.0)))
+        raise ConfigError(f"{source}: design.geometry: element {i + 1} has length {L[i]:.3g} m (at least 1e-5 m "
+                          "needed): the geometry collapses (check radius, fold_angle and the segment lengths)")
     return design
 
 

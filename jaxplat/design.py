@@ -315,10 +315,10 @@ def validate_design(design: Design) -> Design:
     positive = [
         "aluminium.E", "aluminium.G", "aluminium.rho", "pzt.E", "pzt.G", "pzt.rho",
         "geometry.radius", "geometry.vertical_lengths", "geometry.horizontal_lengths",
-        "sections.width", "sections.thickness", "piezo.thickness", "rwa.mass", "rwa.inertia",
+        "sections.width", "sections.thickness", "piezo.thickness", "rwa.mass", "rwa.inertia", "piezo.gc",
     ]
     nonneg = ["geometry.rwa_height", "piezo.start", "piezo.extent", "damping.stiffness_coef",
-              "damping.mass_coef", "piezo.gc"]
+              "damping.mass_coef"]
     finite = ["geometry.fold_angle", "pzt.d31"]
     for name in positive + nonneg + finite:
         obj = design
@@ -333,6 +333,14 @@ def validate_design(design: Design) -> Design:
             raise DesignError(f"design.{name} must be > 0, got {v.tolist()}")
         if name in nonneg and np.any(v < 0):
             raise DesignError(f"design.{name} must be >= 0, got {v.tolist()}")
+    hp, hb = design.piezo.thickness, design.sections.thickness
+    if _is_concrete(hp) and _is_concrete(hb):
+        base = np.asarray(hb)[np.asarray(beams) - 1]
+        thick = np.asarray(hp) > base
+        if np.any(thick):
+            i = int(np.argmax(thick))
+            raise DesignError(f"design.piezo.thickness = {float(np.asarray(hp)[i]):.6g} m (pair {i + 1}): a PZT layer "
+                              f"must not be thicker than its beam's aluminium base ({float(base[i]):.6g} m)")
     s, e = design.piezo.start, design.piezo.extent
     if _is_concrete(s) and _is_concrete(e):
         end = np.asarray(s) + np.asarray(e)

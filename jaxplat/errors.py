@@ -8,7 +8,7 @@ traceback).
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "DesignError", "SamplingError"]
+__all__ = ["ConfigError", "DesignError", "SamplingError", "NonFiniteError"]
 
 
 class ConfigError(ValueError):
@@ -26,3 +26,11 @@ class DesignError(ValueError):
 class SamplingError(ConfigError):
     """An output-sampling choice (``tau``, ``N``) that cannot work for the plant
     (pathological sampling, ``N`` below the controllability index, ...)."""
+
+
+class NonFiniteError(ValueError):
+    """A result that came out NaN or infinite where a number was expected.
+
+    Raised instead of writing ``NaN``, ``Infinity`` or a silent ``null``; the message
+    names the first offending entries (e.g. ``summary.attenuation_db[0] = nan``).
+    """

@@ -95,8 +95,11 @@ def modes(design: Design, n_modes: int | None = None, check: bool = True) -> Mod
     cmap = constraint_map(mesh(design.n_sub))
     if check and not isinstance(lam, jax.core.Tracer):
         lam_np = np.asarray(lam)
-        if not np.all(np.isfinite(np.asarray(phi[:, :1]))) or not np.isfinite(lam_np[0]) \
-                or lam_np[0] <= (2 * np.pi * 1e-3) ** 2:
+        if not np.all(np.isfinite(np.asarray(phi[:, :1]))) or not np.isfinite(lam_np[0]):
+            raise DesignError("the modal analysis gave non-finite frequencies or mode shapes: the stiffness or "
+                              "mass matrix cannot be factorised at this design (check E, G, rho and the section "
+                              f"sizes; lowest omega^2 = {lam_np[0]:.3e})")
+        if lam_np[0] <= (2 * np.pi * 1e-3) ** 2:
             raise DesignError(
                 f"structure has rigid-body/mechanism modes: lowest omega^2 = {lam_np[0]:.3e} "
                 "(stiffness not positive definite; check supports and connectivity)"

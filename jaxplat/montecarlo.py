@@ -74,7 +74,9 @@ def evaluate_design(design: Design, K, tau, W, n_modes: int = 6, eigensolver: st
         ``rwa_attenuation_db`` (3,: x, y, z translation of the RWA centroid),
         ``stable``, ``spectral_radius``, ``frequencies_hz`` (n_modes,),
         ``sensor_rms_open``/``sensor_rms_closed`` (8,), ``actuator_peak_v`` (8,).
-        Unstable closed loops give ``-inf`` attenuation.
+        ``valid``: the sample's model could be computed (finite positive frequencies, a
+        finite open-loop response and closed-loop spectral radius); an invalid sample
+        is never counted as stable.  Unstable closed loops give ``-inf`` attenuation.
     """
     red = projected_plant(design, n_modes, eigensolver)
     plant, omega, Cz = red.plant, red.omega, red.Cz_rwa
@@ -93,11 +95,16 @@ def evaluate_design(design: Design, K, tau, W, n_modes: int = 6, eigensolver: st
     op = steady_state_covariance(plant, jnp.zeros_like(K), tau, W, Cz3)
     cl = steady_state_covariance(plant, K, tau, W, Cz3)
     att = attenuation_db(op.sensor_rms, cl.sensor_rms)
+    # a sample whose model could not be computed (a failed factorisation: NaN modes, or an
+    # open loop without a stationary response) is invalid, not "unstable"
+    valid = (jnp.all(jnp.isfinite(omega)) & jnp.all(omega > 0) & jnp.all(jnp.isfinite(op.sensor_rms))
+             & jnp.isfinite(cl.spectral_radius))
     return dict(
         attenuation_db=att,
         min_attenuation_db=jnp.min(att),
         rwa_attenuation_db=attenuation_db(op.output_rms, cl.output_rms),
-        stable=cl.stable,
+        stable=cl.stable & valid,
+        valid=valid,
         spectral_radius=cl.spectral_radius,
         frequencies_hz=omega / (2 * jnp.pi),
         sensor_rms_open=op.sensor_rms,
@@ -133,6 +140,8 @@ def statistics(out: dict) -> dict:
     interval.
     """
     stable = np.asarray(out["stable"], dtype=bool)
+    valid = np.asarray(out.get("valid", np.ones_like(stable)), dtype=bool)
+    stable = stable & valid
     n = int(stable.size)
     ns = int(stable.sum())
     att = np.asarray(out["attenuation_db"], dtype=np.float64)
@@ -148,19 +157,22 @@ def statistics(out: dict) -> dict:
                      attenuation_db=att[iw].tolist(),
                      spectral_radius=float(out["spectral_radius"][iw]),
                      frequencies_hz=np.asarray(out["frequencies_hz"][iw]).tolist())
-    rho = np.asarray(out["spectral_radius"], dtype=np.float64)
-    freqs = np.asarray(out["frequencies_hz"], dtype=np.float64)
+    # radius and frequencies over the valid samples (an invalid one has none)
+    rho = np.asarray(out["spectral_radius"], dtype=np.float64)[valid]
+    freqs = np.asarray(out["frequencies_hz"], dtype=np.float64)[valid]
     return dict(
         samples=n,
         stable_fraction=ns / n,
         stable_fraction_ci95=[lo, hi],
-        n_unstable=n - ns,
+        n_unstable=int(np.sum(valid & ~stable)),
+        n_invalid=int(np.sum(~valid)),
+        invalid_fraction=float(np.mean(~valid)),
         attenuation_db_quantiles=_q(a_st),
         attenuation_db_mean=float(np.mean(a_st)) if ns else None,
         attenuation_db_min=float(np.min(a_st)) if ns else None,
         attenuation_db_per_sensor=per_sensor,
         rwa_attenuation_db_quantiles=[_q(np.asarray(out["rwa_attenuation_db"])[stable, j]) for j in range(3)],
-        spectral_radius_max=float(np.max(rho)),
+        spectral_radius_max=float(np.max(rho)) if rho.size else None,
         spectral_radius_quantiles=_q(rho, (50, 95, 99)),
         frequencies_hz_quantiles=[_q(freqs[:, j]) for j in range(freqs.shape[1])],
         worst_case=worst,

@@ -180,17 +180,30 @@ def test_same_statistics_on_1_and_4_devices(tmp_path):
         assert res[4]["quantiles"][q] == pytest.approx(res[1]["quantiles"][q], rel=1e-10)
 
 
+def test_library_watchdog_reports_but_never_exits():
+    """Without exit_on_hang the watchdog only logs a timeout: the library never ends the process."""
+    wd = runtime.Watchdog(None, 0.01, "t")
+    assert wd.exit_on_timeout is False
+    wd.close()
+    with runtime.exit_on_hang():
+        wd = runtime.Watchdog(None, 0.01, "t")
+        assert wd.exit_on_timeout is True
+        wd.close()
+
+
 @pytest.mark.timeout(60)
 def test_watchdog_ends_a_hung_run(tmp_path):
     """A chunk that never finishes is reported and the process exits (status 124), not hung silently."""
     script = tmp_path / "hang.py"
     script.write_text(textwrap.dedent("""
         import time, jax, jax.numpy as jnp
-        from jaxplat import montecarlo as mc
+        from jaxplat import batching, runtime
         def fn(i):
             return jax.pure_callback(lambda x: (time.sleep(30), x)[1], jax.ShapeDtypeStruct((), jnp.int32), i,
                                      vmap_method="sequential")
-        batching.run_batched(fn, 2, chunk=2, strategy="map", batch_size=1, progress=False, watchdog_s=0.5, timeout_s=2)
+        with runtime.exit_on_hang():  # what the CLI enters; the library alone never ends the process
+            batching.run_batched(fn, 2, chunk=2, strategy="map", batch_size=1, progress=False, watchdog_s=0.5,
+                                 timeout_s=2)
     """))
     env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
     p = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=55)

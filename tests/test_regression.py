@@ -33,13 +33,15 @@ def compare(a, b, path, out):
         return
     if isinstance(a, dict):
         assert isinstance(b, dict), path
-        assert set(a) == set(b), (path, set(a) ^ set(b))
+        assert set(a) <= set(b), (path, set(a) - set(b))  # new entries may be added, none lost
         for k in a:
             compare(a[k], b[k], f"{path}/{k}", out)
     elif isinstance(a, list):
         assert isinstance(b, list) and len(a) == len(b), path
         for i, (x, y) in enumerate(zip(a, b, strict=True)):
             compare(x, y, f"{path}[{i}]", out)
+    elif a is None:
+        assert b is None, (path, a, b)  # an undefined value stays undefined
     elif isinstance(a, float) or isinstance(b, float):
         if not math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-9):
             out.append((path, a, b))

@@ -82,7 +82,7 @@ from .design_json import (
     load_design,
     save_design,
 )
-from .files import json_safe, replace_atomically, write_bytes, write_text
+from .files import json_safe, replace_atomically, strict_json, write_bytes, write_text
 from .model_json import SCHEMA_VERSION, export_json, load_model_json, model_dict, uniform_pieces
 from .opensees import export_opensees, opensees_script
 
@@ -90,5 +90,5 @@ __all__ = [
     "SCHEMA_VERSION", "DESIGN_SCHEMA_VERSION", "model_dict", "export_json", "load_model_json", "uniform_pieces",
     "export_opensees", "opensees_script", "export_apdl", "apdl_input", "save_npz", "load_npz",
     "save_statespace", "load_statespace", "to_control", "design_to_dict", "design_from_dict", "save_design",
-    "load_design", "json_safe", "write_text", "write_bytes", "replace_atomically",
+    "load_design", "json_safe", "strict_json", "write_text", "write_bytes", "replace_atomically",
 ]

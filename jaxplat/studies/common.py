@@ -30,6 +30,13 @@ def paper_controller(cfg: dict, prob: PaperProblem, R_scale: float = 1.0):
                             cfgmod.get(cfg, "controller.learning_rate"))
 
 
-def write_json(path, obj, indent: int = 2) -> Path:
-    """Write ``obj`` as strict JSON (non-finite floats as ``null``), atomically."""
-    return io.write_text(path, json.dumps(io.json_safe(obj), indent=indent, allow_nan=False) + "\n")
+def write_json(path, obj, indent: int = 2, undefined: dict | None = None) -> Path:
+    """Write ``obj`` as strict JSON, atomically.
+
+    A non-finite number is written as ``null`` only under a declared ``undefined``
+    prefix (``{key path prefix: reason}``; listed with its reason in ``obj["undefined"]``);
+    anything else non-finite raises :class:`~jaxplat.errors.NonFiniteError`
+    (:func:`jaxplat.io.strict_json`), so a run never reports ``ok`` over hidden NaNs.
+    """
+    clean = io.strict_json(obj, undefined, name=Path(path).stem)
+    return io.write_text(path, json.dumps(clean, indent=indent, allow_nan=False) + "\n")

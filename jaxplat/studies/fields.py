@@ -140,3 +140,13 @@ FIELDS: dict[str, dict[str, Field]] = {"paper": {}, "optimize": OPTIMIZE, "monte
 
 #: Old spellings still accepted (kind -> {old key: new key}); docs/getting_started.md lists them.
 ALIASES: dict[str, dict[str, str]] = {"optimize": {"optimize.voltage_limit": "controller.voltage_limit"}}
+
+
+def _rwa_checks(get):
+    if get("rwa.rpm_min") >= get("rwa.rpm_max"):
+        return f"rwa.rpm_min = {get('rwa.rpm_min'):g} must be below rwa.rpm_max = {get('rwa.rpm_max'):g}"
+    return None
+
+
+#: Checks across keys of one kind: ``check(get) -> message | None`` (``get(key)`` reads a value).
+CROSS_CHECKS = {"rwa": _rwa_checks}

@@ -203,5 +203,17 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     if get("output.plots"):
         t = np.arange(n_steps) * delta
         _figures(out, prob, t, w, sim_o, sim_c, K, get("output.dpi"))
-    write_json(out / "summary.json", summary)
+    unstable = "closed loop unstable on this plant: no stationary RMS"
+    undefined = {}
+    if not ev_full["stable"]:
+        undefined.update(attenuation_db_full_order=unstable, max_voltage_v_full_order=unstable + " (simulation diverged)")
+    if not ev_v_full["stable"]:
+        undefined["voltage_limited.attenuation_db_full_order"] = unstable
+    if not ev_s_full["stable"]:
+        undefined.update({"spillover_aware.attenuation_db_full_order": unstable,
+                          "spillover_aware.attenuation_db_time_simulation_full_order": unstable,
+                          "spillover_aware.max_voltage_v": unstable})
+    if not ev_s_red["stable"]:
+        undefined["spillover_aware.attenuation_db_design_model"] = unstable
+    write_json(out / "summary.json", summary, undefined=undefined)
     return summary
