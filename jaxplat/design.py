@@ -50,6 +50,7 @@ __all__ = [
     "PIEZO_BEAMS",
     "VERTICAL_BEAMS",
     "HORIZONTAL_BEAMS",
+    "BEAM_THEORIES",
 ]
 
 N_FOLDED = 4
@@ -62,6 +63,9 @@ HORIZONTAL_BEAMS = (5, 6, 7, 8, 13, 14, 15, 16)
 CLAMPED_NODES = (22, 23, 24, 25)
 RWA_NODE = 1
 LINKED_NODES = (2, 3, 4, 5)
+#: Values of the static ``Design.beam_theory``: the legacy Euler-Bernoulli element, or the
+#: Timoshenko element (shear deformation, rotary inertia, exact piecewise coverage).
+BEAM_THEORIES = ("euler_bernoulli", "timoshenko")
 
 
 def _static(default):
@@ -127,10 +131,15 @@ class Sections:
     piezo beam is that of its aluminium base (h_b, Table 2); the strip's width
     is along the horizontal direction normal to the segment, its thickness is
     vertical for horizontal segments and along the fold direction for vertical ones.
+
+    ``shear_coef`` (20,) is the Timoshenko shear coefficient k of each section (shear
+    rigidity ``k G A``, both bending planes; 5/6 for the rectangle); only the
+    ``"timoshenko"`` beam theory uses it.
     """
 
     width: jax.Array
     thickness: jax.Array
+    shear_coef: jax.Array
 
 
 @_dc
@@ -193,6 +202,10 @@ class Design:
         rwa: lumped RWA.
         damping: Rayleigh coefficients.
         n_sub: static number of finite elements per beam (mesh subdivision).
+        beam_theory: static, ``"euler_bernoulli"`` (default: the legacy 12-DOF element,
+            cubic fields over partially covered elements) or ``"timoshenko"`` (shear
+            deformation and rotary inertia; partially covered elements are exact, see
+            :mod:`jaxplat.frame`).
     """
 
     aluminium: Aluminium
@@ -203,6 +216,7 @@ class Design:
     rwa: RWA
     damping: Damping
     n_sub: int = _static(1)
+    beam_theory: str = _static("euler_bernoulli")
 
     def replace(self, **kw) -> Design:
         return replace(self, **kw)
@@ -210,6 +224,7 @@ class Design:
 
 # Calibrated to Table 3 by experiments/calibrate_table3.py (see docs/model.md).
 # Middle vertical segment: the paper's 5 mm; the other values are fitted.
+# Euler-Bernoulli element: an effective geometry (the short stubs are too stiff in EB).
 _CALIBRATED = dict(
     radius=0.05114687273,
     rwa_height=0.01975454253,
@@ -218,21 +233,35 @@ _CALIBRATED = dict(
 )
 
 
-def paper_design(n_sub: int = 1, dtype=None, **overrides) -> Design:
+# Timoshenko element: the same unknowns fitted with shear deformation and rotary inertia.
+_CALIBRATED_TIMOSHENKO = dict(_CALIBRATED)
+
+#: Timoshenko shear coefficient of a rectangle: the classical 5/6 (Cowper's Poisson-dependent
+#: form, 10 (1 + nu) / (12 + 11 nu), gives 0.85 for aluminium).
+RECTANGLE_SHEAR_COEF = 5.0 / 6.0
+
+
+def paper_design(n_sub: int = 1, dtype=None, beam_theory: str = "euler_bernoulli", **overrides) -> Design:
     """The paper's platform (Tables 1-3) with the calibrated geometry as defaults.
 
     Args:
         n_sub: finite elements per beam (1 reproduces the paper's 20-element mesh).
         dtype: floating dtype of the leaves (default: JAX's default float, so
             float64 only if the caller enabled ``jax_enable_x64``).
+        beam_theory: ``"euler_bernoulli"`` (default, the legacy model) or ``"timoshenko"``;
+            each comes with the geometry calibrated to Table 3 for that element
+            (docs/model.md).
         **overrides: values for the calibrated geometry entries ``radius``,
             ``rwa_height``, ``fold_angle`` (scalars, all four folded beams) and
             ``vertical_lengths`` (3-tuple: top, middle, bottom).
     """
-    unknown = set(overrides) - set(_CALIBRATED)
+    if beam_theory not in BEAM_THEORIES:
+        raise ValueError(f"paper_design: beam_theory must be one of {BEAM_THEORIES}, got {beam_theory!r}")
+    calibrated = _CALIBRATED_TIMOSHENKO if beam_theory == "timoshenko" else _CALIBRATED
+    unknown = set(overrides) - set(calibrated)
     if unknown:
-        raise ValueError(f"paper_design: unknown override(s) {sorted(unknown)}; valid: {sorted(_CALIBRATED)}")
-    g = {**_CALIBRATED, **overrides}
+        raise ValueError(f"paper_design: unknown override(s) {sorted(unknown)}; valid: {sorted(calibrated)}")
+    g = {**calibrated, **overrides}
     dt = dtype or jnp.zeros(()).dtype
 
     def a(x):
@@ -251,7 +280,8 @@ def paper_design(n_sub: int = 1, dtype=None, **overrides) -> Design:
             vertical_lengths=a(np.tile(np.asarray(g["vertical_lengths"], float), (N_FOLDED, 1))),
             horizontal_lengths=a(np.full((N_FOLDED, 2), 0.055)),
         ),
-        sections=Sections(width=a(width), thickness=a(thickness)),
+        sections=Sections(width=a(width), thickness=a(thickness),
+                          shear_coef=a(np.full(N_ELEMENTS, RECTANGLE_SHEAR_COEF))),
         piezo=PiezoLayout(
             thickness=a(np.full(8, 0.001)),
             start=a(np.zeros(8)),
@@ -261,6 +291,7 @@ def paper_design(n_sub: int = 1, dtype=None, **overrides) -> Design:
         rwa=RWA(mass=a(10.0), inertia=a([0.04, 0.04, 0.08])),
         damping=Damping(stiffness_coef=a(2e-4), mass_coef=a(0.0)),
         n_sub=int(n_sub),
+        beam_theory=beam_theory,
     )
 
 
@@ -281,6 +312,8 @@ def validate_design(design: Design) -> Design:
     """
     if not isinstance(design.n_sub, int) or design.n_sub < 1:
         raise ValueError(f"design.n_sub must be a positive integer, got {design.n_sub!r}")
+    if design.beam_theory not in BEAM_THEORIES:
+        raise ValueError(f"design.beam_theory must be one of {BEAM_THEORIES}, got {design.beam_theory!r}")
     beams = tuple(design.piezo.beams)
     for b in beams:
         if b not in HORIZONTAL_BEAMS:
@@ -298,6 +331,7 @@ def validate_design(design: Design) -> Design:
         "geometry.horizontal_lengths": (N_FOLDED, 2),
         "sections.width": (N_ELEMENTS,),
         "sections.thickness": (N_ELEMENTS,),
+        "sections.shear_coef": (N_ELEMENTS,),
         "piezo.thickness": (len(beams),),
         "piezo.start": (len(beams),),
         "piezo.extent": (len(beams),),
@@ -313,7 +347,7 @@ def validate_design(design: Design) -> Design:
     positive = [
         "aluminium.E", "aluminium.G", "aluminium.rho", "pzt.E", "pzt.G", "pzt.rho",
         "geometry.radius", "geometry.vertical_lengths", "geometry.horizontal_lengths",
-        "sections.width", "sections.thickness", "piezo.thickness", "rwa.mass", "rwa.inertia",
+        "sections.width", "sections.thickness", "sections.shear_coef", "piezo.thickness", "rwa.mass", "rwa.inertia",
     ]
     nonneg = ["geometry.rwa_height", "piezo.start", "piezo.extent", "damping.stiffness_coef",
               "damping.mass_coef", "piezo.gc"]

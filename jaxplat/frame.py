@@ -3,14 +3,25 @@
 * 12-DOF Euler-Bernoulli space-frame element (Eq. 1), local DOF order
   ``[u1, v1, w1, thx1, thy1, thz1, u2, v2, w2, thx2, thy2, thz2]``: axial,
   torsion and two bending planes, consistent mass (rotary inertia of the
-  cross-section neglected, as in Euler-Bernoulli theory).
+  cross-section neglected, as in Euler-Bernoulli theory).  This is
+  ``Design.beam_theory = "euler_bernoulli"`` (the default).
+* 12-DOF Timoshenko space-frame element (``beam_theory = "timoshenko"``): shear
+  deformation (shear rigidity ``k G A`` per plane) and rotary inertia (Eq. 15-16
+  keep it), built from the element's exact static deflection shapes (flexibility
+  formulation, derivation at :func:`_timoshenko_matrices`).  For a uniform section
+  it is Przemieniecki's element; for a partially covered piezo element the
+  sections are piecewise constant and the element equals three sub-elements split
+  at the patch ends with the two inner nodes statically condensed (exact
+  stiffness, Guyan-consistent mass), whatever ``n_sub``.  Zero-length pieces
+  contribute nothing, so full coverage needs no special case.
 * The laminated piezo beam (Eq. 6-20): an aluminium base with a PZT layer on
   each face over the patch ``[a, b]`` of the element.  The section rigidities
   are piecewise constant along the element, and the element matrices are
   integrated exactly segment by segment (Gauss-Legendre, 4 points per
   segment, exact for the cubic-Hermite integrands), so patch extent and
   position are differentiable design variables.  With full coverage this is
-  exactly Eq. 9-17.
+  exactly Eq. 9-17.  (Euler-Bernoulli: the cubic field of one element spans the
+  whole element, so partial coverage is stiffer than the true stepped beam.)
 * Rotation to global axes by ``K_es = T^T K_el T`` (Eq. 2-4), local axes from
   each element's orientation vector ``vecxz`` (local x from node i to node j,
   local z in the plane of x and vecxz).
@@ -33,6 +44,9 @@ from .design import N_ELEMENTS, N_FOLDED, PIEZO_BEAMS, Design
 __all__ = [
     "Mesh",
     "SectionProps",
+    "TimoshenkoSection",
+    "section_data",
+    "patch_end_vectors",
     "mesh",
     "node_coordinates",
     "section_properties",
@@ -168,6 +182,28 @@ class SectionProps(NamedTuple):
     rhoJ: jax.Array
 
 
+class TimoshenkoSection(NamedTuple):
+    """:class:`SectionProps` plus the shear and rotary-inertia terms of the Timoshenko element.
+
+    The first six fields are those of :class:`SectionProps` (same names, order, units);
+    then GAy (N, shear rigidity ``k G A`` for shear along local y, pairs with EIz),
+    GAz (N, along local z, pairs with EIy), rhoIy and rhoIz (kg m, rotary mass moment
+    of inertia per length about local y and z).  :func:`element_matrices` uses the
+    Timoshenko element when it is given this type.
+    """
+
+    EA: jax.Array
+    EIy: jax.Array
+    EIz: jax.Array
+    GJ: jax.Array
+    rhoA: jax.Array
+    rhoJ: jax.Array
+    GAy: jax.Array
+    GAz: jax.Array
+    rhoIy: jax.Array
+    rhoIz: jax.Array
+
+
 def _torsion_constant(b, h):
     """Saint-Venant torsion constant of a b x h rectangle (Roark's series approximation)."""
     lo = jnp.minimum(b, h)
@@ -186,7 +222,11 @@ def section_properties(design: Design):
         ``EIy = b [E_b h_b^3/12 + (2/3) E_p ((h_b/2+h_p)^3 - (h_b/2)^3)]``,
         ``EA = b (E_b h_b + 2 E_p h_p)``.  Torsion of the laminate uses the
         rectangle's torsion constant of the total thickness with the shear modulus
-        weighted by the z^2 moment of each layer.
+        weighted by the z^2 moment of each layer.  With
+        ``design.beam_theory == "timoshenko"`` both are :class:`TimoshenkoSection`:
+        shear rigidity ``k G A`` of the aluminium plus ``k G_p A_p`` of the layers
+        (k = ``sections.shear_coef``, the same for the laminate: an approximation,
+        the layers are stiff in shear), rotary inertias ``rho I`` of each material.
     """
     al, pz = design.aluminium, design.pzt
     b, h = design.sections.width, design.sections.thickness
@@ -217,6 +257,14 @@ def section_properties(design: Design):
         rhoA=zeros.at[idx].set(pz.rho * ap),
         rhoJ=zeros.at[idx].set(pz.rho * (Iyp + Izp)),
     )
+    if design.beam_theory != "timoshenko":
+        return base, patch
+    k = design.sections.shear_coef
+    gab = k * al.G * area
+    base = TimoshenkoSection(*base, GAy=gab, GAz=gab, rhoIy=al.rho * Iy, rhoIz=al.rho * Iz)
+    gap = zeros.at[idx].set(k[idx] * pz.G * ap)
+    patch = TimoshenkoSection(*patch, GAy=gap, GAz=gap, rhoIy=zeros.at[idx].set(pz.rho * Iyp),
+                              rhoIz=zeros.at[idx].set(pz.rho * Izp))
     return base, patch
 
 
@@ -261,7 +309,13 @@ def element_matrices(L, base: SectionProps, patch: SectionProps, a, b):
 
     Returns:
         ``(K, M)`` in local coordinates (Eq. 1 DOF order), both (12, 12).
+
+    The theory follows the section type: :class:`TimoshenkoSection` gives the
+    Timoshenko element (:func:`_timoshenko_matrices`), :class:`SectionProps` the
+    Euler-Bernoulli one below.
     """
+    if isinstance(base, TimoshenkoSection):
+        return _timoshenko_matrices(L, base, patch, a, b)
     segs = [(jnp.zeros_like(L), a, 0.0), (a, b, 1.0), (b, L, 0.0)]
     K = jnp.zeros((12, 12), dtype=L.dtype)
     M = jnp.zeros((12, 12), dtype=L.dtype)
@@ -281,6 +335,136 @@ def element_matrices(L, base: SectionProps, patch: SectionProps, a, b):
         M = M.at[np.ix_(_V, _V)].add(p.rhoA * nn)
         M = M.at[np.ix_(_W, _W)].add(p.rhoA * nn * sw[:, None] * sw[None, :])
     return K, M
+
+
+# ------------------------------------------------------------ Timoshenko element
+def _cum(x, lo, hi, c, n):
+    """``int_0^x c(s) s^n ds`` for c piecewise constant (c[k] on [lo[k], hi[k]]); x (P,) -> (P,)."""
+    t = jnp.clip(x[:, None], lo[None, :], hi[None, :])
+    return jnp.sum(c[None, :] * (t ** (n + 1) - lo[None, :] ** (n + 1)), axis=1) / (n + 1)
+
+
+def _rod_shapes(x, lo, hi, L, c):
+    """Exact static axial (or torsion) shapes, compliance ``c = 1/EA`` per piece: (P, 2), stiffness."""
+    g = _cum(x, lo, hi, c, 0)
+    gl = jnp.sum(c * (hi - lo))
+    return jnp.stack([1.0 - g / gl, g / gl], axis=1), 1.0 / gl
+
+
+def _bending_shapes(x, lo, hi, L, cb, cs):
+    """Exact static bending shapes in one plane, DOF ``[w1, psi1, w2, psi2]``.
+
+    ``cb = 1/EI``, ``cs = 1/(k G A)`` per piece.  Returns ``(Nw, Npsi, K)``: (P, 4),
+    (P, 4) deflection and section-rotation shapes at x, and the (4, 4) stiffness.
+    """
+    # tip flexibility of the cantilever clamped at node 1 (closed form per piece)
+    f11 = jnp.sum(cb * ((L - lo) ** 3 - (L - hi) ** 3) / 3.0 + cs * (hi - lo))
+    f12 = jnp.sum(cb * ((L - lo) ** 2 - (L - hi) ** 2) / 2.0)
+    f22 = jnp.sum(cb * (hi - lo))
+    det = f11 * f22 - f12 * f12
+    finv = jnp.stack([jnp.stack([f22, -f12]), jnp.stack([-f12, f11])]) / det
+    one, zero = jnp.ones_like(L), jnp.zeros_like(L)
+    gam = jnp.stack([jnp.stack([-one, -L, one, zero]), jnp.stack([zero, -one, zero, one])])
+    S = finv @ gam  # (2, 4): tip force P and tip moment Q per unit nodal DOF
+    K = gam.T @ S
+    a0, a1, a2 = (_cum(x, lo, hi, cb, n) for n in range(3))
+    s0 = _cum(x, lo, hi, cs, 0)
+    e1 = jnp.zeros(4, dtype=L.dtype).at[0].set(1.0)
+    e2 = jnp.zeros(4, dtype=L.dtype).at[1].set(1.0)
+    npsi = e2[None, :] + (L * a0 - a1)[:, None] * S[0][None, :] + a0[:, None] * S[1][None, :]
+    nw = (e1[None, :] + x[:, None] * e2[None, :]
+          + (x * L * a0 - (x + L) * a1 + a2 + s0)[:, None] * S[0][None, :]
+          + (x * a0 - a1)[:, None] * S[1][None, :])
+    return nw, npsi, K
+
+
+def _pieces(L, base, patch, a, b):
+    """Piece bounds (3,) and section fields per piece (3,) of an element covered on [a, b]."""
+    lo = jnp.stack([jnp.zeros_like(L), a, b])
+    hi = jnp.stack([a, b, L])
+    on = jnp.asarray([0.0, 1.0, 0.0], dtype=L.dtype)
+    sec = jax.tree_util.tree_map(lambda s, d: s + on * d, base, patch)
+    return lo, hi, sec
+
+
+def _timoshenko_matrices(L, base, patch, a, b):
+    """Local 12x12 ``(K, M)`` of the Timoshenko element (flexibility formulation).
+
+    Derivation (one bending plane, deflection w, section rotation psi, no load between
+    the nodes).  Equilibrium gives a constant shear V and a linear moment; for the
+    cantilever clamped at node 1 with tip force P and moment Q: ``V = P``,
+    ``M(x) = P (L - x) + Q``.  The constitutive laws ``psi' = M / EI`` and
+    ``w' - psi = V / (k G A)`` integrate (piecewise-constant EI, kGA) to
+
+        psi(x) = psi1 + P (L A0 - A1) + Q A0,
+        w(x)   = w1 + psi1 x + P (x L A0 - (x + L) A1 + A2 + S0) + Q (x A0 - A1),
+
+    with ``An(x) = int_0^x s^n / EI ds`` and ``S0(x) = int_0^x ds / kGA``.  At x = L
+    this is the flexibility ``F`` of the deformation ``d = Gamma q =
+    [w2 - w1 - psi1 L, psi2 - psi1]`` (rigid-body motions give d = 0), so
+    ``K = Gamma^T F^-1 Gamma``: the exact stiffness of the stepped Timoshenko beam
+    (six rigid modes by construction; no shear locking, as nothing is interpolated).
+    The fields above with ``[P, Q] = F^-1 Gamma q`` are the exact static shapes; the
+    consistent mass ``int rhoA Nw^T Nw + rhoI Npsi^T Npsi`` over them is exact with 4
+    Gauss points per piece (w is cubic on a piece).  For one uniform piece K and M are
+    Przemieniecki's (``Phi = 12 EI / (k G A L^2)``); for three pieces they are the
+    three sub-elements split at [a, b] with the inner nodes statically condensed.
+    Axial and torsion: ``u(x) = u1 + (u2 - u1) g(x)/g(L)``, ``g = int_0^x ds/EA``.
+    Every piece integral is linear in the piece length, so a zero-length piece (full
+    or no coverage) contributes exactly zero and all derivatives stay finite.
+    """
+    lo, hi, sec = _pieces(L, base, patch, a, b)
+    half = 0.5 * (hi - lo)
+    gx = jnp.asarray(_GAUSS_X, dtype=L.dtype)
+    x = (lo[:, None] + half[:, None] * (gx[None, :] + 1.0)).reshape(-1)
+    w = (half[:, None] * jnp.asarray(_GAUSS_W, dtype=L.dtype)[None, :]).reshape(-1)
+
+    def rep(v):  # per-piece value at each Gauss point
+        return jnp.repeat(v, _GAUSS_X.size)
+
+    K = jnp.zeros((12, 12), dtype=L.dtype)
+    M = jnp.zeros((12, 12), dtype=L.dtype)
+    for dofs, stiff, inertia in ((_U, sec.EA, sec.rhoA), (_TX, sec.GJ, sec.rhoJ)):
+        n, k = _rod_shapes(x, lo, hi, L, 1.0 / stiff)
+        K = K.at[np.ix_(dofs, dofs)].add(k * jnp.array([[1.0, -1.0], [-1.0, 1.0]], dtype=L.dtype))
+        M = M.at[np.ix_(dofs, dofs)].add(jnp.einsum("p,pi,pj->ij", w * rep(inertia), n, n))
+    sw = jnp.asarray(_WSIGN, dtype=L.dtype)
+    for dofs, ei, ga, ri, sign in ((_V, sec.EIz, sec.GAy, sec.rhoIz, jnp.ones_like(sw)),
+                                   (_W, sec.EIy, sec.GAz, sec.rhoIy, sw)):
+        nw, npsi, k = _bending_shapes(x, lo, hi, L, 1.0 / ei, 1.0 / ga)
+        m = (jnp.einsum("p,pi,pj->ij", w * rep(sec.rhoA), nw, nw)
+             + jnp.einsum("p,pi,pj->ij", w * rep(ri), npsi, npsi))
+        s2 = sign[:, None] * sign[None, :]
+        K = K.at[np.ix_(dofs, dofs)].add(k * s2)
+        M = M.at[np.ix_(dofs, dofs)].add(m * s2)
+    return K, M
+
+
+def patch_end_vectors(L, base, patch, a, b):
+    """Local 12-vectors ``(du, dpsi)``: ``du . q = u(b) - u(a)``, ``dpsi . q = w'(b) - w'(a)``.
+
+    Args as :func:`element_matrices`.  The fields are the element's own interpolation:
+    the cubic Hermite / linear fields of the Euler-Bernoulli element
+    (:class:`SectionProps`; the same numbers as :func:`jaxplat.piezo.element_piezo_vectors`) or the exact static shapes of the
+    Timoshenko element (:class:`TimoshenkoSection`; ``dpsi`` is then the change of the
+    section rotation psi, ``w' = psi`` without shear).  w is the deflection along local
+    z (``psi = -theta_y``).  Loads applied through these vectors at the patch ends are
+    what the statically condensed inner nodes would receive, so a piezo actuator
+    ``N_p (du - z_p dpsi)`` is statically exact on the Timoshenko element.
+    """
+    x = jnp.stack([a, b])
+    if isinstance(base, TimoshenkoSection):
+        lo, hi, sec = _pieces(L, base, patch, a, b)
+        n, _ = _rod_shapes(x, lo, hi, L, 1.0 / sec.EA)
+        _, npsi, _ = _bending_shapes(x, lo, hi, L, 1.0 / sec.EIy, 1.0 / sec.GAz)
+    else:
+        xi = x / L
+        n = jnp.stack([1 - xi, xi], axis=1)
+        npsi = jnp.stack([(-6 * xi + 6 * xi**2) / L, 1 - 4 * xi + 3 * xi**2,
+                          (6 * xi - 6 * xi**2) / L, -2 * xi + 3 * xi**2], axis=1)  # Hermite slopes
+    du = jnp.zeros(12, dtype=L.dtype).at[_U].set(n[1] - n[0])
+    dpsi = jnp.zeros(12, dtype=L.dtype).at[_W].set((npsi[1] - npsi[0]) * jnp.asarray(_WSIGN, dtype=L.dtype))
+    return du, dpsi
 
 
 def local_frame(xi, xj, vecxz):
@@ -338,6 +522,40 @@ def element_data(design: Design, msh: Mesh | None = None):
     a = (fa - s0) * beam_len
     b = (fb - s0) * beam_len
     return dict(xyz=xyz, R=R, L=L, vecxz=vecxz, base=base, patch=patch, a=a, b=b, mesh=msh)
+
+
+def section_data(design: Design, msh: Mesh | None = None):
+    """Per-finite-element section data for exports (neutral JSON, OpenSees, APDL).
+
+    Always the Timoshenko set, whatever ``design.beam_theory``, so an export can
+    carry shear areas and the laminate's torsion and rotary inertias.
+
+    Returns:
+        dict of (n_el,) arrays: ``base`` and ``patch`` (:class:`TimoshenkoSection`:
+        the bare aluminium section and what the PZT layers add over ``[a, b]``),
+        ``a``, ``b``, ``L`` (m, as :func:`element_data`), and for the bare /
+        fully laminated section in aluminium-equivalent form (reference moduli
+        are the aluminium's: ``Ay = GAy / G_al``, m^2):
+        ``shear_area_y``, ``shear_area_z``, ``torsion_constant`` (``GJ / G_al``, m^4),
+        ``polar_mass_inertia`` (``rhoJ``, kg m: polar mass moment per length), each
+        with a ``_laminate`` twin (base + patch).  ``E_ref``, ``G_ref``: () Pa.
+    """
+    msh = msh or mesh(design.n_sub)
+    data = element_data(design, msh)
+    base20, patch20 = section_properties(design.replace(beam_theory="timoshenko"))
+    beam0 = msh.beam - 1
+    base = jax.tree_util.tree_map(lambda x: x[beam0], base20)
+    patch = jax.tree_util.tree_map(lambda x: x[beam0], patch20)
+    lam = jax.tree_util.tree_map(lambda s, d: s + d, base, patch)
+    g = design.aluminium.G
+    out = dict(base=base, patch=patch, a=data["a"], b=data["b"], L=data["L"],
+               E_ref=design.aluminium.E, G_ref=g)
+    for suffix, sec in (("", base), ("_laminate", lam)):
+        out["shear_area_y" + suffix] = sec.GAy / g
+        out["shear_area_z" + suffix] = sec.GAz / g
+        out["torsion_constant" + suffix] = sec.GJ / g
+        out["polar_mass_inertia" + suffix] = sec.rhoJ
+    return out
 
 
 def assemble_elements(data):
