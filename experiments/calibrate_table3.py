@@ -1,24 +1,32 @@
 """Calibrate the geometry the paper leaves out to Table 3 ("Dynamic equation" column).
 
-Gradient-based model updating with jaxplat's own gradients: the unknowns are the
-folded beams' radius, the RWA centroid height above their tops, the fold direction
-and the length of the top and bottom vertical segments (equal).  The middle
-vertical segment keeps the paper's 5 mm ("5 x 20 x 5 mm": 5 mm thick, 20 mm wide,
-5 mm long); with all three at 5 mm no geometry reaches the 76.28 Hz vertical mode
-(it stays above 90 Hz), see docs/model.md.  The physical
-constants the paper gives (materials, piezo beam dimensions, the 5 x 20 mm strip
-section, the RWA mass and inertia) are not tuned.
+Gradient-based model updating with jaxplat's own gradients (L-BFGS-B, bounded).  The
+unknowns are the folded beams' radius, the RWA centroid height above their tops, the
+fold direction and the vertical segment lengths: by default the top and bottom ones
+(equal) with the middle one at the paper's 5 mm ("5 x 20 x 5 mm": 5 mm thick, 20 mm
+wide, 5 mm long); with all three at 5 mm no geometry reaches the 76.28 Hz vertical mode
+(docs/model.md).  The physical constants the paper gives (materials, piezo beam
+dimensions, the 5 x 20 mm strip section, the RWA mass and inertia) are not tuned.
 
-The residual is on the four distinct frequencies; the rock and horizontal pairs
-enter as the mean of their cluster (a subspace-invariant, smooth quantity).
+Targets: the four distinct frequencies (the rock and horizontal pairs enter as the mean
+of their cluster's omega^2, a subspace-invariant, smooth quantity) and, with
+``--ratios``, the actuator-coupling ratios of the paper's B matrix (Sec. 5.3): for a
+mode cluster c, ``rho_c = tr(B3_c B4_c^T) / tr(B3_c B3_c^T)``, where B3 holds the
+actuators on the first horizontal segments (beams 5-8) and B4 those on the second ones
+(13-16).  The ratio does not depend on mode normalisation, sign, the basis inside a
+repeated pair or the sensor gain.  The paper's rows give the torsion (row 3) and
+horizontal (row 4) targets; its row 2 is not the vertical mode (docs/model.md), so the
+vertical and rock ratios are reported, not fitted.
 
-Run:  python experiments/calibrate_table3.py   (prints the fitted values and residuals)
+Run:  python experiments/calibrate_table3.py --theory timoshenko [--ratios] [--free-lengths]
+(prints the fitted values, residuals and ratios as JSON).
 """
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 
@@ -26,74 +34,140 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.optimize as so  # noqa: E402
 
+from jaxplat.constraints import constrained_matrices  # noqa: E402
 from jaxplat.design import paper_design  # noqa: E402
+from jaxplat.linalg import generalized_eigh_lowest  # noqa: E402
 from jaxplat.modal import PAPER_MODE_KINDS, PAPER_TABLE3_EQUATION, classify_modes, modes  # noqa: E402
+from jaxplat.piezo import actuator_matrix  # noqa: E402
 
 TARGET = np.array([46.01, 76.28, 123.29, 197.90])
-
-
 LV_MID = 0.005  # m, the paper's vertical beam length
 
+#: The paper's B3 and B4 (Sec. 5.3), rows = its four modal coordinates.
+PAPER_B3 = np.array([[-2.05e-4, -3.04e-4, 2.05e-4, 3.04e-4],
+                     [3.55e-4, -2.34e-4, -3.55e-4, 2.34e-4],
+                     [7.73e-4, 7.73e-4, 7.73e-4, 7.73e-4],
+                     [9.57e-5, -1.70e-3, -9.57e-5, 1.70e-3]])
+PAPER_B4 = np.array([[-2.07e-4, 3.03e-4, 2.07e-4, -3.03e-4],
+                     [-3.55e-4, -2.37e-4, 3.55e-4, 2.37e-4],
+                     [-7.64e-4, -7.64e-4, -7.64e-4, -7.64e-4],
+                     [-8.36e-6, 1.70e-3, 8.36e-6, -1.70e-3]])
+CLUSTERS = {"rock": [0, 1], "vertical": [2], "torsion": [3], "horizontal": [4, 5]}
+PAPER_ROWS = {"rock": [0, 1], "torsion": [2], "horizontal": [3]}  # row 2 (index 1): see docstring
 
-def unpack(p):
-    radius, height, angle, lv_end = jnp.exp(p[0]), jnp.exp(p[1]), p[2], jnp.exp(p[3])
-    lv_mid = jnp.asarray(LV_MID)
-    return dict(radius=radius, rwa_height=height, fold_angle=angle, vertical_lengths=(lv_end, lv_mid, lv_end))
+
+def ls_ratio(b3, b4):
+    return float(np.sum(b3 * b4) / np.sum(b3 * b3))
 
 
-def build(p):
-    v = unpack(p)
-    d = paper_design()
+PAPER_RATIOS = {k: ls_ratio(PAPER_B3[r], PAPER_B4[r]) for k, r in PAPER_ROWS.items()}
+FIT_RATIOS = ("torsion", "horizontal")
+
+# parameter vector: log radius, log height, fold angle, log(top, middle, bottom lengths)
+NAMES = ("radius", "rwa_height", "fold_angle", "lv_top", "lv_mid", "lv_bot")
+LOG = np.array([True, True, False, True, True, True])
+BOUNDS = {  # physically sensible ranges (m, rad)
+    "radius": (0.03, 0.10), "rwa_height": (0.002, 0.08), "fold_angle": (0.0, np.pi),
+    "lv_top": (0.002, 0.03), "lv_mid": (0.002, 0.03), "lv_bot": (0.002, 0.03),
+}
+
+
+def physical(p):
+    return [jnp.exp(x) if lg else x for x, lg in zip(p, LOG, strict=True)]
+
+
+def build(p, theory):
+    r, hgt, ang, lt, lm, lb = physical(p)
+    d = paper_design(beam_theory=theory)
     g = d.geometry
     g = g.__class__(
-        radius=jnp.full(4, v["radius"]),
-        rwa_height=v["rwa_height"],
-        fold_angle=jnp.full(4, v["fold_angle"]),
-        vertical_lengths=jnp.tile(jnp.stack(v["vertical_lengths"]), (4, 1)),
+        radius=jnp.full(4, r), rwa_height=hgt, fold_angle=jnp.full(4, ang),
+        vertical_lengths=jnp.tile(jnp.stack([lt, lm, lb]), (4, 1)),
         horizontal_lengths=g.horizontal_lengths,
     )
     return d.replace(geometry=g)
 
 
-@jax.jit
-def cluster_freqs(p):
-    m = modes(build(p), 6, check=False)
-    w2 = m.omega2
-    # cluster means of omega^2 (pairs kept whole: subspace invariant)
-    c = jnp.stack([0.5 * (w2[0] + w2[1]), w2[2], w2[3], 0.5 * (w2[4] + w2[5])])
-    return jnp.sqrt(c) / (2 * jnp.pi)
-
-
-def loss(p):
-    return jnp.sum((cluster_freqs(p) / TARGET - 1.0) ** 2)
-
-
-vg = jax.jit(jax.value_and_grad(loss))
+def make_observables(theory):
+    @jax.jit
+    def observables(p):
+        d = build(p, theory)
+        K, M, T, _ = constrained_matrices(d)
+        w2, phi = generalized_eigh_lowest(K, M)
+        phi = phi[:, :6]
+        c = jnp.stack([0.5 * (w2[0] + w2[1]), w2[2], w2[3], 0.5 * (w2[4] + w2[5])])
+        freqs = jnp.sqrt(c) / (2 * jnp.pi)
+        B = phi.T @ actuator_matrix(d, T)  # (6, 8) modal actuator rows (mass-normalised)
+        ratios = jnp.stack([jnp.sum(B[ix, :4] * B[ix, 4:]) / jnp.sum(B[ix, :4] ** 2)
+                            for ix in (np.array(v) for v in CLUSTERS.values())])
+        return freqs, ratios
+    return observables
 
 
 def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--theory", default="timoshenko", choices=("euler_bernoulli", "timoshenko"))
+    ap.add_argument("--ratios", action="store_true", help="add the B4/B3 ratios as targets")
+    ap.add_argument("--ratio-weight", type=float, default=1.0)
+    ap.add_argument("--free-lengths", action="store_true",
+                    help="top, middle and bottom vertical lengths all free (default: top = bottom, middle 5 mm)")
+    args = ap.parse_args(argv)
+    obs = make_observables(args.theory)
+    names_k = list(CLUSTERS)
+    fit_idx = np.array([names_k.index(k) for k in FIT_RATIOS])
+    rt = jnp.asarray([PAPER_RATIOS[k] for k in FIT_RATIOS])
+
+    free = [0, 1, 2, 3] + ([4, 5] if args.free_lengths else [])
+
+    def full(q):
+        q = jnp.asarray(q)
+        lt = q[3]
+        lm = q[4] if args.free_lengths else jnp.log(jnp.asarray(LV_MID))
+        lb = q[5] if args.free_lengths else lt
+        return jnp.stack([q[0], q[1], q[2], lt, lm, lb])
+
+    def loss(q):
+        f, r = obs(full(q))
+        out = jnp.sum((f / TARGET - 1.0) ** 2)
+        if args.ratios:
+            out = out + args.ratio_weight * jnp.sum(((r[fit_idx] - rt) / jnp.abs(rt)) ** 2)
+        return out
+
+    vg = jax.jit(jax.value_and_grad(loss))
+    bounds = []
+    for i in free:
+        lo, hi = BOUNDS[NAMES[i]]
+        bounds.append((np.log(lo), np.log(hi)) if LOG[i] else (lo, hi))
+    starts = [[0.06, 0.03, 1.0, 0.01, 0.005, 0.01], [0.06, 0.05, np.pi / 2, 0.01, 0.005, 0.01],
+              [0.08, 0.03, np.pi / 4, 0.015, 0.005, 0.015], [0.05, 0.02, 1.8, 0.013, 0.005, 0.013]]
+    if args.ratios:
+        starts += [[0.05, 0.02, 0.3, 0.02, 0.003, 0.01], [0.05, 0.02, 2.8, 0.01, 0.01, 0.02]]
     best = None
-    starts = [
-        [np.log(0.06), np.log(0.03), 1.0, np.log(0.01)],
-        [np.log(0.06), np.log(0.05), np.pi / 2, np.log(0.01)],
-        [np.log(0.08), np.log(0.03), np.pi / 4, np.log(0.015)],
-    ]
-    for p0 in starts:
-        r = so.minimize(lambda p: tuple(np.asarray(x) for x in vg(jnp.asarray(p))), np.asarray(p0),
-                        jac=True, method="L-BFGS-B", options=dict(maxiter=500, ftol=1e-16, gtol=1e-12))
-        f = np.asarray(cluster_freqs(jnp.asarray(r.x)))
-        print(f"start {np.round(p0, 3)} -> loss {r.fun:.3e} freqs {np.round(f, 3)}", file=sys.stderr)
-        if best is None or r.fun < best.fun:
-            best = r
-    v = {k: (np.asarray(x).tolist() if not isinstance(x, tuple) else [float(y) for y in x])
-         for k, x in unpack(jnp.asarray(best.x)).items()}
-    d = build(jnp.asarray(best.x))
+    for s in starts:
+        q0 = np.array([np.log(x) if LOG[i] else x for i, x in enumerate(s)])[free]
+        res = so.minimize(lambda q: tuple(np.asarray(x, dtype=np.float64) for x in vg(jnp.asarray(q))), q0,
+                          jac=True, method="L-BFGS-B", bounds=bounds,
+                          options=dict(maxiter=1000, ftol=1e-18, gtol=1e-13))
+        print(f"start {np.round(s, 4).tolist()} -> loss {res.fun:.3e}", file=sys.stderr)
+        if best is None or res.fun < best.fun:
+            best = res
+    p = full(best.x)
+    v = {n: float(x) for n, x in zip(NAMES, physical(p), strict=True)}
+    d = build(p, args.theory)
     m = modes(d, 6)
     f = np.asarray(m.frequencies_hz)
     kinds = classify_modes(m, d)
-    rel = f / np.asarray(PAPER_TABLE3_EQUATION) - 1
-    out = dict(parameters=v, frequencies_hz=f.tolist(), relative_error=rel.tolist(), mode_kinds=list(kinds),
-               kinds_match_paper=list(kinds) == list(PAPER_MODE_KINDS))
+    _, r = obs(p)
+    out = dict(
+        theory=args.theory, ratios_fitted=bool(args.ratios), free_lengths=bool(args.free_lengths),
+        loss=float(best.fun), parameters=v, frequencies_hz=f.tolist(),
+        relative_error=(f / np.asarray(PAPER_TABLE3_EQUATION) - 1).tolist(),
+        mode_kinds=list(kinds), kinds_match_paper=list(kinds) == list(PAPER_MODE_KINDS),
+        b4_b3_ratio={k: float(x) for k, x in zip(names_k, np.asarray(r), strict=True)},
+        paper_b4_b3_ratio=PAPER_RATIOS,
+        at_bounds=[NAMES[i] for i, x, (lo, hi) in zip(free, best.x, bounds, strict=True)
+                   if min(x - lo, hi - x) < 1e-6 * max(1.0, abs(x))],
+    )
     print(json.dumps(out, indent=2))
 
 

@@ -233,8 +233,14 @@ _CALIBRATED = dict(
 )
 
 
-# Timoshenko element: the same unknowns fitted with shear deformation and rotary inertia.
-_CALIBRATED_TIMOSHENKO = dict(_CALIBRATED)
+# Timoshenko element: the same unknowns fitted with shear deformation and rotary inertia
+# (experiments/calibrate_table3.py --theory timoshenko).
+_CALIBRATED_TIMOSHENKO = dict(
+    radius=0.05033247099,
+    rwa_height=0.01812575219,
+    fold_angle=1.841266915,
+    vertical_lengths=(0.01313979020, 0.005, 0.01313979020),
+)
 
 #: Timoshenko shear coefficient of a rectangle: the classical 5/6 (Cowper's Poisson-dependent
 #: form, 10 (1 + nu) / (12 + 11 nu), gives 0.85 for aluminium).
