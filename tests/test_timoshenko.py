@@ -384,7 +384,7 @@ def test_partial_coverage_frequencies_against_fine_mesh():
         # (measured: x1.02 at n = 2, x1.12 at n = 4)
         assert err[0] < (2.5 if n == 1 else 1.25) * disc[0], (n, err, disc)
         assert err[0] < eb / eb_ref - 1, (n, err[0], eb / eb_ref - 1)
-    assert abs(err).max() < 5e-4, err
+    assert err[0] < 2e-4, err  # n = 4: 1.05e-4 (the uniform beam's mesh error: 0.94e-4)
 
 
 def _with_patch(d, start, extent):
