@@ -18,7 +18,12 @@ repeated pair or the sensor gain.  The paper's rows give the torsion (row 3) and
 horizontal (row 4) targets; its row 2 is not the vertical mode (docs/model.md), so the
 vertical and rock ratios are reported, not fitted.
 
+``--actuator paper_eq38`` computes the ratios with the paper's Eq. 38 actuator vector
+(coupling to ``w2 - w1``) instead of jaxplat's physical one (docs/model.md: with it the
+calibrated geometry already reproduces the paper's torsion and horizontal ratios).
+
 Run:  python experiments/calibrate_table3.py --theory timoshenko [--ratios] [--free-lengths]
+      [--actuator paper_eq38]
 (prints the fitted values, residuals and ratios as JSON).
 """
 
@@ -34,8 +39,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.optimize as so  # noqa: E402
 
+from jaxplat import frame  # noqa: E402
 from jaxplat.constraints import constrained_matrices  # noqa: E402
-from jaxplat.design import paper_design  # noqa: E402
+from jaxplat.design import PIEZO_BEAMS, paper_design  # noqa: E402
 from jaxplat.linalg import generalized_eigh_lowest  # noqa: E402
 from jaxplat.modal import PAPER_MODE_KINDS, PAPER_TABLE3_EQUATION, classify_modes, modes  # noqa: E402
 from jaxplat.piezo import actuator_matrix  # noqa: E402
@@ -88,7 +94,26 @@ def build(p, theory):
     return d.replace(geometry=g)
 
 
-def make_observables(theory):
+def eq38_actuator(d):
+    """The paper's Eq. 38 actuator on the full DOF (n_full, 8), up to its constant factor.
+
+    ``h = b E_p d31 zbar [-1, 0, 1, 0]`` on ``[w1, th1, w2, th2]``: it couples to the
+    relative transverse end displacement ``w2 - w1`` of each piezo beam (local z), where
+    the bending moments of a layer couple to the end-rotation difference (jaxplat.piezo).
+    """
+    data = frame.element_data(d)
+    msh = data["mesh"]
+    n = msh.n_dof
+    h = jnp.zeros((n, len(PIEZO_BEAMS)), dtype=data["L"].dtype)
+    loc = jnp.zeros(12, dtype=data["L"].dtype).at[2].set(-1.0).at[8].set(1.0)
+    for j, beam in enumerate(PIEZO_BEAMS):
+        e = beam - 1  # n_sub = 1
+        dofs = (6 * msh.conn[e][:, None] + np.arange(6)[None, :]).reshape(12)
+        h = h.at[dofs, j].add(frame.transform(data["R"][e]).T @ loc)
+    return h
+
+
+def make_observables(theory, actuator="physical"):
     @jax.jit
     def observables(p):
         d = build(p, theory)
@@ -97,7 +122,8 @@ def make_observables(theory):
         phi = phi[:, :6]
         c = jnp.stack([0.5 * (w2[0] + w2[1]), w2[2], w2[3], 0.5 * (w2[4] + w2[5])])
         freqs = jnp.sqrt(c) / (2 * jnp.pi)
-        B = phi.T @ actuator_matrix(d, T)  # (6, 8) modal actuator rows (mass-normalised)
+        h = actuator_matrix(d, T) if actuator == "physical" else T.T @ eq38_actuator(d)
+        B = phi.T @ h  # (6, 8) modal actuator rows (mass-normalised)
         ratios = jnp.stack([jnp.sum(B[ix, :4] * B[ix, 4:]) / jnp.sum(B[ix, :4] ** 2)
                             for ix in (np.array(v) for v in CLUSTERS.values())])
         return freqs, ratios
@@ -109,10 +135,12 @@ def main(argv=None):
     ap.add_argument("--theory", default="timoshenko", choices=("euler_bernoulli", "timoshenko"))
     ap.add_argument("--ratios", action="store_true", help="add the B4/B3 ratios as targets")
     ap.add_argument("--ratio-weight", type=float, default=1.0)
+    ap.add_argument("--actuator", default="physical", choices=("physical", "paper_eq38"),
+                    help="actuator vector of the ratios: jaxplat's (end moments and forces) or the paper's Eq. 38")
     ap.add_argument("--free-lengths", action="store_true",
                     help="top, middle and bottom vertical lengths all free (default: top = bottom, middle 5 mm)")
     args = ap.parse_args(argv)
-    obs = make_observables(args.theory)
+    obs = make_observables(args.theory, args.actuator)
     names_k = list(CLUSTERS)
     fit_idx = np.array([names_k.index(k) for k in FIT_RATIOS])
     rt = jnp.asarray([PAPER_RATIOS[k] for k in FIT_RATIOS])
@@ -159,7 +187,7 @@ def main(argv=None):
     kinds = classify_modes(m, d)
     _, r = obs(p)
     out = dict(
-        theory=args.theory, ratios_fitted=bool(args.ratios), free_lengths=bool(args.free_lengths),
+        theory=args.theory, ratios_fitted=bool(args.ratios), actuator=args.actuator, free_lengths=bool(args.free_lengths),
         loss=float(best.fun), parameters=v, frequencies_hz=f.tolist(),
         relative_error=(f / np.asarray(PAPER_TABLE3_EQUATION) - 1).tolist(),
         mode_kinds=list(kinds), kinds_match_paper=list(kinds) == list(PAPER_MODE_KINDS),
