@@ -156,7 +156,8 @@ def analytic_cf(EI, GA, rhoA, rhoI, L, n=4, fn=_cf_det):
     """Lowest n clamped-free Timoshenko frequencies (rad/s) by bracketing ``fn`` on a grid."""
     w_eb = CF_BETA[0] ** 2 * np.sqrt(EI / (rhoA * L**4))
     grid = np.linspace(0.05 * w_eb, 80 * w_eb, 20000)
-    vals = np.array([fn(w, EI, GA, rhoA, rhoI, L) for w in grid])
+    with np.errstate(invalid="ignore"):  # NaN above the second-spectrum cut-off: no sign change there
+        vals = np.array([fn(w, EI, GA, rhoA, rhoI, L) for w in grid])
     roots = []
     for i in np.nonzero(np.sign(vals[:-1]) != np.sign(vals[1:]))[0]:
         roots.append(so.brentq(fn, grid[i], grid[i + 1], args=(EI, GA, rhoA, rhoI, L), xtol=1e-14, rtol=1e-15))
