@@ -435,6 +435,7 @@ def test_element_gradients_against_finite_differences():
         k, m = frame.element_matrices(L, base, PATCH, a, b)
         return jnp.concatenate([k.ravel() / 1e6, m.ravel() * 1e3])
 
+    f = jax.jit(f)
     x0 = jnp.asarray([0.055, 0.01, 0.04, float(BASE.GAz), float(BASE.rhoIy)])
     jac = np.asarray(jax.jacfwd(f)(x0))
     jrev = np.asarray(jax.jacrev(f)(x0))
@@ -459,6 +460,7 @@ def test_platform_gradients_against_finite_differences():
         w2 = modes(d, 6, check=False).omega2
         return jnp.stack([w2[0] + w2[1], w2[2], w2[3]])  # cluster-invariant
 
+    f1 = jax.jit(f1)
     x0 = jnp.asarray([float(d0.geometry.radius[0]), 0.15])
     jac = np.asarray(jax.jacfwd(f1)(x0))
     for i, h in enumerate((1e-6, 1e-6)):
@@ -527,7 +529,8 @@ def test_timoshenko_platform_under_jit_vmap():
         return jnp.trace(K), jnp.trace(M)
 
     kt, mt = jax.jit(jax.vmap(f))(radii)
+    f_jit = jax.jit(f)
     for i, r in enumerate(np.asarray(radii)):
-        k1, m1 = f(jnp.asarray(r))
+        k1, m1 = f_jit(jnp.asarray(r))
         assert float(kt[i]) == pytest.approx(float(k1), rel=1e-12)
         assert float(mt[i]) == pytest.approx(float(m1), rel=1e-12)
