@@ -571,9 +571,10 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
         for key, value in flat.items():
             _check_value(SCHEMA[key], key, value, source)
     n_sub = flat.get("design.n_sub", SCHEMA["design.n_sub"].default)
-    design = paper_design(int(n_sub))
+    theory = flat.get("design.beam_theory", SCHEMA["design.beam_theory"].default)
+    design = paper_design(int(n_sub), beam_theory=theory)
     for key, value in flat.items():
-        if not key.startswith(_DESIGN_PREFIX) or key == "design.n_sub":
+        if not key.startswith(_DESIGN_PREFIX) or key in ("design.n_sub", "design.beam_theory"):
             continue
         fld = SCHEMA[key]
         if fld.kind != "array":

@@ -99,6 +99,9 @@ BASE: dict[str, Field] = {
     "experiment.seed": Field("int", 0, lo=0, hi=MAX_INT, doc="master random seed of the experiment"),
     # -- design
     "design.n_sub": Field("int", 1, lo=1, hi=64, doc="finite elements per beam (1 = the paper's 20-element mesh)"),
+    "design.beam_theory": Field("choice", "euler_bernoulli", choices=("euler_bernoulli", "timoshenko"),
+                                doc="beam element: Euler-Bernoulli (the paper's) or Timoshenko (shear, rotary "
+                                    "inertia); each has its own Table 3 calibration (docs/model.md)"),
     "design.aluminium.E": pos("Pa", "aluminium Young's modulus (Table 2: 73.1e9)"),
     "design.aluminium.G": pos("Pa", "aluminium shear modulus (Table 2: 30e9)"),
     "design.aluminium.rho": pos("kg/m^3", "aluminium density (Table 2: 2790)"),
@@ -113,6 +116,7 @@ BASE: dict[str, Field] = {
     "design.geometry.horizontal_lengths": pos("m", "first and second horizontal (piezo) segment lengths", (4, 2)),
     "design.sections.width": pos("m", "strip width of each of the 20 beams", (20,)),
     "design.sections.thickness": pos("m", "aluminium thickness of each of the 20 beams", (20,)),
+    "design.sections.shear_coef": pos("", "Timoshenko shear coefficient k of each of the 20 sections (5/6)", (20,)),
     "design.piezo.thickness": pos("m", "PZT layer thickness of each of the 8 pairs", (8,)),
     "design.piezo.start": frac("start of each PZT patch"),
     "design.piezo.extent": frac("length of each PZT patch (start + extent <= 1)"),

@@ -77,7 +77,12 @@ def design_from_dict(d: dict, dtype=None):
             raise ConfigError(f"design dict: missing section {name!r}")
         v = d[name]
         if _is_static(f):
-            kwargs[name] = int(v)
+            if isinstance(f.default, str):
+                if not isinstance(v, str):
+                    raise ConfigError(f"design dict: {name} must be a string, got {v!r}")
+                kwargs[name] = v
+            else:
+                kwargs[name] = int(v)
             continue
         cls = f.type if isinstance(f.type, type) else _resolve_type(name)
         sub_fields = {g.name: g for g in dataclasses.fields(cls)}
@@ -91,6 +96,9 @@ def design_from_dict(d: dict, dtype=None):
         for g_name, g in sub_fields.items():
             if g_name not in v:
                 if _is_static(g):
+                    continue
+                if (name, g_name) == ("sections", "shear_coef"):  # design.json written before it existed
+                    sub[g_name] = jnp.full(dmod.N_ELEMENTS, dmod.RECTANGLE_SHEAR_COEF, dtype=dt)
                     continue
                 raise ConfigError(f"design dict: missing key {name}.{g_name}")
             x = v[g_name]
