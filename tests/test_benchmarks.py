@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from jaxplat import montecarlo as mc
-from jaxplat.runtime import set_blas_threads
 from jaxplat.design import paper_design
 from jaxplat.modal import modes
 from jaxplat.pof import pof_cost
+from jaxplat.runtime import set_blas_threads
 
 set_blas_threads(1)
 

@@ -15,11 +15,11 @@ import pytest
 
 from jaxplat import batching, runtime, scatter, subspace
 from jaxplat import montecarlo as mc
-from jaxplat.statespace import projected_plant
 from jaxplat.constraints import constrained_matrices
 from jaxplat.design import paper_design
 from jaxplat.discrete import sample
 from jaxplat.linalg import generalized_eigh_lowest
+from jaxplat.statespace import projected_plant
 
 runtime.set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
 

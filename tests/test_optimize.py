@@ -9,9 +9,9 @@ import pytest
 
 from jaxplat import optim as opt
 from jaxplat import runtime
-from jaxplat.studies.optimize import problem_from_config
 from jaxplat.design import paper_design
 from jaxplat.pof import dvf_gains
+from jaxplat.studies.optimize import problem_from_config
 
 pytestmark = pytest.mark.timeout(600)
 

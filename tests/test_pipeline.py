@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from jaxplat.design import paper_design
 from jaxplat.disturbance import band_limit_filter, shaped_plant, white_noise_intensity
 
 

@@ -9,9 +9,9 @@ import pytest
 from jaxplat import rwa
 from jaxplat.disturbance import HarmonicWheel, ithaco_e_wheel, wheel_disturbance
 from jaxplat.linalg import spectral_radius
-from jaxplat.runtime import set_blas_threads
 from jaxplat.pof import closed_loop
 from jaxplat.response import frf, pof_frf
+from jaxplat.runtime import set_blas_threads
 
 set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
 
