@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
+from jaxplat.design import paper_design
 from jaxplat.disturbance import band_limit_filter, shaped_plant, white_noise_intensity
 
 
@@ -45,7 +46,7 @@ def test_shaped_plant_structure(toy_plant):
 def problem():
     from jaxplat.paper import paper_problem
 
-    return paper_problem(paperpaper_pof_design())
+    return paper_problem(paper_design())
 
 
 def test_paper_problem_sampling_rule(problem):
