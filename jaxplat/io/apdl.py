@@ -29,10 +29,14 @@ def apdl_input(design_or_model, n_modes: int = 6, element: str = "BEAM188") -> s
     e_ref = float(al.get("E", 73.1e9))
     g_ref = float(al.get("G", 30e9))
     nu_ref = e_ref / (2 * g_ref) - 1.0
+    timoshenko = model.get("beam_theory") == "timoshenko" and element == "BEAM188"
     props: dict = {}
+    shear: dict = {}
     for el in elements:
         key = tuple(float(el[k]) for k in SECTION_KEYS)
-        el["prop"] = props.setdefault(key, len(props) + 1)
+        sh = (float(el.get("GAy", 0.0)), float(el.get("GAz", 0.0)))
+        el["prop"] = props.setdefault(key + (sh if timoshenko else ()), len(props) + 1)
+        shear[el["prop"]] = sh
     n_max = max(t for t, *_ in nodes)
     k_base = 10 ** len(str(n_max + len(elements)))  # orientation nodes K: k_base + element id
     coords = {t: np.array([x, y, z]) for t, x, y, z in nodes}
@@ -58,7 +62,7 @@ def apdl_input(design_or_model, n_modes: int = 6, element: str = "BEAM188") -> s
     out += ["ET,2,MASS21", "KEYOPT,2,3,0              ! 3-D mass with rotary inertia", ""]
     out.append("! ---- materials and sections (one set per distinct section)")
     for key, p in props.items():
-        ea, eiy, eiz, gj, rhoa, rhoj = key
+        ea, eiy, eiz, gj, rhoa, rhoj = key[:6]
         area = ea / e_ref
         out += [f"! set {p}: EA={r(ea)} EIy={r(eiy)} EIz={r(eiz)} GJ={r(gj)} rhoA={r(rhoa)} rhoJ={r(rhoj)}",
                 f"MP,EX,{p},{r(e_ref)}", f"MP,PRXY,{p},{r(nu_ref)}", f"MP,GXY,{p},{r(g_ref)}",
@@ -66,8 +70,10 @@ def apdl_input(design_or_model, n_modes: int = 6, element: str = "BEAM188") -> s
         if element == "BEAM188":
             out += [f"SECTYPE,{p},BEAM,ASEC",
                     f"SECDATA,{r(area)},{r(eiy / e_ref)},0,{r(eiz / e_ref)},0,{r(gj / g_ref)}",
-                    f"SECCONTROL,{r(1e6 * g_ref * area)},{r(1e6 * g_ref * area)}"
-                    "   ! shear-rigid: Euler-Bernoulli like jaxplat"]
+                    (f"SECCONTROL,{r(shear[p][1])},{r(shear[p][0])}   ! transverse shear stiffness GAz, GAy"
+                     " (Timoshenko, like jaxplat)" if timoshenko else
+                     f"SECCONTROL,{r(1e6 * g_ref * area)},{r(1e6 * g_ref * area)}"
+                     "   ! shear-rigid: Euler-Bernoulli like jaxplat")]
         else:
             izz, iyy = eiz / e_ref, eiy / e_ref
             tkz, tky = (12 * iyy / area) ** 0.5, (12 * izz / area) ** 0.5

@@ -9,16 +9,19 @@ import numpy as np
 
 from ..design import CLAMPED_NODES, LINKED_NODES, RWA_NODE, validate_design
 from ..errors import ConfigError
-from ..frame import element_data
+from ..frame import element_data, section_data
 from ..modal import checked_modes, classify_modes
 from .design_json import design_to_dict
 from .files import as_float, generator_version, write_text
 
-__all__ = ["SCHEMA_VERSION", "SECTION_KEYS", "COVER_TOL", "model_dict", "export_json", "load_model_json",
+__all__ = ["SCHEMA_VERSION", "SECTION_KEYS", "TIMOSHENKO_KEYS", "COVER_TOL", "model_dict", "export_json", "load_model_json",
            "uniform_pieces"]
 
 SCHEMA_VERSION = 1
 SECTION_KEYS = ("EA", "EIy", "EIz", "GJ", "rhoA", "rhoJ")
+#: Shear rigidities (N) and rotary inertias per length (kg m) of every section: what a
+#: Timoshenko rebuild needs (``beam_theory = "timoshenko"``); written for every model.
+TIMOSHENKO_KEYS = ("GAy", "GAz", "rhoIy", "rhoIz")
 COVER_TOL = 1e-12
 
 
@@ -39,8 +42,10 @@ def model_dict(design, n_modes: int = 6, *, frequencies: bool = True) -> dict:
     vecxz = np.asarray(data["vecxz"], dtype=np.float64)
     a = np.asarray(data["a"], dtype=np.float64)
     b = np.asarray(data["b"], dtype=np.float64)
-    base = {k: np.asarray(getattr(data["base"], k), dtype=np.float64) for k in SECTION_KEYS}
-    patch = {k: np.asarray(getattr(data["patch"], k), dtype=np.float64) for k in SECTION_KEYS}
+    sd = section_data(design)  # the Timoshenko section set (shear rigidities, rotary inertias)
+    keys = SECTION_KEYS + TIMOSHENKO_KEYS
+    base = {k: np.asarray(getattr(sd["base"], k), dtype=np.float64) for k in keys}
+    patch = {k: np.asarray(getattr(sd["patch"], k), dtype=np.float64) for k in keys}
 
     nodes = [{"id": i + 1, "xyz": xyz[i].tolist()} for i in range(msh.n_nodes)]
     elements = []
@@ -48,7 +53,7 @@ def model_dict(design, n_modes: int = 6, *, frequencies: bool = True) -> dict:
         Le = L[e]
         has_patch = bool(patch["EA"][e] > 0 and (b[e] - a[e]) > COVER_TOL * Le)
         full = has_patch and a[e] <= COVER_TOL * Le and b[e] >= Le * (1 - COVER_TOL)
-        sec = {k: float(base[k][e] + (patch[k][e] if full else 0.0)) for k in SECTION_KEYS}
+        sec = {k: float(base[k][e] + (patch[k][e] if full else 0.0)) for k in keys}
         el = {
             "id": e + 1,
             "beam": int(msh.beam[e]),
@@ -61,7 +66,7 @@ def model_dict(design, n_modes: int = 6, *, frequencies: bool = True) -> dict:
         }
         if has_patch and not full:
             el["piezo"] = {"a": float(a[e]), "b": float(b[e]),
-                           **{f"d{k}": float(patch[k][e]) for k in SECTION_KEYS}}
+                           **{f"d{k}": float(patch[k][e]) for k in keys}}
         elements.append(el)
 
     r = design.rwa
@@ -74,14 +79,18 @@ def model_dict(design, n_modes: int = 6, *, frequencies: bool = True) -> dict:
         "generator": f"jaxplat {generator_version()}",
         "dof_order": ["ux", "uy", "uz", "rx", "ry", "rz"],
         "n_sub": int(design.n_sub),
+        "beam_theory": str(design.beam_theory),
         "n_dof": 6 * (msh.n_nodes - len(supports) - len(slaves)),
         "conventions": {
             "local_axes": "x from node i to node j; z in the plane of x and vecxz; y = z cross x",
             "EIy": "bending rigidity about local y (deflection along local z)",
             "EIz": "bending rigidity about local z (deflection along local y)",
             "rhoJ": "polar mass moment of inertia per unit length (torsional inertia)",
-            "mass": "consistent: cubic Hermite bending with rhoA (no rotary inertia), "
-                    "linear axial (rhoA) and torsion (rhoJ)",
+            "mass": "euler_bernoulli: consistent, cubic Hermite bending with rhoA (no rotary inertia), "
+                    "linear axial (rhoA) and torsion (rhoJ); timoshenko: consistent with shear "
+                    "deformation (GAy, GAz) and rotary inertia (rhoIy, rhoIz)",
+            "GAy": "shear rigidity for deflection along local y (k G A), N; GAz likewise along z",
+            "rhoIy": "rotary inertia per length about local y (rho I), kg m; rhoIz about local z",
             "sections": "full-coverage laminated elements carry the summed section (piezo = null); "
                         "partial coverage: base section plus piezo increments over [a, b] from node i",
         },
@@ -136,6 +145,11 @@ def load_model_json(path) -> dict:
     return d
 
 
+def _keys(el) -> tuple:
+    """The section keys an element carries (models written before the Timoshenko keys lack them)."""
+    return SECTION_KEYS + tuple(k for k in TIMOSHENKO_KEYS if k in el)
+
+
 def uniform_pieces(model: dict):
     """Nodes and uniform elements of the model, splitting partially covered elements at a and b.
 
@@ -152,7 +166,7 @@ def uniform_pieces(model: dict):
         i, j = el["nodes"]
         p = el["piezo"]
         if p is None:
-            out.append({**{k: el[k] for k in ("nodes", "vecxz", "L", *SECTION_KEYS)}, "source": el["id"]})
+            out.append({**{k: el[k] for k in ("nodes", "vecxz", "L", *_keys(el))}, "source": el["id"]})
             continue
         Le = el["L"]
         cuts = [0.0, p["a"], p["b"], Le]
@@ -173,7 +187,7 @@ def uniform_pieces(model: dict):
                 chain.append(next_node)
                 next_node += 1
         for k, (x0, x1, on) in enumerate(pieces):
-            sec = {key: el[key] + (p["d" + key] if on else 0.0) for key in SECTION_KEYS}
+            sec = {key: el[key] + (p["d" + key] if on else 0.0) for key in _keys(el)}
             out.append({"nodes": [chain[k], chain[k + 1]], "vecxz": el["vecxz"], "L": x1 - x0, **sec,
                         "source": el["id"]})
     for n, el in enumerate(out):

@@ -23,10 +23,11 @@ GENERATED_ON below say which version and when.  Units: SI (m, N, kg).  Run it wi
 python.  It prints one JSON line {{"frequencies_hz": [...]}} with the lowest {n_modes} natural
 frequencies; jaxplat's own values are in JAXPLAT_FREQUENCIES_HZ below.
 
-Model: elasticBeamColumn elements (Euler-Bernoulli, geomTransf Linear with the
-element's vecxz) with E = 1 and the rigidities passed as A = EA, Iy = EIy, Iz = EIz;
-G and J are chosen per element so that G*J = GJ and the consistent mass's
-torsional inertia (OpenSees: rhoA * J / A) equals rhoJ.  -cMass: consistent mass,
+Model: elasticBeamColumn elements (Euler-Bernoulli; ElasticTimoshenkoBeam when
+BEAM_THEORY is "timoshenko", with the shear areas Avy = GAy / G, Avz = GAz / G),
+geomTransf Linear with the element's vecxz, E = 1 and the rigidities passed as
+A = EA, Iy = EIy, Iz = EIz; G and J are chosen per element so that G*J = GJ and the
+consistent mass's torsional inertia (OpenSees: rhoA * J / A) equals rhoJ.  -cMass: consistent mass,
 as in jaxplat.  Nodes 22-25 clamped; nodes 2-5 rigidly linked to node 1
 (rigidLink beam, Transformation constraint handler); the RWA lumped at node 1.
 Elements with partial PZT coverage are split at the patch ends.
@@ -39,6 +40,7 @@ import openseespy.opensees as ops
 
 GENERATOR = {generator}
 GENERATED_ON = {date}
+BEAM_THEORY = {theory}
 JAXPLAT_FREQUENCIES_HZ = {freqs}
 N_MODES = {n_modes}
 
@@ -47,7 +49,7 @@ NODES = [
 {nodes}
 ]
 
-# (tag, node_i, node_j, EA, GJ, EIy, EIz, rhoA, rhoJ, vecxz_x, vecxz_y, vecxz_z)
+# (tag, node_i, node_j, EA, GJ, EIy, EIz, rhoA, rhoJ, vecxz_x, vecxz_y, vecxz_z, GAy, GAz)
 ELEMENTS = [
 {elements}
 ]
@@ -67,11 +69,15 @@ def build():
         ops.fix(n, 1, 1, 1, 1, 1, 1)
     for node, m, ixx, iyy, izz in LUMPED_MASSES:
         ops.mass(node, m, m, m, ixx, iyy, izz)
-    for tag, i, j, ea, gj, eiy, eiz, rhoa, rhoj, vx, vy, vz in ELEMENTS:
+    for tag, i, j, ea, gj, eiy, eiz, rhoa, rhoj, vx, vy, vz, gay, gaz in ELEMENTS:
         ops.geomTransf("Linear", tag, vx, vy, vz)
         g = gj * rhoa / (ea * rhoj) if rhoj > 0 else 1.0
-        ops.element("elasticBeamColumn", tag, i, j, ea, 1.0, g, gj / g, eiy, eiz, tag,
-                    "-mass", rhoa, "-cMass")
+        if BEAM_THEORY == "timoshenko":
+            ops.element("ElasticTimoshenkoBeam", tag, i, j, 1.0, g, ea, gj / g, eiy, eiz, gay / g, gaz / g,
+                        tag, "-mass", rhoa, "-cMass")
+        else:
+            ops.element("elasticBeamColumn", tag, i, j, ea, 1.0, g, gj / g, eiy, eiz, tag,
+                        "-mass", rhoa, "-cMass")
     for master, slave in RIGID_LINKS:
         ops.rigidLink("beam", master, slave)
     ops.constraints("Transformation")
@@ -108,11 +114,13 @@ def opensees_script(design_or_model, n_modes: int = 6, name: str = "platform_ope
     nodes, elements = uniform_pieces(model)
     node_rows = [(int(t), float(x), float(y), float(z)) for t, x, y, z in nodes]
     el_rows = [(el["id"], *el["nodes"], *(float(el[k]) for k in ("EA", "GJ", "EIy", "EIz", "rhoA", "rhoJ")),
-                *(float(v) for v in el["vecxz"])) for el in elements]
+                *(float(v) for v in el["vecxz"]), float(el.get("GAy", 0.0)), float(el.get("GAz", 0.0)))
+               for el in elements]
     links = [(lk["master"], s) for lk in model["rigid_links"] for s in lk["slaves"]]
     masses = [(lm["node"], lm["m"], lm["Ixx"], lm["Iyy"], lm["Izz"]) for lm in model["lumped_masses"]]
     return _OPENSEES_TEMPLATE.format(
         generator=repr(str(model.get("generator", "jaxplat"))),
+        theory=repr("timoshenko" if model.get("beam_theory") == "timoshenko" else "euler_bernoulli"),
         date=repr(_dt.date.today().isoformat()),
         n_modes=int(n_modes),
         freqs=repr(list(model.get("frequencies_hz", []))),
