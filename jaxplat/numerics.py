@@ -13,7 +13,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-__all__ = ["ks_max", "soft_min", "decay_rates", "tree_select", "tree_all_finite"]
+__all__ = ["ks_max", "soft_min", "decay_rates", "tree_select", "tree_all_finite", "accept_or_backtrack"]
 
 
 def ks_max(x, rho):
@@ -76,3 +76,16 @@ def tree_select(ok, new, old):
 def tree_all_finite(tree):
     """Scalar boolean: every entry of every leaf is finite."""
     return jax.tree_util.tree_reduce(lambda acc, x: acc & jnp.all(jnp.isfinite(x)), tree, jnp.asarray(True))
+
+
+def accept_or_backtrack(ok, new, old, scale, grow: float):
+    """The step-rejection rule of every gradient loop of the package.
+
+    Where ``ok`` (a scalar boolean: the candidate point is finite / inside the stable
+    region) the PyTree ``new`` is taken and the step scale grows towards 1 by ``grow``;
+    otherwise ``old`` is kept and the step scale is halved.
+
+    Returns:
+        ``(tree, scale)``.
+    """
+    return tree_select(ok, new, old), jnp.where(ok, jnp.minimum(scale * grow, 1.0), scale * 0.5)

@@ -34,7 +34,7 @@ import optax
 from jaxplat.discrete import SampledSystem, sample
 from jaxplat.linalg import dlyap, spectral_radius
 from jaxplat.lqr import dlqr, state_feedback_lqr
-from jaxplat.numerics import ks_max, tree_select
+from jaxplat.numerics import accept_or_backtrack, ks_max, tree_select
 from jaxplat.statespace import Plant
 
 __all__ = [
@@ -310,9 +310,7 @@ def _design_core(sys, C, Q, R, F, P_dev, X0, K_init, *, steps, learning_rate, lb
         upd, st_new = adam.update(g, st, theta)
         cand = theta + shrink * upd
         ok = (rho_of(cand) < rho_max) & ok_s
-        theta_n = jnp.where(ok, cand, theta)
-        st_n = tree_select(ok, st_new, st)
-        shrink = jnp.where(ok, jnp.minimum(shrink * 1.2, 1.0), shrink * 0.5)
+        (theta_n, st_n), shrink = accept_or_backtrack(ok, (cand, st_new), (theta, st), shrink, 1.2)
         better = val < best_val
         best = jnp.where(better, theta, best)
         best_val = jnp.where(better, val, best_val)

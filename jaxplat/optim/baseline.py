@@ -17,7 +17,7 @@ import scipy.optimize as so
 
 from .params import Params
 from .problem import CONSTRAINT_NAMES, Limits, Problem
-from .solver import ADAM_B2, make_step, merit
+from .solver import adam_chain, make_step, merit
 
 __all__ = ["scipy_baseline"]
 
@@ -66,7 +66,7 @@ def scipy_baseline(prob: Problem, limits: Limits, params0: Params, *, adam_steps
     jax.block_until_ready(vg_jit(params0))
     sched = optax.cosine_decay_schedule(learning_rate, max(adam_steps, 1), alpha=0.05)
     step = jax.jit(make_step(prob, sched, gain_lr))
-    carry = (params0, params0, optax.scale_by_adam(b2=ADAM_B2).init(params0), jnp.asarray(0),
+    carry = (params0, params0, adam_chain().init(params0), jnp.asarray(0),
              jnp.asarray(1.0, dtype=dt))
     jax.block_until_ready(step(carry, lam, mu_j, limits)[0][0].gains)  # compile
     f0 = float(f_jit(params0))

@@ -37,12 +37,12 @@ import numpy as np
 import optax
 
 from ..design import Design
-from ..numerics import tree_all_finite, tree_select
+from ..numerics import accept_or_backtrack, tree_all_finite, tree_select
 from ..runtime import Progress
 from .params import Params, gains_of, to_design
 from .problem import CONSTRAINT_NAMES, Limits, Problem, evaluate, evaluate_jit
 
-__all__ = ["OptResult", "merit", "make_step", "optimize", "run_al", "pareto", "stack_limits", "ADAM_B2", "CLIP_NORM"]
+__all__ = ["OptResult", "merit", "make_step", "adam_chain", "optimize", "run_al", "pareto", "stack_limits", "ADAM_B2", "CLIP_NORM"]
 
 ADAM_B2 = 0.99
 CLIP_NORM = 10.0
@@ -64,29 +64,30 @@ def merit(params: Params, lam, mu, prob: Problem, limits: Limits):
 
 def make_step(prob: Problem, sched, gain_lr: float = 1.0, b1=0.9, b2=ADAM_B2, clip=CLIP_NORM):
     """One Adam step on the merit with rejection of non-finite (unstable) points (module docstring)."""
-    adam = optax.scale_by_adam(b1=b1, b2=b2)
+    adam = adam_chain(b1, b2, clip)
 
     def step(carry, lam, mu, limits):
         params, safe, opt_state, count, scale = carry
         (val, (J, g, _aux)), grad = jax.value_and_grad(merit, has_aux=True)(params, lam, mu, prob, limits)
         finite = jnp.isfinite(val) & tree_all_finite(grad)
-        gnorm = jnp.sqrt(jax.tree_util.tree_reduce(lambda a, x: a + jnp.sum(jnp.where(jnp.isfinite(x), x, 0.0) ** 2),
-                                                   grad, jnp.asarray(0.0, dtype=val.dtype)))
-        grad = jax.tree_util.tree_map(lambda x: x * jnp.minimum(1.0, clip / jnp.maximum(gnorm, 1e-300)), grad)
         upd, new_state = adam.update(grad, opt_state, params)
         upd = upd.replace(gains=upd.gains * gain_lr)
         lr = sched(count)
         cand = jax.tree_util.tree_map(lambda p, u: p - lr * scale * u, params, upd)
         # a non-finite point (unstable loop) is rejected: go back to the last good point
         # and halve the step; a good point grows the step back towards 1.
-        params_n = tree_select(finite, cand, safe)
-        safe_n = tree_select(finite, params, safe)
-        state_n = tree_select(finite, new_state, opt_state)
-        scale_n = jnp.where(finite, jnp.minimum(scale * 1.1, 1.0), scale * 0.5)
+        (params_n, safe_n, state_n), scale_n = accept_or_backtrack(
+            finite, (cand, params, new_state), (safe, safe, opt_state), scale, 1.1)
         count_n = count + jnp.where(finite, 1, 0)
         return (params_n, safe_n, state_n, count_n, scale_n), (val, J, g, finite, scale)
 
     return step
+
+
+def adam_chain(b1=0.9, b2=ADAM_B2, clip=CLIP_NORM):
+    """``clip_by_global_norm(clip)`` then Adam's scaling (the learning rate, the gains'
+    ``gain_lr`` and the backtracking scale are applied by the step)."""
+    return optax.chain(optax.clip_by_global_norm(clip), optax.scale_by_adam(b1=b1, b2=b2))
 
 
 def _better(flag_new, val_new, flag_old, val_old):
@@ -97,7 +98,7 @@ def _better(flag_new, val_new, flag_old, val_old):
 def _init_state(params0: Params, lam0, mu0, dt):
     nc = len(CONSTRAINT_NAMES)
     inf = jnp.asarray(jnp.inf, dtype=dt)
-    carry = (params0, params0, optax.scale_by_adam(b2=ADAM_B2).init(params0), jnp.asarray(0),
+    carry = (params0, params0, adam_chain().init(params0), jnp.asarray(0),
              jnp.asarray(1.0, dtype=dt))
     lam = jnp.zeros(nc, dtype=dt) if lam0 is None else jnp.asarray(lam0, dtype=dt)
     # best feasible over the whole run: (found, J, params)
@@ -116,7 +117,7 @@ def _outer_iteration(step, state, limits, n_inner, mu_max, update_multipliers):
     inf = jnp.asarray(jnp.inf, dtype=dt)
     c = state["carry"]
     # a new subproblem: restart Adam's moments from the current point
-    carry = (c[0], c[1], optax.scale_by_adam(b2=ADAM_B2).init(c[0]), c[3], c[4])
+    carry = (c[0], c[1], adam_chain().init(c[0]), c[3], c[4])
     lam, mu = state["lam"], state["mu"]
     best0 = (jnp.asarray(False), jnp.asarray(1), inf, c[0], inf, jnp.full(nc, jnp.inf, dtype=dt))
 
