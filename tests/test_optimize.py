@@ -196,9 +196,13 @@ def test_merit_gradient_vs_central_differences(small):
     assert np.isfinite(float(val))
     leaves = jax.tree_util.tree_leaves(grad)
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in leaves), "NaN/inf gradient at the symmetric start"
+    assert float(grad.gain_scale) == 0.0
     rng = np.random.default_rng(1)
     for _ in range(3):
         v = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.standard_normal(np.shape(x))), p)
+        # gain_scale is the fixed normalisation of the gains, not a design variable (its
+        # gradient is zero by construction): hold it fixed
+        v = v.replace(gain_scale=jnp.zeros_like(v.gain_scale))
         ad = sum(float(jnp.sum(a * b)) for a, b in zip(jax.tree_util.tree_leaves(grad),
                                                            jax.tree_util.tree_leaves(v), strict=True))
 
