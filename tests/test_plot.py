@@ -51,7 +51,13 @@ def test_frf_time_psd_history(tmp_path):
     h = 1.0 / (s[:, None, None] ** 2 + 2 * 0.01 * 300 * s[:, None, None] + 300.0**2) * np.ones((1, 8, 3))
     fig = plot.plot_frf(f, h, 0.1 * h, labels=[f"sensor {i + 1}" for i in range(8)],
                         input_labels=["w_x", "w_y", "w_z"], ylabel="|H| (dB re 1 V/N)")
-    assert len(fig.axes) == 3 and fig.axes[-1].get_xlabel() == "frequency (Hz)"
+    # magnitude and phase per input; the 8 outputs in 8 distinct colours
+    assert len(fig.axes) == 6 and fig.axes[-1].get_xlabel() == "frequency (Hz)"
+    assert fig.axes[1].get_ylabel() == "phase (deg)"
+    colours = {tuple(ln.get_color()) if not isinstance(ln.get_color(), str) else ln.get_color()
+               for ln in fig.axes[0].get_lines()}
+    assert len(colours) == 8
+    assert len(plot.plot_frf(f, h, phase=False).axes) == 3
     _saved(fig, tmp_path / "frf.png")
 
     t = np.linspace(0, 0.1, 500)

@@ -242,7 +242,7 @@ def plot_modes(design, n: int = 6, scale: float | None = None, *, ncols: int | N
             _set_3d_limits(ax, np.concatenate([nodes0, nodes1] + lines))
             _label_3d(ax, compact=True)
             ax.view_init(elev=22, azim=-58)
-            ax.set_title(f"Mode {k + 1}: {freqs[k]:.2f} Hz ({kinds[k]})")
+            ax.set_title(f"Mode {k + 1}: {freqs[k]:.2f} Hz ({kinds[k]}), displacement x{sc:.3g}")
         fig.suptitle(f"Mode shapes (deformed over undeformed, n_sub = {design.n_sub})", fontsize=11)
     return fig
 
@@ -261,8 +261,12 @@ def _db(h):
 
 
 def plot_frf(freqs_hz, H_open, H_closed=None, labels=None, *, input_labels=None, title: str | None = None,
-             ylabel: str = "|H| (dB)", legend=("open loop", "closed loop")):
-    """Bode magnitude (dB) of frequency responses, one panel per input.
+             ylabel: str = "|H| (dB)", legend=("open loop", "closed loop"), phase: bool = True):
+    """Bode plot of frequency responses: magnitude (dB) and, with ``phase``, phase (deg), per input.
+
+    Every output gets its own colour (a qualitative colour map) and marker-free line
+    style cycle so that up to a dozen curves stay distinguishable; the closed-loop set
+    is drawn in the same colour, thinner and dashed.
 
     Args:
         freqs_hz: (F,) frequencies, Hz.
@@ -272,28 +276,45 @@ def plot_frf(freqs_hz, H_open, H_closed=None, labels=None, *, input_labels=None,
         input_labels: names of the q inputs (panel titles).
         title: figure title.  ylabel: magnitude axis label (give the units).
         legend: names of the two sets.
+        phase: add a phase panel under each magnitude panel.
     """
+    from matplotlib import colormaps
+
     f = np.asarray(freqs_hz, dtype=np.float64)
     ho = _as3(H_open)
     hc = _as3(H_closed) if H_closed is not None else None
     _, p, q = ho.shape
     labels = list(labels) if labels is not None else [f"output {i + 1}" for i in range(p)]
+    cmap = colormaps["tab10" if p <= 10 else "tab20"]
+    styles = ["-", "-", (0, (5, 1)), (0, (3, 1, 1, 1))]
+    rows = q * (2 if phase else 1)
     with style():
-        fig = figure((7.0, 2.4 * q + 0.6))
-        axes = [fig.add_subplot(q, 1, j + 1) for j in range(q)]
-        for j, ax in enumerate(axes):
+        fig = figure((7.5, (2.4 if not phase else 1.9) * rows + 0.6))
+        axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+        for j in range(q):
+            am = axes[j * (2 if phase else 1)]
+            ap = axes[j * 2 + 1] if phase else None
             for i in range(p):
-                (line,) = ax.semilogx(f, _db(ho[:, i, j]), label=f"{labels[i]}" + (f" ({legend[0]})" if hc is not None else ""))
+                c = cmap(i % cmap.N)
+                ls = styles[(i // 10) % len(styles)]
+                tag = f" ({legend[0]})" if hc is not None else ""
+                am.semilogx(f, _db(ho[:, i, j]), color=c, ls=ls, lw=1.3, label=f"{labels[i]}{tag}")
+                if ap is not None:
+                    ap.semilogx(f, np.degrees(np.unwrap(np.angle(ho[:, i, j]))), color=c, ls=ls, lw=1.0)
                 if hc is not None:
-                    ax.semilogx(f, _db(hc[:, i, j]), ls="--", color=line.get_color(),
-                                label=f"{labels[i]} ({legend[1]})")
-            ax.set_ylabel(ylabel)
+                    am.semilogx(f, _db(hc[:, i, j]), ls="--", lw=0.9, color=c, label=f"{labels[i]} ({legend[1]})")
+                    if ap is not None:
+                        ap.semilogx(f, np.degrees(np.unwrap(np.angle(hc[:, i, j]))), ls="--", lw=0.8, color=c)
+            am.set_ylabel(ylabel)
+            if ap is not None:
+                ap.set_ylabel("phase (deg)")
             if input_labels is not None:
-                ax.set_title(f"input {input_labels[j]}")
-            ax.set_xlim(f[0], f[-1])
+                am.set_title(f"input {input_labels[j]}")
+            am.set_xlim(f[0], f[-1])
         axes[-1].set_xlabel("frequency (Hz)")
-        if p * (2 if hc is not None else 1) <= 16:
-            axes[0].legend(loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
+        if p * (2 if hc is not None else 1) <= 24:
+            axes[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False,
+                           ncol=2 if p * (2 if hc is not None else 1) > 12 else 1, fontsize=7)
         if title:
             fig.suptitle(title)
     return fig

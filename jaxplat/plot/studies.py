@@ -55,12 +55,17 @@ def plot_campbell(wheel: HarmonicWheel, rpm_max, mode_freqs, *, crossings=None, 
         fig = figure((6.4, 4.4))
         ax = fig.add_subplot(1, 1, 1)
         seen = set()
-        for hi, ki in zip(h, kind, strict=True):
+        labelled = []  # heights (Hz) of the harmonic labels already placed at the right edge
+        for hi, ki in sorted(zip(h, kind, strict=True)):
             lab = TYPES[ki].replace("_", " ") if ki not in seen else None
             seen.add(ki)
             ax.plot(r, hi * r / 60.0, color=colours[ki], lw=0.8, alpha=0.8, label=lab)
-            ax.annotate(f"{hi:g}", (r[1], hi * r[1] / 60.0), fontsize=6, color=colours[ki],
-                        xytext=(2, 0), textcoords="offset points", annotation_clip=True)
+            y_end = hi * r[1] / 60.0
+            # one label per height band: close harmonics would print on top of each other
+            if y_end <= f_max and all(abs(y_end - y0) > 0.035 * f_max for y0 in labelled):
+                labelled.append(y_end)
+                ax.annotate(f"{hi:g}", (r[1], y_end), fontsize=6, color=colours[ki],
+                            xytext=(2, 0), textcoords="offset points", annotation_clip=False)
         for j, fm in enumerate(np.unique(np.round(mode_freqs, 6))):
             ax.axhline(fm, color="#b2182b", lw=0.8, ls="--", label="platform modes" if j == 0 else None)
         if crossings:
