@@ -4,7 +4,11 @@
   at exactly repeated eigenvalues (custom JVP, DESIGN.md section 3).
 * :func:`generalized_eigh` -- ``K phi = lambda M phi`` by Cholesky reduction.
 * :func:`dlyap` -- discrete Lyapunov equation ``A X A^T - X + Q = 0`` (SciPy's
-  convention) by a Kronecker solve with an adjoint-equation custom VJP.
+  convention) by the squared Smith (doubling) iteration, matrix products only,
+  ``O(n^3)``, with an adjoint-equation custom VJP that reuses the forward's
+  solution and doubling count.
+* :func:`clyap` -- continuous Lyapunov equation ``A X + X A^T + Q = 0`` by a
+  Cayley transform to :func:`dlyap`.
 * :func:`spectral_radius`.
 
 All functions are pure and work under ``jit``, ``grad`` and ``vmap``.
@@ -16,7 +20,8 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-__all__ = ["sym_eigh", "generalized_eigh", "generalized_eigh_lowest", "dlyap", "spectral_radius", "DEGENERACY_RTOL"]
+__all__ = ["sym_eigh", "generalized_eigh", "generalized_eigh_lowest", "dlyap", "clyap", "spectral_radius",
+           "DEGENERACY_RTOL", "LyapunovInputError"]
 
 #: Relative gap below which two eigenvalues are treated as one cluster.
 DEGENERACY_RTOL = 1e-8
@@ -168,51 +173,209 @@ def _gen_eigh_lowest_jvp(primals, tangents):
     return (lam, phi), (dlam, dphi)
 
 
-def _dlyap_solve(a, q):
-    n = a.shape[0]
-    big = jnp.eye(n * n, dtype=a.dtype) - jnp.kron(a, a)
-    x = jnp.linalg.solve(big, q.reshape(-1))
-    return x.reshape(n, n)
+class LyapunovInputError(ValueError):
+    """A Lyapunov solver was given arrays of the wrong shape."""
+
+
+def _max_doublings(dtype):
+    """Doublings after which :func:`dlyap` gives up: ``nmant + 1`` (53 in float64, 24 in float32).
+
+    The stopping test ``||a^(2^k)||^2 <= eps`` needs ``2^(k+1) >= log(1/eps) / (1 - rho)``
+    (measured, random 12 x 12 in float64: 8 doublings at ``rho = 0.9``, 18 at 0.9999, 25
+    at ``1 - 1e-6``, 45 at ``1 - 1e-12``).  A problem that is still not converged
+    after ``2^(nmant+1) = 2 / eps`` terms has ``1 - rho`` at the rounding level: its
+    condition number ``~1 / (1 - rho^2)`` exceeds ``1 / eps``, so no digit of X is
+    meaningful, and rounding in the repeated squaring can even make the powers of a
+    matrix with ``rho = 1`` (a rotation) decay.  Such problems return NaN.
+    """
+    return jnp.finfo(dtype).nmant + 1
+
+
+def _check_square(name, x, n=None):
+    if x.ndim != 2 or x.shape[0] != x.shape[1] or (n is not None and x.shape[0] != n):
+        want = "(n, n)" if n is None else f"({n}, {n})"
+        raise LyapunovInputError(f"{name} must be a square matrix of shape {want}; got shape {x.shape}")
+
+
+def _smith_doubling(a, q):
+    """Squared Smith iteration for ``X = a X a^T + q``; returns ``(X, k, converged)``.
+
+    With ``A_0 = a``, ``X_0 = q`` and ``X_{k+1} = X_k + A_k X_k A_k^T``,
+    ``A_{k+1} = A_k^2``, ``X_k`` is the partial Smith sum
+    ``sum_{j < 2^k} a^j q a^{j,T}`` and ``A_k = a^(2^k)``.  The tail obeys
+    ``X - X_k = A_k X A_k^T``, so ``||X - X_k||_2 <= ||A_k||_2^2 ||X||_2``: the loop
+    stops at the first ``k`` with ``||A_k||_F^2 <= eps`` (the Frobenius norm bounds
+    the 2-norm), i.e. when the tail is below rounding.  The test is on the actual
+    powers, not on ``rho``, so transient growth of non-normal matrices is covered.
+
+    Why a ``while_loop`` and not a fixed count: the count needed grows like
+    ``log2(log(eps) / log(rho))`` -- 8 doublings at ``rho = 0.9``, 18 at 0.9999, 25
+    at ``1 - 1e-6`` (the design loop's ``rho_max``).  A fixed count safe for the
+    last case would double the cost of the common ``rho ~ 0.9`` solve; a
+    ``while_loop`` costs a scalar test per doubling.  Under ``vmap`` the batched loop
+    runs to the slowest member, but members that have converged keep their state
+    (JAX's batched ``while`` selects on the per-member predicate), so results are
+    bit-identical to the unbatched ones.
+
+    The loop also stops when ``||A_k||`` is not finite (``rho > 1``: the powers
+    overflow after ``~log2(709 / log(rho))`` doublings) or after
+    :func:`_max_doublings` (``rho`` within rounding of 1).  ``converged`` is False in
+    both cases.
+
+    ``k`` is the number of doublings done; the adjoint (:func:`_smith_adjoint`) runs
+    exactly that many.  The powers ``A_k`` are *not* stored for it: a buffer of
+    the powers in the loop carry is selected element-wise
+    on every doubling under ``vmap`` (JAX's batched ``while``), which measured 4x
+    slower for a batch of 8 at n = 40 (11.5 ms vs 2.9 ms, value and gradient);
+    recomputing ``A_{k+1} = A_k^2`` costs one product per doubling, and the
+    unbatched timing did not change measurably (docs/batching.md).
+    """
+    tol = jnp.finfo(a.dtype).eps
+    kmax = _max_doublings(a.dtype)
+
+    def nrm2(m):
+        return jnp.sum(m * m)
+
+    def cond(c):
+        _, _, k, s = c
+        return (k < kmax) & (s > tol) & jnp.isfinite(s)
+
+    def body(c):
+        x, ak, k, _ = c
+        x = x + ak @ x @ ak.T
+        ak = ak @ ak
+        return x, ak, k + 1, nrm2(ak)
+
+    init = (q, a, jnp.asarray(0, jnp.int32), nrm2(a))
+    x, _, k, s = jax.lax.while_loop(cond, body, init)
+    return x, k, s <= tol
+
+
+def _smith_adjoint(a, k, g):
+    """``P = sum_{j < 2^k} (a^T)^j g a^j``: ``P_0 = g``, ``P_{i+1} = P_i + A_i^T P_i A_i``."""
+
+    def body(i, c):
+        p, ai = c
+        return p + ai.T @ p @ ai, ai @ ai
+
+    return jax.lax.fori_loop(0, k, body, (g, a))[0]
 
 
 @jax.custom_vjp
 def dlyap(a, q):
     """Solve the discrete Lyapunov equation ``a X a^T - X + q = 0``.
 
-    Same convention as :func:`scipy.linalg.solve_discrete_lyapunov`.  A dense
-    Kronecker solve, ``(I - a (x) a) vec(X) = vec(q)``: exact and fast for the
-    small systems of this package (n <= ~30).  ``a`` must be Schur stable
-    (spectral radius < 1); otherwise the result is not a Gramian (check with
-    :func:`spectral_radius`).
+    Same convention as :func:`scipy.linalg.solve_discrete_lyapunov`.  Squared Smith
+    (doubling) iteration, matrix products only, ``O(n^3)`` per doubling
+    (``X <- X + A X A^T``, ``A <- A A``; convergence rule in
+    :func:`_smith_doubling`).  No LAPACK call, so it batches under ``vmap`` as plain
+    matrix products (see ``docs/batching.md``).
+
+    Stability, made explicit.  The series ``X = sum_j a^j q a^{j,T}`` converges iff
+    ``rho(a) < 1``.  When it has not converged -- ``rho(a) > 1`` (the powers
+    overflow), ``rho(a) = 1``, or ``1 - rho(a)`` at the rounding level (below about
+    ``1e-15`` in float64, ``1e-6`` in float32; :func:`_max_doublings`) -- **every
+    entry of X is NaN**, and so is the gradient.  Callers detect it with
+    ``jnp.isfinite``; :func:`jaxplat.pof.pof_cost` then yields NaN, which the
+    design loops already treat as a rejected step (they substitute a stable
+    stand-in before differentiating, the double-``where`` pattern of
+    :func:`jaxplat.response.steady_state_covariance`, which gives ``dlyap`` a
+    harmless matrix in the unstable branch).  The Kronecker solve used before
+    returned a finite, wrong matrix there; NaN is strictly easier to detect.
 
     Args:
-        a: (n, n) state matrix.
+        a: (n, n) state matrix, Schur stable (``rho(a) < 1``).
+        q: (n, n) right-hand side (need not be symmetric).
+
+    Returns:
+        X, (n, n).  Residual ``||a X a^T - X + q|| / ||X||`` about ``1e-15`` in float64
+        up to ``rho = 0.9999`` (tests/test_linalg.py).
+
+    Raises:
+        LyapunovInputError: ``a`` not square or ``q`` not of the same shape.
+
+    Gradient (custom VJP).  Differentiating ``a X a^T - X + q = 0`` gives
+    ``dX = dlyap(a, da X a^T + a X da^T + dq)``.  For a cotangent ``Xbar``, with the
+    adjoint ``P`` solving ``a^T P a - P + Xbar = 0`` (``P = sum_j (a^T)^j Xbar a^j``,
+    the transposed series, summed by the same doublings
+    ``P <- P + A_k^T P A_k``, ``A_k = a^(2^k)``, for the forward pass's count ``k``),
+
+        <Xbar, dX> = <P, da X a^T + a X da^T + dq>
+                   = <P a X^T + P^T a X, da> + <P, dq>,
+
+    i.e. ``qbar = P`` and ``abar = P a X^T + P^T a X``.  The forward pass stops
+    when the tail ``a^(2^k)`` is below rounding; the adjoint series has the same
+    tail ``A_k^T P A_k``, so the same count ``k`` is sufficient for it.
+    """
+    x, _ = _dlyap_fwd(a, q)
+    return x
+
+
+def _dlyap_fwd(a, q):
+    a = jnp.asarray(a)
+    q = jnp.asarray(q)
+    _check_square("a", a)
+    _check_square("q", q, a.shape[0])
+    dtype = jnp.result_type(a, q, jnp.float32)
+    a = a.astype(dtype)
+    q = q.astype(dtype)
+    x, k, ok = _smith_doubling(a, q)
+    x = jnp.where(ok, x, jnp.nan)
+    return x, (a, x, k)
+
+
+def _dlyap_bwd(res, xbar):
+    a, x, k = res
+    p = _smith_adjoint(a, k, xbar.astype(a.dtype))
+    abar = p @ a @ x.T + p.T @ a @ x
+    return abar, p
+
+
+dlyap.defvjp(_dlyap_fwd, _dlyap_bwd)
+
+
+def clyap(a, q):
+    """Solve the continuous Lyapunov equation ``a X + X a^T + q = 0`` (``a`` Hurwitz).
+
+    Same convention as :func:`scipy.linalg.solve_continuous_lyapunov` with ``-q``.
+    Cayley transform to a discrete equation solved by :func:`dlyap`: with a
+    shift ``s > 0``, ``M = (s I - a)^-1`` and ``A_d = M (s I + a)``,
+
+        (sI + a) X (sI + a)^T - (sI - a) X (sI - a)^T = 2 s (a X + X a^T) = -2 s q,
+
+    so ``A_d X A_d^T - X + 2 s M q M^T = 0``.  ``rho(A_d) < 1`` iff ``a`` is Hurwitz.
+    The shift is the geometric mean of the eigenvalue moduli, ``|det a|^(1/n)``
+    (from the LU factors; a spectrum spread over decades still gives
+    ``rho(A_d)`` as far below 1 as one shift allows).  One ``n x n`` LU
+    solve plus :func:`dlyap`, ``O(n^3)``; differentiable through both (JAX's
+    ``solve`` rule and :func:`dlyap`'s VJP).  A non-Hurwitz ``a`` gives NaN, as
+    :func:`dlyap`.
+
+    Args:
+        a: (n, n) Hurwitz state matrix.
         q: (n, n) right-hand side.
 
     Returns:
         X, (n, n).
-
-    Gradient (custom VJP).  Differentiating, ``dX = dlyap(a, da X a^T + a X da^T + dq)``.
-    With the adjoint ``Y = dlyap(a^T, Xbar)``, i.e. ``a^T Y a - Y + Xbar = 0``,
-
-        qbar = Y,      abar = Y a X^T + Y^T a X.
     """
-    return _dlyap_solve(a, q)
-
-
-def _dlyap_fwd(a, q):
-    x = _dlyap_solve(a, q)
-    return x, (a, x)
-
-
-def _dlyap_bwd(res, xbar):
-    a, x = res
-    y = _dlyap_solve(a.T, xbar)
-    abar = y @ a @ x.T + y.T @ a @ x
-    return abar, y
-
-
-dlyap.defvjp(_dlyap_fwd, _dlyap_bwd)
+    a = jnp.asarray(a)
+    q = jnp.asarray(q)
+    _check_square("a", a)
+    _check_square("q", q, a.shape[0])
+    n = a.shape[0]
+    eye = jnp.eye(n, dtype=a.dtype)
+    # stop_gradient: s only scales the transform; X does not depend on it, so its
+    # derivative must not be propagated (it would be an exact zero computed
+    # through slogdet's LU, i.e. rounding noise).
+    _, logdet = jnp.linalg.slogdet(jax.lax.stop_gradient(a))
+    s = jnp.exp(logdet / n)
+    s = jnp.where(jnp.isfinite(s) & (s > 0), s, 1.0)
+    lhs = s * eye - a
+    m_q = jnp.linalg.solve(lhs, jnp.concatenate([s * eye + a, q], axis=1))
+    a_d = m_q[:, :n]
+    mq = m_q[:, n:]  # M q
+    q_d = 2.0 * s * jnp.linalg.solve(lhs, mq.T).T  # 2 s M q M^T
+    return dlyap(a_d, q_d)
 
 
 def spectral_radius(a):
