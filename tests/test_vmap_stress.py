@@ -1,0 +1,161 @@
+"""Stress tests of ``jit(vmap(value_and_grad(...)))`` on XLA's CPU runtime (slow).
+
+Each run is a fresh Python process (the pool size is fixed when JAX's CPU backend
+starts) watched with a wall-clock limit.  A run that has not finished by then is a
+*hang* if its CPU time stops advancing (a deadlock sleeps at 0 % CPU), and *slow*
+otherwise; either way the process is killed.  Mechanism and numbers:
+``docs/batching.md``.
+"""
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not sys.platform.startswith("linux"), reason="hang detection reads /proc"),
+]
+
+#: The program under test: FE-size assembly (scatter-add + dense congruence), a
+#: Cholesky-reduced eigh of K phi = lambda M phi, a modal discrete model, dlyap and an
+#: LU solve, differentiated and vmapped over 8 samples, called 3 times.
+STRESS = r"""
+import sys
+import jax
+jax.config.update("jax_enable_x64", True)
+if sys.argv[1] == "fixed":
+    from jaxplat import xla_runtime
+    st = xla_runtime.configure()
+    assert st.effective, st
+import jax.numpy as jnp
+from jaxplat.linalg import dlyap, generalized_eigh_lowest
+
+NDOF, NMODE, DT, ZETA, CALLS = 80, 6, 1e-4, 0.02, int(sys.argv[2])
+T = jnp.eye(NDOF) + 0.02 * jax.random.normal(jax.random.PRNGKey(1), (NDOF, NDOF))
+ELEM = jnp.stack([jnp.arange(NDOF - 1), jnp.arange(1, NDOF)], axis=1)  # (E, 2) node pairs
+
+def assemble(p):
+    ke = jax.vmap(lambda s: s * jnp.array([[1.0, -1.0], [-1.0, 1.0]]))(p)  # (E, 2, 2)
+    rows = jnp.repeat(ELEM, 2, axis=1).reshape(-1)
+    cols = jnp.tile(ELEM, (1, 2)).reshape(-1)
+    k = jnp.zeros((NDOF, NDOF)).at[rows, cols].add(ke.reshape(-1))
+    k = k.at[0, 0].add(p[0])  # grounded end
+    m = jnp.diag(jnp.linspace(1.0, 2.0, NDOF))
+    return T.T @ k @ T, T.T @ m @ T
+
+def objective(p):
+    k, m = assemble(p)
+    lam, phi = generalized_eigh_lowest(k, m)
+    w = jnp.sqrt(lam[:NMODE])
+    r = jnp.exp(-ZETA * w * DT)
+    c, s = r * jnp.cos(w * DT), r * jnp.sin(w * DT)
+    blocks = jnp.stack([jnp.stack([c, s], -1), jnp.stack([-s, c], -1)], -2)  # (NMODE, 2, 2)
+    a = jax.scipy.linalg.block_diag(*[blocks[i] for i in range(NMODE)])
+    b = jnp.zeros((2 * NMODE,)).at[1::2].set(phi[-1, :NMODE] * DT)
+    x = dlyap(a, jnp.outer(b, b))
+    static = jnp.linalg.solve(k, jnp.ones(NDOF))
+    return jnp.trace(x) * 1e6 + jnp.sum(static)
+
+f = jax.jit(jax.vmap(jax.value_and_grad(objective)))
+p = 1e4 * (1.0 + 0.1 * jax.random.uniform(jax.random.PRNGKey(2), (8, NDOF - 1)))
+for i in range(CALLS):
+    v, g = f(p * (1.0 + 0.01 * i))
+    jax.block_until_ready((v, g))
+    assert bool(jnp.all(jnp.isfinite(v))) and bool(jnp.all(jnp.isfinite(g)))
+print("ok", flush=True)
+"""
+
+#: Minimal reproduction: 4 independent elementwise -> LU chains, differentiated and
+#: vmapped over 8 matrices of 48 x 48 (``batch * n^3 = 8.8e5 >= 2e5`` flop, so
+#: jaxlib 0.10 splits each batched ``getrf`` over the pool); 100 calls.
+MINIMAL = r"""
+import sys
+import jax
+jax.config.update("jax_enable_x64", True)
+if sys.argv[1] == "fixed":
+    from jaxplat import xla_runtime
+    assert xla_runtime.configure().effective
+import jax.numpy as jnp
+
+n = 48
+def f(x):
+    out = 0.0
+    for j in range(4):
+        a = jnp.sin(x * (j + 1)) @ x.T + n * jnp.eye(n)
+        out = out + jnp.sum(jnp.linalg.solve(a, x))
+    return out
+
+g = jax.jit(jax.vmap(jax.value_and_grad(f)))
+x = jax.random.normal(jax.random.PRNGKey(0), (8, n, n))
+for i in range(100):
+    jax.block_until_ready(g(x + i))
+print("ok", flush=True)
+"""
+
+
+def _cpu_seconds(pid):
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def run_watched(script, mode, timeout, env_extra=None, quiet_s=5.0, calls=20):
+    """Run ``script`` in a fresh interpreter; returns ``(status, detail, wall_s)``.
+
+    ``status`` is ``"ok"``, ``"error"`` (non-zero exit), ``"hang"`` (alive at
+    ``timeout`` and CPU time advanced by less than 0.05 s over ``quiet_s``) or
+    ``"slow"`` (alive and still computing).  The process is always gone on return.
+    """
+    env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "NPROC")}
+    env.update({"PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1"})
+    env.update(env_extra or {})
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-c", script, mode, str(calls)], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+        wall = time.monotonic() - t0
+        if proc.returncode == 0 and out.strip().endswith("ok"):
+            return "ok", "", wall
+        return "error", out[-2000:], wall
+    except subprocess.TimeoutExpired:
+        c0 = _cpu_seconds(proc.pid)
+        time.sleep(quiet_s)
+        c1 = _cpu_seconds(proc.pid)
+        status = "hang" if c1 - c0 < 0.05 else "slow"
+        return status, f"cpu {c0:.2f} s -> {c1:.2f} s over {quiet_s:g} s", time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def test_fixed_stress_never_hangs():
+    """With xla_runtime.configure(): 20 fresh processes of the stress program, zero hangs."""
+    results = [run_watched(STRESS, "fixed", timeout=180) for _ in range(20)]
+    bad = [r for r in results if r[0] != "ok"]
+    walls = sorted(r[2] for r in results)
+    print(f"stress fixed: {len(results) - len(bad)}/20 ok, wall {walls[0]:.1f}..{walls[-1]:.1f} s")
+    assert not bad, bad
+
+
+def test_fixed_minimal_never_hangs():
+    results = [run_watched(MINIMAL, "fixed", timeout=120) for _ in range(5)]
+    assert all(r[0] == "ok" for r in results), results
+
+
+def test_unfixed_two_thread_pool_hangs():
+    """Control: the same minimal program with a 2-thread pool deadlocks, every time.
+
+    ``PJRT_NPROC=2`` pins the pool to the size this machine's default gives, so the
+    control does not depend on the host's core count.
+    """
+    results = [run_watched(MINIMAL, "unfixed", timeout=45, env_extra={"PJRT_NPROC": "2"})
+               for _ in range(3)]
+    assert all(r[0] == "hang" for r in results), results
