@@ -1,4 +1,5 @@
-"""Stress tests of ``jit(vmap(value_and_grad(...)))`` on XLA's CPU runtime (slow).
+"""Stress tests of ``jit(vmap(value_and_grad(...)))`` on XLA's CPU runtime, and of
+:mod:`jaxplat.xla_runtime` (the stress tests are marked slow).
 
 Each run is a fresh Python process (the pool size is fixed when JAX's CPU backend
 starts) watched with a wall-clock limit.  A run that has not finished by then is a
@@ -17,10 +18,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(not sys.platform.startswith("linux"), reason="hang detection reads /proc"),
-]
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                reason="hang detection and pool-size checks read /proc")
 
 #: The program under test: FE-size assembly (scatter-add + dense congruence), a
 #: Cholesky-reduced eigh of K phi = lambda M phi, a modal discrete model, dlyap and an
@@ -99,6 +98,64 @@ print("ok", flush=True)
 """
 
 
+#: configure() before the backend starts, then a computation: the pool has 1 thread.
+CONFIGURE_EARLY = r"""
+import warnings
+warnings.simplefilter("error")
+import jax
+from jaxplat import xla_runtime
+assert xla_runtime.intra_op_threads() is None  # backend not started by the imports
+st = xla_runtime.configure()
+assert st.effective and st.env_value == "1" and st.running_threads is None, st
+import jax.numpy as jnp
+jnp.ones(3).block_until_ready()
+assert xla_runtime.intra_op_threads() == 1, xla_runtime.intra_op_threads()
+print("ok")
+"""
+
+#: configure() after the backend started with 2 threads: warns, reports, changes nothing.
+CONFIGURE_LATE = r"""
+import warnings
+import jax
+from jaxplat import xla_runtime
+jax.devices()
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    st = xla_runtime.configure()
+assert not st.effective and st.running_threads == 2, st
+assert any(issubclass(x.category, RuntimeWarning) and "can deadlock" in str(x.message) for x in w), w
+print("ok")
+"""
+
+#: a user's PJRT_NPROC is kept (with a warning) unless override=True; bad values raise.
+CONFIGURE_ENV = r"""
+import os, warnings
+from jaxplat import xla_runtime
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    st = xla_runtime.configure()
+assert not st.effective and os.environ["PJRT_NPROC"] == "3" and len(w) == 1, (st, w)
+st = xla_runtime.configure(override=True)
+assert st.effective and os.environ["PJRT_NPROC"] == "1"
+for bad in (0, -1, 1.5, True, "1"):
+    try:
+        xla_runtime.configure(bad)
+    except xla_runtime.XlaRuntimeError as e:
+        assert "threads" in str(e) and repr(bad) in str(e)
+    else:
+        raise AssertionError(bad)
+print("ok")
+"""
+
+
+@pytest.mark.parametrize("script, env", [(CONFIGURE_EARLY, {}), (CONFIGURE_LATE, {"PJRT_NPROC": "2"}),
+                                         (CONFIGURE_ENV, {"PJRT_NPROC": "3"})],
+                         ids=["early", "late", "user_env"])
+def test_configure(script, env):
+    status, detail, _ = run_watched(script, "fixed", timeout=120, env_extra=env)
+    assert status == "ok", detail
+
+
 def _cpu_seconds(pid):
     with open(f"/proc/{pid}/stat") as fh:
         fields = fh.read().rsplit(")", 1)[1].split()
@@ -136,6 +193,7 @@ def run_watched(script, mode, timeout, env_extra=None, quiet_s=5.0, calls=20):
             proc.communicate()
 
 
+@pytest.mark.slow
 def test_fixed_stress_never_hangs():
     """With xla_runtime.configure(): 20 fresh processes of the stress program, zero hangs."""
     results = [run_watched(STRESS, "fixed", timeout=180) for _ in range(20)]
@@ -145,11 +203,13 @@ def test_fixed_stress_never_hangs():
     assert not bad, bad
 
 
+@pytest.mark.slow
 def test_fixed_minimal_never_hangs():
     results = [run_watched(MINIMAL, "fixed", timeout=120) for _ in range(5)]
     assert all(r[0] == "ok" for r in results), results
 
 
+@pytest.mark.slow
 def test_unfixed_two_thread_pool_hangs():
     """Control: the same minimal program with a 2-thread pool deadlocks, every time.
 
