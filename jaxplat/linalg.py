@@ -214,8 +214,8 @@ def _smith_doubling(a, q):
     last case would double the cost of the common ``rho ~ 0.9`` solve; a
     ``while_loop`` costs a scalar test per doubling.  Under ``vmap`` the batched loop
     runs to the slowest member, but members that have converged keep their state
-    (JAX's batched ``while`` selects on the per-member predicate), so results are
-    bit-identical to the unbatched ones.
+    (JAX's batched ``while`` selects on the per-member predicate), so a member's
+    result does not depend on its batch mates (tested to 1e-13).
 
     The loop also stops when ``||A_k||`` is not finite (``rho > 1``: the powers
     overflow after ``~log2(709 / log(rho))`` doublings) or after
