@@ -28,12 +28,17 @@ import dataclasses
 import os
 import warnings
 
-__all__ = ["configure", "intra_op_threads", "RuntimeStatus", "XlaRuntimeError", "POOL_ENV", "POOL_THREAD_NAME"]
+__all__ = ["configure", "intra_op_threads", "deadlock_possible", "RuntimeStatus", "XlaRuntimeError", "POOL_ENV",
+           "POOL_THREAD_NAME", "FAN_OUT_JAXLIB"]
 
 #: Environment variable XLA's CPU client reads for its thread-pool size (before ``NPROC``).
 POOL_ENV = "PJRT_NPROC"
 #: Thread name (``/proc/<pid>/task/*/comm``) of XLA's CPU intra-op pool workers.
 POOL_THREAD_NAME = "tf_XLAEigen"
+#: jaxlib versions ``[first, end)`` whose CPU LAPACK kernels fan batches out over the pool
+#: and block (0.10.0 introduced ``ParallelBatchMap`` in ``lapack_kernels.cc``; 0.11.1's
+#: open-source builds no longer fan out).
+FAN_OUT_JAXLIB = ((0, 10, 0), (0, 11, 1))
 
 
 class XlaRuntimeError(ValueError):
@@ -80,6 +85,43 @@ def intra_op_threads() -> int | None:
         except OSError:  # thread exited while we looked
             continue
     return count or None
+
+
+def _jaxlib_version():
+    try:
+        from importlib.metadata import version
+
+        return tuple(int(x) for x in version("jaxlib").split(".")[:3])
+    except Exception:  # not installed as a distribution, or a non-numeric version
+        return None
+
+
+def _configured_pool_size():
+    """Pool size the CPU client will use: ``PJRT_NPROC``, else ``NPROC``, else the cores."""
+    for name in (POOL_ENV, "NPROC"):
+        try:
+            return max(int(os.environ[name]), 1)
+        except (KeyError, ValueError):
+            continue
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def deadlock_possible() -> bool:
+    """True when ``vmap`` over batched CPU LAPACK calls can deadlock in this process.
+
+    That is: the installed jaxlib is in :data:`FAN_OUT_JAXLIB` (an unknown version
+    counts as affected) **and** the intra-op pool has more than one thread -- the
+    running pool if the backend has started (:func:`intra_op_threads`), else the size
+    the environment will give it.  Starts nothing.
+    """
+    v = _jaxlib_version()
+    if v is not None and not (FAN_OUT_JAXLIB[0] <= v < FAN_OUT_JAXLIB[1]):
+        return False
+    running = intra_op_threads()
+    return (running if running is not None else _configured_pool_size()) > 1
 
 
 def configure(threads: int = 1, *, override: bool = False) -> RuntimeStatus:

@@ -105,11 +105,17 @@ warnings.simplefilter("error")
 import jax
 from jaxplat import xla_runtime
 assert xla_runtime.intra_op_threads() is None  # backend not started by the imports
+from importlib.metadata import version
+v = tuple(int(x) for x in version("jaxlib").split(".")[:3])
+affected = xla_runtime.FAN_OUT_JAXLIB[0] <= v < xla_runtime.FAN_OUT_JAXLIB[1]
+assert xla_runtime.deadlock_possible() == affected  # the test's env gives a pool of 2 threads
 st = xla_runtime.configure()
+assert not xla_runtime.deadlock_possible()
 assert st.effective and st.env_value == "1" and st.running_threads is None, st
 import jax.numpy as jnp
 jnp.ones(3).block_until_ready()
 assert xla_runtime.intra_op_threads() == 1, xla_runtime.intra_op_threads()
+assert not xla_runtime.deadlock_possible()
 print("ok")
 """
 
@@ -123,6 +129,10 @@ with warnings.catch_warnings(record=True) as w:
     warnings.simplefilter("always")
     st = xla_runtime.configure()
 assert not st.effective and st.running_threads == 2, st
+from importlib.metadata import version
+v = tuple(int(x) for x in version("jaxlib").split(".")[:3])
+affected = xla_runtime.FAN_OUT_JAXLIB[0] <= v < xla_runtime.FAN_OUT_JAXLIB[1]
+assert xla_runtime.deadlock_possible() == affected
 assert any(issubclass(x.category, RuntimeWarning) and "can deadlock" in str(x.message) for x in w), w
 print("ok")
 """
@@ -148,7 +158,8 @@ print("ok")
 """
 
 
-@pytest.mark.parametrize("script, env", [(CONFIGURE_EARLY, {}), (CONFIGURE_LATE, {"PJRT_NPROC": "2"}),
+@pytest.mark.parametrize("script, env", [(CONFIGURE_EARLY, {"NPROC": "2"}),  # PJRT_NPROC wins over NPROC
+                                         (CONFIGURE_LATE, {"PJRT_NPROC": "2"}),
                                          (CONFIGURE_ENV, {"PJRT_NPROC": "3"})],
                          ids=["early", "late", "user_env"])
 def test_configure(script, env):
