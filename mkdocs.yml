@@ -65,6 +65,7 @@ nav:
   - Design optimisation: optimize.md
   - Reaction-wheel sweeps: rwa.md
   - Monte Carlo: montecarlo.md
+  - Batching and vmap: batching.md
   - Performance: performance.md
   - Theory:
       - Frame elements and assembly: theory/frame.md

@@ -4,9 +4,11 @@
 Pareto fronts, benchmarks).  Each chunk is a 1-D array of sample indices sharded over
 all devices with a 1-D :class:`jax.sharding.Mesh` (axis ``"samples"``) and
 :class:`~jax.sharding.NamedSharding`; :func:`jax.shard_map` runs the per-device part:
-``lax.map(..., batch_size=1)``, ``vmap``, or (``strategy="loop"``) a Python loop of
-jitted calls on one device.  See docs/batching.md for the jaxlib 0.10 CPU LAPACK
-deadlock that batched (``vmap``) LAPACK calls can hit, and how it is avoided.
+``vmap`` (the default of the studies), ``lax.map(..., batch_size=b)``, or
+(``strategy="loop"``) a Python loop of jitted calls on one device.  See
+docs/batching.md for the jaxlib 0.10 CPU LAPACK deadlock that batched LAPACK calls hit
+on a multi-thread XLA pool, and :func:`jaxplat.xla_runtime.configure`, which rules it
+out (the CLI calls it before JAX starts).
 
 Pure: it never ends the process.  A :class:`jaxplat.runtime.Watchdog` passed in by an
 entry point reports (and, if that entry point asked for it, ends) a hung chunk.
@@ -25,27 +27,13 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from .runtime import Progress, Watchdog
+from .xla_runtime import deadlock_possible
 
-__all__ = ["run_batched", "measure_strategies", "lapack_batch_deadlock_risk", "STRATEGIES"]
+__all__ = ["run_batched", "measure_strategies", "STRATEGIES"]
 
 log = logging.getLogger("jaxplat")
 
 STRATEGIES = ("map", "vmap", "loop")
-
-
-def _jaxlib_version() -> str:
-    import jaxlib
-
-    return getattr(jaxlib, "__version__", "0")
-
-
-def lapack_batch_deadlock_risk() -> bool:
-    """jaxlib 0.10.0 .. 0.11.0 fan batched CPU LAPACK calls out over the intra-op pool and block."""
-    try:
-        v = tuple(int(x) for x in _jaxlib_version().split(".")[:3])
-    except ValueError:
-        return True
-    return (0, 10, 0) <= v < (0, 11, 1)
 
 
 def _to_host(tree):
@@ -91,10 +79,11 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
     n = int(n)
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
-    if (strategy == "vmap" or (strategy == "map" and int(batch_size) > 1)) and lapack_batch_deadlock_risk():
-        log.warning("%s: strategy=%s%s batches LAPACK calls; jaxlib %s can deadlock on them (docs/montecarlo.md); "
-                    "the watchdog will report it", label, strategy,
-                    f"(batch_size={batch_size})" if strategy == "map" else "", _jaxlib_version())
+    if (strategy == "vmap" or (strategy == "map" and int(batch_size) > 1)) and deadlock_possible():
+        log.warning("%s: strategy=%s%s batches LAPACK calls on a multi-thread XLA pool; jaxlib 0.10 can deadlock "
+                    "on them: call jaxplat.xla_runtime.configure() before JAX starts (the CLI does; "
+                    "docs/batching.md); the watchdog will report a hang", label, strategy,
+                    f"(batch_size={batch_size})" if strategy == "map" else "")
     devices = list(jax.devices() if devices is None else devices)
     nd = len(devices)
     own_wd = watchdog is None

@@ -389,7 +389,11 @@ def main(argv=None) -> int:
     """Entry point of the ``jaxplat`` console script; returns the exit status."""
     import jax
 
+    from . import xla_runtime
+
     jax.config.update("jax_enable_x64", True)
+    if xla_runtime.intra_op_threads() is None:  # before JAX's CPU backend starts (docs/batching.md)
+        xla_runtime.configure()
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

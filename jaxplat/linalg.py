@@ -1,7 +1,7 @@
 """Differentiable linear-algebra kernels shared by the pipeline.
 
 * :func:`sym_eigh` -- symmetric eigendecomposition whose derivative stays finite
-  at exactly repeated eigenvalues (custom JVP, DESIGN.md section 3).
+  at exactly repeated eigenvalues (custom JVP; docs/model.md).
 * :func:`generalized_eigh` -- ``K phi = lambda M phi`` by Cholesky reduction.
 * :func:`dlyap` -- discrete Lyapunov equation ``A X A^T - X + Q = 0`` (SciPy's
   convention) by the squared Smith (doubling) iteration, matrix products only,

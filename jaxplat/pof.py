@@ -189,8 +189,8 @@ def pof_cost(K, sys: SampledSystem, C, Q, R, F=None, P_dev=None, X0=None):
 
     Differentiable in ``K`` (and in ``sys``, ``C``, ``Q``, ...) through
     :func:`jaxplat.linalg.dlyap`'s adjoint VJP.  Only meaningful when ``A_cl`` is Schur
-    stable: for ``rho(A_cl) >= 1`` the Lyapunov solve returns a number that is not a
-    cost (check :func:`jaxplat.linalg.spectral_radius`; :func:`design_pof` guards it).
+    stable: for ``rho(A_cl) >= 1`` the Lyapunov solve returns NaN
+    (:func:`jaxplat.linalg.dlyap`; :func:`design_pof` checks the spectral radius first).
 
     Args:
         K: (N, m, p) gains, V/V.

@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxplat.discrete import zoh
-from jaxplat.linalg import dlyap, spectral_radius
+from jaxplat.linalg import clyap, dlyap, spectral_radius
 from jaxplat.statespace import Plant
 
 __all__ = [
@@ -381,22 +381,13 @@ def _input_matrix(plant: Plant, inputs: str):
     raise ValueError(f"inputs must be 'w' or 'u'; got {inputs!r}")
 
 
-def _clyap(a, q):
-    """Solve ``a X + X a^T + q = 0`` by a Kronecker solve (small n; a Hurwitz)."""
-    n = a.shape[0]
-    eye = jnp.eye(n, dtype=a.dtype)
-    big = jnp.kron(a, eye) + jnp.kron(eye, a)
-    x = jnp.linalg.solve(big, -q.reshape(-1)).reshape(n, n)
-    return 0.5 * (x + x.T)
-
-
 @functools.partial(jax.jit, static_argnames=("inputs",))
 def h2_norm(plant: Plant, inputs: str = "w"):
     """H2 norm of the continuous open-loop plant from ``w`` (or ``u``) to ``y``.
 
     ``||G||_2 = sqrt(trace(C X C^T))`` with the controllability Gramian
-    ``A X + X A^T + E E^T = 0`` (a dense Kronecker solve, differentiable by JAX's
-    ``solve`` rule; fine for n <= ~30).  ``A`` must be Hurwitz (not checked).
+    ``A X + X A^T + E E^T = 0`` (:func:`jaxplat.linalg.clyap`: Cayley transform and
+    doubling, O(n^3)).  ``A`` must be Hurwitz; otherwise the result is NaN.
     For white noise of intensity ``W = w0 I`` the output variance summed over
     the sensors is ``w0 ||G||_2^2``.
 
@@ -408,7 +399,8 @@ def h2_norm(plant: Plant, inputs: str = "w"):
         Scalar H2 norm (output units per sqrt(input^2 s)).
     """
     b = _input_matrix(plant, inputs)
-    x = _clyap(plant.A, b @ b.T)
+    x = clyap(plant.A, b @ b.T)
+    x = 0.5 * (x + x.T)
     return jnp.sqrt(jnp.trace(plant.C @ x @ plant.C.T))
 
 
@@ -418,7 +410,7 @@ def h2_norm_discrete(Phi, Gamma, C, D=None):
 
     ``sqrt(trace(C X C^T + D D^T))`` with ``Phi X Phi^T - X + Gamma Gamma^T = 0``
     (:func:`~jaxplat.linalg.dlyap`).  Same as ``control.norm(sys, 2)`` for a
-    discrete system.  ``Phi`` must be Schur stable (not checked).
+    discrete system.  ``Phi`` must be Schur stable; otherwise the result is NaN (:func:`jaxplat.linalg.dlyap`).
 
     Args:
         Phi: (n, n).  Gamma: (n, r).  C: (p, n).  D: optional (p, r).

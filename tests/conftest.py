@@ -4,7 +4,12 @@ import jax
 import numpy as np
 import pytest
 
+from jaxplat import xla_runtime
+
 jax.config.update("jax_enable_x64", True)
+# what every entry point does before JAX's CPU backend starts: a one-thread XLA pool, so
+# vmapped LAPACK calls cannot deadlock (docs/batching.md)
+xla_runtime.configure()
 
 
 def assert_trees_allclose(a, b, rtol=1e-7, atol=0.0):

@@ -23,7 +23,9 @@ QUICK = {
     "optimize": ("optimize", ["optimize.steps=12", "optimize.outer=2", "optimize.gradient_check=false",
                               "optimize.paper_reference=false", "output.plots=false"]),
     "rwa": ("rwa", ["output.plots=false"]),
-    "mc": ("montecarlo", ["montecarlo.samples=16", "output.plots=false"]),
+    # recorded with the lax.map default of the time; vmap (the default now) agrees to round-off
+    # but the summary records the strategy, so the comparison pins it
+    "mc": ("montecarlo", ["montecarlo.samples=16", "output.plots=false", "montecarlo.strategy=map"]),
 }
 SKIP = ("wall_time", "timing", "throughput", "seconds", "_s", "design_time", "compile")
 
