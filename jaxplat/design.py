@@ -50,6 +50,8 @@ __all__ = [
     "PIEZO_BEAMS",
     "VERTICAL_BEAMS",
     "HORIZONTAL_BEAMS",
+    "PIEZO_LAYOUTS",
+    "DAMPING_MODELS",
 ]
 
 N_FOLDED = 4
@@ -60,6 +62,10 @@ PIEZO_BEAMS = (5, 6, 7, 8, 13, 14, 15, 16)
 VERTICAL_BEAMS = (1, 2, 3, 4, 9, 10, 11, 12, 17, 18, 19, 20)
 HORIZONTAL_BEAMS = (5, 6, 7, 8, 13, 14, 15, 16)
 CLAMPED_NODES = (22, 23, 24, 25)
+#: Transducer layouts of :class:`PiezoLayout` (static), the first is the default.
+PIEZO_LAYOUTS = ("opposite_face", "same_face_split", "bimorph_differential")
+#: Damping models of :class:`Damping` (static), the first is the default.
+DAMPING_MODELS = ("rayleigh", "modal")
 RWA_NODE = 1
 LINKED_NODES = (2, 3, 4, 5)
 
@@ -149,14 +155,24 @@ class PiezoLayout:
             Not given by the paper; default 1e4 V/A (a 10 kOhm transimpedance stage),
             which puts the open-loop sensor RMS at tens of mV.  It scales y and
             1/K only: attenuation and voltages do not depend on it.
+        split: () electrode split fraction s in (0, 1): the share of the strip width
+            given to the sensing electrode in the split layouts (the actuating
+            electrode gets 1 - s).  Unused by ``"opposite_face"`` (default 0.5).
         beams: static tuple of the beams carrying pair i (Table 1).
+        layout: static transducer layout (:mod:`jaxplat.piezo`, docs/realistic_loop.md):
+            ``"opposite_face"`` (the paper's: upper layer actuates, lower senses; default),
+            ``"same_face_split"`` (sensor and actuator side by side on the upper face) or
+            ``"bimorph_differential"`` (both faces split; actuators driven +-V, sensor
+            strips read as their difference).
     """
 
     thickness: jax.Array
     start: jax.Array
     extent: jax.Array
     gc: jax.Array
+    split: jax.Array = 0.5
     beams: tuple = _static(PIEZO_BEAMS)
+    layout: str = _static("opposite_face")
 
 
 @_dc
@@ -175,10 +191,21 @@ class Damping:
     its A4 entries equal 0.0002 * omega^2, i.e. a stiffness coefficient of
     0.0002 and (numerically) no mass term; ``paper_design`` reproduces the
     matrices, see docs/model.md.
+
+    Attributes:
+        stiffness_coef: () Rayleigh coefficient on K, s.
+        mass_coef: () Rayleigh coefficient on M, 1/s.
+        modal_zeta: () damping ratio of every mode, or (k,) one per mode (k >= the number
+            of retained modes), used when ``model == "modal"`` (default 0.005, the
+            evaluation plant's 0.5 %; docs/realistic_loop.md).
+        model: static damping model, ``"rayleigh"`` (the paper's, default) or ``"modal"``
+            (:func:`jaxplat.statespace.damping_zeta`).
     """
 
     stiffness_coef: jax.Array
     mass_coef: jax.Array
+    modal_zeta: jax.Array = 0.005
+    model: str = _static("rayleigh")
 
 
 @_dc
@@ -257,9 +284,10 @@ def paper_design(n_sub: int = 1, dtype=None, **overrides) -> Design:
             start=a(np.zeros(8)),
             extent=a(np.ones(8)),
             gc=a(1e4),
+            split=a(0.5),
         ),
         rwa=RWA(mass=a(10.0), inertia=a([0.04, 0.04, 0.08])),
-        damping=Damping(stiffness_coef=a(2e-4), mass_coef=a(0.0)),
+        damping=Damping(stiffness_coef=a(2e-4), mass_coef=a(0.0), modal_zeta=a(0.005)),
         n_sub=int(n_sub),
     )
 
@@ -290,6 +318,10 @@ def validate_design(design: Design) -> Design:
             )
     if len(set(beams)) != len(beams):
         raise ValueError(f"design.piezo.beams: repeated beam in {beams}")
+    if design.piezo.layout not in PIEZO_LAYOUTS:
+        raise ValueError(f"design.piezo.layout must be one of {PIEZO_LAYOUTS}, got {design.piezo.layout!r}")
+    if design.damping.model not in DAMPING_MODELS:
+        raise ValueError(f"design.damping.model must be one of {DAMPING_MODELS}, got {design.damping.model!r}")
     shapes = {
         "geometry.radius": (N_FOLDED,),
         "geometry.rwa_height": (),
@@ -331,6 +363,14 @@ def validate_design(design: Design) -> Design:
             raise ValueError(f"design.{name} must be > 0, got {v.tolist()}")
         if name in nonneg and np.any(v < 0):
             raise ValueError(f"design.{name} must be >= 0, got {v.tolist()}")
+    for name, leaf, max_ndim in (("piezo.split", design.piezo.split, 0),
+                                 ("damping.modal_zeta", design.damping.modal_zeta, 1)):
+        if jnp.ndim(leaf) > max_ndim:
+            raise ValueError(f"design.{name} must have at most {max_ndim} dimension(s), got shape {jnp.shape(leaf)}")
+        if _is_concrete(leaf):
+            v = np.asarray(leaf)
+            if not np.all(np.isfinite(v)) or np.any(v <= 0.0) or np.any(v >= 1.0):
+                raise ValueError(f"design.{name} must lie in (0, 1), got {v.tolist()}")
     s, e = design.piezo.start, design.piezo.extent
     if _is_concrete(s) and _is_concrete(e):
         end = np.asarray(s) + np.asarray(e)

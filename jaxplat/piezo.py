@@ -36,6 +36,27 @@ polarity (the minus sign) to make each pair collocated with a *positive*
 sign in bending -- ``y_i ~ +c h_i^T q_dot`` with ``c > 0`` -- so that direct
 velocity feedback ``u = -g y`` with ``g > 0`` adds damping.  Both maps are linear in the nodal DOF and are
 returned as matrices on the constrained DOF.
+
+Layouts (``design.piezo.layout``, static; docs/realistic_loop.md).  Write
+``e_up = du - z_p dw`` and ``e_lo = du + z_p dw`` for the strain integrals of the
+upper and lower faces, ``s = design.piezo.split`` for the sensor's share of the
+strip width, ``N_p = b E_p d31`` and ``c_s = b e31``:
+
+=========================  ==============================  ==============================
+layout                     actuator (per volt)             sensor (charge, sign-fixed)
+=========================  ==============================  ==============================
+``opposite_face``          ``N_p e_up``                    ``-c_s e_lo``
+``same_face_split``        ``(1 - s) N_p e_up``            ``s c_s e_up``
+``bimorph_differential``   ``(1 - s) N_p (e_up - e_lo)``   ``s c_s (e_up - e_lo)``
+=========================  ==============================  ==============================
+
+``opposite_face`` (the paper's) is collocated in bending (``-z_p dw`` in both) but
+*anti*-collocated in the axial part (``+du`` vs ``-du``): continuous direct velocity
+feedback is not guaranteed stable.  In both split layouts the sensor vector is a
+positive multiple of the actuator vector (``sen = [s e31 / ((1 - s) E_p d31)] act``),
+so ``B^T`` and ``C`` are proportional and ``C B`` of the modal plant is symmetric PSD:
+direct velocity feedback is passive on any truncation.  ``bimorph_differential`` has
+no axial part at all (a pure moment ``2 (1 - s) N_p z_p`` per volt).
 """
 
 from __future__ import annotations
@@ -44,9 +65,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .design import PIEZO_LAYOUTS as LAYOUTS
 from .frame import element_data, transform
 
-__all__ = ["actuator_matrix", "sensor_matrix", "piezo_vectors", "element_piezo_vectors"]
+__all__ = ["actuator_matrix", "sensor_matrix", "piezo_vectors", "element_piezo_vectors", "LAYOUTS"]
 
 _U = np.array([0, 6])
 _W = np.array([2, 4, 8, 10])
@@ -99,11 +121,26 @@ def piezo_vectors(design, moment_arm: str = "centroid"):
     Np = bw * pz.E * pz.d31  # axial force per volt, N/V
     e31 = pz.d31 * pz.E
 
+    layout = design.piezo.layout
+    if layout not in LAYOUTS:
+        raise ValueError(f"design.piezo.layout must be one of {LAYOUTS}, got {layout!r}")
+    s = design.piezo.split
+
     def one(L, a, b, R, zp_, Np_, bw_):
         du, dw = element_piezo_vectors(L, a, b)
         T = transform(R)
-        act = Np_ * (du - zp_ * dw)
-        sen = -bw_ * e31 * (du + zp_ * dw)  # reversed electrode polarity (module docstring)
+        if layout == "opposite_face":
+            act = Np_ * (du - zp_ * dw)
+            sen = -bw_ * e31 * (du + zp_ * dw)  # reversed electrode polarity (module docstring)
+        else:
+            upper = du - zp_ * dw  # strain integral of the upper face (z = +z_p)
+            lower = du + zp_ * dw  # ... of the lower face (z = -z_p)
+            if layout == "same_face_split":
+                act = (1 - s) * Np_ * upper
+                sen = s * bw_ * e31 * upper
+            else:  # bimorph_differential: faces driven +V / -V, strips read upper - lower
+                act = (1 - s) * Np_ * (upper - lower)
+                sen = s * bw_ * e31 * (upper - lower)
         return T.T @ act, T.T @ sen
 
     act_e, sen_e = jax.vmap(one)(data["L"][el], data["a"][el], data["b"][el], data["R"][el], zp, Np, bw)

@@ -83,7 +83,7 @@ class ReducedModel:
     Attributes:
         plant: the :class:`Plant` (2r states).
         omega: (r,) retained natural frequencies, rad/s.
-        zeta: (r,) modal damping ratios.
+        zeta: (r,) modal damping ratios (:func:`damping_zeta`).
         phi: (n_red, r) retained (mass-normalised) mode shapes on the constrained DOF.
         h: (n_red, m) actuator influence on the constrained DOF (N/V).
         P: (n_red, p) sensor map on the constrained DOF (V s/m incl. G_c).
@@ -110,6 +110,32 @@ class ReducedModel:
 def rayleigh_zeta(omega, damping):
     """Modal damping ratios of ``L = a K + b M``: ``2 zeta omega = a omega^2 + b``."""
     return 0.5 * (damping.stiffness_coef * omega + damping.mass_coef / omega)
+
+
+def damping_zeta(omega, damping):
+    """Modal damping ratios (r,) of the damping model ``damping.model`` (static).
+
+    * ``"rayleigh"`` (the paper's, Eq. 21): :func:`rayleigh_zeta`.  With the paper's
+      ``2e-4`` on K the ratio grows with frequency (zeta = 1 near 1.6 kHz), which
+      hides the spill-over of the high modes.
+    * ``"modal"``: ``zeta_i = damping.modal_zeta`` (a scalar for every mode, or a
+      per-mode array of which the first r entries are used); 0.5 % is the
+      evaluation plant's default (docs/realistic_loop.md).
+
+    Args:
+        omega: (r,) natural frequencies, rad/s.
+        damping: :class:`jaxplat.design.Damping`.
+    """
+    if damping.model == "rayleigh":
+        return rayleigh_zeta(omega, damping)
+    if damping.model == "modal":
+        z = jnp.asarray(damping.modal_zeta, dtype=omega.dtype)
+        if z.ndim == 0:
+            return jnp.broadcast_to(z, omega.shape)
+        if z.shape[0] < omega.shape[0]:
+            raise ValueError(f"damping.modal_zeta has {z.shape[0]} entries for {omega.shape[0]} modes")
+        return z[: omega.shape[0]]
+    raise ValueError(f"damping.model must be 'rayleigh' or 'modal', got {damping.model!r}")
 
 
 def combine_pairs(phi, groups):
@@ -184,7 +210,7 @@ def _reduced_core(design, n_modes, groups, moment_arm):
         # each group's mean eigenvalue (the pair's common omega^2)
         omega2 = jnp.stack([jnp.mean(omega2[np.asarray(g)]) for g in groups])
     omega = jnp.sqrt(omega2)
-    zeta = rayleigh_zeta(omega, design.damping)
+    zeta = damping_zeta(omega, design.damping)
     h = actuator_matrix(design, m.T, moment_arm)
     P = sensor_matrix(design, m.T, moment_arm)
     cmap = m.cmap
@@ -205,4 +231,4 @@ def _reduced_core(design, n_modes, groups, moment_arm):
                         Cz_rwa=Cz_rwa, Cz_base=Cz_base)
 
 
-__all__ += ["ReducedModel", "reduced_plant", "rayleigh_zeta", "combine_pairs", "modal_plant"]
+__all__ += ["ReducedModel", "reduced_plant", "rayleigh_zeta", "damping_zeta", "combine_pairs", "modal_plant"]
