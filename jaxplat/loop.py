@@ -1,0 +1,607 @@
+"""The realistic sampled loop: evaluation plant, fast-rate sampling, periodic compensators.
+
+docs/realistic_loop.md has the physics and the measured table.  Conventions:
+
+* **Evaluation plant** (:func:`evaluation_plant`): the modal plant of
+  :mod:`jaxplat.statespace` with every mode below ``f_max_hz`` (default: every mode of
+  the FE model), the damping model of ``design.damping`` (use ``model="modal"``,
+  0.5 %, for evaluation), an optional analog anti-aliasing (AA) low-pass per sensor
+  whose states are part of ``A`` (``C`` reads the *filtered* sensor voltage), and the
+  static correction of the modes left out (a feed-through ``Dz`` of actuator voltage
+  and disturbance force into the displacement-type outputs).  The performance output
+  ``z = Cz x + Dzu u + Dzw w`` stacks the *unfiltered* sensor voltages (p, V), the RWA
+  translation (3, m) and the force transmitted to the base (3, N).
+* **Fast-rate sampling** (:func:`sample_fast`): ``x_{j+1} = Phi x_j + Gamma u_j + n_j``
+  at ``Delta = tau / N`` with ``u`` held over each step (exact ZOH), and the exact
+  covariance ``Qd`` of the continuous band-limited disturbance over one step.  The
+  exponential is taken in balanced modal coordinates by scaling and squaring, so it
+  stays accurate where ``||A Delta|| ~ 1e8`` (the 688 kHz modes); a non-finite result
+  raises :class:`SamplingError`.
+* **Compensator** (:class:`Compensator`): one N-periodic form at the fast rate,
+  ``u_j = Cc[l] xc_j + Dc[l] y_j``, ``xc_{j+1} = Ac[l] xc_j + Bc[l] y_j``, ``l = j mod N``,
+  ``y_j = y(j Delta)``.  A computation delay of d fast steps is a shift register in
+  front of the output (:func:`delay_compensator`), which makes ``Dc = 0``.
+* **Closed loop** (:func:`closed_loop_periodic`, :func:`loop_response`): the monodromy
+  matrix over one ``tau``, its spectral radius, the stationary periodic covariance
+  and the RMS / 3 sigma statistics over the fast instants, and the gain margin test
+  (spectral radius with the compensator's output scaled by 2).
+
+Everything numerical is pure JAX (``jit``/``grad``/``vmap``); the mode count and the
+number of squarings are static and are chosen from concrete values by the builders.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+
+from .disturbance import band_limit_filter, shaped_plant
+from .statespace import Plant, ReducedModel, modal_plant, reduced_plant
+
+__all__ = [
+    "SamplingError",
+    "EvalPlant",
+    "aa_filter",
+    "evaluation_plant",
+    "evaluation_plant_from_model",
+    "static_correction",
+    "FastSystem",
+    "sample_fast",
+    "squarings_for",
+    "Compensator",
+    "delay_compensator",
+    "scale_compensator",
+    "closed_loop_periodic",
+    "dlyap_doubling",
+    "LoopResult",
+    "loop_response",
+    "plant_eval_arrays",
+    "Z_NAMES",
+]
+
+
+class SamplingError(ValueError):
+    """The fast-rate discretisation of a plant failed (non-finite or inaccurate)."""
+
+
+#: Names of the performance outputs after the p sensor rows.
+Z_NAMES = ("rwa_x", "rwa_y", "rwa_z", "base_fx", "base_fy", "base_fz")
+
+
+# ----------------------------------------------------------------------------- the plant
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class EvalPlant:
+    """Evaluation plant ``x' = A x + B u + E w``, ``y = C x``, ``z = Cz x + Dzu u + Dzw w``.
+
+    Attributes:
+        plant: :class:`~jaxplat.statespace.Plant`; state ``[eta (r), eta_dot (r), x_aa]``
+            (modal coordinates as in :mod:`jaxplat.statespace`, then the AA filter states,
+            ``order`` per sensor); ``C`` (p, n) is the filtered sensor voltage, V.
+        Cz: (p + 6, n) unfiltered sensors (V), RWA translation x, y, z (m), base force (N).
+        Dzu: (p + 6, m) static correction of the modes left out, per volt.
+        Dzw: (p + 6, q) the same per newton of disturbance.
+        scale: (n,) state scaling used for balanced sampling (``omega`` on the modal
+            rates, 1 elsewhere); not a design variable.
+        aa_A, aa_B, aa_C: one channel's AA filter (order, order), (order, 1), (1, order)
+            (empty when ``order == 0``).
+        n_modes: static number of retained modes.
+    """
+
+    plant: Plant
+    Cz: jax.Array
+    Dzu: jax.Array
+    Dzw: jax.Array
+    scale: jax.Array
+    aa_A: jax.Array
+    aa_B: jax.Array
+    aa_C: jax.Array
+    n_modes: int = dataclasses.field(metadata=dict(static=True))
+
+    @property
+    def z_names(self) -> tuple:
+        p = self.plant.C.shape[0]
+        return tuple(f"sensor_{i + 1}" for i in range(p)) + Z_NAMES
+
+
+def aa_filter(order: int, f_cut_hz: float):
+    """Analog Butterworth anti-aliasing low-pass of one channel, unit DC gain.
+
+    Args:
+        order: filter order (0: no filter).
+        f_cut_hz: -3 dB cut-off, Hz.
+
+    Returns:
+        ``(A, B, C)``: (order, order) 1/s, (order, 1), (1, order) as NumPy arrays.
+    """
+    import scipy.signal as ss
+
+    order = int(order)
+    if order < 0:
+        raise ValueError(f"aa order must be >= 0, got {order}")
+    if order == 0:
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0))
+    if not (f_cut_hz > 0 and math.isfinite(f_cut_hz)):
+        raise ValueError(f"aa f_cut_hz must be a positive frequency, got {f_cut_hz!r}")
+    z, p, k = ss.buttap(order)
+    a, b, c, d = ss.zpk2ss(z, p, k)
+    wc = 2 * np.pi * float(f_cut_hz)
+    a, b, c = wc * np.real(a), wc * np.real(b), np.real(c)
+    dc = float((c @ np.linalg.solve(-a, b)).squeeze())
+    return a, b, c / dc
+
+
+def static_correction(full: ReducedModel, r: int):
+    """Static (residual-flexibility) feed-through of the modes ``r..`` of ``full``.
+
+    A mode far above the excitation responds quasi-statically,
+    ``eta_i ~= (b_i u + e_i w) / omega_i^2``; its contribution to a displacement-type
+    output ``c_i eta_i`` is therefore a feed-through.  The rate sensors (Eq. 47) see
+    ``eta_i_dot``, whose quasi-static part is a derivative of the input, not a
+    feed-through: their rows are zero.
+
+    Returns:
+        ``(Dzu, Dzw)``: (6, m) and (6, q) for the RWA translation and base force rows.
+    """
+    n_all = full.n_modes
+    cz = jnp.concatenate([full.Cz_rwa[:3, :n_all], full.Cz_base[:, :n_all]], axis=0)[:, r:]
+    w2 = full.omega[r:] ** 2
+    bm = full.plant.B[n_all + r:]
+    em = full.plant.E[n_all + r:]
+    return (cz / w2) @ bm, (cz / w2) @ em
+
+
+def evaluation_plant_from_model(full: ReducedModel, r: int, aa_order: int = 0, aa_cut_hz: float = 2000.0,
+                                static: bool = True) -> EvalPlant:
+    """Evaluation plant from the first ``r`` modes of ``full`` (pure, differentiable).
+
+    Args:
+        full: a :class:`~jaxplat.statespace.ReducedModel` holding at least ``r`` modes.
+        r: static number of retained modes.
+        aa_order, aa_cut_hz: AA filter per sensor (:func:`aa_filter`; 0 = none).
+        static: add the static correction of the modes ``r..`` of ``full``.
+    """
+    n_all = full.n_modes
+    if not 1 <= r <= n_all:
+        raise ValueError(f"r must be in 1..{n_all}, got {r}")
+    sl = np.r_[0:r, n_all:n_all + r]
+    pl = full.plant
+    om, ze = full.omega[:r], full.zeta[:r]
+    base = modal_plant(om, ze, pl.B[n_all:n_all + r], pl.C[:, n_all:n_all + r], pl.E[n_all:n_all + r])
+    p, m, q = pl.C.shape[0], pl.B.shape[1], pl.E.shape[1]
+    dt = base.A.dtype
+    aA, aB, aC = aa_filter(aa_order, aa_cut_hz)
+    na = aA.shape[0] * p
+    if na:
+        Aa = jnp.asarray(np.kron(np.eye(p), aA), dtype=dt)
+        Ba = jnp.asarray(np.kron(np.eye(p), aB), dtype=dt)
+        Ca = jnp.asarray(np.kron(np.eye(p), aC), dtype=dt)
+        A = jnp.block([[base.A, jnp.zeros((2 * r, na), dtype=dt)], [Ba @ base.C, Aa]])
+        C = jnp.concatenate([jnp.zeros((p, 2 * r), dtype=dt), Ca], axis=1)
+    else:
+        A, C = base.A, base.C
+    B = jnp.concatenate([base.B, jnp.zeros((na, m), dtype=dt)], axis=0)
+    E = jnp.concatenate([base.E, jnp.zeros((na, q), dtype=dt)], axis=0)
+    cz_phys = jnp.concatenate([full.Cz_rwa[:3][:, sl], full.Cz_base[:, sl]], axis=0)
+    Cz = jnp.concatenate([jnp.concatenate([base.C, cz_phys], axis=0), jnp.zeros((p + 6, na), dtype=dt)], axis=1)
+    if static and r < n_all:
+        du, dw = static_correction(full, r)
+    else:
+        du, dw = jnp.zeros((6, m), dtype=dt), jnp.zeros((6, q), dtype=dt)
+    Dzu = jnp.concatenate([jnp.zeros((p, m), dtype=dt), du], axis=0)
+    Dzw = jnp.concatenate([jnp.zeros((p, q), dtype=dt), dw], axis=0)
+    scale = jnp.concatenate([jnp.ones(r, dtype=dt), om, jnp.ones(na, dtype=dt)])
+    return EvalPlant(plant=Plant(A=A, B=B, C=C, E=E), Cz=Cz, Dzu=Dzu, Dzw=Dzw, scale=scale,
+                     aa_A=jnp.asarray(aA, dtype=dt), aa_B=jnp.asarray(aB, dtype=dt),
+                     aa_C=jnp.asarray(aC, dtype=dt), n_modes=int(r))
+
+
+def evaluation_plant(design, *, n_modes: int | None = None, f_max_hz: float | None = None,
+                     aa_order: int = 0, aa_cut_hz: float = 2000.0, static: bool = True,
+                     full: ReducedModel | None = None) -> EvalPlant:
+    """Evaluation plant of a (concrete) design.
+
+    Retains the first ``n_modes`` modes, or every mode below ``f_max_hz``, or (both
+    None) every mode of the FE model; the others enter through the static correction.
+    The damping is ``design.damping`` (:func:`jaxplat.statespace.damping_zeta`): pass a
+    design with ``Damping(model="modal")`` for the realistic plant.
+
+    Args:
+        design: the platform.
+        n_modes, f_max_hz: truncation (see above).
+        aa_order, aa_cut_hz: AA filter per sensor.
+        static: static correction of the truncated modes.
+        full: optional precomputed all-mode :class:`ReducedModel` of ``design``.
+    """
+    if full is None:
+        full = reduced_plant(design, f_max_hz=np.inf)
+    if n_modes is not None and f_max_hz is not None:
+        raise ValueError("give n_modes or f_max_hz, not both")
+    if f_max_hz is not None:
+        r = int(np.sum(np.asarray(full.omega) / (2 * np.pi) < f_max_hz))
+    else:
+        r = full.n_modes if n_modes is None else int(n_modes)
+    if r < 1:
+        raise ValueError(f"no mode retained (n_modes={n_modes!r}, f_max_hz={f_max_hz!r})")
+    return evaluation_plant_from_model(full, r, aa_order, aa_cut_hz, static)
+
+
+def plant_eval_arrays(ev: EvalPlant, noise_psd) -> dict:
+    """The export arrays of an evaluation plant (NumPy; the caller writes the files).
+
+    Args:
+        ev: :class:`EvalPlant`.
+        noise_psd: (q, q) or scalar two-sided intensity of the white noise driving the
+            disturbance's band-limiting filter, N^2/Hz (= N^2 s).
+
+    Returns:
+        dict of ``A, B, C, E, Cz, Dz`` (``Dz = [Dzu, Dzw]``), ``noise_psd``,
+        ``filter_A, filter_B, filter_C`` (one AA channel) and ``z_names``.
+    """
+    q = ev.plant.E.shape[1]
+    w = np.asarray(noise_psd, dtype=float)
+    w = w * np.eye(q) if w.ndim == 0 else w
+    return dict(A=np.asarray(ev.plant.A), B=np.asarray(ev.plant.B), C=np.asarray(ev.plant.C),
+                E=np.asarray(ev.plant.E), Cz=np.asarray(ev.Cz),
+                Dz=np.concatenate([np.asarray(ev.Dzu), np.asarray(ev.Dzw)], axis=1),
+                noise_psd=w, filter_A=np.asarray(ev.aa_A), filter_B=np.asarray(ev.aa_B),
+                filter_C=np.asarray(ev.aa_C), z_names=list(ev.z_names))
+
+
+# ----------------------------------------------------------------------------- sampling
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FastSystem:
+    """The shaped evaluation plant sampled at ``Delta``.
+
+    State ``[x (plant), x_d (disturbance filter)]``.
+
+    Attributes:
+        Phi: (n, n) ``e^{A Delta}``;  Gamma: (n, m) ZOH input matrix.
+        Qd: (n, n) covariance of the disturbance increment over one step.
+        C: (p, n) sensor rows (AA-filtered if the plant has the filter).
+        Cz: (r, n) performance rows incl. ``Dzw`` acting on the filter's output.
+        Dzu: (r, m) feed-through of ``u`` into ``z``.
+        delta: () fast step, s.
+    """
+
+    Phi: jax.Array
+    Gamma: jax.Array
+    Qd: jax.Array
+    C: jax.Array
+    Cz: jax.Array
+    Dzu: jax.Array
+    delta: jax.Array
+
+
+def squarings_for(A, scale, dt, target: float = 0.25) -> int:
+    """Number of squarings so that ``||S^-1 A S dt / 2^k||_1 <= target`` (concrete)."""
+    s = np.asarray(scale, dtype=float)
+    a = np.asarray(A, dtype=float) * s[None, :] / s[:, None]
+    nrm = float(np.max(np.sum(np.abs(a), axis=0))) * float(dt)
+    return max(0, int(math.ceil(math.log2(max(nrm, 1e-300) / target))))
+
+
+@functools.partial(jax.jit, static_argnames=("k", "noise"))
+def _sample_core(A, B, E, W, scale, dt, k, noise):
+    # Balanced coordinates x = S xt (S = diag(scale)): the modal blocks become
+    # [[0, w], [-w, -2 zeta w]], whose norm is w instead of w^2 (1e13 -> 4e6 1/s).
+    n = A.shape[0]
+    s = scale
+    At = A * s[None, :] / s[:, None]
+    Bt = B / s[:, None]
+    Et = E / s[:, None]
+    h = dt / 2.0**k
+    m = B.shape[1]
+    blk = jnp.zeros((n + m, n + m), dtype=A.dtype).at[:n, :n].set(At).at[:n, n:].set(Bt)
+    ex = jsl.expm(blk * h)
+    phi, gam = ex[:n, :n], ex[:n, n:]
+    if noise == "continuous":
+        # Van Loan at the small step h: expm([[-A, EWE^T], [0, A^T]] h) = [[., F12], [0, F22]],
+        # Q(h) = F22^T F12.  It cannot be taken at dt directly: -A's stiff modes overflow.
+        qc = Et @ W @ Et.T
+        vl = jnp.zeros((2 * n, 2 * n), dtype=A.dtype).at[:n, :n].set(-At).at[:n, n:].set(qc)
+        vl = vl.at[n:, n:].set(At.T)
+        ev = jsl.expm(vl * h)
+        qd = ev[n:, n:].T @ ev[:n, n:]
+    else:
+        qd = jnp.zeros((n, n), dtype=A.dtype)
+
+    def body(c, _):
+        p_, g_, q_ = c
+        # e^{2hA} = (e^{hA})^2; Gamma(2h) = Phi(h) Gamma(h) + Gamma(h);
+        # Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T (the two halves are independent)
+        return (p_ @ p_, p_ @ g_ + g_, q_ + p_ @ q_ @ p_.T), None
+
+    (phi, gam, qd), _ = jax.lax.scan(body, (phi, gam, qd), None, length=k)
+    if noise == "held":
+        # white noise of intensity W held over each step: covariance W / dt per step
+        _, gw = _held_gamma(At, Et, dt, k)
+        qd = gw @ (W / dt) @ gw.T
+    qd = 0.5 * (qd + qd.T)
+    phi = phi * s[:, None] / s[None, :]
+    gam = gam * s[:, None]
+    qd = qd * s[:, None] * s[None, :]
+    return phi, gam, qd
+
+
+def _held_gamma(At, Et, dt, k):
+    n, q = Et.shape
+    blk = jnp.zeros((n + q, n + q), dtype=At.dtype).at[:n, :n].set(At).at[:n, n:].set(Et)
+    ex = jsl.expm(blk * dt / 2.0**k)
+    phi, g = ex[:n, :n], ex[:n, n:]
+
+    def body(c, _):
+        p_, g_ = c
+        return (p_ @ p_, p_ @ g_ + g_), None
+
+    (phi, g), _ = jax.lax.scan(body, (phi, g), None, length=k)
+    return phi, g
+
+
+def sample_fast(ev: EvalPlant, tau, N: int, W, *, f_band: float = 1000.0, shaped: bool = True,
+                noise: str = "continuous", k: int | None = None) -> FastSystem:
+    """Sample the evaluation plant at ``Delta = tau / N`` (exact ZOH, exact noise).
+
+    Args:
+        ev: :class:`EvalPlant`.
+        tau: output period, s; N: sub-steps per period (static).
+        W: (q, q) two-sided intensity of the white noise, N^2 s.
+        f_band: band edge of the disturbance's shaping filter
+            (:func:`jaxplat.disturbance.band_limit_filter`), Hz.
+        shaped: drive the plant through the shaping filter (the paper run's band-limited
+            disturbance); False: the plant's ``E`` is driven directly.
+        noise: ``"continuous"`` (exact covariance of continuous white noise) or
+            ``"held"`` (one sample per step, held; the model of :mod:`jaxplat.response`).
+        k: number of squarings (static); default from the concrete norm.
+
+    Raises:
+        SamplingError: if the result is not finite (concrete inputs only).
+    """
+    if noise not in ("continuous", "held"):
+        raise ValueError(f"noise must be 'continuous' or 'held', got {noise!r}")
+    N = int(N)
+    if N < 1:
+        raise ValueError(f"N must be a positive integer, got {N}")
+    pl = ev.plant
+    dtype = pl.A.dtype
+    W = jnp.asarray(W, dtype=dtype)
+    W = W * jnp.eye(pl.E.shape[1], dtype=dtype) if W.ndim == 0 else W
+    Cz = ev.Cz
+    scale = ev.scale
+    if shaped:
+        filt = band_limit_filter(f_band, q=pl.E.shape[1])
+        pl = shaped_plant(pl, filt)
+        nf = filt.Af.shape[0]
+        Cz = jnp.concatenate([Cz, ev.Dzw @ jnp.asarray(filt.Cf, dtype=dtype)], axis=1)
+        scale = jnp.concatenate([scale, jnp.ones(nf, dtype=dtype)])
+    elif not isinstance(ev.Dzw, jax.core.Tracer) and np.any(np.asarray(ev.Dzw) != 0):
+        raise ValueError("shaped=False with a static disturbance feed-through Dzw is not supported")
+    dt = jnp.asarray(tau, dtype=dtype) / N
+    if k is None:
+        if isinstance(pl.A, jax.core.Tracer) or isinstance(dt, jax.core.Tracer):
+            k = 40
+        else:
+            k = squarings_for(pl.A, scale, dt)
+    phi, gam, qd = _sample_core(pl.A, pl.B, pl.E, W, scale, dt, int(k), noise)
+    if not isinstance(phi, jax.core.Tracer):
+        bad = [nm for nm, x in (("Phi", phi), ("Gamma", gam), ("Qd", qd)) if not np.all(np.isfinite(np.asarray(x)))]
+        if bad:
+            raise SamplingError(f"sample_fast: non-finite {bad} at Delta={float(dt):.6g} s with k={k} squarings")
+    return FastSystem(Phi=phi, Gamma=gam, Qd=qd, C=pl.C, Cz=Cz, Dzu=ev.Dzu, delta=dt)
+
+
+# ----------------------------------------------------------------------------- compensators
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Compensator:
+    """N-periodic discrete compensator at the fast rate ``Delta = tau / N``.
+
+    ``u_j = Cc[l] xc_j + Dc[l] y_j``, ``xc_{j+1} = Ac[l] xc_j + Bc[l] y_j``, ``l = j mod N``.
+
+    Attributes:
+        Ac: (N, nc, nc);  Bc: (N, nc, p);  Cc: (N, m, nc);  Dc: (N, m, p) (V per sensor V).
+        tau: () output period, s.
+    """
+
+    Ac: jax.Array
+    Bc: jax.Array
+    Cc: jax.Array
+    Dc: jax.Array
+    tau: jax.Array
+
+    @property
+    def N(self) -> int:
+        return self.Ac.shape[0]
+
+    @property
+    def n_states(self) -> int:
+        return self.Ac.shape[1]
+
+
+def delay_compensator(comp: Compensator, steps: int = 1) -> Compensator:
+    """The compensator with its output delayed by ``steps`` fast steps (computation time).
+
+    A shift register ``d^1 .. d^steps`` (m states each) holds the outputs already
+    computed: ``d^1_{j+1} = Cc[l] xc_j + Dc[l] y_j``, ``d^{i+1}_{j+1} = d^i_j``,
+    ``u_j = d^steps_j``.  The result has ``Dc = 0``.  ``steps = N`` is a delay of one tau.
+    """
+    steps = int(steps)
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    if steps == 0:
+        return comp
+    N, nc, p = comp.Bc.shape
+    m = comp.Cc.shape[1]
+    nd = m * steps
+    dt = comp.Ac.dtype
+    shift = jnp.asarray(np.eye(nd, k=-m), dtype=dt)  # d^{i+1} <- d^i
+    Ac = jnp.zeros((N, nc + nd, nc + nd), dtype=dt)
+    Ac = Ac.at[:, :nc, :nc].set(comp.Ac).at[:, nc:nc + m, :nc].set(comp.Cc)
+    Ac = Ac.at[:, nc:, nc:].set(jnp.broadcast_to(shift, (N, nd, nd)))
+    Bc = jnp.zeros((N, nc + nd, p), dtype=dt).at[:, :nc].set(comp.Bc).at[:, nc:nc + m].set(comp.Dc)
+    Cc = jnp.zeros((N, m, nc + nd), dtype=dt).at[:, :, nc + nd - m:].set(jnp.eye(m, dtype=dt))
+    Dc = jnp.zeros((N, m, p), dtype=dt)
+    return Compensator(Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, tau=comp.tau)
+
+
+def scale_compensator(comp: Compensator, factor) -> Compensator:
+    """The compensator with every gain multiplied by ``factor`` (its output scaled)."""
+    return dataclasses.replace(comp, Cc=comp.Cc * factor, Dc=comp.Dc * factor)
+
+
+@jax.jit
+def closed_loop_periodic(fs: FastSystem, comp: Compensator):
+    """Per-step closed-loop matrices and the monodromy matrix over one tau.
+
+    With ``xi = [x; xc]``, ``xi_{j+1} = A_l xi_j + [n_j; 0]``,
+
+        A_l = [[Phi + Gamma Dc_l C, Gamma Cc_l], [Bc_l C, Ac_l]],
+
+    and the monodromy ``M = A_{N-1} ... A_1 A_0``.
+
+    Returns:
+        ``(A_l (N, n+nc, n+nc), M (n+nc, n+nc))``.
+    """
+    C = fs.C
+
+    def one(ac, bc, cc, dc):
+        top = jnp.concatenate([fs.Phi + fs.Gamma @ dc @ C, fs.Gamma @ cc], axis=1)
+        bot = jnp.concatenate([bc @ C, ac], axis=1)
+        return jnp.concatenate([top, bot], axis=0)
+
+    a_l = jax.vmap(one)(comp.Ac, comp.Bc, comp.Cc, comp.Dc)
+
+    def step(mm, a):
+        return a @ mm, None
+
+    mono, _ = jax.lax.scan(step, jnp.eye(a_l.shape[1], dtype=a_l.dtype), a_l)
+    return a_l, mono
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def dlyap_doubling(a, q, iters: int = 40):
+    """``a X a^T - X + q = 0`` by the doubling (squared Smith) iteration.
+
+    ``X = sum_k a^k q a^{k T}`` summed as ``X <- X + A X A^T``, ``A <- A^2``: after
+    ``iters`` steps ``2^iters`` terms.  For the large evaluation loops (n ~ 250) where
+    the Kronecker solve of :func:`jaxplat.linalg.dlyap` would need an (n^2, n^2)
+    matrix.  Needs ``rho(a) < 1``; the neglected tail is of the order of
+    ``rho^(2^iters)`` (``iters = 40`` covers ``rho < 1 - 1e-10``).
+
+    Gradient (custom VJP, as :func:`jaxplat.linalg.dlyap`): with the adjoint
+    ``Y = dlyap(a^T, Xbar)``, ``qbar = Y`` and ``abar = Y a X^T + Y^T a X``.
+    """
+    return _doubling(a, q, iters)
+
+
+def _doubling(a, q, iters):
+    def body(c, _):
+        x, ak = c
+        return (x + ak @ x @ ak.T, ak @ ak), None
+
+    (x, _), _ = jax.lax.scan(body, (q, a), None, length=iters)
+    return 0.5 * (x + x.T)
+
+
+def _dd_fwd(a, q, iters):
+    x = _doubling(a, q, iters)
+    return x, (a, x)
+
+
+def _dd_bwd(iters, res, xbar):
+    a, x = res
+    y = _doubling(a.T, 0.5 * (xbar + xbar.T), iters)
+    return y @ a @ x.T + y.T @ a @ x, y
+
+
+dlyap_doubling.defvjp(_dd_fwd, _dd_bwd)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LoopResult:
+    """Stationary statistics of a periodic loop (over the fast instants of one tau).
+
+    Attributes:
+        z_rms: (r,) RMS of the performance outputs (:class:`EvalPlant` ``Cz`` rows).
+        z_peak: (r,) ``3 max_l sigma``.
+        u_rms: (m,) actuator voltage RMS, V;  u_peak: (m,) ``3 max_l sigma_u``, V.
+        y_rms: (p,) RMS of the sensor signal the compensator reads, V.
+        spectral_radius: () of the monodromy matrix.
+        stable: ``spectral_radius < 1``; when False the statistics are ``+inf``.
+    """
+
+    z_rms: jax.Array
+    z_peak: jax.Array
+    u_rms: jax.Array
+    u_peak: jax.Array
+    y_rms: jax.Array
+    spectral_radius: jax.Array
+    stable: jax.Array
+
+
+def _sqrt_pos(v):
+    pos = v > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, v, 1.0)), 0.0)
+
+
+@functools.partial(jax.jit, static_argnames=("iters",))
+def loop_response(fs: FastSystem, comp: Compensator, iters: int = 40) -> LoopResult:
+    """Stationary covariance response of the periodic loop (fast-instant statistics).
+
+    ``Xi_0 = dlyap(M, Q_tau)`` with ``Q_tau`` the noise accumulated over one tau
+    (``S_0 = 0``, ``S_{l+1} = A_l S_l A_l^T + blkdiag(Qd, 0)``), then
+    ``Xi_{l+1} = A_l Xi_l A_l^T + blkdiag(Qd, 0)``; at step ``l``
+    ``u_l = [Dc_l C, Cc_l] xi_l``, ``z_l = [Cz + Dzu Dc_l C, Dzu Cc_l] xi_l``.
+    RMS is the mean of the N sub-instant variances, peaks ``3 max_l sigma``.
+    """
+    a_l, mono = closed_loop_periodic(fs, comp)
+    n = fs.Phi.shape[0]
+    nt = a_l.shape[1]
+    dtype = a_l.dtype
+    qbar = jnp.zeros((nt, nt), dtype=dtype).at[:n, :n].set(fs.Qd)
+
+    def prop(s, a):
+        return a @ s @ a.T + qbar, s
+
+    q_tau, _ = jax.lax.scan(prop, jnp.zeros((nt, nt), dtype=dtype), a_l)
+    # stop_gradient: rho only selects the stable branch; eigvals' derivative is undefined
+    # at the modulus ties of conjugate pairs, so it must not enter the gradient.
+    rho = jnp.max(jnp.abs(jnp.linalg.eigvals(jax.lax.stop_gradient(mono))))
+    stable = rho < 1.0
+    m_safe = jnp.where(stable, mono, jnp.zeros_like(mono))
+    x0 = dlyap_doubling(m_safe, 0.5 * (q_tau + q_tau.T), iters)
+    _, xs = jax.lax.scan(prop, x0, a_l)  # xs[l] = Xi_l, l = 0..N-1
+
+    zc = jnp.concatenate([fs.Cz, jnp.zeros((fs.Cz.shape[0], nt - n), dtype=dtype)], axis=1)
+
+    def rows(cc, dc):
+        u = jnp.concatenate([dc @ fs.C, cc], axis=1)
+        return u, zc + fs.Dzu @ u
+
+    gu, gz = jax.vmap(rows)(comp.Cc, comp.Dc)
+    gy = jnp.concatenate([fs.C, jnp.zeros((fs.C.shape[0], nt - n), dtype=dtype)], axis=1)
+    var_u = jnp.einsum("lri,lij,lrj->lr", gu, xs, gu)
+    var_z = jnp.einsum("lri,lij,lrj->lr", gz, xs, gz)
+    var_y = jnp.einsum("ri,lij,rj->lr", gy, xs, gy)
+    inf = jnp.asarray(jnp.inf, dtype=dtype)
+
+    def g(v):
+        return jnp.where(stable, v, inf)
+
+    return LoopResult(z_rms=g(_sqrt_pos(jnp.mean(var_z, 0))), z_peak=g(3 * _sqrt_pos(jnp.max(var_z, 0))),
+                      u_rms=g(_sqrt_pos(jnp.mean(var_u, 0))), u_peak=g(3 * _sqrt_pos(jnp.max(var_u, 0))),
+                      y_rms=g(_sqrt_pos(jnp.mean(var_y, 0))), spectral_radius=rho, stable=stable)
