@@ -200,7 +200,7 @@ def h2_cost(fs: FastSystem, comp: Compensator, Q, R):
     _, xs = jax.lax.scan(prop, x0, a_l)
     gu = jnp.concatenate([comp.Dc @ fs.C, comp.Cc], axis=2)  # (N, m, nt)
     jx = jnp.einsum("ij,lji->", Q, xs[:, :n, :n])
-    ju = jnp.einsum("ij,lai,lab,ljb->", R, gu, xs, gu)
+    ju = jnp.einsum("ij,lja,lab,lib->", R, gu, xs, gu)
     return jnp.where(stable, (jx + ju) / comp.N, jnp.inf)
 
 
