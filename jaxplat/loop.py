@@ -62,6 +62,7 @@ __all__ = [
     "LoopResult",
     "loop_response",
     "plant_eval_arrays",
+    "loop_frf",
     "Z_NAMES",
 ]
 
@@ -273,6 +274,9 @@ class FastSystem:
         Cz: (r, n) performance rows incl. ``Dzw`` acting on the filter's output.
         Dzu: (r, m) feed-through of ``u`` into ``z``.
         delta: () fast step, s.
+        Gamma_w: (n, q) ZOH input matrix of the (held) input that drives ``E``: the
+            white noise into the shaping filter when shaped, else the forces.
+        Dzw: (r, q) feed-through of that input into ``z`` (zero when shaped).
     """
 
     Phi: jax.Array
@@ -282,6 +286,8 @@ class FastSystem:
     Cz: jax.Array
     Dzu: jax.Array
     delta: jax.Array
+    Gamma_w: jax.Array
+    Dzw: jax.Array
 
 
 def squarings_for(A, scale, dt, target: float = 0.25) -> int:
@@ -324,15 +330,16 @@ def _sample_core(A, B, E, W, scale, dt, k, noise):
         return (p_ @ p_, p_ @ g_ + g_, q_ + p_ @ q_ @ p_.T), None
 
     (phi, gam, qd), _ = jax.lax.scan(body, (phi, gam, qd), None, length=k)
+    _, gw = _held_gamma(At, Et, dt, k)
     if noise == "held":
         # white noise of intensity W held over each step: covariance W / dt per step
-        _, gw = _held_gamma(At, Et, dt, k)
         qd = gw @ (W / dt) @ gw.T
     qd = 0.5 * (qd + qd.T)
     phi = phi * s[:, None] / s[None, :]
     gam = gam * s[:, None]
+    gw = gw * s[:, None]
     qd = qd * s[:, None] * s[None, :]
-    return phi, gam, qd
+    return phi, gam, qd, gw
 
 
 def _held_gamma(At, Et, dt, k):
@@ -385,20 +392,19 @@ def sample_fast(ev: EvalPlant, tau, N: int, W, *, f_band: float = 1000.0, shaped
         nf = filt.Af.shape[0]
         Cz = jnp.concatenate([Cz, ev.Dzw @ jnp.asarray(filt.Cf, dtype=dtype)], axis=1)
         scale = jnp.concatenate([scale, jnp.ones(nf, dtype=dtype)])
-    elif not isinstance(ev.Dzw, jax.core.Tracer) and np.any(np.asarray(ev.Dzw) != 0):
-        raise ValueError("shaped=False with a static disturbance feed-through Dzw is not supported")
     dt = jnp.asarray(tau, dtype=dtype) / N
     if k is None:
         if isinstance(pl.A, jax.core.Tracer) or isinstance(dt, jax.core.Tracer):
             k = 40
         else:
             k = squarings_for(pl.A, scale, dt)
-    phi, gam, qd = _sample_core(pl.A, pl.B, pl.E, W, scale, dt, int(k), noise)
+    phi, gam, qd, gw = _sample_core(pl.A, pl.B, pl.E, W, scale, dt, int(k), noise)
     if not isinstance(phi, jax.core.Tracer):
         bad = [nm for nm, x in (("Phi", phi), ("Gamma", gam), ("Qd", qd)) if not np.all(np.isfinite(np.asarray(x)))]
         if bad:
             raise SamplingError(f"sample_fast: non-finite {bad} at Delta={float(dt):.6g} s with k={k} squarings")
-    return FastSystem(Phi=phi, Gamma=gam, Qd=qd, C=pl.C, Cz=Cz, Dzu=ev.Dzu, delta=dt)
+    dzw = jnp.zeros_like(ev.Dzw) if shaped else ev.Dzw
+    return FastSystem(Phi=phi, Gamma=gam, Qd=qd, C=pl.C, Cz=Cz, Dzu=ev.Dzu, delta=dt, Gamma_w=gw, Dzw=dzw)
 
 
 # ----------------------------------------------------------------------------- compensators
@@ -605,3 +611,35 @@ def loop_response(fs: FastSystem, comp: Compensator, iters: int = 40) -> LoopRes
     return LoopResult(z_rms=g(_sqrt_pos(jnp.mean(var_z, 0))), z_peak=g(3 * _sqrt_pos(jnp.max(var_z, 0))),
                       u_rms=g(_sqrt_pos(jnp.mean(var_u, 0))), u_peak=g(3 * _sqrt_pos(jnp.max(var_u, 0))),
                       y_rms=g(_sqrt_pos(jnp.mean(var_y, 0))), spectral_radius=rho, stable=stable)
+
+
+def loop_frf(fs: FastSystem, comp: Compensator, freqs_hz):
+    """Frequency response from the held disturbance input to ``z`` of a time-invariant loop.
+
+    Only for compensators whose matrices are the same for every l (everything here
+    but POF, which is periodic).  ``H(e^{i w Delta}) = Gz (zI - A)^-1 [Gamma_w; 0] + Dzw``
+    with ``A`` the one-step closed loop and ``Gz = [Cz + Dzu Dc C, Dzu Cc]``.
+
+    Args:
+        fs: :class:`FastSystem` (use ``shaped=False`` for force-to-output FRFs).
+        comp: time-invariant :class:`Compensator`.
+        freqs_hz: (F,) frequencies, Hz (below ``1 / (2 Delta)``).
+
+    Returns:
+        (F, r, q) complex.
+    """
+    if not isinstance(comp.Ac, jax.core.Tracer):
+        for x in (comp.Ac, comp.Bc, comp.Cc, comp.Dc):
+            if np.asarray(x).shape[0] > 1 and not np.allclose(np.asarray(x), np.asarray(x)[:1]):
+                raise ValueError("loop_frf needs a time-invariant compensator (same matrices for every l)")
+    a_l, _ = closed_loop_periodic(fs, comp)
+    a = a_l[0]
+    n, nt = fs.Phi.shape[0], a.shape[0]
+    bw = jnp.concatenate([fs.Gamma_w, jnp.zeros((nt - n, fs.Gamma_w.shape[1]), dtype=a.dtype)], axis=0)
+    gz = jnp.concatenate([fs.Cz + fs.Dzu @ comp.Dc[0] @ fs.C, fs.Dzu @ comp.Cc[0]], axis=1)
+    zs = jnp.exp(2j * jnp.pi * jnp.asarray(freqs_hz) * fs.delta)
+
+    def one(z):
+        return gz @ jnp.linalg.solve(z * jnp.eye(nt, dtype=a.dtype) - a, bw) + fs.Dzw
+
+    return jax.vmap(one)(zs)

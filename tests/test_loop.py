@@ -1,5 +1,8 @@
 """The realistic sampled loop (jaxplat.loop): sampling, compensator form, closed loop, statistics."""
 
+import dataclasses
+
+import control
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,6 +17,7 @@ from jaxplat.loop import (
     closed_loop_periodic,
     delay_compensator,
     dlyap_doubling,
+    loop_frf,
     loop_response,
     sample_fast,
     scale_compensator,
@@ -149,8 +153,7 @@ def test_delay_shifts_the_output_by_whole_steps(toy):
     plant, omega = toy
     fs = sample_fast(_ev(plant, omega), TAU, N, 1.0, shaped=False)
     comp = ppf_compensator(1e3, 60.0, 0.3, TAU, N, p=2)
-    fs0 = fs.__class__(Phi=fs.Phi * 0, Gamma=fs.Gamma * 0, Qd=fs.Qd, C=fs.C, Cz=fs.Cz, Dzu=fs.Dzu,
-                       delta=fs.delta)  # open the loop: only the compensator's response
+    fs0 = dataclasses.replace(fs, Phi=fs.Phi * 0, Gamma=fs.Gamma * 0)  # only the compensator's response
     x0 = np.asarray(jnp.linalg.pinv(fs.C) @ jnp.ones(2))
     _, _, u0 = _simulate(fs0, comp, x0, np.zeros(comp.n_states), 6)
     dly = delay_compensator(comp, 2)
@@ -245,3 +248,20 @@ def test_compensator_shapes_and_type():
     assert d.n_states == 2 + 10 and d.Dc.shape == (3, 5, 4)
     with pytest.raises(ValueError, match="steps"):
         delay_compensator(c, -1)
+
+
+def test_loop_frf_matches_python_control_feedback(toy):
+    plant, omega = toy
+    fs = sample_fast(_ev(plant, omega), TAU, N, 1.0, shaped=False)
+    g = 0.02
+    comp = dvf_compensator(g, TAU, N, m=2)
+    dt = TAU / N
+    Phi, Gam, Gw, C = (np.asarray(x) for x in (fs.Phi, fs.Gamma, fs.Gamma_w, fs.C))
+    A = Phi + Gam @ (-g * np.eye(2)) @ C  # u_j = -g y_j closed by hand
+    freqs = np.array([10.0, 46.0, 80.0, 300.0])
+    h = np.asarray(loop_frf(fs, comp, freqs))
+    ref = control.ss(A, Gw, C, np.zeros((2, 2)), dt)
+    for i, f in enumerate(freqs):
+        np.testing.assert_allclose(h[i], ref(np.exp(2j * np.pi * f * dt)), rtol=1e-9)
+    with pytest.raises(ValueError, match="time-invariant"):
+        loop_frf(fs, pof_compensator(jnp.asarray(np.random.default_rng(0).normal(size=(N, 2, 2))), TAU), freqs)
