@@ -265,3 +265,61 @@ def test_loop_frf_matches_python_control_feedback(toy):
         np.testing.assert_allclose(h[i], ref(np.exp(2j * np.pi * f * dt)), rtol=1e-9)
     with pytest.raises(ValueError, match="time-invariant"):
         loop_frf(fs, pof_compensator(jnp.asarray(np.random.default_rng(0).normal(size=(N, 2, 2))), TAU), freqs)
+
+
+@pytest.fixture(scope="module")
+def paper_full():
+    from dataclasses import replace
+
+    from jaxplat.design import paper_design
+    from jaxplat.statespace import reduced_plant
+
+    d = paper_design()
+    d = d.replace(damping=replace(d.damping, model="modal"))
+    return d, reduced_plant(d, f_max_hz=np.inf)
+
+
+def _dc(A, B, C, D):
+    return -np.asarray(C) @ np.linalg.solve(np.asarray(A), np.asarray(B)) + np.asarray(D)
+
+
+def test_static_correction_restores_the_dc_gain_of_the_full_plant(paper_full):
+    from jaxplat.loop import evaluation_plant
+
+    d, full = paper_full
+    ref = evaluation_plant(d, full=full)  # every mode, nothing to correct
+    assert ref.n_modes == full.n_modes and np.all(np.asarray(ref.Dzu) == 0)
+    g_ref = _dc(ref.plant.A, ref.plant.B, ref.Cz, ref.Dzu)[8:]
+    w_ref = _dc(ref.plant.A, ref.plant.E, ref.Cz, ref.Dzw)[8:]
+    ev = evaluation_plant(d, n_modes=6, full=full)
+    g = _dc(ev.plant.A, ev.plant.B, ev.Cz, ev.Dzu)[8:]
+    np.testing.assert_allclose(g[:3], g_ref[:3], rtol=1e-9, atol=1e-9 * np.max(np.abs(g_ref[:3])))
+    # the piezo loads are self-equilibrated: no static force reaches the base (N/V)
+    assert np.max(np.abs(g[3:])) < 1e-12 and np.max(np.abs(g_ref[3:])) < 1e-12
+    np.testing.assert_allclose(w_ref[3:], np.eye(3), atol=1e-9)  # statics: the load reaches the base
+    np.testing.assert_allclose(_dc(ev.plant.A, ev.plant.E, ev.Cz, ev.Dzw)[8:], w_ref, rtol=1e-9,
+                               atol=1e-9 * np.max(np.abs(w_ref)))
+    bare = evaluation_plant(d, n_modes=6, full=full, static=False)
+    err = np.max(np.abs(_dc(bare.plant.A, bare.plant.B, bare.Cz, bare.Dzu)[8:11] - g_ref[:3]))
+    assert err > 1e-3 * np.max(np.abs(g_ref[:3]))  # measured 1.7 % of the DC gain at 6 modes
+
+
+def test_aa_filter_and_export_arrays(paper_full):
+    from jaxplat.loop import aa_filter, evaluation_plant, plant_eval_arrays
+
+    a, b, c = aa_filter(2, 2000.0)
+    h = lambda f: (c @ np.linalg.solve(2j * np.pi * f * np.eye(2) - a, b)).item()  # noqa: E731
+    np.testing.assert_allclose(abs(h(1e-3)), 1.0, rtol=1e-9)
+    np.testing.assert_allclose(abs(h(2000.0)), 1 / np.sqrt(2), rtol=1e-9)
+    with pytest.raises(ValueError, match="f_cut_hz"):
+        aa_filter(2, -1.0)
+    d, full = paper_full
+    ev = evaluation_plant(d, n_modes=6, full=full, aa_order=2, aa_cut_hz=2000.0)
+    out = plant_eval_arrays(ev, 5e-4)
+    assert out["A"].shape == (12 + 16, 12 + 16) and out["C"].shape == (8, 28)
+    assert out["Cz"].shape == (14, 28) and out["Dz"].shape == (14, 8 + 3)
+    assert out["filter_A"].shape == (2, 2) and out["noise_psd"].shape == (3, 3)
+    assert out["z_names"][8:] == ["rwa_x", "rwa_y", "rwa_z", "base_fx", "base_fy", "base_fz"]
+    # the sensor rows of C read the filter; at DC the filtered sensor equals the raw one
+    np.testing.assert_allclose(_dc(ev.plant.A, ev.plant.B, ev.plant.C, np.zeros((8, 8))),
+                               _dc(ev.plant.A, ev.plant.B, ev.Cz[:8], np.zeros((8, 8))), rtol=1e-9, atol=1e-20)
