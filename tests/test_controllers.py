@@ -82,6 +82,9 @@ def test_dvf_compensator_is_static_gain():
     np.testing.assert_allclose(np.asarray(c.Dc[2]), -np.diag([1.0, 2.0]))
 
 
+# SciPy's direct solve reports a tiny rcond: the state units span 1e-9 .. 1e-3 (a scaling,
+# not a near-singular equation); the result agrees with loop.dlyap_doubling to 1e-10.
+@pytest.mark.filterwarnings("ignore::scipy.linalg.LinAlgWarning")
 def test_h2_cost_matches_scipy_lyapunov(toy):
     _, fs = toy
     comp = delay_compensator(lowpass_dvf_compensator(0.01, 300.0, 0.7, TAU, N, p=2), 1)
