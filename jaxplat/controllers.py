@@ -1,4 +1,4 @@
-"""Controller structures in the one periodic fast-rate form of :class:`jaxplat.loop.Compensator`.
+"""Controller structures in the one periodic fast-rate form of :class:`jaxplat.compensator.Compensator`.
 
 Every controller here is returned as ``Compensator(Ac, Bc, Cc, Dc, tau)`` with
 ``u_j = Cc[l] xc_j + Dc[l] y(j Delta)``, ``xc_{j+1} = Ac[l] xc_j + Bc[l] y(j Delta)``,
@@ -31,9 +31,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .compensator import Compensator, delay_compensator
 from .discrete import zoh
 from .linalg import dlyap
-from .loop import Compensator, FastSystem, closed_loop_periodic, delay_compensator
+from .loop import FastSystem, closed_loop_periodic
 
 __all__ = [
     "pof_compensator",
