@@ -90,7 +90,7 @@ class ReducedModel:
     Attributes:
         plant: the :class:`Plant` (2r states, ``x = [eta, eta_dot]`` in the retained basis).
         omega: (r,) retained natural frequencies, rad/s.
-        zeta: (r,) modal damping ratios.
+        zeta: (r,) modal damping ratios (:func:`damping_zeta`).
         phi: (n_red, r) retained (mass-normalised) mode shapes on the constrained DOF.
         h: (n_red, m) actuator influence on the constrained DOF (N/V).
         P: (n_red, p) sensor map on the constrained DOF (V s/m incl. G_c).
@@ -123,6 +123,32 @@ class ReducedModel:
 def rayleigh_zeta(omega, damping):
     """Modal damping ratios of ``L = a K + b M``: ``2 zeta omega = a omega^2 + b``."""
     return 0.5 * (damping.stiffness_coef * omega + damping.mass_coef / omega)
+
+
+def damping_zeta(omega, damping):
+    """Modal damping ratios (r,) of the damping model ``damping.model`` (static).
+
+    * ``"rayleigh"`` (the paper's, Eq. 21): :func:`rayleigh_zeta`.  With the paper's
+      ``2e-4`` on K the ratio grows with frequency (zeta = 1 near 1.6 kHz), which
+      hides the spill-over of the high modes.
+    * ``"modal"``: ``zeta_i = damping.modal_zeta`` (a scalar for every mode, or a
+      per-mode array of which the first r entries are used); 0.5 % is the
+      evaluation plant's default (docs/realistic_loop.md).
+
+    Args:
+        omega: (r,) natural frequencies, rad/s.
+        damping: :class:`jaxplat.design.Damping`.
+    """
+    if damping.model == "rayleigh":
+        return rayleigh_zeta(omega, damping)
+    if damping.model == "modal":
+        z = jnp.asarray(damping.modal_zeta, dtype=omega.dtype)
+        if z.ndim == 0:
+            return jnp.broadcast_to(z, omega.shape)
+        if z.shape[0] < omega.shape[0]:
+            raise ValueError(f"damping.modal_zeta has {z.shape[0]} entries for {omega.shape[0]} modes")
+        return z[: omega.shape[0]]
+    raise ValueError(f"damping.model must be 'rayleigh' or 'modal', got {damping.model!r}")
 
 
 def combine_pairs(phi, groups):
@@ -210,14 +236,19 @@ def projected_plant(design, n_modes: int, eigensolver: str = "full", groups=None
     if form == "modal":
         w2 = lam[:r] if groups is None else jnp.stack([jnp.mean(lam[np.asarray(g)]) for g in groups])
         omega = jnp.sqrt(w2)
-        zeta = rayleigh_zeta(omega, design.damping)
+        zeta = damping_zeta(omega, design.damping)
         plant = modal_plant(omega, zeta, V.T @ h, P.T @ V, V.T @ Bf)
         return ReducedModel(plant=plant, omega=omega, zeta=zeta, phi=V, h=h, P=P, Bf=Bf, Cz_rwa=Cz_rwa,
                             Cz_base=Cz_base, omega2=lam, fe=fe)
     Kr = V.T @ K @ V
     Mr = V.T @ M @ V
     Kr, Mr = 0.5 * (Kr + Kr.T), 0.5 * (Mr + Mr.T)
-    Dr = design.damping.stiffness_coef * Kr + design.damping.mass_coef * Mr
+    if design.damping.model == "rayleigh":  # static
+        Dr = design.damping.stiffness_coef * Kr + design.damping.mass_coef * Mr
+    else:  # modal ratios on the projected basis: D_r = M_r diag(2 zeta omega)
+        w_r = jnp.sqrt(jnp.diagonal(Kr) / jnp.diagonal(Mr))
+        Dr = Mr * (2.0 * damping_zeta(w_r, design.damping) * w_r)[None, :]
+        Dr = 0.5 * (Dr + Dr.T)
     m = h.shape[1]
     sol = jnp.linalg.solve(Mr, jnp.concatenate([Kr, Dr, V.T @ h, V.T @ Bf], axis=1))
     z = jnp.zeros((r, r), dtype=V.dtype)
@@ -227,7 +258,7 @@ def projected_plant(design, n_modes: int, eigensolver: str = "full", groups=None
     cm = P.T @ V
     C = jnp.concatenate([jnp.zeros_like(cm), cm], axis=1)
     omega = jnp.sqrt(jnp.diagonal(Kr) / jnp.diagonal(Mr))
-    return ReducedModel(plant=Plant(A=A, B=B, C=C, E=E), omega=omega, zeta=rayleigh_zeta(omega, design.damping),
+    return ReducedModel(plant=Plant(A=A, B=B, C=C, E=E), omega=omega, zeta=damping_zeta(omega, design.damping),
                         phi=V, h=h, P=P, Bf=Bf, Cz_rwa=Cz_rwa, Cz_base=Cz_base, omega2=lam, fe=fe)
 
 
@@ -281,5 +312,5 @@ def reduced_plant(design, n_modes: int = 6, f_max_hz: float | None = None, combi
     return projected_plant(design, int(n_modes), eigensolver, groups, moment_arm, form)
 
 
-__all__ += ["ReducedModel", "reduced_plant", "projected_plant", "rayleigh_zeta", "combine_pairs",
+__all__ += ["ReducedModel", "reduced_plant", "projected_plant", "rayleigh_zeta", "damping_zeta", "combine_pairs",
             "modal_plant", "EIGENSOLVERS", "FORMS"]
