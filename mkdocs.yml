@@ -65,6 +65,7 @@ nav:
   - Design optimisation: optimize.md
   - Reaction-wheel sweeps: rwa.md
   - Monte Carlo: montecarlo.md
+  - Realistic loop and controllers: realistic_loop.md
   - Batching and vmap: batching.md
   - Performance: performance.md
   - Theory:
@@ -96,6 +97,9 @@ nav:
       - jaxplat.pof: api/pof.md
       - jaxplat.disturbance: api/disturbance.md
       - jaxplat.response: api/response.md
+      - jaxplat.loop: api/loop.md
+      - jaxplat.compensator: api/compensator.md
+      - jaxplat.controllers: api/controllers.md
       - jaxplat.paper: api/paper.md
       - jaxplat.optim: api/optim.md
       - jaxplat.scatter: api/scatter.md
@@ -103,6 +107,7 @@ nav:
       - jaxplat.batching: api/batching.md
       - jaxplat.rwa: api/rwa.md
       - jaxplat.runtime: api/runtime.md
+      - jaxplat.xla_runtime: api/xla_runtime.md
       - jaxplat.config: api/config.md
       - jaxplat.schema: api/schema.md
       - jaxplat.io: api/io.md

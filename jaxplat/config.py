@@ -588,6 +588,10 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
         if tuple(np.shape(old)) != arr.shape:  # schema and design disagree: say so
             raise _bad(source, key, value, f"the design's leaf has shape {tuple(np.shape(old))}")
         design = _replace_leaf(design, leaf_path, jnp.asarray(arr, dtype=jnp.asarray(old).dtype))
+    for key, part, attr in (("design.piezo.layout", "piezo", "layout"), ("design.damping.model", "damping", "model")):
+        if key in flat:  # static choices of a design part
+            design = dataclasses.replace(design, **{part: dataclasses.replace(getattr(design, part),
+                                                                               **{attr: flat[key]})})
     s = np.asarray(design.piezo.start, dtype=np.float64)
     end = s + np.asarray(design.piezo.extent, dtype=np.float64)
     if np.any(end > 1 + 1e-9):

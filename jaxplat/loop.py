@@ -43,6 +43,7 @@ import numpy as np
 
 from .compensator import Compensator, delay_compensator, scale_compensator
 from .disturbance import band_limit_filter, shaped_plant
+from .linalg import dlyap
 from .statespace import Plant, ReducedModel, modal_plant, reduced_plant
 
 __all__ = [
@@ -59,7 +60,6 @@ __all__ = [
     "delay_compensator",
     "scale_compensator",
     "closed_loop_periodic",
-    "dlyap_doubling",
     "LoopResult",
     "loop_response",
     "plant_eval_arrays",
@@ -437,45 +437,6 @@ def closed_loop_periodic(fs: FastSystem, comp: Compensator):
     return a_l, mono
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
-def dlyap_doubling(a, q, iters: int = 40):
-    """``a X a^T - X + q = 0`` by the doubling (squared Smith) iteration.
-
-    ``X = sum_k a^k q a^{k T}`` summed as ``X <- X + A X A^T``, ``A <- A^2``: after
-    ``iters`` steps ``2^iters`` terms.  For the large evaluation loops (n ~ 250) where
-    the Kronecker solve of :func:`jaxplat.linalg.dlyap` would need an (n^2, n^2)
-    matrix.  Needs ``rho(a) < 1``; the neglected tail is of the order of
-    ``rho^(2^iters)`` (``iters = 40`` covers ``rho < 1 - 1e-10``).
-
-    Gradient (custom VJP, as :func:`jaxplat.linalg.dlyap`): with the adjoint
-    ``Y = dlyap(a^T, Xbar)``, ``qbar = Y`` and ``abar = Y a X^T + Y^T a X``.
-    """
-    return _doubling(a, q, iters)
-
-
-def _doubling(a, q, iters):
-    def body(c, _):
-        x, ak = c
-        return (x + ak @ x @ ak.T, ak @ ak), None
-
-    (x, _), _ = jax.lax.scan(body, (q, a), None, length=iters)
-    return 0.5 * (x + x.T)
-
-
-def _dd_fwd(a, q, iters):
-    x = _doubling(a, q, iters)
-    return x, (a, x)
-
-
-def _dd_bwd(iters, res, xbar):
-    a, x = res
-    y = _doubling(a.T, 0.5 * (xbar + xbar.T), iters)
-    return y @ a @ x.T + y.T @ a @ x, y
-
-
-dlyap_doubling.defvjp(_dd_fwd, _dd_bwd)
-
-
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class LoopResult:
@@ -504,8 +465,8 @@ def _sqrt_pos(v):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, v, 1.0)), 0.0)
 
 
-@functools.partial(jax.jit, static_argnames=("iters",))
-def loop_response(fs: FastSystem, comp: Compensator, iters: int = 40) -> LoopResult:
+@jax.jit
+def loop_response(fs: FastSystem, comp: Compensator) -> LoopResult:
     """Stationary covariance response of the periodic loop (fast-instant statistics).
 
     ``Xi_0 = dlyap(M, Q_tau)`` with ``Q_tau`` the noise accumulated over one tau
@@ -529,7 +490,10 @@ def loop_response(fs: FastSystem, comp: Compensator, iters: int = 40) -> LoopRes
     rho = jnp.max(jnp.abs(jnp.linalg.eigvals(jax.lax.stop_gradient(mono))))
     stable = rho < 1.0
     m_safe = jnp.where(stable, mono, jnp.zeros_like(mono))
-    x0 = dlyap_doubling(m_safe, 0.5 * (q_tau + q_tau.T), iters)
+    x0 = dlyap(m_safe, 0.5 * (q_tau + q_tau.T))  # doubling, O(n^3): fine for the ~250-state loops
+    # a loop so close to the stability boundary that the solve cannot converge is not stable
+    stable = stable & jnp.all(jnp.isfinite(x0))
+    x0 = jnp.where(stable, x0, jnp.zeros_like(x0))
     _, xs = jax.lax.scan(prop, x0, a_l)  # xs[l] = Xi_l, l = 0..N-1
 
     zc = jnp.concatenate([fs.Cz, jnp.zeros((fs.Cz.shape[0], nt - n), dtype=dtype)], axis=1)

@@ -66,20 +66,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .design import PIEZO_LAYOUTS as LAYOUTS
-from .frame import element_data, transform
+from .frame import element_data, patch_end_vectors, transform
 
 __all__ = ["actuator_matrix", "sensor_matrix", "piezo_vectors", "element_piezo_vectors", "LAYOUTS"]
-
-_U = np.array([0, 6])
-_W = np.array([2, 4, 8, 10])
-_WSIGN = np.array([1.0, -1.0, 1.0, -1.0])
-
-
-def _hermite_slope(x, L):
-    """d/dx of the cubic Hermite functions for DOF [w1, w1', w2, w2'] at x (4,)."""
-    xi = x / L
-    return jnp.stack([(-6 * xi + 6 * xi**2) / L, 1 - 4 * xi + 3 * xi**2, (6 * xi - 6 * xi**2) / L, -2 * xi + 3 * xi**2])
-
 
 def element_piezo_vectors(L, a, b):
     """Local 12-vectors ``(du, dw)`` with ``du . q = u(b) - u(a)`` and ``dw . q = w'(b) - w'(a)``.
@@ -87,13 +76,10 @@ def element_piezo_vectors(L, a, b):
     ``q`` is the element's local DOF vector (Eq. 1 order), w the deflection along
     local z (``w' = -theta_y``), ``0 <= a <= b <= L`` the patch ends (m).
     The actuator load per volt is ``N_p (du - z_p dw)``, the sensor charge per unit
-    displacement ``b e31 (du + z_p dw)`` (module docstring).
+    displacement ``b e31 (du + z_p dw)`` (module docstring).  The Euler-Bernoulli
+    element's fields: :func:`jaxplat.frame.patch_end_vectors` without sections.
     """
-    lin = lambda x: jnp.stack([1 - x / L, x / L])  # noqa: E731
-    du = jnp.zeros(12, dtype=L.dtype).at[_U].set(lin(b) - lin(a))
-    dslope = (_hermite_slope(b, L) - _hermite_slope(a, L)) * jnp.asarray(_WSIGN, dtype=L.dtype)
-    dw = jnp.zeros(12, dtype=L.dtype).at[_W].set(dslope)
-    return du, dw
+    return patch_end_vectors(L, None, None, a, b)
 
 
 def piezo_vectors(design, moment_arm: str = "centroid"):
@@ -126,8 +112,10 @@ def piezo_vectors(design, moment_arm: str = "centroid"):
         raise ValueError(f"design.piezo.layout must be one of {LAYOUTS}, got {layout!r}")
     s = design.piezo.split
 
-    def one(L, a, b, R, zp_, Np_, bw_):
-        du, dw = element_piezo_vectors(L, a, b)
+    def one(L, base, patch, a, b, R, zp_, Np_, bw_):
+        # the element's own fields: Hermite for Euler-Bernoulli, the exact static shapes of
+        # the Timoshenko element (statically exact patch-end loads there)
+        du, dw = patch_end_vectors(L, base, patch, a, b)
         T = transform(R)
         if layout == "opposite_face":
             act = Np_ * (du - zp_ * dw)
@@ -143,7 +131,10 @@ def piezo_vectors(design, moment_arm: str = "centroid"):
                 sen = s * bw_ * e31 * (upper - lower)
         return T.T @ act, T.T @ sen
 
-    act_e, sen_e = jax.vmap(one)(data["L"][el], data["a"][el], data["b"][el], data["R"][el], zp, Np, bw)
+    base_el = jax.tree_util.tree_map(lambda x: x[el], data["base"])
+    patch_el = jax.tree_util.tree_map(lambda x: x[el], data["patch"])
+    act_e, sen_e = jax.vmap(one)(data["L"][el], base_el, patch_el, data["a"][el], data["b"][el], data["R"][el],
+                                 zp, Np, bw)
     dofs = (6 * msh.conn[el][:, :, None] + np.arange(6)[None, None, :]).reshape(len(el), 12)
     act = jnp.zeros((msh.n_dof, n_pairs), dtype=act_e.dtype)
     sen = jnp.zeros((msh.n_dof, n_pairs), dtype=act_e.dtype)

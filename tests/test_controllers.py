@@ -83,7 +83,7 @@ def test_dvf_compensator_is_static_gain():
 
 
 # SciPy's direct solve reports a tiny rcond: the state units span 1e-9 .. 1e-3 (a scaling,
-# not a near-singular equation); the result agrees with loop.dlyap_doubling to 1e-10.
+# not a near-singular equation); the result agrees with linalg.dlyap (doubling) to 1e-10.
 @pytest.mark.filterwarnings("ignore::scipy.linalg.LinAlgWarning")
 def test_h2_cost_matches_scipy_lyapunov(toy):
     _, fs = toy

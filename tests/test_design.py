@@ -23,7 +23,7 @@ from jaxplat.design import (
 def test_paper_design_is_a_pytree_of_arrays():
     d = paper_design()
     leaves, treedef = jax.tree_util.tree_flatten(d)
-    assert len(leaves) == 23  # 3 + 4 (materials) + 5 + 3 + 4 + 2 + 2
+    assert len(leaves) == 25  # 3 + 4 (materials) + 5 + 3 + 5 + 2 + 3
     for x in leaves:
         assert isinstance(x, jax.Array)
         assert x.dtype == jnp.float64

@@ -16,7 +16,6 @@ from jaxplat.loop import (
     SamplingError,
     closed_loop_periodic,
     delay_compensator,
-    dlyap_doubling,
     loop_frf,
     loop_response,
     sample_fast,
@@ -175,24 +174,6 @@ def test_pof_special_case_matches_response_module(toy):
     np.testing.assert_allclose(res.z_rms, ref.output_rms, rtol=1e-8)
     np.testing.assert_allclose(res.u_peak, ref.actuator_peak, rtol=1e-8)
     np.testing.assert_allclose(res.u_rms, ref.actuator_rms, rtol=1e-8)
-
-
-def test_dlyap_doubling_matches_scipy_and_its_gradient():
-    rng = np.random.default_rng(1)
-    a = rng.normal(size=(6, 6))
-    a = 0.97 * a / np.max(np.abs(np.linalg.eigvals(a)))
-    q = rng.normal(size=(6, 6))
-    q = q @ q.T
-    x = dlyap_doubling(jnp.asarray(a), jnp.asarray(q))
-    np.testing.assert_allclose(x, sl.solve_discrete_lyapunov(a, q), rtol=1e-9)
-    w = rng.normal(size=(6, 6))
-
-    def f(s):
-        return jnp.sum(w * dlyap_doubling(jnp.asarray(a) * s, jnp.asarray(q)))
-
-    g = jax.grad(f)(1.0)
-    h = 1e-6
-    np.testing.assert_allclose(g, (f(1.0 + h) - f(1.0 - h)) / (2 * h), rtol=1e-6)
 
 
 def test_loop_response_unstable_is_inf_and_gradient_matches_fd(toy):

@@ -100,10 +100,18 @@ def design_from_dict(d: dict, dtype=None):
                 if (name, g_name) == ("sections", "shear_coef"):  # design.json written before it existed
                     sub[g_name] = jnp.full(dmod.N_ELEMENTS, dmod.RECTANGLE_SHEAR_COEF, dtype=dt)
                     continue
+                if g.default is not dataclasses.MISSING:  # a leaf added later, with its default
+                    sub[g_name] = jnp.asarray(g.default, dtype=dt)
+                    continue
                 raise ConfigError(f"design dict: missing key {name}.{g_name}")
             x = v[g_name]
             if _is_static(g):
-                sub[g_name] = tuple(int(t) for t in x)
+                if isinstance(g.default, str):
+                    if not isinstance(x, str):
+                        raise ConfigError(f"design dict: {name}.{g_name} must be a string, got {x!r}")
+                    sub[g_name] = x
+                else:
+                    sub[g_name] = tuple(int(t) for t in x)
             else:
                 try:
                     sub[g_name] = jnp.asarray(np.asarray(x, dtype=np.float64), dtype=dt)
