@@ -31,12 +31,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .compensator import Compensator, delay_compensator
+from .compensator import Compensator, delay_compensator, scale_compensator
 from .discrete import zoh
 from .linalg import dlyap
-from .loop import FastSystem, closed_loop_periodic
+from .loop import FastSystem, closed_loop_periodic, loop_response
 
 __all__ = [
+    "assess",
     "pof_compensator",
     "dvf_compensator",
     "siso_bank",
@@ -276,4 +277,23 @@ def controller_arrays(comp: Compensator, K=None) -> dict:
                Dc=np.asarray(comp.Dc), tau=float(comp.tau))
     if K is not None:
         out["K"] = np.asarray(K)
+    return out
+
+
+def assess(fs, comp, op, v_limit: float) -> dict:
+    """Sensor, RWA-translation and base-force attenuation (dB, worst axis), 3-sigma voltage,
+    spectral radius and the same radius at 2x the gains, of one compensator on one plant."""
+    r = loop_response(fs, comp)
+    r2 = loop_response(fs, scale_compensator(comp, 2.0))
+    out = dict(spectral_radius=float(r.spectral_radius), spectral_radius_2x=float(r2.spectral_radius),
+               stable=bool(r.stable), stable_2x=bool(r2.stable))
+    if r.stable:
+        att = 20 * np.log10(np.asarray(op.z_rms) / np.asarray(r.z_rms))
+        out.update(sensor_attenuation_db=att[:8].tolist(), sensor_attenuation_db_min=float(att[:8].min()),
+                   rwa_attenuation_db=float(att[8:11].min()), base_force_attenuation_db=float(att[11:14].min()),
+                   voltage_3sigma_v=float(np.max(np.asarray(r.u_peak))))
+    out["meets_target"] = bool(out["stable_2x"] and out.get("sensor_attenuation_db_min", -np.inf) >= 20.0
+                               and out.get("rwa_attenuation_db", -np.inf) >= 10.0
+                               and out.get("base_force_attenuation_db", -np.inf) >= 10.0
+                               and out.get("voltage_3sigma_v", np.inf) <= v_limit)
     return out

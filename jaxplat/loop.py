@@ -63,6 +63,8 @@ __all__ = [
     "LoopResult",
     "loop_response",
     "plant_eval_arrays",
+    "realistic_evaluation_plant",
+    "REALISTIC",
     "loop_frf",
     "Z_NAMES",
 ]
@@ -236,26 +238,34 @@ def evaluation_plant(design, *, n_modes: int | None = None, f_max_hz: float | No
     return evaluation_plant_from_model(full, r, aa_order, aa_cut_hz, static)
 
 
-def plant_eval_arrays(ev: EvalPlant, noise_psd) -> dict:
+def plant_eval_arrays(ev: EvalPlant, noise_psd, shaping=None) -> dict:
     """The export arrays of an evaluation plant (NumPy; the caller writes the files).
+
+    The anti-aliasing filter's states are part of ``A`` (``C`` reads the filtered sensor
+    signal); ``filter_*`` is only the disturbance shaping filter.
 
     Args:
         ev: :class:`EvalPlant`.
         noise_psd: (q, q) or scalar two-sided intensity of the white noise driving the
             disturbance's band-limiting filter, N^2/Hz (= N^2 s).
+        shaping: the disturbance shaping filter (:func:`jaxplat.disturbance.band_limit_filter`;
+            default: the paper run's 1 kHz band limit).
 
     Returns:
         dict of ``A, B, C, E, Cz, Dz`` (``Dz = [Dzu, Dzw]``), ``noise_psd``,
-        ``filter_A, filter_B, filter_C`` (one AA channel) and ``z_names``.
+        ``filter_A, filter_B, filter_C`` (the shaping filter), ``aa_A, aa_B, aa_C`` (one
+        AA channel, for reference: already inside ``A``) and ``z_names``.
     """
     q = ev.plant.E.shape[1]
     w = np.asarray(noise_psd, dtype=float)
     w = w * np.eye(q) if w.ndim == 0 else w
+    shaping = band_limit_filter(1000.0, q=q) if shaping is None else shaping
     return dict(A=np.asarray(ev.plant.A), B=np.asarray(ev.plant.B), C=np.asarray(ev.plant.C),
                 E=np.asarray(ev.plant.E), Cz=np.asarray(ev.Cz),
                 Dz=np.concatenate([np.asarray(ev.Dzu), np.asarray(ev.Dzw)], axis=1),
-                noise_psd=w, filter_A=np.asarray(ev.aa_A), filter_B=np.asarray(ev.aa_B),
-                filter_C=np.asarray(ev.aa_C), z_names=list(ev.z_names))
+                noise_psd=w, filter_A=np.asarray(shaping.Af), filter_B=np.asarray(shaping.Bf),
+                filter_C=np.asarray(shaping.Cf), aa_A=np.asarray(ev.aa_A), aa_B=np.asarray(ev.aa_B),
+                aa_C=np.asarray(ev.aa_C), z_names=list(ev.z_names))
 
 
 # ----------------------------------------------------------------------------- sampling
@@ -547,3 +557,18 @@ def loop_frf(fs: FastSystem, comp: Compensator, freqs_hz):
         return gz @ jnp.linalg.solve(z * jnp.eye(nt, dtype=a.dtype) - a, bw) + fs.Dzw
 
     return jax.vmap(one)(zs)
+
+
+#: The realistic evaluation of the acceptance tests (docs/realistic_loop.md): every mode,
+#: 0.5 % modal damping, a one-Delta computation delay, a 2nd-order 2 kHz AA filter per sensor.
+REALISTIC = dict(modal_zeta=0.005, delay_steps=1, aa_order=2, aa_cut_hz=2000.0)
+
+
+def realistic_evaluation_plant(design, *, modal_zeta: float = REALISTIC["modal_zeta"],
+                               aa_order: int = REALISTIC["aa_order"],
+                               aa_cut_hz: float = REALISTIC["aa_cut_hz"]) -> EvalPlant:
+    """:func:`evaluation_plant` of ``design`` with every mode and modal damping ``modal_zeta``
+    (the design's own damping model is replaced), and the AA filter (concrete design)."""
+    d = dataclasses.replace(design, damping=dataclasses.replace(
+        design.damping, model="modal", modal_zeta=jnp.asarray(modal_zeta, dtype=design.damping.modal_zeta.dtype)))
+    return evaluation_plant(d, aa_order=aa_order, aa_cut_hz=aa_cut_hz, full=reduced_plant(d, f_max_hz=np.inf))

@@ -15,7 +15,7 @@ from typing import Any
 __all__ = ["Field", "BASE", "KINDS", "pos", "nonneg", "finite", "frac", "MAX_INT"]
 
 #: The built-in experiment kinds (``experiment.kind``; ``jaxplat run NAME``).
-KINDS = ("paper", "optimize", "montecarlo", "rwa")
+KINDS = ("paper", "optimize", "montecarlo", "rwa", "controllers")
 
 #: Upper bound of every integer key without a tighter one (counts, seeds): keeps every
 #: value inside int64 and far below what fits in memory.

@@ -299,7 +299,9 @@ def test_aa_filter_and_export_arrays(paper_full):
     out = plant_eval_arrays(ev, 5e-4)
     assert out["A"].shape == (12 + 16, 12 + 16) and out["C"].shape == (8, 28)
     assert out["Cz"].shape == (14, 28) and out["Dz"].shape == (14, 8 + 3)
-    assert out["filter_A"].shape == (2, 2) and out["noise_psd"].shape == (3, 3)
+    # filter_* is the disturbance shaping filter (3 channels x 4th order); the AA filter is inside A
+    assert out["filter_A"].shape == (12, 12) and out["filter_C"].shape == (3, 12)
+    assert out["aa_A"].shape == (2, 2) and out["noise_psd"].shape == (3, 3)
     assert out["z_names"][8:] == ["rwa_x", "rwa_y", "rwa_z", "base_fx", "base_fy", "base_fz"]
     # the sensor rows of C read the filter; at DC the filtered sensor equals the raw one
     np.testing.assert_allclose(_dc(ev.plant.A, ev.plant.B, ev.plant.C, np.zeros((8, 8))),

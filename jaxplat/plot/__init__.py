@@ -20,6 +20,8 @@ from .base import (
 )
 from .studies import (
     plot_campbell,
+    plot_controller_frf,
+    plot_controller_pareto,
     plot_geometry_pair,
     plot_montecarlo_histograms,
     plot_pareto,
@@ -29,4 +31,5 @@ from .studies import (
 
 __all__ = ["STYLE", "style", "figure", "save", "plot_geometry", "plot_modes", "plot_frf", "plot_time_histories",
            "plot_psd", "plot_history", "plot_waterfall", "plot_campbell", "plot_sweep",
-           "plot_montecarlo_histograms", "plot_pareto", "plot_geometry_pair"]
+           "plot_montecarlo_histograms", "plot_pareto", "plot_geometry_pair", "plot_controller_pareto",
+           "plot_controller_frf"]

@@ -11,7 +11,7 @@ from ..rwa import SENSORS, TYPES, harmonic_table
 from .base import figure, plot_geometry, style
 
 __all__ = ["plot_waterfall", "plot_campbell", "plot_sweep", "plot_montecarlo_histograms", "plot_pareto",
-           "plot_geometry_pair"]
+           "plot_geometry_pair", "plot_controller_pareto", "plot_controller_frf"]
 
 
 def plot_waterfall(sw_open: dict, sw_closed: dict | None, mode_freqs, *, group=SENSORS, f_max=None,
@@ -191,4 +191,43 @@ def plot_geometry_pair(design0, design1, titles=("initial design", "optimised de
         for i, (d, t) in enumerate(((design0, titles[0]), (design1, titles[1]))):
             ax = fig.add_subplot(1, 2, i + 1, projection="3d")
             plot_geometry(d, ax=ax, labels=False, title=t)
+    return fig
+
+
+def plot_controller_pareto(sweeps: dict, voltage_limit: float = 50.0):
+    """Base-force attenuation against 3-sigma voltage per controller structure, on the
+    evaluation plant, for the gains stable at 2x (``jaxplat run controllers``'s sweeps)."""
+    with style():
+        fig = figure((6.4, 4.2))
+        ax = fig.add_subplot(1, 1, 1)
+        for name, pts in sweeps.items():
+            xy = sorted((p["evaluation_plant"]["voltage_3sigma_v"], p["evaluation_plant"]["base_force_attenuation_db"])
+                        for p in pts if p["evaluation_plant"]["stable_2x"] and "voltage_3sigma_v" in p["evaluation_plant"])
+            if xy:
+                xs, ys = zip(*xy, strict=True)
+                ax.plot(xs, ys, "o-", label=name)
+        ax.axhline(10.0, color="k", ls=":", lw=0.8, label="target 10 dB")
+        ax.axvline(voltage_limit, color="#b2182b", ls=":", lw=0.8, label=f"{voltage_limit:g} V")
+        ax.set_xscale("log")
+        ax.set_xlabel("worst actuator 3-sigma voltage (V)")
+        ax.set_ylabel("base-force attenuation, worst axis (dB)")
+        ax.set_title("Evaluation plant, gains stable at 2x")
+        ax.legend(fontsize=7)
+    return fig
+
+
+def plot_controller_frf(freqs_hz, h_open, h_closed: dict):
+    """RWA vertical translation and base force per newton of vertical disturbance, open
+    loop against each structure's best closed loop (``|H|`` of :func:`jaxplat.loop.loop_frf`)."""
+    with style():
+        fig = figure((10.0, 4.0))
+        axs = fig.subplots(1, 2)
+        for ax, (row, col, lab) in zip(axs, ((10, 2, "RWA z / F_z (m/N)"), (13, 2, "base F_z / F_z (N/N)")),
+                                       strict=True):
+            ax.loglog(freqs_hz, h_open[:, row, col], "k", lw=1.2, label="open loop")
+            for name, h in h_closed.items():
+                ax.loglog(freqs_hz, h[:, row, col], lw=1.0, label=name)
+            ax.set_xlabel("frequency (Hz)")
+            ax.set_title(lab)
+        axs[0].legend(fontsize=7)
     return fig

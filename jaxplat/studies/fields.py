@@ -31,7 +31,7 @@ SCATTER_DEFAULTS = {
     "rwa_inertia": (0.05, "relative sigma of each RWA inertia"),
 }
 
-__all__ = ["FIELDS", "ALIASES", "OPTIMIZE", "MONTECARLO", "RWA"]
+__all__ = ["FIELDS", "ALIASES", "OPTIMIZE", "MONTECARLO", "RWA", "CONTROLLERS"]
 
 OPTIMIZE: dict[str, Field] = {
     "optimize.mode": Field("choice", "symmetric", choices=("symmetric", "free"),
@@ -134,9 +134,23 @@ RWA: dict[str, Field] = {
     "rwa.f_max_plot": Field("float", 700.0, lo=0.0, lo_open=True, unit="Hz", doc="waterfall frequency axis"),
     "rwa.blas_threads": Field("int", 1, lo=0, hi=1024, doc="OpenBLAS threads during the run (0 = leave)"),
 }
+CONTROLLERS: dict[str, Field] = {
+    "controllers.layout": Field("choice", "bimorph_differential",
+                                choices=("opposite_face", "same_face_split", "bimorph_differential"),
+                                doc="transducer layout of the study (docs/realistic_loop.md)"),
+    "controllers.modal_zeta": Field("float", 0.005, lo=0.0, lo_open=True, hi=1.0, hi_open=True,
+                                    doc="modal damping ratio of the evaluation plant"),
+    "controllers.aa_order": Field("int", 2, lo=0, hi=8, doc="anti-aliasing filter order per sensor (0 = none)"),
+    "controllers.aa_cut_hz": Field("float", 2000.0, lo=0.0, lo_open=True, hi=1e6, unit="Hz",
+                                   doc="anti-aliasing filter cut-off"),
+    "controllers.delay_steps": Field("int", 1, lo=0, hi=64, doc="computation delay in fast steps (1 = one Delta)"),
+    "controllers.h2_steps": Field("int", 40, lo=0, hi=100_000, doc="gradient steps of the H2-refined compensator"),
+}
+
 
 #: Each kind's own section (the paper run has none beyond the base sections).
-FIELDS: dict[str, dict[str, Field]] = {"paper": {}, "optimize": OPTIMIZE, "montecarlo": MONTECARLO, "rwa": RWA}
+FIELDS: dict[str, dict[str, Field]] = {"paper": {}, "optimize": OPTIMIZE, "montecarlo": MONTECARLO, "rwa": RWA,
+                                        "controllers": CONTROLLERS}
 
 #: Old spellings still accepted (kind -> {old key: new key}); docs/getting_started.md lists them.
 ALIASES: dict[str, dict[str, str]] = {"optimize": {"optimize.voltage_limit": "controller.voltage_limit"}}

@@ -16,7 +16,17 @@ import numpy as np
 
 from .. import config as cfgmod
 from .. import io, plot
+from ..controllers import assess, controller_arrays, dvf_compensator, pof_compensator
 from ..disturbance import band_limited_white_noise
+from ..loop import (
+    REALISTIC,
+    delay_compensator,
+    evaluation_plant,
+    loop_response,
+    plant_eval_arrays,
+    realistic_evaluation_plant,
+    sample_fast,
+)
 from ..modal import (
     PAPER_MODE_KINDS,
     PAPER_TABLE3_ANSYS,
@@ -74,7 +84,9 @@ def _figures(out: Path, prob: PaperProblem, t, w, sim_open, sim_closed, K, dpi):
 def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     """The paper's Section 4-5 experiment (``jaxplat run paper``).
 
-    Writes ``summary.json``, ``plant.npz``, ``plant_full.npz``, ``controller.npz``,
+    Writes ``summary.json`` (with ``realistic``: every controller on the design model and on
+    the realistic evaluation plant), ``plant.npz``, ``plant_full.npz``, ``plant_eval.npz``,
+    ``controller.npz`` (``K`` and the general periodic form ``Ac, Bc, Cc, Dc``),
     ``model.json`` and the figures to ``out_dir``.
     """
     t_start = time.perf_counter()
@@ -191,14 +203,37 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         stable=ev["stable"],
         voltage_limited_attenuation_20db=bool(np.all(np.asarray(ev_v["attenuation_db"]) >= 20.0)),
     )
-    summary["wall_time_s"] = time.perf_counter() - t_start
 
     filt = dict(filter_A=np.asarray(prob.filt.Af), filter_B=np.asarray(prob.filt.Bf),
                 filter_C=np.asarray(prob.filt.Cf))
     io.save_statespace(out / "plant.npz", prob.plant, noise_psd=np.asarray(prob.W), **filt)
     io.save_statespace(out / "plant_full.npz", prob.full.plant, noise_psd=np.asarray(prob.W), **filt)
+    # the same controllers on the plant that would be built (docs/realistic_loop.md)
+    ev = realistic_evaluation_plant(design)
+    fs_eval = sample_fast(ev, prob.tau, prob.N, prob.W)
+    fs_des = sample_fast(evaluation_plant(design, n_modes=prob.reduced.n_modes, static=False), prob.tau, prob.N,
+                         prob.W)
+    v_lim_ = float(v_lim)
+    op_e = loop_response(fs_eval, dvf_compensator(0.0, prob.tau, prob.N))
+    op_d = loop_response(fs_des, dvf_compensator(0.0, prob.tau, prob.N))
+    realistic = dict(
+        plant=dict(**REALISTIC, n_modes=int(ev.n_modes), n_states=int(ev.plant.A.shape[0]),
+                   layout=str(design.piezo.layout)),
+        note="evaluation plant: every mode, 0.5 % modal damping, one-Delta computation delay, 2nd-order 2 kHz "
+             "anti-aliasing filter; design model: the 6-mode plant, zero latency. Attenuation: worst axis.")
+    for tag, Kx in (("paper_weights", K), ("voltage_limited", res_v.K), ("spillover_aware", res_s.K),
+                    ("direct_velocity_feedback", dvf.K)):
+        comp = pof_compensator(Kx, prob.tau)
+        realistic[tag] = dict(
+            design_model=assess(fs_des, comp, op_d, v_lim_),
+            evaluation_plant=assess(fs_eval, delay_compensator(comp, REALISTIC["delay_steps"]), op_e, v_lim_))
+    summary["realistic"] = realistic
+    log.info("realistic plant: paper POF stable %s (rho %.4g)", realistic["paper_weights"]["evaluation_plant"]
+             ["stable"], realistic["paper_weights"]["evaluation_plant"]["spectral_radius"])
     io.save_npz(out / "controller.npz", K=np.asarray(K), tau=np.asarray(prob.tau),
-                K_voltage_limited=np.asarray(res_v.K), K_spillover_aware=np.asarray(res_s.K))
+                K_voltage_limited=np.asarray(res_v.K), K_spillover_aware=np.asarray(res_s.K),
+                **{k: v for k, v in controller_arrays(pof_compensator(K, prob.tau)).items() if k != "tau"})
+    io.save_npz(out / "plant_eval.npz", **plant_eval_arrays(ev, np.asarray(prob.W), prob.filt))
     io.export_json(design, out / "model.json")
     if get("output.plots"):
         t = np.arange(n_steps) * delta
@@ -215,5 +250,6 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
                           "spillover_aware.max_voltage_v": unstable})
     if not ev_s_red["stable"]:
         undefined["spillover_aware.attenuation_db_design_model"] = unstable
+    summary["wall_time_s"] = time.perf_counter() - t_start
     write_json(out / "summary.json", summary, undefined=undefined)
     return summary
