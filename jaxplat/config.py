@@ -53,7 +53,6 @@ import copy
 import dataclasses
 import difflib
 import json
-import math
 import re
 from importlib import resources
 from pathlib import Path
@@ -70,7 +69,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 from .errors import ConfigError, DesignError
 from .provenance import run_metadata  # noqa: F401 - re-exported (public since 0.1)
-from .schema import BASE, KINDS, MAX_INT, Field
+from .schema import BASE, KINDS, Field, as_array, bad_value, check_value, format_value, list_depth  # noqa: F401
 from .studies.fields import ALIASES, CROSS_CHECKS
 from .studies.fields import FIELDS as STUDY_FIELDS
 
@@ -104,7 +103,7 @@ SCHEMA = BASE
 def schema_for(kind: str) -> dict[str, Field]:
     """The schema of an experiment kind: ``BASE | jaxplat.studies.fields.FIELDS[kind]`` (a new dict)."""
     if kind not in STUDY_FIELDS:
-        raise ConfigError(f"experiment.kind = {_fmt(kind)}: expected one of {', '.join(KINDS)}")
+        raise ConfigError(f"experiment.kind = {format_value(kind)}: expected one of {', '.join(KINDS)}")
     return {**BASE, **STUDY_FIELDS[kind]}
 
 
@@ -113,7 +112,7 @@ def kind_of(cfg: dict, source: str = "<config>") -> str:
     exp = cfg.get("experiment", {}) if isinstance(cfg, dict) else {}
     kind = exp.get("kind", BASE["experiment.kind"].default) if isinstance(exp, dict) else None
     if not isinstance(kind, str) or kind not in STUDY_FIELDS:
-        raise ConfigError(f"{source}: experiment.kind = {_fmt(kind)}: expected one of "
+        raise ConfigError(f"{source}: experiment.kind = {format_value(kind)}: expected one of "
                           + ", ".join(f'"{k}"' for k in KINDS))
     return kind
 
@@ -130,30 +129,6 @@ def sections(schema: dict | None = None) -> set:
         for i in range(1, len(parts)):
             out.add(".".join(parts[:i]))
     return out
-
-
-# --------------------------------------------------------------------------- formatting
-def _fmt(v, limit: int = 60) -> str:
-    """A value as TOML-like text for messages."""
-    if isinstance(v, bool):
-        s = "true" if v else "false"
-    elif isinstance(v, str):
-        s = json.dumps(v)
-    elif isinstance(v, float):
-        s = "nan" if math.isnan(v) else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
-    elif isinstance(v, (list, tuple)):
-        s = "[" + ", ".join(_fmt(x, limit) for x in v) + "]"
-    elif isinstance(v, dict):
-        s = "{" + ", ".join(f"{k} = {_fmt(x, limit)}" for k, x in v.items()) + "}"
-    else:
-        s = str(v)
-    if len(s) > limit:
-        s = s[: limit - 3] + "..."
-    return s
-
-
-def _bad(source, key, value, problem) -> ConfigError:
-    return ConfigError(f"{source}: {key} = {_fmt(value)}: {problem}")
 
 
 def _suggest(key: str, schema: dict) -> str:
@@ -178,110 +153,6 @@ def _suggest(key: str, schema: dict) -> str:
     return f" (valid sections: {', '.join(tops)})"
 
 
-# --------------------------------------------------------------------------- value checks
-def _is_number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
-
-
-def _check_range(fld: Field, x: float) -> str | None:
-    if fld.lo is not None and (x < fld.lo or (fld.lo_open and x == fld.lo)):
-        return f"must be {fld.range_text()}"
-    if fld.hi is not None and (x > fld.hi or (fld.hi_open and x == fld.hi)):
-        return f"must be {fld.range_text()}"
-    return None
-
-
-def _numeric_leaves(v):
-    if isinstance(v, list):
-        for x in v:
-            yield from _numeric_leaves(x)
-    else:
-        yield v
-
-
-def _list_depth(v, limit: int = 8) -> int:
-    """Nesting depth of a list value, counted iteratively (stops past ``limit``)."""
-    depth, level = 0, [v]
-    while depth <= limit and any(isinstance(y, list) for y in level):
-        level = [x for y in level if isinstance(y, list) for x in y]
-        depth += 1
-    return depth
-
-
-def _as_array(fld: Field, key: str, value, source) -> np.ndarray:
-    """Validate an array leaf and return it broadcast to the field's shape."""
-    if isinstance(value, (dict,)):
-        raise _bad(source, key, value, f"expected {fld.describe()}, got a table")
-    ndim = len(fld.shape or ())
-    if isinstance(value, list) and _list_depth(value) > max(ndim, 1):
-        raise ConfigError(f"{source}: {key}: lists nested more deeply than the value's {ndim} dimension(s) "
-                          f"(expected {fld.describe()})")
-    for x in _numeric_leaves(value):
-        if not _is_number(x):
-            raise _bad(source, key, value, f"expected {fld.describe()}, found {type(x).__name__} {_fmt(x)}")
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except ValueError:
-        raise _bad(source, key, value, "ragged nested list (rows of different lengths)") from None
-    shape = tuple(fld.shape or ())
-    try:
-        out = np.broadcast_to(arr, shape)
-    except ValueError:
-        hint = ""
-        if len(shape) == 2:
-            hint = f", e.g. a number, a list of {shape[1]} or a {shape[0]} x {shape[1]} list"
-        elif len(shape) == 1:
-            hint = f", e.g. a number or a list of {shape[0]}"
-        raise _bad(source, key, value, f"wrong shape {arr.shape}: expected shape {shape} "
-                                       f"(or broadcastable to it{hint})") from None
-    if not np.all(np.isfinite(out)):
-        raise _bad(source, key, value, "must be finite (no nan or inf)")
-    for x in out.ravel():
-        msg = _check_range(fld, float(x))
-        if msg:
-            where = f" (entry {_fmt(float(x))})" if isinstance(value, list) else ""
-            raise _bad(source, key, value, msg + where)
-    return np.array(out)
-
-
-def _check_value(fld: Field, key: str, value, source):
-    if isinstance(value, dict):
-        raise _bad(source, key, value, f"expected {fld.describe()}, got a table")
-    if fld.auto and value == "auto":
-        return value
-    kind = fld.kind
-    if kind == "array":
-        return _as_array(fld, key, value, source)
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise _bad(source, key, value, f"expected {fld.describe()}")
-        return value
-    if kind == "str":
-        if not isinstance(value, str):
-            raise _bad(source, key, value, f"expected {fld.describe()}")
-        return value
-    if kind == "choice":
-        if value not in fld.choices:
-            raise _bad(source, key, value, f"expected {fld.describe()}")
-        return value
-    if kind == "int":
-        if not (isinstance(value, int) and not isinstance(value, bool)):
-            raise _bad(source, key, value, f"expected {fld.describe()}")
-        if fld.hi is None and abs(value) > MAX_INT:
-            raise _bad(source, key, value, f"must be <= {MAX_INT}")
-    elif kind == "float":
-        if not _is_number(value):
-            raise _bad(source, key, value, f"expected {fld.describe()}")
-        if not math.isfinite(value):
-            raise _bad(source, key, value, "must be finite (no nan or inf)")
-    else:  # pragma: no cover - schema error
-        raise ValueError(f"schema: unknown field kind {kind!r} for {key}")
-    msg = _check_range(fld, float(value))
-    if msg:
-        raise _bad(source, key, value, msg)
-    return value
-
-
 def _flatten(cfg: dict, source: str, schema: dict | None = None, prefix: str = "", aliases=None) -> dict:
     """Dotted-key view of a nested config, checking unknown keys and table/leaf mismatches.
 
@@ -300,24 +171,24 @@ def _flatten(cfg: dict, source: str, schema: dict | None = None, prefix: str = "
         if key in aliases:
             new = aliases[key]
             if new in flat and flat[new] != v:
-                raise ConfigError(f"{source}: {key} = {_fmt(v)} is the old spelling of {new}, "
-                                  f"which is also given ({_fmt(flat[new])}): give one")
+                raise ConfigError(f"{source}: {key} = {format_value(v)} is the old spelling of {new}, "
+                                  f"which is also given ({format_value(flat[new])}): give one")
             flat[new] = v
         elif key in schema:
             if key in flat and flat[key] != v:
                 old = [a for a, n in aliases.items() if n == key]
-                raise ConfigError(f"{source}: {key} = {_fmt(v)}: also given as {old[0] if old else key} = "
-                                  f"{_fmt(flat[key])}: give one")
+                raise ConfigError(f"{source}: {key} = {format_value(v)}: also given as {old[0] if old else key} = "
+                                  f"{format_value(flat[key])}: give one")
             flat[key] = v
         elif key in secs:
             if not isinstance(v, dict):
-                raise ConfigError(f"{source}: {key} = {_fmt(v)}: '{key}' is a section; "
+                raise ConfigError(f"{source}: {key} = {format_value(v)}: '{key}' is a section; "
                                   f"expected a table [{key}]")
             for k2, v2 in _flatten(v, source, schema, key + ".", aliases).items():
                 if k2 in flat and flat[k2] != v2:
                     old = [a for a, n in aliases.items() if n == k2]
-                    raise ConfigError(f"{source}: {k2} = {_fmt(v2)} is also given as "
-                                      f"{old[0] if old else k2} = {_fmt(flat[k2])}: give one")
+                    raise ConfigError(f"{source}: {k2} = {format_value(v2)} is also given as "
+                                      f"{old[0] if old else k2} = {format_value(flat[k2])}: give one")
                 flat[k2] = v2
         else:
             raise ConfigError(f"{source}: unknown key '{key}'{_suggest(key, schema)}")
@@ -338,7 +209,7 @@ def validate_config(cfg: dict, source: str = "<config>") -> dict:
     schema = schema_for(kind)
     flat = _flatten(cfg, source)
     for key, value in flat.items():
-        _check_value(schema[key], key, value, source)
+        check_value(schema[key], key, value, source)
     check = CROSS_CHECKS.get(kind)
     if check is not None:
         msg = check(lambda k: flat.get(k, schema[k].default))
@@ -471,7 +342,7 @@ def apply_overrides(cfg: dict, overrides, source: str = "--set") -> dict:
     for text in overrides or ():
         key, value = parse_override(text, source)
         if key == "experiment.kind":
-            _check_value(BASE[key], key, value, source)
+            check_value(BASE[key], key, value, source)
         kind = value if key == "experiment.kind" else kind_of(out, "<config>")
         SCHEMA = schema_for(kind)  # noqa: N806
         aliases = ALIASES.get(kind, {})
@@ -497,7 +368,7 @@ def apply_overrides(cfg: dict, overrides, source: str = "--set") -> dict:
                 raise ConfigError(f"{source}: {'.'.join(parts[:i + 1])} is not a table")
             node = nxt
         node[parts[-1]] = value
-        _check_value(SCHEMA[key], key, value, source)
+        check_value(SCHEMA[key], key, value, source)
     return validate_config(out, source)
 
 
@@ -569,7 +440,7 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
     flat = _flatten(cfg, source)
     if not _checked:
         for key, value in flat.items():
-            _check_value(SCHEMA[key], key, value, source)
+            check_value(SCHEMA[key], key, value, source)
     n_sub = flat.get("design.n_sub", SCHEMA["design.n_sub"].default)
     theory = flat.get("design.beam_theory", SCHEMA["design.beam_theory"].default)
     design = paper_design(int(n_sub), beam_theory=theory)
@@ -584,9 +455,9 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
             old = _design_leaf(design, leaf_path)
         except AttributeError:
             raise ConfigError(f"{source}: {key}: not a leaf of the Design") from None
-        arr = _as_array(fld, key, value, source)
+        arr = as_array(fld, key, value, source)
         if tuple(np.shape(old)) != arr.shape:  # schema and design disagree: say so
-            raise _bad(source, key, value, f"the design's leaf has shape {tuple(np.shape(old))}")
+            raise bad_value(source, key, value, f"the design's leaf has shape {tuple(np.shape(old))}")
         design = _replace_leaf(design, leaf_path, jnp.asarray(arr, dtype=jnp.asarray(old).dtype))
     for key, part, attr in (("design.piezo.layout", "piezo", "layout"), ("design.damping.model", "damping", "model")):
         if key in flat:  # static choices of a design part
@@ -596,7 +467,7 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
     end = s + np.asarray(design.piezo.extent, dtype=np.float64)
     if np.any(end > 1 + 1e-9):
         given = [float(f"{v:.6g}") for v in end]
-        raise ConfigError(f"{source}: design.piezo.start + design.piezo.extent = {_fmt(given)}: "
+        raise ConfigError(f"{source}: design.piezo.start + design.piezo.extent = {format_value(given)}: "
                           "must be <= 1 (each patch must end on its beam)")
     try:
         validate_design(design)
@@ -644,7 +515,7 @@ def resolved_config(cfg: dict) -> dict:
         if key in flat:
             value = flat[key]
             if fld.kind == "array":
-                value = _as_array(fld, key, value, "<config>")
+                value = as_array(fld, key, value, "<config>")
         elif key.startswith(_DESIGN_PREFIX) and fld.kind == "array":
             value = np.asarray(_design_leaf(design, key[len(_DESIGN_PREFIX):]), dtype=np.float64)
         elif fld.default is not None:
@@ -665,7 +536,7 @@ def schema_table(kind: str | None = None) -> str:
     schema = schema_for(kind) if kind is not None else {k: f for kd in KINDS for k, f in schema_for(kd).items()}
     for key, f in schema.items():
         typ = f.kind + (str(f.shape) if f.kind == "array" and f.shape else "") + ("|auto" if f.auto else "")
-        default = "paper_design" if (f.default is None and key.startswith(_DESIGN_PREFIX)) else _fmt(f.default)
+        default = "paper_design" if (f.default is None and key.startswith(_DESIGN_PREFIX)) else format_value(f.default)
         rng = f.range_text() if f.kind != "choice" else "|".join(f.choices)
         rows.append((key, typ, rng, default, (f"[{f.unit}] " if f.unit else "") + f.doc))
     w = [max(len(r[i]) for r in rows) for i in range(4)]

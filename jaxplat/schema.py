@@ -10,9 +10,16 @@ registered at import time: what a configuration accepts depends only on its kind
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
 from typing import Any
 
-__all__ = ["Field", "BASE", "KINDS", "pos", "nonneg", "finite", "frac", "MAX_INT"]
+import numpy as np
+
+from .errors import ConfigError
+
+__all__ = ["Field", "BASE", "KINDS", "pos", "nonneg", "finite", "frac", "MAX_INT", "format_value", "bad_value",
+           "as_array", "check_value", "list_depth"]
 
 #: The built-in experiment kinds (``experiment.kind``; ``jaxplat run NAME``).
 KINDS = ("paper", "optimize", "montecarlo", "rwa", "controllers")
@@ -156,3 +163,131 @@ BASE: dict[str, Field] = {
     "output.plots": Field("bool", True, doc="write PNG figures"),
     "output.dpi": Field("int", 120, lo=10, hi=1200, doc="resolution of the PNG figures"),
 }
+
+
+# --------------------------------------------------------------------------- formatting
+def format_value(v, limit: int = 60) -> str:
+    """A value as TOML-like text for messages."""
+    if isinstance(v, bool):
+        s = "true" if v else "false"
+    elif isinstance(v, str):
+        s = json.dumps(v)
+    elif isinstance(v, float):
+        s = "nan" if math.isnan(v) else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
+    elif isinstance(v, (list, tuple)):
+        s = "[" + ", ".join(format_value(x, limit) for x in v) + "]"
+    elif isinstance(v, dict):
+        s = "{" + ", ".join(f"{k} = {format_value(x, limit)}" for k, x in v.items()) + "}"
+    else:
+        s = str(v)
+    if len(s) > limit:
+        s = s[: limit - 3] + "..."
+    return s
+
+
+def bad_value(source, key, value, problem) -> ConfigError:
+    return ConfigError(f"{source}: {key} = {format_value(value)}: {problem}")
+
+
+# --------------------------------------------------------------------------- value checks
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _check_range(fld: Field, x: float) -> str | None:
+    if fld.lo is not None and (x < fld.lo or (fld.lo_open and x == fld.lo)):
+        return f"must be {fld.range_text()}"
+    if fld.hi is not None and (x > fld.hi or (fld.hi_open and x == fld.hi)):
+        return f"must be {fld.range_text()}"
+    return None
+
+
+def _numeric_leaves(v):
+    if isinstance(v, list):
+        for x in v:
+            yield from _numeric_leaves(x)
+    else:
+        yield v
+
+
+def list_depth(v, limit: int = 8) -> int:
+    """Nesting depth of a list value, counted iteratively (stops past ``limit``)."""
+    depth, level = 0, [v]
+    while depth <= limit and any(isinstance(y, list) for y in level):
+        level = [x for y in level if isinstance(y, list) for x in y]
+        depth += 1
+    return depth
+
+
+def as_array(fld: Field, key: str, value, source) -> np.ndarray:
+    """Validate an array leaf and return it broadcast to the field's shape."""
+    if isinstance(value, (dict,)):
+        raise bad_value(source, key, value, f"expected {fld.describe()}, got a table")
+    ndim = len(fld.shape or ())
+    if isinstance(value, list) and list_depth(value) > max(ndim, 1):
+        raise ConfigError(f"{source}: {key}: lists nested more deeply than the value's {ndim} dimension(s) "
+                          f"(expected {fld.describe()})")
+    for x in _numeric_leaves(value):
+        if not _is_number(x):
+            raise bad_value(source, key, value, f"expected {fld.describe()}, found {type(x).__name__} {format_value(x)}")
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except ValueError:
+        raise bad_value(source, key, value, "ragged nested list (rows of different lengths)") from None
+    shape = tuple(fld.shape or ())
+    try:
+        out = np.broadcast_to(arr, shape)
+    except ValueError:
+        hint = ""
+        if len(shape) == 2:
+            hint = f", e.g. a number, a list of {shape[1]} or a {shape[0]} x {shape[1]} list"
+        elif len(shape) == 1:
+            hint = f", e.g. a number or a list of {shape[0]}"
+        raise bad_value(source, key, value, f"wrong shape {arr.shape}: expected shape {shape} "
+                                       f"(or broadcastable to it{hint})") from None
+    if not np.all(np.isfinite(out)):
+        raise bad_value(source, key, value, "must be finite (no nan or inf)")
+    for x in out.ravel():
+        msg = _check_range(fld, float(x))
+        if msg:
+            where = f" (entry {format_value(float(x))})" if isinstance(value, list) else ""
+            raise bad_value(source, key, value, msg + where)
+    return np.array(out)
+
+
+def check_value(fld: Field, key: str, value, source):
+    if isinstance(value, dict):
+        raise bad_value(source, key, value, f"expected {fld.describe()}, got a table")
+    if fld.auto and value == "auto":
+        return value
+    kind = fld.kind
+    if kind == "array":
+        return as_array(fld, key, value, source)
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise bad_value(source, key, value, f"expected {fld.describe()}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise bad_value(source, key, value, f"expected {fld.describe()}")
+        return value
+    if kind == "choice":
+        if value not in fld.choices:
+            raise bad_value(source, key, value, f"expected {fld.describe()}")
+        return value
+    if kind == "int":
+        if not (isinstance(value, int) and not isinstance(value, bool)):
+            raise bad_value(source, key, value, f"expected {fld.describe()}")
+        if fld.hi is None and abs(value) > MAX_INT:
+            raise bad_value(source, key, value, f"must be <= {MAX_INT}")
+    elif kind == "float":
+        if not _is_number(value):
+            raise bad_value(source, key, value, f"expected {fld.describe()}")
+        if not math.isfinite(value):
+            raise bad_value(source, key, value, "must be finite (no nan or inf)")
+    else:  # pragma: no cover - schema error
+        raise ValueError(f"schema: unknown field kind {kind!r} for {key}")
+    msg = _check_range(fld, float(value))
+    if msg:
+        raise bad_value(source, key, value, msg)
+    return value

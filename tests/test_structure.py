@@ -12,7 +12,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "jaxplat"
 #: Layers on top of the numerical core: the core imports none of them.
-TOP = ("jaxplat.studies", "jaxplat.cli", "jaxplat.io", "jaxplat.plot", "jaxplat.config", "jaxplat.__main__")
+TOP = ("jaxplat.studies", "jaxplat.cli", "jaxplat.io", "jaxplat.plot", "jaxplat.config", "jaxplat.__main__",
+       "jaxplat.rundir")
 
 
 def _module_name(path: Path) -> str:
