@@ -231,10 +231,10 @@ class Design:
         rwa: lumped RWA.
         damping: Rayleigh coefficients.
         n_sub: static number of finite elements per beam (mesh subdivision).
-        beam_theory: static, ``"euler_bernoulli"`` (default: the legacy 12-DOF element,
-            cubic fields over partially covered elements) or ``"timoshenko"`` (shear
-            deformation and rotary inertia; partially covered elements are exact, see
-            :mod:`jaxplat.frame`).
+        beam_theory: static, ``"timoshenko"`` (default: shear deformation and rotary
+            inertia; partially covered elements are exact, see :mod:`jaxplat.frame`) or
+            ``"euler_bernoulli"`` (the legacy 12-DOF element, cubic fields over partially
+            covered elements).
     """
 
     aluminium: Aluminium
@@ -245,7 +245,7 @@ class Design:
     rwa: RWA
     damping: Damping
     n_sub: int = _static(1)
-    beam_theory: str = _static("euler_bernoulli")
+    beam_theory: str = _static("timoshenko")
 
     def replace(self, **kw) -> Design:
         return replace(self, **kw)
@@ -276,15 +276,15 @@ _CALIBRATED_TIMOSHENKO = dict(
 RECTANGLE_SHEAR_COEF = 5.0 / 6.0
 
 
-def paper_design(n_sub: int = 1, dtype=None, beam_theory: str = "euler_bernoulli", **overrides) -> Design:
+def paper_design(n_sub: int = 1, dtype=None, beam_theory: str = "timoshenko", **overrides) -> Design:
     """The paper's platform (Tables 1-3) with the calibrated geometry as defaults.
 
     Args:
         n_sub: finite elements per beam (1 reproduces the paper's 20-element mesh).
         dtype: floating dtype of the leaves (default: JAX's default float, so
             float64 only if the caller enabled ``jax_enable_x64``).
-        beam_theory: ``"euler_bernoulli"`` (default, the legacy model) or ``"timoshenko"``;
-            each comes with the geometry calibrated to Table 3 for that element
+        beam_theory: ``"timoshenko"`` (default) or ``"euler_bernoulli"`` (the legacy
+            model); each comes with the geometry calibrated to Table 3 for that element
             (docs/model.md).
         **overrides: values for the calibrated geometry entries ``radius``,
             ``rwa_height``, ``fold_angle`` (scalars, all four folded beams) and

@@ -106,7 +106,7 @@ BASE: dict[str, Field] = {
     "experiment.seed": Field("int", 0, lo=0, hi=MAX_INT, doc="master random seed of the experiment"),
     # -- design
     "design.n_sub": Field("int", 1, lo=1, hi=64, doc="finite elements per beam (1 = the paper's 20-element mesh)"),
-    "design.beam_theory": Field("choice", "euler_bernoulli", choices=("euler_bernoulli", "timoshenko"),
+    "design.beam_theory": Field("choice", "timoshenko", choices=("euler_bernoulli", "timoshenko"),
                                 doc="beam element: Euler-Bernoulli (the paper's) or Timoshenko (shear, rotary "
                                     "inertia); each has its own Table 3 calibration (docs/model.md)"),
     "design.aluminium.E": pos("Pa", "aluminium Young's modulus (Table 2: 73.1e9)"),

@@ -55,7 +55,8 @@ def compare(a, b, path, out):
 @pytest.mark.parametrize("name", sorted(QUICK))
 def test_study_reproduces_the_numbers_from_before_the_restructuring(name, tmp_path):
     kind, sets = QUICK[name]
-    cfg = config.apply_overrides(config.load_config(kind), sets)
+    # recorded with the Euler-Bernoulli model, the default of the time (Timoshenko now)
+    cfg = config.apply_overrides(config.load_config(kind), [*sets, "design.beam_theory=euler_bernoulli"])
     s = runner(kind)(config.resolved_config(cfg), tmp_path, quiet=True)
     got = json.loads((tmp_path / "summary.json").read_text())
     ref = json.loads((DATA / f"{name}.json").read_text())
