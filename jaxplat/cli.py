@@ -350,7 +350,10 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--dpi", type=int, default=None, help="resolution (default: output.dpi)")
     pl.set_defaults(func=cmd_plot)
 
-    r = sub.add_parser("run", parents=[common], help="run an experiment (built-in name or TOML file)")
+    from .schema import KINDS
+
+    r = sub.add_parser("run", parents=[common], help="run an experiment (built-in name or TOML file)",
+                       description="Run an experiment. Built-in experiments: " + ", ".join(KINDS) + ".")
     r.add_argument("experiment", metavar="NAME|FILE.toml")
     r.add_argument("--out", required=True, metavar="DIR", help="output directory")
     r.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], help="override a key")
@@ -387,6 +390,11 @@ def _install_sigterm() -> None:
 
 def main(argv=None) -> int:
     """Entry point of the ``jaxplat`` console script; returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, usage errors: answered without importing JAX
+        return int(e.code) if isinstance(e.code, int) else (0 if e.code is None else 2)
     import jax
 
     from . import xla_runtime
@@ -394,11 +402,6 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
     if xla_runtime.intra_op_threads() is None:  # before JAX's CPU backend starts (docs/batching.md)
         xla_runtime.configure()
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:  # --help, --version, usage errors
-        return int(e.code) if isinstance(e.code, int) else (0 if e.code is None else 2)
     _setup_logging(args)
     from .runtime import exit_on_hang
 

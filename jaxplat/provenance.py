@@ -28,6 +28,19 @@ def _git_revision() -> str | None:
         return None
 
 
+def _git_dirty() -> bool | None:
+    """True when the package's work tree has uncommitted changes (None: no git or no repository)."""
+    if os.environ.get("JAXPLAT_NO_GIT"):
+        return None
+    try:
+        here = Path(__file__).resolve().parent
+        r = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "."], cwd=here,
+                           capture_output=True, text=True, timeout=5, check=False)
+        return bool(r.stdout.strip()) if r.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return None
+
+
 def run_metadata() -> dict:
     """Provenance of a run: package versions, Python, platform, git revision, timestamp.
 
@@ -51,6 +64,7 @@ def run_metadata() -> dict:
         "machine": platform.machine(),
         "packages": versions,
         "git_revision": _git_revision(),
+        "git_dirty": _git_dirty(),
         "argv": list(sys.argv),
     }
     try:

@@ -22,8 +22,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from .atomic import write_text
 from .errors import ConfigError
-from .io import write_text
 
 __all__ = ["RunDirectory"]
 
