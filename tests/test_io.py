@@ -17,7 +17,7 @@ from jaxplat.design import PiezoLayout, paper_design
 
 @pytest.fixture(scope="module")
 def design():
-    return paper_design()
+    return paper_design(beam_theory="euler_bernoulli")  # the independent rebuilds below are Euler-Bernoulli
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
 """Monte Carlo robustness studies (jaxplat.montecarlo)."""
 
+import dataclasses
 import io
 import json
 import os
@@ -100,7 +101,7 @@ def test_modal_model_gradient_exact_at_the_symmetric_design(dvf):
 
     def cost(t, solver):
         d = paper_design()
-        d = d.replace(sections=d.sections.__class__(width=d.sections.width, thickness=t))
+        d = d.replace(sections=dataclasses.replace(d.sections, thickness=t))
         plant = projected_plant(d, 6, solver).plant
         s = sample(plant, tau, K.shape[0])
         X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(K.shape[0]), 5e-4 * jnp.eye(3) / s.delta) @ s.Gamma_w_lift.T

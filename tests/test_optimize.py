@@ -91,8 +91,11 @@ def test_design_model_equals_reduced_plant():
 
 
 def _stiff_verticals():
-    """Paper geometry with (nearly) rigid vertical segments and (nearly) massless, compliant PZT."""
-    d = paper_design()
+    """Paper geometry with (nearly) rigid vertical segments and (nearly) massless, compliant PZT.
+
+    Euler-Bernoulli: the hand solution below neglects shear (Timoshenko adds 2.4 % here, L/h = 11).
+    """
+    d = paper_design(beam_theory="euler_bernoulli")
     v = np.array([e - 1 for e in (1, 2, 3, 4, 9, 10, 11, 12, 17, 18, 19, 20)])
     w = d.sections.width.at[v].set(0.06)
     t = d.sections.thickness.at[v].set(0.06)
@@ -132,7 +135,8 @@ def test_static_response_paper_design_symmetry_and_mass():
     np.testing.assert_allclose(defl[0], defl[1], rtol=1e-9)  # x and y load cases by symmetry
     assert 5e-4 < defl[2] < 1e-3 and 5e-4 < defl[0] < 1e-3  # 0.85 mm vertical, 0.73 mm lateral at 20 g
     mass = float(opt.platform_mass(d))
-    lv = 2 * 0.01380950202 + 0.005
+    vl = np.asarray(d.geometry.vertical_lengths)[0]  # top, middle, bottom (calibrated, docs/model.md)
+    lv = float(vl.sum())
     hand = 2790 * 0.02 * 0.005 * 4 * (lv + 2 * 0.055) + 7800 * 2 * 0.02 * 0.001 * 8 * 0.055
     np.testing.assert_allclose(mass, hand, rtol=1e-9)
 

@@ -472,11 +472,12 @@ def test_platform_gradients_against_finite_differences():
 
 # ------------------------------------------------------------------- the design
 def test_paper_design_theories():
-    eb = paper_design()
+    assert paper_design().beam_theory == "timoshenko"  # the default
+    eb = paper_design(beam_theory="euler_bernoulli")
     assert eb.beam_theory == "euler_bernoulli"
     assert isinstance(frame.section_properties(eb)[0], frame.SectionProps)
     k0, m0 = jax.jit(frame.assemble)(eb)
-    k1, m1 = jax.jit(frame.assemble)(paper_design(beam_theory="euler_bernoulli"))
+    k1, m1 = jax.jit(frame.assemble)(paper_design(beam_theory="euler_bernoulli", n_sub=1))
     assert np.array_equal(k0, k1) and np.array_equal(m0, m1)
     t = paper_design(beam_theory="timoshenko")
     assert isinstance(frame.section_properties(t)[0], frame.TimoshenkoSection)
