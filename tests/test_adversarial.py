@@ -196,6 +196,7 @@ def test_overwrite_replaces_the_run_and_keeps_other_files(capsys, tmp_path, monk
     assert json.loads((out / "run.json").read_text())["status"] == "ok"
 
 
+@pytest.mark.slow
 def test_sigterm_is_recorded_as_interrupted(tmp_path):
     import os
     import signal

@@ -111,6 +111,7 @@ def test_h2_cost_matches_scipy_lyapunov(toy):
     assert np.isinf(float(h2_cost(fs, delay_compensator(dvf_compensator(1e4, TAU, N, m=2), 1), Q, R)))
 
 
+@pytest.mark.slow
 def test_design_dynamic_lowers_the_cost_and_stays_stable(toy):
     _, fs = toy
     Q = np.diag(np.r_[np.full(3, 1e12), np.full(3, 1e6)])

@@ -56,6 +56,7 @@ def _fd(f, x, e, eps=1e-8):
     return (f(x + eps * e) - f(x - eps * e)) / (2 * eps)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_subspace_eigh_values_and_gradient():
     """Partial eigensolver: same lowest modes; gradients = full eigh = finite differences."""
@@ -159,6 +160,7 @@ _DEVICE_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_same_statistics_on_1_and_4_devices(tmp_path):
     script = tmp_path / "mc4.py"
@@ -212,6 +214,7 @@ def test_watchdog_ends_a_hung_run(tmp_path):
     assert "exceeded timeout_s" in p.stderr and "still running" in p.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_run_montecarlo_cli_nominal_reproduces_paper_attenuation(tmp_path):
     """Zero scatter: every sample is the nominal design and reproduces evaluate_controller of the paper run."""

@@ -233,6 +233,7 @@ def test_gradient_check_reports_small_error(small):
     assert res["max_rel_error_entrywise_resolved"] < 1e-4
 
 
+@pytest.mark.slow
 # ----------------------------------------------------------------------------- the loop
 def test_short_optimisation_decreases_objective_and_stays_feasible(small, tmp_path):
     from jaxplat import io
