@@ -1,33 +1,46 @@
-"""Benchmarks: jaxplat against a NumPy/SciPy reference of the same model, side by side.
+"""Benchmarks: jaxplat against a fair NumPy/SciPy reference, BLAS threads pinned.
 
 Usage::
 
-    python benchmarks/run.py            # full run (several minutes on 2 cores)
-    python benchmarks/run.py --quick    # n_sub up to 4, fewer repeats (~3-5 min)
-    python benchmarks/run.py --json     # also print one JSON object as the last line
+    python benchmarks/run.py --json        # full run (~10 min on 2 idle cores)
+    python benchmarks/run.py --quick       # fewer repeats and samples (< 5 min)
+    python benchmarks/run.py --tiny        # the harness only (tests; numbers meaningless)
+    python benchmarks/run.py --device gpu  # the jaxplat side on an accelerator (exits 0 without one)
 
-Measured in one process, medians of repeats (``jax.block_until_ready`` around every
-jaxplat call):
+Every configuration runs in its own subprocess whose environment fixes the thread
+pools *before* NumPy, SciPy and jaxlib load their BLAS:
 
-* ``forward_speedup_vs_scipy``: SciPy forward (assembly, eigh, reduction, ZOH, lifted POF
-  cost) / jaxplat jitted forward of the same scalar;
-* ``grad_over_forward``: jaxplat gradient of that cost w.r.t. every design leaf and every
-  gain / forward;
-* ``ad_speedup_vs_fd``: SciPy central finite differences over the same parameters (the
-  reduced plant is reused for the gain perturbations, as a careful SciPy user would) /
-  jaxplat gradient.  The reference supports full piezo coverage only, so the 16 coverage
-  leaves (start, extent) are not perturbed; the FD time is scaled by the parameter count
-  (``fd_time_measured_s`` is what ran);
-* ``montecarlo_speedup_vs_scipy``: per-sample time of a SciPy loop (assembly, eigh,
-  reduction, stationary covariance open and closed) / jaxplat batched
-  (:func:`jaxplat.batching.run_batched`);
-* ``compile_s``: first-call compile of the forward and of the gradient (the larger; both
-  reported);
-* a mesh-subdivision table (n_sub 1..16: DOF, forward and gradient time with the full
-  eigensolver and with :func:`jaxplat.subspace.subspace_eigh`, and the eigensolvers
-  alone);
-* vmap vs lax.map vs loop per-sample Monte Carlo times;
-* a stage profile of both forwards.
+* ``one_thread`` (the headline): ``OPENBLAS_NUM_THREADS=OMP_NUM_THREADS=MKL_NUM_THREADS=1``
+  and ``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1``;
+* ``default``: those variables removed (the libraries' defaults), a second table.
+
+The worker checks the setting at run time (``verify``: every loaded OpenBLAS asked for
+its thread count through its own ``*_get_num_threads``, and the process's OS-thread
+count).  Timings are ``min``, quartiles and ``median`` over ``repeats`` calls (the
+jaxplat and SciPy calls of one comparison interleaved, ``jax.block_until_ready``
+around every jaxplat call, everything warmed up first).
+
+Measured (keys of the last JSON line with ``--json``):
+
+* ``forward_speedup_vs_scipy``: SciPy forward (``scipy_reference.forward_cost``) /
+  jaxplat jitted forward of the same scalar (assembly, eigensolver, 6-mode plant, ZOH,
+  lifted POF cost), medians;
+* ``montecarlo_speedup_vs_scipy``: per-sample SciPy loop
+  (``scipy_reference.montecarlo_sample``, the designs sampled beforehand) / jaxplat
+  :func:`jaxplat.batching.run_batched` with ``strategy="vmap"`` on one device; every
+  strategy runs in its own process with a timeout, so a hang is reported as a hang;
+* ``ad_speedup_vs_fd``: central differences of jaxplat's own jitted forward over every
+  parameter the gradient gives (all design leaves and all gains) / one jitted
+  gradient; one-sided differences reported beside it;
+* ``optimize_step_ms``: one value-and-gradient of :func:`jaxplat.optim.merit` for the
+  default ``jaxplat run optimize`` problem (``load_config("optimize")``);
+* ``grad_compile_s``: lowering + XLA compile of the forward's gradient on the paper mesh
+  (``compile`` also has n_sub = 1, 2, 4 with trace and compile apart);
+* ``dlyap_n40_vs_scipy``: :func:`jaxplat.linalg.dlyap` forward + VJP over
+  :func:`scipy.linalg.solve_discrete_lyapunov` forward, n = 40, random stable ``A``;
+* ``blas_threads``: the thread count the headline configuration ran with (verified).
+
+This is an entry point: it switches float64 on itself (the library never does).
 """
 
 from __future__ import annotations
@@ -36,7 +49,7 @@ import argparse
 import json
 import os
 import platform
-import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -44,16 +57,84 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-TARGETS = dict(forward_speedup_vs_scipy=(">=", 1.0), grad_over_forward=("<=", 5.0),
-               ad_speedup_vs_fd=(">=", 100.0), montecarlo_speedup_vs_scipy=(">=", 5.0),
-               compile_s=("<=", 15.0))
+PIN_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+CONFIGS = ("one_thread", "default")
+TARGETS = dict(forward_speedup_vs_scipy=(">=", 2.0), montecarlo_speedup_vs_scipy=(">=", 5.0),
+               ad_speedup_vs_fd=(">=", 100.0), optimize_step_ms=("<=", 30.0), grad_compile_s=("<=", 15.0))
+MODES = dict(  # repeats, Monte Carlo samples, n_sub of the compile table, dlyap n, worker timeout (s)
+    tiny=dict(repeats=2, mc=2, n_subs=(), dlyap_n=12, strategies=("loop",), timeout=300, gradient=False,
+              sections=("forward", "montecarlo", "dlyap")),
+    quick=dict(repeats=5, mc=16, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap", "map", "loop"), timeout=900,
+               sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile")),
+    full=dict(repeats=15, mc=64, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap", "map", "loop"), timeout=1800,
+              sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile")),
+)
+#: sections repeated at the default thread counts (the second table)
+DEFAULT_SECTIONS = ("forward", "montecarlo", "dlyap")
+STRATEGY_TIMEOUT_S = 240.0
+
+
+# --------------------------------------------------------------------------- environment
+def config_env(config: str, device: str = "cpu") -> dict:
+    """The environment of a worker: thread pools pinned (``one_thread``) or left alone."""
+    env = dict(os.environ)
+    for k in PIN_VARS:
+        env.pop(k, None)
+    flags = [f for f in env.get("XLA_FLAGS", "").split()
+             if not f.startswith(("--xla_cpu_multi_thread_eigen", "intra_op_parallelism_threads"))]
+    if config == "one_thread":
+        env.update({k: "1" for k in PIN_VARS})
+        flags += XLA_ONE_THREAD.split()
+    elif config != "default":
+        raise ValueError(f"config must be one of {CONFIGS}, got {config!r}")
+    env["XLA_FLAGS"] = " ".join(flags)
+    if device == "cpu":
+        env["JAX_PLATFORMS"] = "cpu"
+    else:
+        env.pop("JAX_PLATFORMS", None)
+    env["PYTHONPATH"] = os.pathsep.join([str(HERE.parent)] + [p for p in [env.get("PYTHONPATH")] if p])
+    return env
+
+
+def openblas_threads() -> dict:
+    """``{library: threads}`` of every OpenBLAS mapped into this process (Linux; read-only)."""
+    import ctypes
+
+    out = {}
+    try:
+        with open("/proc/self/maps") as f:
+            paths = sorted({ln.split()[-1] for ln in f if "/" in ln and "openblas" in ln.rsplit("/", 1)[-1].lower()})
+    except OSError:
+        return out
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for sym in ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads",
+                    "openblas_get_num_threads64_", "openblas_get_num_threads"):
+            fn = getattr(lib, sym, None)
+            if fn is not None:
+                out[os.path.basename(path)] = int(fn())
+                break
+    return out
+
+
+def verify_threads(config: str) -> dict:
+    """What the worker actually runs with (called after NumPy, SciPy and jaxlib did LAPACK work)."""
+    blas = openblas_threads()
+    try:
+        os_threads = len(os.listdir("/proc/self/task"))
+    except OSError:
+        os_threads = None
+    ok = bool(blas) and all(v == 1 for v in blas.values()) if config == "one_thread" else True
+    return dict(config=config, env={k: os.environ.get(k) for k in PIN_VARS + ("XLA_FLAGS", "JAX_PLATFORMS")},
+                openblas=blas, os_threads=os_threads, verified=ok,
+                blas_threads=(max(blas.values()) if blas else None))
 
 
 def machine_info() -> dict:
-    import jax
-    import numpy as np
-    import scipy
-
     model = None
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -64,60 +145,63 @@ def machine_info() -> dict:
         pass
     try:
         nproc = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover
+    except AttributeError:  # pragma: no cover - not Linux
         nproc = os.cpu_count()
-    return dict(nproc=nproc, cpu_model=model or platform.processor(), jax=jax.__version__,
-                jaxlib=getattr(__import__("jaxlib"), "__version__", None), numpy=np.__version__,
-                scipy=scipy.__version__, python=platform.python_version(),
-                devices=[str(d) for d in jax.devices()], load_average=list(os.getloadavg()))
+    return dict(cpu_model=model or platform.processor(), cores=nproc, cpu_count=os.cpu_count(),
+                python=platform.python_version(), platform=platform.platform())
 
 
-def _median_time(fn, repeats, warm=True):
+# --------------------------------------------------------------------------- timing
+def summary(ts) -> dict:
+    """min, quartiles, median, max and count of a list of seconds."""
+    import numpy as np
+
+    a = np.asarray(ts, dtype=float)
+    q1, med, q3 = np.percentile(a, [25, 50, 75])
+    return dict(min=float(a.min()), q1=float(q1), median=float(med), q3=float(q3), max=float(a.max()), n=int(a.size))
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Time several zero-argument callables in turn, ``repeats`` rounds, after one warm-up each."""
     import jax
 
-    if warm:
-        jax.block_until_ready(fn())
-    ts = []
+    for f in fns.values():
+        jax.block_until_ready(f())
+    ts = {k: [] for k in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+        for k, f in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f())
+            ts[k].append(time.perf_counter() - t0)
+    return {k: summary(v) for k, v in ts.items()}
 
 
-def _np_time(fn, repeats):
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
-
-
+# --------------------------------------------------------------------------- the problem
 class Problem:
-    """The benchmark problem: a design, sampling (tau, N), weights and DVF gains K."""
+    """The benchmark problem: paper design (n_sub), the paper run's sampling and a DVF gain."""
 
-    def __init__(self, n_sub=1):
+    def __init__(self, n_sub: int = 1):
         import jax.numpy as jnp
 
         from jaxplat.design import paper_design
         from jaxplat.discrete import choose_tau_N, sample
-        from jaxplat.pof import best_dvf_gain
+        from jaxplat.pof import dvf_gains
         from jaxplat.statespace import reduced_plant
 
+        self.n_sub = n_sub
         self.design = paper_design(n_sub)
         red = reduced_plant(paper_design(1), 6)
         self.tau, self.N = choose_tau_N(red.plant, samples_per_period=40.0)
+        s = sample(red.plant, self.tau, self.N)
+        g = 0.5 / float(jnp.linalg.norm(red.plant.C @ s.Gamma_tau, ord=2))  # a gentle, stable DVF
+        self.K = dvf_gains(self.N, 8, 8, g)
         self.q, self.r, self.w = 1e12, 0.5, 5e-4
-        n, m = red.plant.n_states, red.plant.n_inputs
-        self.Q, self.R, self.W = self.q * jnp.eye(n), self.r * jnp.eye(m), self.w * jnp.eye(3)
-        sys_ = sample(red.plant, self.tau, self.N)
-        self.K = best_dvf_gain(sys_, red.plant.C, self.Q, self.R).K
+        n = red.plant.n_states
+        self.Q, self.R, self.W = self.q * jnp.eye(n), self.r * jnp.eye(8), self.w * jnp.eye(3)
 
 
-def jax_objective(prob: Problem, eigensolver="full"):
-    """``f(design, K) -> POF cost`` (pure JAX)."""
+def jax_objective(prob: Problem, eigensolver: str = "full"):
+    """``f(design, K) -> POF cost`` (pure JAX): the benchmark's forward."""
     import jax.numpy as jnp
 
     from jaxplat.discrete import sample
@@ -135,126 +219,91 @@ def jax_objective(prob: Problem, eigensolver="full"):
     return f
 
 
-def bench_core(prob: Problem, repeats: int, fd: bool = True) -> dict:
+# --------------------------------------------------------------------------- sections
+def bench_forward(prob: Problem, repeats: int, gradient: bool = True) -> dict:
+    """jaxplat forward (and gradient) against the SciPy forward, interleaved."""
     import jax
     import numpy as np
     import scipy_reference as sr
 
     f = jax_objective(prob)
-    fwd = jax.jit(f)
-    grad = jax.jit(jax.grad(f, argnums=(0, 1)))
     t0 = time.perf_counter()
-    fwd_c = fwd.lower(prob.design, prob.K).compile()
+    fwd = jax.jit(f).lower(prob.design, prob.K).compile()
     c_fwd = time.perf_counter() - t0
     t0 = time.perf_counter()
-    grad_c = grad.lower(prob.design, prob.K).compile()
-    c_grad = time.perf_counter() - t0
-    J_jax = float(fwd_c(prob.design, prob.K))
-    t_fwd = _median_time(lambda: fwd_c(prob.design, prob.K), repeats)
-    t_grad = _median_time(lambda: grad_c(prob.design, prob.K), repeats)
-
+    grad = jax.jit(jax.grad(f, argnums=(0, 1))).lower(prob.design, prob.K).compile() if gradient else None
+    c_grad = time.perf_counter() - t0 if gradient else None
     p = sr.params_from_design(prob.design)
     K = np.asarray(prob.K)
-    J_sp = sr.forward_cost(p, K, prob.tau, prob.q, prob.r, prob.w)
-    t_sp = _np_time(lambda: sr.forward_cost(p, K, prob.tau, prob.q, prob.r, prob.w), repeats)
-    out = dict(cost_jaxplat=J_jax, cost_scipy=J_sp, cost_rel_diff=abs(J_jax - J_sp) / abs(J_sp),
-               forward_jaxplat_s=t_fwd, gradient_jaxplat_s=t_grad, forward_scipy_s=t_sp,
-               compile_forward_s=c_fwd, compile_gradient_s=c_grad,
-               forward_speedup_vs_scipy=t_sp / t_fwd, grad_over_forward=t_grad / t_fwd,
-               compile_s=max(c_fwd, c_grad), compile_total_s=c_fwd + c_grad)
-    g_design, g_K = grad_c(prob.design, prob.K)
-    leaves = jax.tree_util.tree_leaves(g_design)
-    n_design = int(sum(np.size(x) for x in leaves))
-    n_gain = int(np.size(g_K))
-    out.update(n_design_parameters=n_design, n_gains=n_gain,
-               gradient_finite=bool(all(np.all(np.isfinite(np.asarray(x))) for x in leaves + [g_K])))
-    if fd:
-        out.update(_fd(prob, p, K, g_design, g_K, n_design, n_gain, t_grad))
-    return out
+    J_jax = float(fwd(prob.design, prob.K))
+    J_sp = sr.forward_cost(p, K, prob.tau, prob.q, prob.r, prob.w, n_sub=prob.n_sub)
+    fns = dict(jaxplat_forward=lambda: fwd(prob.design, prob.K),
+               scipy_forward=lambda: sr.forward_cost(p, K, prob.tau, prob.q, prob.r, prob.w, n_sub=prob.n_sub))
+    if gradient:
+        fns["jaxplat_gradient"] = lambda: grad(prob.design, prob.K)
+    t = interleaved(fns, repeats)
+    return dict(timings=t, cost_jaxplat=J_jax, cost_scipy=J_sp, cost_rel_diff=abs(J_jax - J_sp) / abs(J_sp),
+                compile_forward_s=c_fwd, compile_gradient_s=c_grad,
+                forward_speedup_vs_scipy=t["scipy_forward"]["median"] / t["jaxplat_forward"]["median"],
+                grad_over_forward=(t["jaxplat_gradient"]["median"] / t["jaxplat_forward"]["median"]
+                                   if gradient else None))
 
 
-def _fd(prob, p, K, g_design, g_K, n_design, n_gain, t_grad):
-    """Central differences in SciPy over every supported design scalar and every gain."""
+def bench_fd(prob: Problem, repeats: int) -> dict:
+    """Finite differences of jaxplat's own jitted forward over every gradient entry, vs one gradient.
+
+    The forward takes the flat parameter vector (``ravel_pytree`` of ``(design, K)``), so a
+    perturbation is one NumPy copy and one jitted call.  Steps: ``1e-6 |x_i|`` for design
+    entries (``1e-6`` where ``x_i = 0``), a common ``1e-6 max|K|`` for the gains (the DVF
+    start has exact zeros, and a step relative to those would be round-off).
+    """
+    import jax
     import numpy as np
-    import scipy_reference as sr
+    from jax.flatten_util import ravel_pytree
 
-    keys = {  # reference parameter -> path of the design leaf
-        "al_E": "aluminium.E", "al_G": "aluminium.G", "al_rho": "aluminium.rho", "pz_E": "pzt.E",
-        "pz_G": "pzt.G", "pz_rho": "pzt.rho", "pz_d31": "pzt.d31", "radius": "geometry.radius",
-        "rwa_height": "geometry.rwa_height", "fold_angle": "geometry.fold_angle",
-        "vertical_lengths": "geometry.vertical_lengths", "horizontal_lengths": "geometry.horizontal_lengths",
-        "width": "sections.width", "thickness": "sections.thickness", "pz_thickness": "piezo.thickness",
-        "gc": "piezo.gc", "rwa_mass": "rwa.mass", "rwa_inertia": "rwa.inertia",
-        "damp_k": "damping.stiffness_coef", "damp_m": "damping.mass_coef",
-    }
+    f = jax_objective(prob)
+    x0, unravel = ravel_pytree((prob.design, prob.K))
+    n_design = ravel_pytree(prob.design)[0].size
+    ff = jax.jit(lambda x: f(*unravel(x)))
+    gf = jax.jit(jax.grad(lambda x: f(*unravel(x))))
+    x0 = np.asarray(x0)
+    n_p = x0.size
+    h = 1e-6 * np.where(x0 != 0, np.abs(x0), 1.0)
+    h[n_design:] = 1e-6 * np.max(np.abs(x0[n_design:]))
+    E = np.eye(n_p)
+    steps = [x0 + h[i] * E[i] for i in range(n_p)]
+    steps_m = [x0 - h[i] * E[i] for i in range(n_p)]
+    jax.block_until_ready(ff(x0))
 
-    def leaf(tree, path):
-        for part in path.split("."):
-            tree = getattr(tree, part)
-        return np.asarray(tree)
+    def central():
+        return np.array([float(ff(a)) - float(ff(b)) for a, b in zip(steps, steps_m, strict=True)]) / (2 * h)
 
-    t0 = time.perf_counter()
-    n_ev = 0
-    fd_vals, ad_vals = [], []
-    for k, path in keys.items():
-        base = np.asarray(p[k], dtype=np.float64)
-        ad = leaf(g_design, path).reshape(-1)
-        for i in range(base.size):
-            x0 = base.reshape(-1)[i]
-            h = 1e-6 * (abs(x0) if x0 != 0 else 1e-6)
-            vals = []
-            for s in (1.0, -1.0):
-                q = dict(p)
-                arr = base.copy().reshape(-1)
-                arr[i] = x0 + s * h
-                q[k] = arr.reshape(base.shape) if base.ndim else float(arr[0])
-                vals.append(sr.forward_cost(q, K, prob.tau, prob.q, prob.r, prob.w))
-                n_ev += 1
-            # compared as relative sensitivities x dJ/dx: the raw entries span 20 decades
-            # (E ~ 7e10 Pa against a damping coefficient of 2e-4 s)
-            fd_vals.append(x0 * (vals[0] - vals[1]) / (2 * h))
-            ad_vals.append(x0 * float(ad[i]))
-    t_design = time.perf_counter() - t0
-    # gains: the plant is reused (only the lifted cost is re-evaluated)
-    pl = sr.reduced_plant(p, 6)
-    n, m = pl["A"].shape[0], pl["B"].shape[1]
-    Qm, Rm, Wm = prob.q * np.eye(n), prob.r * np.eye(m), prob.w * np.eye(3)
-    t1 = time.perf_counter()
-    gk_fd = np.zeros(K.size)
-    for i in range(K.size):
-        # one step for every gain, relative to the largest: the DVF start has exact zeros,
-        # and a step relative to |K_i| (1e-9 there) is pure round-off (cost ~1e5)
-        h = 1e-6 * float(np.max(np.abs(K)))
-        vals = []
-        for s in (1.0, -1.0):
-            Kp = K.copy().reshape(-1)
-            Kp[i] += s * h
-            vals.append(sr.pof_cost(pl, Kp.reshape(K.shape), prob.tau, Qm, Rm, Wm))
-        gk_fd[i] = (vals[0] - vals[1]) / (2 * h)
-    t_gain = time.perf_counter() - t1
-    fd_vals, ad_vals = np.asarray(fd_vals), np.asarray(ad_vals)
-    scale = np.maximum(np.abs(ad_vals), 1e-12 * np.max(np.abs(ad_vals)))
-    rel_design = np.abs(fd_vals - ad_vals) / scale
-    gk = np.asarray(g_K).reshape(-1)
-    rel_gain = np.abs(gk_fd - gk) / np.maximum(np.abs(gk), 1e-12 * np.max(np.abs(gk)))
-    n_fd_design = len(fd_vals)
-    # the 16 coverage leaves the reference cannot perturb: same per-evaluation cost
-    t_design_all = t_design * n_design / n_fd_design
-    t_fd = t_design_all + t_gain
-    big = np.abs(ad_vals) > 1e-6 * np.max(np.abs(ad_vals))
-    return dict(fd_time_s=t_fd, fd_time_measured_s=t_design + t_gain, fd_design_evaluations=n_ev,
-                fd_design_parameters_perturbed=n_fd_design, fd_design_time_s=t_design, fd_gain_time_s=t_gain,
-                ad_speedup_vs_fd=t_fd / t_grad,
-                ad_vs_fd_max_rel_diff_design=float(np.max(rel_design[big])) if big.any() else None,
-                ad_vs_fd_median_rel_diff_design=float(np.median(rel_design[big])) if big.any() else None,
-                ad_vs_fd_n_design_compared=int(big.sum()),
-                ad_vs_fd_normwise_rel_diff_design=float(np.linalg.norm(fd_vals - ad_vals) / np.linalg.norm(ad_vals)),
-                ad_vs_fd_max_rel_diff_gains=float(np.max(rel_gain[np.abs(gk) > 1e-6 * np.max(np.abs(gk))])),
-                ad_vs_fd_normwise_rel_diff_gains=float(np.linalg.norm(gk_fd - gk) / np.linalg.norm(gk)))
+    def one_sided():
+        f0 = float(ff(x0))
+        return (np.array([float(ff(a)) for a in steps]) - f0) / h
+
+    g = np.asarray(gf(x0))
+    t = interleaved(dict(fd_central=central, fd_one_sided=one_sided, ad_gradient=lambda: gf(x0)), repeats)
+    gc = central()
+    sens_ad, sens_fd = x0 * g, x0 * gc  # relative sensitivities x dJ/dx (entries span 20 decades)
+    d, k = slice(0, n_design), slice(n_design, None)
+    ok = np.isfinite(gc)
+
+    def normwise(a, b, s):
+        m = ok[s]
+        return float(np.linalg.norm(a[s][m] - b[s][m]) / np.linalg.norm(b[s][m])) if m.any() else None
+
+    return dict(timings=t, n_parameters=int(n_p), n_design=int(n_design), n_gains=int(n_p - n_design),
+                evaluations_central=2 * int(n_p), evaluations_one_sided=int(n_p) + 1,
+                ad_speedup_vs_fd=t["fd_central"]["median"] / t["ad_gradient"]["median"],
+                ad_speedup_vs_fd_one_sided=t["fd_one_sided"]["median"] / t["ad_gradient"]["median"],
+                fd_nonfinite=int((~ok).sum()),
+                ad_vs_fd_normwise_rel_diff_design_sensitivities=normwise(sens_fd, sens_ad, d),
+                ad_vs_fd_normwise_rel_diff_gains=normwise(gc, g, k))
 
 
 def bench_stages(prob: Problem, repeats: int) -> dict:
-    """Where the forward time goes, jaxplat (jitted stages) and SciPy."""
+    """Where the forward time goes: jitted jaxplat stages and the SciPy stages."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -267,131 +316,197 @@ def bench_stages(prob: Problem, repeats: int) -> dict:
     from jaxplat.statespace import projected_plant
 
     d = prob.design
-    Kc, Mc, T, _ = constrained_matrices(d)
+    Kc, Mc, _, _ = constrained_matrices(d)
     plant = projected_plant(d, 6, "full").plant
     s = sample(plant, prob.tau, prob.N)
     X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(prob.N), prob.W / s.delta) @ s.Gamma_w_lift.T
-    st = {}
     fa = jax.jit(lambda d: constrained_matrices(d)[:2])
-    st["assembly_constraints"] = _median_time(lambda: fa(d), repeats)
     fe = jax.jit(generalized_eigh_lowest)
-    st["eigensolver_full"] = _median_time(lambda: fe(Kc, Mc), repeats)
     fm = jax.jit(lambda d: projected_plant(d, 6, "full").plant)
-    st["reduced_plant_total"] = _median_time(lambda: fm(d), repeats)
     fs = jax.jit(lambda p: sample(p, prob.tau, prob.N))
-    st["sampling_expm"] = _median_time(lambda: fs(plant), repeats)
     fc = jax.jit(lambda K, s, X0: pof_cost(K, s, plant.C, prob.Q, prob.R, X0=X0))
-    st["lifted_cost_dlyap"] = _median_time(lambda: fc(prob.K, s, X0), repeats)
+    jx = interleaved(dict(assembly_constraints=lambda: fa(d), eigensolver_all_modes=lambda: fe(Kc, Mc),
+                          plant_total=lambda: fm(d), sampling_expm=lambda: fs(plant),
+                          lifted_cost_dlyap=lambda: fc(prob.K, s, X0)), repeats)
     p = sr.params_from_design(d)
     K = np.asarray(prob.K)
-    sp = {}
-    sp["assembly"] = _np_time(lambda: sr.assemble(p, d.n_sub), repeats)
-    Kf, Mf, act, sen, xyz, nn = sr.assemble(p, d.n_sub)
-    sp["constraints"] = _np_time(lambda: sr.constrain(p, Kf, Mf, xyz, nn), repeats)
+    Kf, Mf, _, _, xyz, nn = sr.assemble(p, d.n_sub)
     Kc_, Mc_, _ = sr.constrain(p, Kf, Mf, xyz, nn)
-    sp["eigensolver_subset_inverse"] = _np_time(lambda: sr.modes(Kc_, Mc_, 6, "inverse"), repeats)
-    sp["eigensolver_subset_direct"] = _np_time(lambda: sr.modes(Kc_, Mc_, 6, "direct"), repeats)
     pl = sr.reduced_plant(p, 6, d.n_sub)
-    n, m = pl["A"].shape[0], pl["B"].shape[1]
-    sp["sampling_expm"] = _np_time(lambda: sr.sample(pl["A"], pl["B"], pl["E"], prob.tau, prob.N), repeats)
-    sp["lifted_cost_dlyap"] = _np_time(
-        lambda: sr.pof_cost(pl, K, prob.tau, prob.q * np.eye(n), prob.r * np.eye(m), prob.w * np.eye(3)), repeats)
-    return dict(jaxplat=st, scipy=sp)
+    n = pl["A"].shape[0]
+    sp = interleaved(dict(
+        assembly=lambda: sr.assemble(p, d.n_sub), constraints=lambda: sr.constrain(p, Kf, Mf, xyz, nn),
+        eigensolver_6_of_n_inverse=lambda: sr.modes(Kc_, Mc_, 6, "inverse"),
+        eigensolver_6_of_n_direct=lambda: sr.modes(Kc_, Mc_, 6, "direct"),
+        plant_total=lambda: sr.reduced_plant(p, 6, d.n_sub),
+        sampling_expm=lambda: sr.sample(pl["A"], pl["B"], pl["E"], prob.tau, prob.N),
+        lifted_cost_dlyap=lambda: sr.pof_cost(pl, K, prob.tau, prob.q * np.eye(n), prob.r * np.eye(8),
+                                              prob.w * np.eye(3))), repeats)
+    return dict(jaxplat=jx, scipy=sp, dof=int(Kc.shape[0]))
 
 
-def bench_montecarlo(prob: Problem, n: int, repeats: int, strategies: bool = True) -> dict:
+def bench_montecarlo(n: int, repeats: int, strategies, timeout: float) -> dict:
+    """Each batched strategy in its own process (timeout: a hang is reported as a hang)."""
+    out = {}
+    for strat in strategies:
+        print(f"    strategy {strat} ...", file=sys.stderr, flush=True)
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--_mc", strat, "--_n", str(n),
+               "--_repeats", str(repeats)]
+        t0 = time.perf_counter()
+        try:
+            p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=dict(os.environ))
+        except subprocess.TimeoutExpired:
+            out[strat] = dict(error=f"hung: no result after {timeout:.0f} s (killed)", hung=True)
+            continue
+        lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+        if p.returncode != 0 or not lines:
+            out[strat] = dict(error=f"exit status {p.returncode}: {p.stderr.strip().splitlines()[-1:]}",
+                              wall_s=time.perf_counter() - t0)
+            continue
+        out[strat] = json.loads(lines[-1])
+    return out
+
+
+def mc_worker(strategy: str, n: int, repeats: int) -> dict:
+    """One strategy: jaxplat ``run_batched`` and the SciPy loop on the same designs, interleaved."""
     import jax
     import numpy as np
     import scipy_reference as sr
 
     from jaxplat import montecarlo as mc
     from jaxplat.batching import run_batched
-    from jaxplat.studies.fields import MONTECARLO as MC_FIELDS
-
-    study = mc.MonteCarloStudy(nominal=prob.design, K=prob.K, tau=prob.tau, W=prob.W)
-    fn = study.sample_fn()
-    out = {}
-    if strategies:
-        out["strategies"] = {}
-        for strat, b in (("loop", 1), ("map", 1), ("map", 4), ("map", 8), ("vmap", 1)):
-            name = strat if strat != "map" else f"map(batch_size={b})"
-            print(f"  strategy {name} ...", file=sys.stderr, flush=True)
-            out["strategies"][name] = _strategy_subprocess(strat, b, n, repeats)
-    times = []
-    res = None
-    for _ in range(repeats):
-        res, tm = run_batched(fn, n, chunk=n, strategy=MC_FIELDS["montecarlo.strategy"].default,
-                                 batch_size=MC_FIELDS["montecarlo.batch_size"].default, progress=False,
-                                 watchdog_s=120.0, timeout_s=600.0)
-        times.append(tm["run_s"])
-    t_jax = statistics.median(times) / n
-    designs = [study.design(i) for i in range(n)]
-    params = [sr.params_from_design(d) for d in designs]
-    K = np.asarray(prob.K)
-    t0 = time.perf_counter()
-    sp = [sr.montecarlo_sample(q, K, prob.tau, prob.w) for q in params]
-    t_sp = (time.perf_counter() - t0) / n
-    att_sp = np.array([a for a, _ in sp])
-    rho_sp = np.array([r for _, r in sp])
-    stable = np.asarray(res["stable"], dtype=bool)
-    # an unstable loop has no stationary RMS (jaxplat: -inf; SciPy's Lyapunov solve returns
-    # a meaningless number), so the attenuations are compared on the stable samples only
-    diff = float(np.max(np.abs(att_sp[stable] - np.asarray(res["attenuation_db"])[stable]))) if stable.any() else None
-    out.update(per_sample_jaxplat_s=t_jax, per_sample_scipy_s=t_sp, montecarlo_speedup_vs_scipy=t_sp / t_jax,
-               samples=n, samples_stable=int(stable.sum()),
-               stability_agrees=bool(np.array_equal(stable, rho_sp < 1.0)),
-               attenuation_max_abs_diff_db=diff, strategy=MC_FIELDS["montecarlo.strategy"].default,
-               batch_size=MC_FIELDS["montecarlo.batch_size"].default, devices=len(jax.devices()))
-    return out
-
-
-STRATEGY_TIMEOUT_S = 240.0
-
-
-def _strategy_subprocess(strategy: str, batch_size: int, n: int, repeats: int) -> dict:
-    """One Monte Carlo batching strategy, timed in its own process.
-
-    A batched LAPACK call can deadlock on jaxlib 0.10 (docs/montecarlo.md); a hang is
-    recorded as ``{"error": "hung ..."}`` instead of taking the whole benchmark with it.
-    """
-    import subprocess
-
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--_strategy", strategy, "--_batch-size",
-           str(batch_size), "--mc-samples", str(n), "--repeats", str(repeats)]
-    t0 = time.perf_counter()
-    try:
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=STRATEGY_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        return dict(error=f"hung: no result after {STRATEGY_TIMEOUT_S:.0f} s (killed)")
-    if p.returncode != 0:
-        return dict(error=f"exit status {p.returncode}: {p.stderr.strip().splitlines()[-1:]}",
-                    wall_s=time.perf_counter() - t0)
-    return json.loads(p.stdout.strip().splitlines()[-1])
-
-
-def _strategy_worker(strategy: str, batch_size: int, n: int, repeats: int) -> dict:
-    from jaxplat import montecarlo as mc
-    from jaxplat.batching import run_batched
 
     prob = Problem(1)
     study = mc.MonteCarloStudy(nominal=prob.design, K=prob.K, tau=prob.tau, W=prob.W)
     fn = study.sample_fn()
-    times, comp = [], None
+    params = [sr.params_from_design(study.design(i)) for i in range(n)]
+    K = np.asarray(prob.K)
+    state = {}
+
+    def jx():
+        res, tm = run_batched(fn, n, chunk=n, strategy=strategy, batch_size=1, progress=False,
+                              watchdog_s=None, timeout_s=None)
+        state["res"], state["compile_s"] = res, state.get("compile_s", tm["compile_s"])
+        return tm["run_s"]
+
+    def sp():
+        t0 = time.perf_counter()
+        state["sp"] = [sr.montecarlo_sample(q, K, prob.tau, prob.w, full=True) for q in params]
+        return time.perf_counter() - t0
+
+    jx()  # compiles (run_batched compiles on every call: its run_s excludes that)
+    sp()
+    tj, ts = [], []
     for _ in range(repeats):
-        _, tm = run_batched(fn, n, chunk=n, strategy=strategy, batch_size=batch_size, progress=False,
-                               watchdog_s=None, timeout_s=None)
-        times.append(tm["run_s"])
-        comp = tm["compile_s"] if comp is None else comp
-    return dict(per_sample_s=statistics.median(times) / n, compile_s=comp)
+        tj.append(jx() / n)
+        ts.append(sp() / n)
+    res, spr = state["res"], state["sp"]
+    stable = np.asarray(res["stable"], dtype=bool)
+    att_sp = np.array([s["attenuation_db"] for s in spr])
+    rwa_sp = np.array([s["rwa_attenuation_db"] for s in spr])
+    both = stable & np.array([s["stable"] for s in spr])
+
+    def maxdiff(a, b):
+        return float(np.max(np.abs(a[both] - np.asarray(b)[both]))) if both.any() else None
+
+    sj, ss = summary(tj), summary(ts)
+    return dict(strategy=strategy, samples=n, devices=len(jax.devices()), compile_s=state["compile_s"],
+                per_sample_jaxplat=sj, per_sample_scipy=ss, speedup_vs_scipy=ss["median"] / sj["median"],
+                samples_stable=int(stable.sum()),
+                stability_agrees=bool(np.array_equal(stable, np.array([s["stable"] for s in spr]))),
+                attenuation_max_abs_diff_db=maxdiff(att_sp, res["attenuation_db"]),
+                rwa_attenuation_max_abs_diff_db=maxdiff(rwa_sp, res["rwa_attenuation_db"]),
+                threads=verify_threads(os.environ.get("_JAXPLAT_BENCH_CONFIG", "?")))
 
 
-def bench_scaling(n_subs, repeats: int, grad_max_nsub: int = 16) -> list:
-    """DOF, forward and gradient time per mesh subdivision, full vs subspace eigensolver."""
+def bench_dlyap(n: int, repeats: int) -> dict:
+    """jaxplat ``dlyap`` forward + VJP against SciPy's forward, random stable A (seeded)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    import scipy.linalg as sla
+
+    from jaxplat.linalg import dlyap
+
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((n, n))
+    a *= 0.9 / np.max(np.abs(np.linalg.eigvals(a)))
+    b = rng.standard_normal((n, n))
+    q = b @ b.T
+    xbar = rng.standard_normal((n, n))
+    aj, qj, xj = jnp.asarray(a), jnp.asarray(q), jnp.asarray(xbar)
+    fwd = jax.jit(dlyap)
+
+    def _fv(a, q, xb):
+        x, vjp = jax.vjp(dlyap, a, q)
+        return x, vjp(xb)
+
+    fv = jax.jit(_fv)
+    t0 = time.perf_counter()
+    jax.block_until_ready(fv(aj, qj, xj))
+    c = time.perf_counter() - t0
+    t = interleaved(dict(jaxplat_forward=lambda: fwd(aj, qj), jaxplat_forward_vjp=lambda: fv(aj, qj, xj),
+                         scipy_forward=lambda: sla.solve_discrete_lyapunov(a, q)), repeats)
+    x_sp = sla.solve_discrete_lyapunov(a, q)
+    rel = float(np.linalg.norm(np.asarray(fwd(aj, qj)) - x_sp) / np.linalg.norm(x_sp))
+    return dict(n=n, timings=t, compile_forward_vjp_s=c, rel_diff_vs_scipy=rel,
+                ratio=t["jaxplat_forward_vjp"]["median"] / t["scipy_forward"]["median"],
+                ratio_forward_only=t["jaxplat_forward"]["median"] / t["scipy_forward"]["median"])
+
+
+def bench_optimize(repeats: int) -> dict:
+    """One value-and-gradient of the default ``jaxplat run optimize`` merit, and its stages."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxplat import config as cfgmod
+    from jaxplat import optim as o
+    from jaxplat.linalg import dlyap
+    from jaxplat.pof import dvf_gains
+    from jaxplat.studies.optimize import problem_from_config
+
+    cfg = cfgmod.load_config("optimize")
+    prob, limits = problem_from_config(cfg)
+    dt = prob.base.geometry.radius.dtype
+    K0 = dvf_gains(prob.N, 8, 8, float(cfgmod.get(cfg, "optimize.initial_gain"))).astype(dt)
+    p0 = o.init_params(prob.base, K0, mode=cfgmod.get(cfg, "optimize.mode"))
+    lam, mu = jnp.zeros(len(o.CONSTRAINT_NAMES), dtype=dt), jnp.asarray(float(cfgmod.get(cfg, "optimize.mu0")), dt)
+    vg = jax.jit(jax.value_and_grad(o.merit, has_aux=True))
+    t0 = time.perf_counter()
+    jax.block_until_ready(vg(p0, lam, mu, prob, limits))
+    c = time.perf_counter() - t0
+    design = o.to_design(p0, prob.base)
+    K = o.gains_of(p0)
+    fwd = jax.jit(o.evaluate)
+    dpart = jax.jit(o.design_part)
+    model, _, _ = dpart(design, prob, limits)
+    cpart = jax.jit(o.control_part)
+    plant = o.truncate(model, prob.n_modes)[0]
+    n_loop = plant.n_states + (0 if prob.filt is None else int(prob.filt.Af.shape[0]))
+    rng = np.random.default_rng(1)
+    a = rng.standard_normal((n_loop, n_loop))
+    a = jnp.asarray(a * 0.9 / np.max(np.abs(np.linalg.eigvals(a))))
+    qq = jnp.asarray(np.eye(n_loop))
+    dl = jax.jit(lambda a, q: jax.vjp(dlyap, a, q)[1](q))
+    t = interleaved(dict(value_and_grad=lambda: vg(p0, lam, mu, prob, limits),
+                         evaluate_forward=lambda: fwd(design, K, prob, limits),
+                         design_part_forward=lambda: dpart(design, prob, limits),
+                         control_part_forward=lambda: cpart(model, design, K, prob, limits),
+                         dlyap_loop_size_forward_vjp=lambda: dl(a, qq)), repeats)
+    (val, _), g = vg(p0, lam, mu, prob, limits)
+    finite = bool(np.isfinite(float(val)) and all(np.all(np.isfinite(np.asarray(x)))
+                                                  for x in jax.tree_util.tree_leaves(g)))
+    return dict(timings=t, compile_s=c, merit=float(val), gradient_finite=finite, loop_states=int(n_loop),
+                n_modes=int(prob.n_modes), stability_orders=[int(r) for r in prob.stab_orders],
+                optimize_step_ms=1e3 * t["value_and_grad"]["median"])
+
+
+def bench_compile(n_subs, repeats: int) -> list:
+    """Trace+lower and XLA compile of the forward's gradient per n_sub, and the HLO size."""
     import jax
 
     from jaxplat.constraints import constrained_matrices
-    from jaxplat.linalg import generalized_eigh_lowest
-    from jaxplat.subspace import subspace_eigh
 
     base = Problem(1)
     rows = []
@@ -400,149 +515,188 @@ def bench_scaling(n_subs, repeats: int, grad_max_nsub: int = 16) -> list:
         prob.__dict__.update(base.__dict__)
         from jaxplat.design import paper_design
 
-        prob.design = paper_design(ns)
-        Kc, Mc, _, cmap = constrained_matrices(prob.design)
-        row = dict(n_sub=ns, dof=int(cmap.n_dof))
-        fe = jax.jit(generalized_eigh_lowest)
-        fs = jax.jit(lambda k, m: subspace_eigh(k, m, 6))
-        r = max(1, repeats if ns <= 4 else 1)
-        row["eigh_full_s"] = _median_time(lambda fe=fe, Kc=Kc, Mc=Mc: fe(Kc, Mc), r)
-        row["eigh_subspace_s"] = _median_time(lambda fs=fs, Kc=Kc, Mc=Mc: fs(Kc, Mc), r)
-        for solver in ("full", "subspace"):
-            f = jax_objective(prob, solver)
-            fwd = jax.jit(f)
-            t0 = time.perf_counter()
-            fwd_c = fwd.lower(prob.design, prob.K).compile()
-            row[f"compile_forward_{solver}_s"] = time.perf_counter() - t0
-            row[f"cost_{solver}"] = float(fwd_c(prob.design, prob.K))
-            row[f"forward_{solver}_s"] = _median_time(lambda fwd_c=fwd_c, d=prob.design, k=prob.K: fwd_c(d, k), r)
-            if ns <= grad_max_nsub:
-                grad = jax.jit(jax.grad(f, argnums=(0, 1)))
-                t0 = time.perf_counter()
-                grad_c = grad.lower(prob.design, prob.K).compile()
-                row[f"compile_gradient_{solver}_s"] = time.perf_counter() - t0
-                row[f"gradient_{solver}_s"] = _median_time(
-                    lambda grad_c=grad_c, d=prob.design, k=prob.K: grad_c(d, k), r)
-            print(f"  n_sub={ns} {solver}: forward {row[f'forward_{solver}_s'] * 1e3:.1f} ms"
-                  + (f", gradient {row[f'gradient_{solver}_s'] * 1e3:.1f} ms" if f"gradient_{solver}_s" in row else ""),
-                  file=sys.stderr, flush=True)
-        row["cost_rel_diff_subspace_vs_full"] = abs(row["cost_subspace"] - row["cost_full"]) / abs(row["cost_full"])
-        rows.append(row)
+        prob.design, prob.n_sub = paper_design(ns), ns
+        f = jax_objective(prob)
+        g = jax.jit(jax.grad(f, argnums=(0, 1)))
+        t0 = time.perf_counter()
+        low = g.lower(prob.design, prob.K)
+        t1 = time.perf_counter()
+        comp = low.compile()
+        t2 = time.perf_counter()
+        hlo = low.as_text()
+        run = interleaved(dict(gradient=lambda comp=comp, d=prob.design, k=prob.K: comp(d, k)), max(1, repeats // 2))
+        rows.append(dict(n_sub=ns, dof=int(constrained_matrices(prob.design)[3].n_dof), trace_lower_s=t1 - t0,
+                         xla_compile_s=t2 - t1, grad_compile_s=t2 - t0, stablehlo_lines=hlo.count("\n"),
+                         gradient=run["gradient"]))
+        print(f"    n_sub={ns}: compile {t2 - t0:.1f} s (trace {t1 - t0:.1f} s)", file=sys.stderr, flush=True)
     return rows
 
 
-def bench_eig_accuracy() -> dict:
-    """Relative error of SciPy's direct and inverse generalised eigh vs jaxplat (n_sub = 1)."""
+# --------------------------------------------------------------------------- worker / orchestrator
+def worker(config: str, mode: str, device: str, sections) -> dict:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
     import numpy as np
-    import scipy_reference as sr
+    import scipy.linalg as sla
 
-    from jaxplat.design import paper_design
-    from jaxplat.modal import modes
+    m = MODES[mode]
+    # LAPACK work on both sides first, so that every BLAS is loaded before it is checked
+    sla.eigh(np.eye(4) * 2.0)
+    jax.block_until_ready(jax.numpy.linalg.eigh(jax.numpy.eye(4) * 2.0))
+    if device == "gpu" and jax.default_backend() == "cpu":
+        return dict(error="no accelerator visible to JAX")
+    os.environ["_JAXPLAT_BENCH_CONFIG"] = config  # read by the Monte Carlo sub-processes
+    res = dict(config=config, mode=mode, load_average_start=list(os.getloadavg()),
+               jax=jax.__version__, jaxlib=getattr(__import__("jaxlib"), "__version__", None),
+               numpy=np.__version__, scipy=__import__("scipy").__version__,
+               backend=jax.default_backend(), devices=[str(d) for d in jax.devices()])
+    res["threads"] = verify_threads(config)
+    r = m["repeats"]
+    prob = Problem(1)
+    res.update(tau=prob.tau, N=prob.N)
+    steps = dict(forward=lambda: bench_forward(prob, r, m.get("gradient", True)), fd=lambda: bench_fd(prob, max(1, r // 3)),
+                 stages=lambda: bench_stages(prob, r),
+                 montecarlo=lambda: bench_montecarlo(m["mc"], max(2, r // 2), m["strategies"], STRATEGY_TIMEOUT_S),
+                 dlyap=lambda: bench_dlyap(m["dlyap_n"], r), optimize=lambda: bench_optimize(r),
+                 compile=lambda: bench_compile(m["n_subs"], r))
+    for name in sections:
+        print(f"  [{config}] {name} ...", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        res[name] = steps[name]()
+        print(f"  [{config}] {name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+    res["threads_end"] = verify_threads(config)
+    res["load_average_end"] = list(os.getloadavg())
+    return res
 
-    d = paper_design(1)
-    fj = np.asarray(modes(d, 6).frequencies_hz)
-    p = sr.params_from_design(d)
-    out = {}
-    for eig in ("inverse", "direct"):
-        f = sr.reduced_plant(p, 6, 1, eig)["omega"] / (2 * np.pi)
-        out[f"freq_max_rel_diff_{eig}"] = float(np.max(np.abs(f - fj) / fj))
+
+def run_config(config: str, mode: str, device: str, sections) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--_worker", config, "--_mode", mode, "--device", device,
+           "--_sections", ",".join(sections)]
+    t0 = time.perf_counter()
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=MODES[mode]["timeout"],
+                           env=config_env(config, device))
+    except subprocess.TimeoutExpired as e:
+        return dict(config=config, error=f"no result after {e.timeout:.0f} s (killed)")
+    sys.stderr.write(p.stderr if p.returncode else "".join(ln + "\n" for ln in p.stderr.splitlines()
+                                                            if ln.startswith("  ")))
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+    if p.returncode != 0 or not lines:
+        return dict(config=config, error=f"exit status {p.returncode}: {p.stderr.strip().splitlines()[-1:]}")
+    out = json.loads(lines[-1])
+    out["wall_s"] = time.perf_counter() - t0
     return out
 
 
-def _fmt_table(rows) -> str:
-    cols = ["n_sub", "dof", "eigh_full_s", "eigh_subspace_s", "forward_full_s", "gradient_full_s",
-            "forward_subspace_s", "gradient_subspace_s", "cost_rel_diff_subspace_vs_full"]
-    head = "| " + " | ".join(cols) + " |"
-    lines = [head, "|" + "---|" * len(cols)]
-    for r in rows:
-        vals = []
-        for c in cols:
-            v = r.get(c)
-            if v is None:
-                vals.append("-")
-            elif isinstance(v, int):
-                vals.append(str(v))
-            elif c.endswith("_s"):
-                vals.append(f"{v * 1e3:.1f} ms" if v < 1 else f"{v:.2f} s")
+def headline(one: dict) -> dict:
+    """The issue's keys from the one-thread configuration (None where not measured)."""
+    mc = one.get("montecarlo", {}).get("vmap", {})
+    comp = [row for row in one.get("compile", []) if row["n_sub"] == 1]
+    return dict(
+        forward_speedup_vs_scipy=one.get("forward", {}).get("forward_speedup_vs_scipy"),
+        montecarlo_speedup_vs_scipy=mc.get("speedup_vs_scipy"),
+        ad_speedup_vs_fd=one.get("fd", {}).get("ad_speedup_vs_fd"),
+        optimize_step_ms=one.get("optimize", {}).get("optimize_step_ms"),
+        grad_compile_s=comp[0]["grad_compile_s"] if comp else one.get("forward", {}).get("compile_gradient_s"),
+        dlyap_n40_vs_scipy=(one["dlyap"]["ratio"] if one.get("dlyap", {}).get("n") == 40 else None),
+        blas_threads=one.get("threads", {}).get("blas_threads"),
+    )
+
+
+def _ms(s) -> str:
+    return "-" if s is None else (f"{s * 1e3:.2f} ms" if s < 1 else f"{s:.2f} s")
+
+
+def print_report(res: dict) -> None:
+    print(f"machine: {res['machine']['cores']} cores, {res['machine']['cpu_model']}; load average "
+          f"{res['load_average_start']} -> {res['load_average_end']}")
+    for cfg in res["configs"]:
+        r = res["configs"][cfg]
+        print(f"\n== {cfg} ({'HEADLINE: ' if cfg == 'one_thread' else ''}threads {r.get('threads', {}).get('openblas')}"
+              f", verified {r.get('threads', {}).get('verified')}, os threads {r.get('threads', {}).get('os_threads')})")
+        if "error" in r:
+            print("  error:", r["error"])
+            continue
+        for sec in ("forward", "stages", "dlyap", "optimize", "fd"):
+            for k, v in r.get(sec, {}).get("timings", {}).items():
+                print(f"  {sec:9s} {k:30s} median {_ms(v['median']):>10s}  min {_ms(v['min']):>10s}  "
+                      f"q1-q3 {_ms(v['q1'])} - {_ms(v['q3'])}  (n={v['n']})")
+        for side in ("jaxplat", "scipy"):
+            for k, v in r.get("stages", {}).get(side, {}).items():
+                print(f"  stage     {side:8s} {k:28s} median {_ms(v['median']):>10s}  min {_ms(v['min'])}")
+        for k, v in r.get("montecarlo", {}).items():
+            if "error" in v:
+                print(f"  montecarlo {k:6s} {v['error']}")
             else:
-                vals.append(f"{v:.1e}")
-        lines.append("| " + " | ".join(vals) + " |")
-    return "\n".join(lines)
+                print(f"  montecarlo {k:6s} per sample jaxplat {_ms(v['per_sample_jaxplat']['median'])}, scipy "
+                      f"{_ms(v['per_sample_scipy']['median'])}, speedup {v['speedup_vs_scipy']:.2f} "
+                      f"(compile {v['compile_s']:.1f} s, att. diff {v['attenuation_max_abs_diff_db']})")
+        for row in r.get("compile", []):
+            print(f"  compile n_sub={row['n_sub']} ({row['dof']} DOF): {row['grad_compile_s']:.1f} s (trace+lower "
+                  f"{row['trace_lower_s']:.1f} s, XLA {row['xla_compile_s']:.1f} s, {row['stablehlo_lines']} "
+                  f"StableHLO lines), gradient {_ms(row['gradient']['median'])}")
+    print("\nheadline (one thread; target):")
+    for k, v in res["headline"].items():
+        op, tv = TARGETS.get(k, (None, None))
+        met = res["targets_met"].get(k)
+        print(f"  {k:30s} {'-' if v is None else f'{v:10.4g}'}" + (f"   ({op} {tv:g}) "
+              f"{'met' if met else 'MISSED' if met is not None else 'not measured'}" if op else ""))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="n_sub up to 4, fewer repeats")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="fewer repeats and samples (< 5 min)")
+    g.add_argument("--tiny", action="store_true", help="the harness only, one configuration (tests)")
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
-    ap.add_argument("--repeats", type=int, default=None)
-    ap.add_argument("--mc-samples", type=int, default=None)
-    ap.add_argument("--no-fd", action="store_true", help="skip the finite-difference gradient")
-    ap.add_argument("--no-scaling", action="store_true", help="skip the mesh-subdivision table")
-    ap.add_argument("--_strategy", default=None, help=argparse.SUPPRESS)  # internal: one MC strategy
-    ap.add_argument("--_batch-size", type=int, default=1, help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
+    ap.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
+    ap.add_argument("--out", default=None, help="also write the JSON to this file")
+    ap.add_argument("--_worker", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--_mode", default="full", help=argparse.SUPPRESS)
+    ap.add_argument("--_sections", default="", help=argparse.SUPPRESS)
+    ap.add_argument("--_mc", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--_n", type=int, default=8, help=argparse.SUPPRESS)
+    ap.add_argument("--_repeats", type=int, default=2, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a._mc:
+        import jax
 
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    if args._strategy:
-        print(json.dumps(_strategy_worker(args._strategy, args._batch_size, args.mc_samples or 16,
-                                          args.repeats or 2)))
+        jax.config.update("jax_enable_x64", True)
+        print(json.dumps(mc_worker(a._mc, a._n, a._repeats)))
         return 0
-    repeats = args.repeats or (3 if args.quick else 7)
-    n_mc = args.mc_samples or (16 if args.quick else 64)
-    n_subs = (1, 2, 4) if args.quick else (1, 2, 4, 8, 16)
-    t_all = time.perf_counter()
-    info = machine_info()
-    print(f"machine: {info['nproc']} cores, {info['cpu_model']}, jax {info['jax']}, load {info['load_average']}",
-          file=sys.stderr, flush=True)
-    prob = Problem(1)
-    res = dict(machine=info, quick=bool(args.quick), repeats=repeats, tau=prob.tau, N=prob.N)
-    print("core (forward, gradient, finite differences) ...", file=sys.stderr, flush=True)
-    res["core"] = bench_core(prob, repeats, fd=not args.no_fd)
-    res["eig_accuracy"] = bench_eig_accuracy()
-    print("stage profile ...", file=sys.stderr, flush=True)
-    res["stages"] = bench_stages(prob, repeats)
-    print(f"Monte Carlo ({n_mc} samples) ...", file=sys.stderr, flush=True)
-    res["montecarlo"] = bench_montecarlo(prob, n_mc, max(2, repeats // 2))
-    if not args.no_scaling:
-        print(f"mesh scaling {n_subs} ...", file=sys.stderr, flush=True)
-        res["scaling"] = bench_scaling(n_subs, repeats)
-    c = res["core"]
-    headline = dict(
-        forward_speedup_vs_scipy=c["forward_speedup_vs_scipy"],
-        grad_over_forward=c["grad_over_forward"],
-        ad_speedup_vs_fd=c.get("ad_speedup_vs_fd"),
-        montecarlo_speedup_vs_scipy=res["montecarlo"]["montecarlo_speedup_vs_scipy"],
-        compile_s=c["compile_s"],
-    )
-    res.update(headline)
-    met = {}
-    for k, (op, v) in TARGETS.items():
-        x = headline.get(k)
-        met[k] = None if x is None else (x >= v if op == ">=" else x <= v)
-    res["targets_met"] = met
+    if a._worker:
+        print(json.dumps(worker(a._worker, a._mode, a.device, [s for s in a._sections.split(",") if s])))
+        return 0
+    mode = "tiny" if a.tiny else "quick" if a.quick else "full"
+    if a.device == "gpu":
+        probe = subprocess.run([sys.executable, "-c", "import jax; print(jax.default_backend())"],
+                               capture_output=True, text=True, env=config_env("default", "gpu"))
+        if probe.stdout.strip() in ("", "cpu"):
+            print("--device gpu: no accelerator is visible to JAX on this machine; nothing measured.")
+            return 0
+    t0 = time.perf_counter()
+    res = dict(machine=machine_info(), mode=mode, device=a.device, load_average_start=list(os.getloadavg()),
+               started_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), configs={})
+    configs = ("one_thread",) if mode == "tiny" else CONFIGS
+    for cfg in configs:
+        secs = MODES[mode]["sections"] if cfg == "one_thread" else DEFAULT_SECTIONS
+        print(f"configuration {cfg}: {', '.join(secs)} ...", file=sys.stderr, flush=True)
+        res["configs"][cfg] = run_config(cfg, mode, a.device, secs)
     res["load_average_end"] = list(os.getloadavg())
-    res["wall_time_s"] = time.perf_counter() - t_all
-    # human-readable summary
-    print("\nheadline (target):")
-    for k, (op, v) in TARGETS.items():
-        x = headline.get(k)
-        print(f"  {k:32s} {'-' if x is None else f'{x:10.3g}'}   ({op} {v:g}) {'ok' if met[k] else 'MISSED'}")
-    print(f"  cost jaxplat {c['cost_jaxplat']:.12e} scipy {c['cost_scipy']:.12e} rel {c['cost_rel_diff']:.2e}")
-    print(f"  frequencies: {res['eig_accuracy']}")
-    if "scaling" in res:
-        print("\n" + _fmt_table(res["scaling"]))
-    if "strategies" in res["montecarlo"]:
-        print("\nMonte Carlo per-sample time by strategy:")
-        for k, v in res["montecarlo"]["strategies"].items():
-            if "error" in v:
-                print(f"  {k:22s} {v['error']}")
-            else:
-                print(f"  {k:22s} {v['per_sample_s'] * 1e3:8.2f} ms/sample  (compile {v['compile_s']:.1f} s)")
-    if args.json:
+    res["wall_time_s"] = time.perf_counter() - t0
+    res["headline"] = headline(res["configs"]["one_thread"])
+    res["targets_met"] = {k: (None if res["headline"].get(k) is None else
+                              (res["headline"][k] >= v if op == ">=" else res["headline"][k] <= v))
+                          for k, (op, v) in TARGETS.items()}
+    print_report(res)
+    res.update(res["headline"])
+    if a.out:
+        Path(a.out).write_text(json.dumps(res, indent=1, default=float) + "\n")
+    if a.json:
         print(json.dumps(res, default=float))
-    return 0
+    failed = [c for c, r in res["configs"].items() if "error" in r]
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

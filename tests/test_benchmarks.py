@@ -1,6 +1,7 @@
-"""The NumPy/SciPy reference (benchmarks/scipy_reference.py) agrees with jaxplat."""
+"""The NumPy/SciPy reference (benchmarks/scipy_reference.py) agrees with jaxplat; the harness runs."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from jaxplat import montecarlo as mc
+from jaxplat.constraints import constrained_matrices
 from jaxplat.design import paper_design
 from jaxplat.modal import modes
 from jaxplat.pof import pof_cost
@@ -20,6 +22,7 @@ set_blas_threads(1)
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
+import run as bench  # noqa: E402
 import scipy_reference as sr  # noqa: E402
 
 
@@ -47,6 +50,30 @@ def test_frequencies_agree(prob):
     assert err_dir < 1e-7
 
 
+def test_subdivided_mesh_frequencies_and_dof_agree():
+    """n_sub = 2: the cached index arrays (interior nodes, links, bincount scatter) hold."""
+    d = paper_design(2)
+    p = sr.params_from_design(d)
+    assert sr.topology(2).nf == int(constrained_matrices(d)[3].n_dof)
+    fj = np.asarray(modes(d, 6).frequencies_hz)
+    f = sr.reduced_plant(p, 6, 2)["omega"] / (2 * np.pi)
+    assert np.max(np.abs(f - fj) / fj) < 1e-8
+
+
+def test_links_by_index_equal_the_dense_transformation():
+    p = sr.paper_params()
+    rng = np.random.default_rng(3)
+    K, M, act, sen, xyz, nn = sr.assemble(p, 1)
+    links = sr.constrain(p, K, M, xyz, nn)[2]
+    T = links.dense()
+    A = rng.standard_normal(K.shape)
+    X = rng.standard_normal((K.shape[0], 5))
+    np.testing.assert_allclose(links.ttkt(A), T.T @ A @ T, rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(links.tt(X), T.T @ X, rtol=1e-13, atol=1e-13)
+    # the bincount assembly is symmetric
+    assert np.max(np.abs(K - K.T)) <= 1e-9 * np.max(np.abs(K))
+
+
 def test_pof_cost_agrees(prob):
     red, tau, N, K, s = prob["red"], prob["tau"], prob["N"], prob["K"], prob["sys"]
     W = 5e-4 * jnp.eye(3)
@@ -65,18 +92,69 @@ def test_montecarlo_sample_agrees(prob):
     f = jax.jit(study.sample_fn())
     for i in (0, 1):
         r = f(jnp.int32(i))
+        s = sr.montecarlo_sample(sr.params_from_design(study.design(i)), np.asarray(K), tau, full=True)
+        np.testing.assert_allclose(np.asarray(r["attenuation_db"]), s["attenuation_db"], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(np.asarray(r["rwa_attenuation_db"]), s["rwa_attenuation_db"], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(np.asarray(r["actuator_peak_v"]), s["actuator_peak_v"], rtol=1e-8)
+        np.testing.assert_allclose(np.asarray(r["frequencies_hz"]), s["frequencies_hz"], rtol=1e-9)
+        assert float(r["spectral_radius"]) == pytest.approx(s["spectral_radius"], rel=1e-9)
         att, rho = sr.montecarlo_sample(sr.params_from_design(study.design(i)), np.asarray(K), tau)
-        np.testing.assert_allclose(np.asarray(r["attenuation_db"]), att, rtol=0, atol=1e-8)
-        assert float(r["spectral_radius"]) == pytest.approx(rho, rel=1e-9)
+        np.testing.assert_array_equal(att, s["attenuation_db"])
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(1800)
-def test_benchmark_quick_runs(tmp_path):
-    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--quick", "--json", "--no-fd",
-                        "--mc-samples", "8", "--repeats", "2"], capture_output=True, text=True, timeout=1700)
+def test_unstable_loop_has_no_stationary_rms():
+    p = sr.paper_params()
+    pl = sr.reduced_plant(p)
+    K = np.full((4, 8, 8), 1e3)  # far beyond any stabilising gain
+    rms, _, rho = sr.covariance(pl, K, 1.27e-4, 5e-4 * np.eye(3))
+    assert rho >= 1 and np.all(np.isinf(rms))
+
+
+def test_summary_statistics():
+    s = bench.summary([5.0, 1.0, 3.0, 2.0, 4.0])
+    assert (s["min"], s["q1"], s["median"], s["q3"], s["max"], s["n"]) == (1.0, 2.0, 3.0, 4.0, 5.0, 5)
+
+
+def test_config_env_pins_or_clears_the_pools(monkeypatch):
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "7")
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true --xla_dump_to=/tmp/x")
+    one = bench.config_env("one_thread")
+    assert all(one[k] == "1" for k in bench.PIN_VARS)
+    assert one["XLA_FLAGS"].split() == ["--xla_dump_to=/tmp/x", "--xla_cpu_multi_thread_eigen=false",
+                                        "intra_op_parallelism_threads=1"]
+    default = bench.config_env("default")
+    assert not any(k in default for k in bench.PIN_VARS)
+    assert default["XLA_FLAGS"] == "--xla_dump_to=/tmp/x"
+    with pytest.raises(ValueError, match="config"):
+        bench.config_env("two_threads")
+
+
+def test_gpu_request_without_accelerator_exits_cleanly():
+    if jax.default_backend() != "cpu":
+        pytest.skip("an accelerator is visible")
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--device", "gpu"],
+                       capture_output=True, text=True, timeout=120, env={**os.environ, "JAX_PLATFORMS": ""})
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "no accelerator" in p.stdout
+
+
+@pytest.mark.timeout(240)
+def test_harness_runs_tiny():
+    """``--tiny``: one pinned configuration, forward, a loop Monte Carlo and dlyap (numbers not judged)."""
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--tiny", "--json"],
+                       capture_output=True, text=True, timeout=230)
     assert p.returncode == 0, p.stderr[-3000:]
     res = json.loads(p.stdout.strip().splitlines()[-1])
-    for k in ("forward_speedup_vs_scipy", "grad_over_forward", "montecarlo_speedup_vs_scipy", "compile_s"):
-        assert res[k] > 0
-    assert res["core"]["cost_rel_diff"] < 1e-8
+    for k in ("forward_speedup_vs_scipy", "montecarlo_speedup_vs_scipy", "ad_speedup_vs_fd", "optimize_step_ms",
+              "grad_compile_s", "dlyap_n40_vs_scipy", "blas_threads"):
+        assert k in res
+    one = res["configs"]["one_thread"]
+    assert res["blas_threads"] == 1 and one["threads"]["verified"]
+    assert res["forward_speedup_vs_scipy"] > 0
+    assert one["forward"]["cost_rel_diff"] < 1e-8
+    loop = one["montecarlo"]["loop"]
+    assert loop["stability_agrees"] and loop["attenuation_max_abs_diff_db"] < 1e-8
+    assert one["dlyap"]["rel_diff_vs_scipy"] < 1e-10
+    for key in ("min", "q1", "median", "q3", "max"):
+        assert one["forward"]["timings"]["jaxplat_forward"][key] > 0
+    assert len(res["load_average_start"]) == 3 and res["machine"]["cores"] >= 1
