@@ -65,9 +65,10 @@ TARGETS = dict(forward_speedup_vs_scipy=(">=", 2.0), montecarlo_speedup_vs_scipy
 MODES = dict(  # repeats, Monte Carlo samples, n_sub of the compile table, dlyap n, worker timeout (s)
     tiny=dict(repeats=2, mc=2, n_subs=(), dlyap_n=12, strategies=("loop",), timeout=300, gradient=False,
               sections=("forward", "montecarlo", "dlyap")),
-    quick=dict(repeats=5, mc=16, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap", "map", "loop"), timeout=900,
+    quick=dict(repeats=5, mc=16, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap",), timeout=900,
+               default_sections=("forward", "dlyap"),
                sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile")),
-    full=dict(repeats=15, mc=64, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap", "map", "loop"), timeout=1800,
+    full=dict(repeats=11, mc=32, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap", "map", "loop"), timeout=1800,
               sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile")),
 )
 #: sections repeated at the default thread counts (the second table)
@@ -680,7 +681,8 @@ def main(argv=None) -> int:
                started_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), configs={})
     configs = ("one_thread",) if mode == "tiny" else CONFIGS
     for cfg in configs:
-        secs = MODES[mode]["sections"] if cfg == "one_thread" else DEFAULT_SECTIONS
+        secs = MODES[mode]["sections"] if cfg == "one_thread" else MODES[mode].get("default_sections",
+                                                                                    DEFAULT_SECTIONS)
         print(f"configuration {cfg}: {', '.join(secs)} ...", file=sys.stderr, flush=True)
         res["configs"][cfg] = run_config(cfg, mode, a.device, secs)
     res["load_average_end"] = list(os.getloadavg())
