@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/run.py --json        # full run (~10 min on 2 idle cores)
+    python benchmarks/run.py --json        # full run (13 min on 2 shared, loaded cores)
     python benchmarks/run.py --quick       # fewer repeats and samples (< 5 min)
     python benchmarks/run.py --tiny        # the harness only (tests; numbers meaningless)
     python benchmarks/run.py --device gpu  # the jaxplat side on an accelerator (exits 0 without one)
@@ -688,10 +688,15 @@ def main(argv=None) -> int:
     res["load_average_end"] = list(os.getloadavg())
     res["wall_time_s"] = time.perf_counter() - t0
     res["headline"] = headline(res["configs"]["one_thread"])
+    vm = res["configs"]["one_thread"].get("montecarlo", {}).get("vmap", {})
+    if "error" in vm:  # the headline Monte Carlo strategy hung or failed: say so beside the None
+        res["headline_notes"] = dict(montecarlo_speedup_vs_scipy=f"vmap: {vm['error']}")
     res["targets_met"] = {k: (None if res["headline"].get(k) is None else
                               (res["headline"][k] >= v if op == ">=" else res["headline"][k] <= v))
                           for k, (op, v) in TARGETS.items()}
     print_report(res)
+    for k, v in res.get("headline_notes", {}).items():
+        print(f"  note: {k}: {v}")
     res.update(res["headline"])
     if a.out:
         Path(a.out).write_text(json.dumps(res, indent=1, default=float) + "\n")
