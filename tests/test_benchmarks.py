@@ -50,6 +50,7 @@ def test_frequencies_agree(prob):
     assert err_dir < 1e-7
 
 
+@pytest.mark.slow
 def test_subdivided_mesh_frequencies_and_dof_agree():
     """n_sub = 2: the cached index arrays (interior nodes, links, bincount scatter) hold."""
     d = paper_design(2)
