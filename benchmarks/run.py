@@ -92,6 +92,9 @@ def config_env(config: str, device: str = "cpu") -> dict:
     env["XLA_FLAGS"] = " ".join(flags)
     if device == "cpu":
         env["JAX_PLATFORMS"] = "cpu"
+        # what jaxplat's entry points do (jaxplat.xla_runtime.configure): a one-thread XLA CPU
+        # pool, so that vmapped LAPACK calls cannot deadlock (docs/batching.md)
+        env["PJRT_NPROC"] = "1"
     else:
         env.pop("JAX_PLATFORMS", None)
     env["PYTHONPATH"] = os.pathsep.join([str(HERE.parent)] + [p for p in [env.get("PYTHONPATH")] if p])
@@ -190,8 +193,8 @@ class Problem:
         from jaxplat.statespace import reduced_plant
 
         self.n_sub = n_sub
-        self.design = paper_design(n_sub)
-        red = reduced_plant(paper_design(1), 6)
+        self.design = paper_design(n_sub, beam_theory="euler_bernoulli")
+        red = reduced_plant(paper_design(1, beam_theory="euler_bernoulli"), 6)
         self.tau, self.N = choose_tau_N(red.plant, samples_per_period=40.0)
         s = sample(red.plant, self.tau, self.N)
         g = 0.5 / float(jnp.linalg.norm(red.plant.C @ s.Gamma_tau, ord=2))  # a gentle, stable DVF
@@ -516,7 +519,7 @@ def bench_compile(n_subs, repeats: int) -> list:
         prob.__dict__.update(base.__dict__)
         from jaxplat.design import paper_design
 
-        prob.design, prob.n_sub = paper_design(ns), ns
+        prob.design, prob.n_sub = paper_design(ns, beam_theory="euler_bernoulli"), ns
         f = jax_objective(prob)
         g = jax.jit(jax.grad(f, argnums=(0, 1)))
         t0 = time.perf_counter()

@@ -37,8 +37,8 @@ def test_reference_shares_no_code_with_jaxplat():
 
 
 def test_frequencies_agree(prob):
-    fj = np.asarray(modes(paper_design(), 6).frequencies_hz)
-    p = sr.params_from_design(paper_design())
+    fj = np.asarray(modes(paper_design(beam_theory="euler_bernoulli"), 6).frequencies_hz)
+    p = sr.params_from_design(paper_design(beam_theory="euler_bernoulli"))
     f_inv = sr.reduced_plant(p, 6, 1, "inverse")["omega"] / (2 * np.pi)
     f_dir = sr.reduced_plant(p, 6, 1, "direct")["omega"] / (2 * np.pi)
     err_inv = np.max(np.abs(f_inv - fj) / fj)
@@ -53,7 +53,7 @@ def test_frequencies_agree(prob):
 @pytest.mark.slow
 def test_subdivided_mesh_frequencies_and_dof_agree():
     """n_sub = 2: the cached index arrays (interior nodes, links, bincount scatter) hold."""
-    d = paper_design(2)
+    d = paper_design(2, beam_theory="euler_bernoulli")
     p = sr.params_from_design(d)
     assert sr.topology(2).nf == int(constrained_matrices(d)[3].n_dof)
     fj = np.asarray(modes(d, 6).frequencies_hz)
@@ -81,7 +81,7 @@ def test_pof_cost_agrees(prob):
     X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(N), W / s.delta) @ s.Gamma_w_lift.T
     n = red.plant.n_states
     J_jax = float(pof_cost(K, s, red.plant.C, 1e12 * jnp.eye(n), 0.5 * jnp.eye(8), X0=X0))
-    J_sp = sr.forward_cost(sr.params_from_design(paper_design()), np.asarray(K), tau)
+    J_sp = sr.forward_cost(sr.params_from_design(paper_design(beam_theory="euler_bernoulli")), np.asarray(K), tau)
     print(f"POF cost: jaxplat {J_jax:.15e} scipy {J_sp:.15e} rel {abs(J_jax - J_sp) / J_sp:.2e}")
     assert abs(J_jax - J_sp) / abs(J_sp) < 1e-8
 
@@ -89,7 +89,7 @@ def test_pof_cost_agrees(prob):
 @pytest.mark.timeout(180)
 def test_montecarlo_sample_agrees(prob):
     tau, K = prob["tau"], prob["K"]
-    study = mc.MonteCarloStudy(nominal=paper_design(), K=K, tau=tau, W=5e-4 * jnp.eye(3), seed=5)
+    study = mc.MonteCarloStudy(nominal=paper_design(beam_theory="euler_bernoulli"), K=K, tau=tau, W=5e-4 * jnp.eye(3), seed=5)
     f = jax.jit(study.sample_fn())
     for i in (0, 1):
         r = f(jnp.int32(i))
