@@ -22,7 +22,7 @@ def assert_trees_allclose(a, b, rtol=1e-7, atol=0.0):
                                    err_msg=f"leaf {i}")
 
 
-def paper_dvf_problem():
+def paper_dvf_problem(beam_theory: str = "timoshenko"):
     """The paper design's 6-mode plant, the paper run's sampling and a gentle DVF gain.
 
     ``K_l = -g I`` with ``g = 0.5 / ||C Gamma_tau||`` (stable).  Returns a dict with
@@ -36,7 +36,7 @@ def paper_dvf_problem():
     from jaxplat.pof import dvf_gains
     from jaxplat.statespace import reduced_plant
 
-    red = reduced_plant(paper_design(), 6)
+    red = reduced_plant(paper_design(beam_theory=beam_theory), 6)
     tau, N = choose_tau_N(red.plant, samples_per_period=40.0)
     s = sample(red.plant, tau, N)
     g = 0.5 / float(jnp.linalg.norm(red.plant.C @ s.Gamma_tau, ord=2))

@@ -27,8 +27,11 @@ import scipy_reference as sr  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def prob(paper_dvf):
-    return paper_dvf
+def prob():
+    # the SciPy reference implements the Euler-Bernoulli element
+    from conftest import paper_dvf_problem
+
+    return paper_dvf_problem(beam_theory="euler_bernoulli")
 
 
 def test_reference_shares_no_code_with_jaxplat():

@@ -228,7 +228,10 @@ def test_gradient_check_reports_small_error(small):
     d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, start=d.piezo.start + 0.1,
                                                          extent=d.piezo.extent - 0.3))
     res = opt.gradient_check(prob, limits, d, K0 * 1.3, quiet=True)
-    assert res["n_entries"] == 107 + 256
+    # every design leaf (107 before the Timoshenko shear coefficients (20), the electrode
+    # split and the modal damping ratio were added) and every gain (4 x 8 x 8)
+    n_design = sum(int(np.size(x)) for x in jax.tree_util.tree_leaves(d))
+    assert n_design == 107 + 20 + 2 and res["n_entries"] == n_design + 256
     assert res["max_rel_error"] < 1e-5, res["normwise_rel_error"]
     assert res["max_rel_error_entrywise_resolved"] < 1e-4
 

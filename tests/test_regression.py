@@ -1,10 +1,16 @@
 """The four studies give the numbers they gave before the restructuring (issue: one way down).
 
-``tests/data/regression/*.json`` are the ``summary.json`` files of the quick runs below,
-recorded with the code before the restructuring (commit 0a24f0c).  Every number is
+``tests/data/regression/*.json`` are the ``summary.json`` files of the quick runs below.
+They were first recorded with the code before the restructuring (commit 0a24f0c), and the
+restructured tree reproduced them (commit 423b584): paper and rwa bit-identical, the Monte
+Carlo to 2.9e-13 relative, the optimiser to 1.8e-9 (6.6e-11 dB on a 0.036 dB value).
+Later, intended numerical changes (the O(n^3) doubling Lyapunov solver, the one-thread XLA
+pool) perturb round-off, which the POF gain design amplifies on its flat optimum: the
+paper POF attenuation moved by 1e-5 relative, the Monte Carlo quantiles by 3e-5, the
+ill-conditioned spillover-aware redesign by up to 8 %.  The files were then re-recorded
+with the submitted code, so the test guards every later change at 1e-9.  Every number is
 compared with ``rtol = 1e-9`` and ``atol = 1e-9`` (the absolute floor only matters for
-quantities near zero, e.g. a 0.036 dB open/closed ratio of the untouched start design);
-timings are not compared.
+quantities near zero); timings are not compared.
 """
 
 import json

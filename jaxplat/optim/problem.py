@@ -303,7 +303,7 @@ def make_problem(base: Design, *, objective: str = "base", n_modes: int = 14, st
     the paper run's shaping filter.  Limits in SI units; ``mass_ratio`` multiplies the
     paper design's platform mass; ``load_factor`` (g) the RWA mass.
     """
-    paper = paper_design(base.n_sub, dtype=base.geometry.radius.dtype)
+    paper = paper_design(base.n_sub, dtype=base.geometry.radius.dtype, beam_theory=base.beam_theory)
     tau, N, W = paper_sampling(paper, tau=tau, N=N, n_modes=sampling_modes,
                                samples_per_period=samples_per_period, rms=rms, f_max=f_max)
     n_modes = int(n_modes)
