@@ -33,8 +33,7 @@ import optax
 
 from .compensator import Compensator, delay_compensator, scale_compensator
 from .discrete import zoh
-from .linalg import dlyap
-from .loop import FastSystem, closed_loop_periodic, loop_response
+from .loop import FastSystem, closed_loop_periodic, loop_response, periodic_covariance
 
 __all__ = [
     "assess",
@@ -178,28 +177,14 @@ def h2_cost(fs: FastSystem, comp: Compensator, Q, R):
 
     Same sampled weights as the POF cost (Eq. 55, per fast sample); here the loop is
     driven by the fast system's noise ``Qd`` and may carry compensator states.  Solved
-    with :func:`jaxplat.linalg.dlyap` (Kronecker: keep ``n + nc`` below ~40, i.e. the
-    design model).  ``+inf`` when the monodromy matrix is not Schur stable.
+    with :func:`jaxplat.loop.periodic_covariance` (doubling Lyapunov solve).  ``+inf`` when the monodromy matrix is not Schur stable.
 
     Args:
         fs: :class:`~jaxplat.loop.FastSystem` (design model); comp: compensator.
         Q: (n, n) weight on the plant state; R: (m, m) on the actuator voltages.
     """
-    a_l, mono = closed_loop_periodic(fs, comp)
+    xs, _, stable = periodic_covariance(fs, comp)
     n = fs.Phi.shape[0]
-    nt = a_l.shape[1]
-    dtype = a_l.dtype
-    qbar = jnp.zeros((nt, nt), dtype=dtype).at[:n, :n].set(fs.Qd)
-
-    def prop(s, a):
-        return a @ s @ a.T + qbar, s
-
-    q_tau, _ = jax.lax.scan(prop, jnp.zeros((nt, nt), dtype=dtype), a_l)
-    # stop_gradient: the spectral radius only selects the branch (see loop.loop_response)
-    rho = jnp.max(jnp.abs(jnp.linalg.eigvals(jax.lax.stop_gradient(mono))))
-    stable = rho < 1.0
-    x0 = dlyap(jnp.where(stable, mono, jnp.zeros_like(mono)), 0.5 * (q_tau + q_tau.T))
-    _, xs = jax.lax.scan(prop, x0, a_l)
     gu = jnp.concatenate([comp.Dc @ fs.C, comp.Cc], axis=2)  # (N, m, nt)
     jx = jnp.einsum("ij,lji->", Q, xs[:, :n, :n])
     ju = jnp.einsum("ij,lja,lab,lib->", R, gu, xs, gu)

@@ -475,15 +475,17 @@ def _sqrt_pos(v):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, v, 1.0)), 0.0)
 
 
-@jax.jit
-def loop_response(fs: FastSystem, comp: Compensator) -> LoopResult:
-    """Stationary covariance response of the periodic loop (fast-instant statistics).
+def periodic_covariance(fs: FastSystem, comp: Compensator):
+    """Stationary state covariances of the periodic loop at the N fast instants of a period.
 
     ``Xi_0 = dlyap(M, Q_tau)`` with ``Q_tau`` the noise accumulated over one tau
     (``S_0 = 0``, ``S_{l+1} = A_l S_l A_l^T + blkdiag(Qd, 0)``), then
-    ``Xi_{l+1} = A_l Xi_l A_l^T + blkdiag(Qd, 0)``; at step ``l``
-    ``u_l = [Dc_l C, Cc_l] xi_l``, ``z_l = [Cz + Dzu Dc_l C, Dzu Cc_l] xi_l``.
-    RMS is the mean of the N sub-instant variances, peaks ``3 max_l sigma``.
+    ``Xi_{l+1} = A_l Xi_l A_l^T + blkdiag(Qd, 0)``.
+
+    Returns:
+        ``(xs, rho, stable)``: (N, nt, nt) covariances (zeros where not stable), the
+        monodromy matrix's spectral radius, and whether the loop is Schur stable with a
+        converged Lyapunov solve.
     """
     a_l, mono = closed_loop_periodic(fs, comp)
     n = fs.Phi.shape[0]
@@ -505,6 +507,23 @@ def loop_response(fs: FastSystem, comp: Compensator) -> LoopResult:
     stable = stable & jnp.all(jnp.isfinite(x0))
     x0 = jnp.where(stable, x0, jnp.zeros_like(x0))
     _, xs = jax.lax.scan(prop, x0, a_l)  # xs[l] = Xi_l, l = 0..N-1
+    return xs, rho, stable
+
+
+@jax.jit
+def loop_response(fs: FastSystem, comp: Compensator) -> LoopResult:
+    """Stationary covariance response of the periodic loop (fast-instant statistics).
+
+    ``Xi_0 = dlyap(M, Q_tau)`` with ``Q_tau`` the noise accumulated over one tau
+    (``S_0 = 0``, ``S_{l+1} = A_l S_l A_l^T + blkdiag(Qd, 0)``), then
+    ``Xi_{l+1} = A_l Xi_l A_l^T + blkdiag(Qd, 0)``; at step ``l``
+    ``u_l = [Dc_l C, Cc_l] xi_l``, ``z_l = [Cz + Dzu Dc_l C, Dzu Cc_l] xi_l``.
+    RMS is the mean of the N sub-instant variances, peaks ``3 max_l sigma``.
+    """
+    xs, rho, stable = periodic_covariance(fs, comp)
+    n = fs.Phi.shape[0]
+    nt = xs.shape[1]
+    dtype = xs.dtype
 
     zc = jnp.concatenate([fs.Cz, jnp.zeros((fs.Cz.shape[0], nt - n), dtype=dtype)], axis=1)
 
