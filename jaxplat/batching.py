@@ -44,10 +44,29 @@ def _to_host(tree):
     return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
 
 
+#: Compiled programs of run_batched(..., args=...) (a small FIFO memo; see its docstring).
+_COMPILED: dict = {}
+_COMPILED_MAX = 16
+
+
+def _cache_key(fn, strategy, chunk, bs, devices, args):
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+    return (fn, strategy, int(chunk), int(bs), tuple(d.id for d in devices), treedef,
+            tuple((tuple(np.shape(x)), str(jnp.result_type(x))) for x in leaves))
+
+
+def _remember(key, compiled):
+    if key is None:
+        return
+    if len(_COMPILED) >= _COMPILED_MAX:
+        _COMPILED.pop(next(iter(_COMPILED)))
+    _COMPILED[key] = compiled
+
+
 def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_size: int = 1,
                 devices=None, progress: bool = True, label: str = "montecarlo",
                 watchdog_s: float | None = 120.0, timeout_s: float | None = None,
-                watchdog: Watchdog | None = None):
+                watchdog: Watchdog | None = None, args: tuple | None = None):
     """Evaluate ``fn(i)`` for ``i = 0 .. n-1`` in chunks sharded over devices.
 
     Args:
@@ -70,6 +89,12 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
             passes its own ``watchdog`` (:class:`jaxplat.runtime.Watchdog` with
             ``exit_on_timeout=True``), which then replaces ``watchdog_s``/``timeout_s``.
         watchdog: an existing watchdog to report phases to (not closed here).
+        args: optional tuple of PyTrees passed as ``fn(i, *args)`` (replicated on every
+            device).  With ``args`` the compiled program is kept (a small in-process
+            cache keyed by ``fn``, the strategy, the chunk, the devices and the
+            structure, shapes and dtypes of ``args``), so a module-level ``fn`` called
+            again with new values of the same shapes (another design, another
+            controller) is not compiled again; ``timing["compile_s"]`` is then 0.
 
     Returns:
         ``(out, timing)``: ``out`` the PyTree of NumPy arrays with leading axis n (sample
@@ -92,11 +117,16 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
     outs = []
     chunk_s = []
     try:
+        a = () if args is None else tuple(args)
         if strategy == "loop":
             f = jax.jit(fn)
             wd.phase("compile")
             t0 = time.perf_counter()
-            compiled = f.lower(jnp.int32(0)).compile()
+            key = _cache_key(fn, strategy, 1, 1, devices[:1], a) if args is not None else None
+            compiled = _COMPILED.get(key) if key is not None else None
+            if compiled is None:
+                compiled = f.lower(jnp.int32(0), *a).compile()
+                _remember(key, compiled)
             compile_s = time.perf_counter() - t0
             t1 = time.perf_counter()
             done = 0
@@ -104,7 +134,7 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
                 m = min(chunk, n - done)
                 wd.phase(f"samples {done}-{done + m - 1}")
                 tc = time.perf_counter()
-                part = [compiled(jnp.int32(i)) for i in range(done, done + m)]
+                part = [compiled(jnp.int32(i), *a) for i in range(done, done + m)]
                 part = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *part)
                 chunk_s.append(time.perf_counter() - tc)
                 outs.append(part)
@@ -119,18 +149,26 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
             sh = NamedSharding(mesh, P("samples"))
             bs = int(batch_size)
 
-            def local(idx):
-                if strategy == "vmap":
-                    return jax.vmap(fn)(idx)
-                if bs <= 1:  # a plain scan: no vmap of the LAPACK calls at all
-                    return jax.lax.map(fn, idx)
-                return jax.lax.map(fn, idx, batch_size=min(bs, idx.shape[0]))
+            def local(idx, aa):
+                def f1(i):
+                    return fn(i, *aa)
 
-            prog = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=P("samples"), out_specs=P("samples"),
+                if strategy == "vmap":
+                    return jax.vmap(f1)(idx)
+                if bs <= 1:  # a plain scan: no vmap of the LAPACK calls at all
+                    return jax.lax.map(f1, idx)
+                return jax.lax.map(f1, idx, batch_size=min(bs, idx.shape[0]))
+
+            prog = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(P("samples"), P()), out_specs=P("samples"),
                                          check_vma=False))
+            a = jax.device_put(a, NamedSharding(mesh, P()))
             wd.phase("compile")
             t0 = time.perf_counter()
-            compiled = prog.lower(jax.ShapeDtypeStruct((chunk_used,), jnp.int32, sharding=sh)).compile()
+            key = _cache_key(fn, strategy, chunk_used, bs, devices, a) if args is not None else None
+            compiled = _COMPILED.get(key) if key is not None else None
+            if compiled is None:
+                compiled = prog.lower(jax.ShapeDtypeStruct((chunk_used,), jnp.int32, sharding=sh), a).compile()
+                _remember(key, compiled)
             compile_s = time.perf_counter() - t0
             t1 = time.perf_counter()
             done = 0
@@ -141,7 +179,7 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
                 arr = jax.make_array_from_callback((chunk_used,), sh, lambda ix, idx=idx: idx[ix])
                 wd.phase(f"chunk {k + 1}/{int(math.ceil(n / chunk_used))}")
                 tc = time.perf_counter()
-                res = _to_host(compiled(arr))
+                res = _to_host(compiled(arr, a))
                 chunk_s.append(time.perf_counter() - tc)
                 outs.append(jax.tree_util.tree_map(lambda x, m=m: x[:m], res))
                 done += m

@@ -16,11 +16,13 @@ All functions are pure and work under ``jit``, ``grad`` and ``vmap``.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-__all__ = ["sym_eigh", "generalized_eigh", "generalized_eigh_lowest", "dlyap", "clyap", "spectral_radius",
+__all__ = ["expm_small", "sym_eigh", "generalized_eigh", "generalized_eigh_lowest", "dlyap", "clyap", "spectral_radius",
            "DEGENERACY_RTOL", "LyapunovInputError"]
 
 #: Relative gap below which two eigenvalues are treated as one cluster.
@@ -381,3 +383,27 @@ def clyap(a, q):
 def spectral_radius(a):
     """Largest eigenvalue modulus of a square matrix (not differentiable at ties)."""
     return jnp.max(jnp.abs(jnp.linalg.eigvals(a)))
+
+
+def expm_small(x):
+    """``e^x`` by the degree-12 Taylor polynomial, for ``||x||_1 <= 0.25`` (scaling done by the caller).
+
+    Paterson-Stockmeyer evaluation (``x^2, x^3, x^4`` and three Horner steps in
+    ``x^4``): six matrix products, and a derivative that is plain matrix-product AD
+    (``jax.scipy.linalg.expm`` differentiates through a Frechet derivative of twice
+    the size and compiles every Pade degree it might select).  Truncation error:
+    ``||R|| <= ||x||^13 / 13! * e^||x|| <= 3.1e-18`` at ``||x|| = 0.25``, below float64
+    round-off; tests/test_loop.py compares the fast sampling built on it with SciPy's
+    ``expm``.  Not guarded: a caller that does not scale ``x`` gets a wrong answer.
+    """
+    n = x.shape[-1]
+    eye = jnp.eye(n, dtype=x.dtype)
+    c = [1.0 / math.factorial(k) for k in range(13)]
+    x2 = x @ x
+    x3 = x2 @ x
+    x4 = x2 @ x2
+
+    def blk(j):
+        return c[4 * j] * eye + c[4 * j + 1] * x + c[4 * j + 2] * x2 + c[4 * j + 3] * x3
+
+    return ((c[12] * x4 + blk(2)) @ x4 + blk(1)) @ x4 + blk(0)

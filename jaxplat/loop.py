@@ -38,12 +38,11 @@ import math
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 
 from .compensator import Compensator, delay_compensator, scale_compensator
 from .disturbance import band_limit_filter, shaped_plant
-from .linalg import dlyap
+from .linalg import dlyap, expm_small
 from .statespace import Plant, ReducedModel, modal_plant, reduced_plant
 
 __all__ = [
@@ -202,7 +201,19 @@ def evaluation_plant_from_model(full: ReducedModel, r: int, aa_order: int = 0, a
         du, dw = jnp.zeros((6, m), dtype=dt), jnp.zeros((6, q), dtype=dt)
     Dzu = jnp.concatenate([jnp.zeros((p, m), dtype=dt), du], axis=0)
     Dzw = jnp.concatenate([jnp.zeros((p, q), dtype=dt), dw], axis=0)
-    scale = jnp.concatenate([jnp.ones(r, dtype=dt), om, jnp.ones(na, dtype=dt)])
+    # balanced sampling (sample_fast): the modal rates are scaled by omega; the AA states
+    # by one common factor that brings their coupling to the modal rates, |B_a c_j| omega_j
+    # in balanced coordinates (up to 1e15 1/s with every mode retained), down to the
+    # filter's own scale 2 pi f_cut, so the exponential needs ~8 squarings instead of ~38.
+    # Any positive scale is an exact similarity transform; the choice only conditions it.
+    s_modes = jnp.concatenate([jnp.ones(r, dtype=dt), om])
+    if na:
+        # stop_gradient: the scale is a conditioning choice, not a function of the design
+        cpl = jax.lax.stop_gradient(jnp.max(jnp.sum(jnp.abs(A[2 * r:, :2 * r]) * s_modes[None, :], axis=1)))
+        s_aa = jnp.maximum(1.0, cpl / (2 * np.pi * aa_cut_hz)) * jnp.ones(na, dtype=dt)
+    else:
+        s_aa = jnp.ones(0, dtype=dt)
+    scale = jnp.concatenate([s_modes, s_aa])
     return EvalPlant(plant=Plant(A=A, B=B, C=C, E=E), Cz=Cz, Dzu=Dzu, Dzw=Dzw, scale=scale,
                      aa_A=jnp.asarray(aA, dtype=dt), aa_B=jnp.asarray(aB, dtype=dt),
                      aa_C=jnp.asarray(aC, dtype=dt), n_modes=int(r))
@@ -302,10 +313,11 @@ class FastSystem:
 
 
 def squarings_for(A, scale, dt, target: float = 0.25) -> int:
-    """Number of squarings so that ``||S^-1 A S dt / 2^k||_1 <= target`` (concrete)."""
+    """Number of squarings so that ``||S^-1 A S dt / 2^k|| <= target`` in the 1- and inf-norms (concrete)."""
     s = np.asarray(scale, dtype=float)
     a = np.asarray(A, dtype=float) * s[None, :] / s[:, None]
-    nrm = float(np.max(np.sum(np.abs(a), axis=0))) * float(dt)
+    # both the 1- and the inf-norm: the Van Loan block holds A^T as well as A
+    nrm = max(float(np.max(np.sum(np.abs(a), axis=0))), float(np.max(np.sum(np.abs(a), axis=1)))) * float(dt)
     return max(0, int(math.ceil(math.log2(max(nrm, 1e-300) / target))))
 
 
@@ -320,8 +332,12 @@ def _sample_core(A, B, E, W, scale, dt, k, noise):
     Et = E / s[:, None]
     h = dt / 2.0**k
     m = B.shape[1]
+    # expm_small needs ||At h||_1 <= 0.25 (squarings_for); a static k that is too small
+    # for this plant (a traced design stiffer than the one k was chosen for) gives NaN,
+    # never a silently inaccurate exponential (sample_fast raises on concrete input)
+    ok = jnp.maximum(jnp.max(jnp.sum(jnp.abs(At), axis=0)), jnp.max(jnp.sum(jnp.abs(At), axis=1))) * h <= 0.5
     blk = jnp.zeros((n + m, n + m), dtype=A.dtype).at[:n, :n].set(At).at[:n, n:].set(Bt)
-    ex = jsl.expm(blk * h)
+    ex = expm_small(blk * h)
     phi, gam = ex[:n, :n], ex[:n, n:]
     if noise == "continuous":
         # Van Loan at the small step h: expm([[-A, EWE^T], [0, A^T]] h) = [[., F12], [0, F22]],
@@ -329,7 +345,7 @@ def _sample_core(A, B, E, W, scale, dt, k, noise):
         qc = Et @ W @ Et.T
         vl = jnp.zeros((2 * n, 2 * n), dtype=A.dtype).at[:n, :n].set(-At).at[:n, n:].set(qc)
         vl = vl.at[n:, n:].set(At.T)
-        ev = jsl.expm(vl * h)
+        ev = expm_small(vl * h)
         qd = ev[n:, n:].T @ ev[:n, n:]
     else:
         qd = jnp.zeros((n, n), dtype=A.dtype)
@@ -346,6 +362,8 @@ def _sample_core(A, B, E, W, scale, dt, k, noise):
         # white noise of intensity W held over each step: covariance W / dt per step
         qd = gw @ (W / dt) @ gw.T
     qd = 0.5 * (qd + qd.T)
+    nan = jnp.asarray(jnp.nan, dtype=A.dtype)
+    phi, gam, qd, gw = (jnp.where(ok, x, nan) for x in (phi, gam, qd, gw))
     phi = phi * s[:, None] / s[None, :]
     gam = gam * s[:, None]
     gw = gw * s[:, None]
@@ -356,7 +374,7 @@ def _sample_core(A, B, E, W, scale, dt, k, noise):
 def _held_gamma(At, Et, dt, k):
     n, q = Et.shape
     blk = jnp.zeros((n + q, n + q), dtype=At.dtype).at[:n, :n].set(At).at[:n, n:].set(Et)
-    ex = jsl.expm(blk * dt / 2.0**k)
+    ex = expm_small(blk * dt / 2.0**k)
     phi, g = ex[:n, :n], ex[:n, n:]
 
     def body(c, _):

@@ -64,8 +64,11 @@ def _decay_rates_jvp(tau, primals, tangents):
     dw = jnp.einsum("ij,jk,ki->i", vinv, da.astype(v.dtype), vv)
     mod2 = jnp.real(w) ** 2 + jnp.imag(w) ** 2
     sigma = -0.5 * jnp.log(mod2) / tau
-    dsigma = -jnp.real(jnp.conj(w) * dw) / mod2 / tau
-    return sigma, jnp.where(ok, dsigma, 0.0)
+    # an eigenvalue at 0 (e.g. a delay register's) decays infinitely fast: no derivative
+    # (0 / 0 otherwise); double where so that the unused branch stays finite
+    pos = mod2 > jnp.finfo(mod2.dtype).tiny
+    dsigma = -jnp.real(jnp.conj(w) * dw) / jnp.where(pos, mod2, 1.0) / tau
+    return sigma, jnp.where(ok & pos, dsigma, 0.0)
 
 
 def tree_select(ok, new, old):

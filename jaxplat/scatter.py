@@ -9,7 +9,8 @@ scatter model (:class:`Scatter`, all draws independent):
   standard deviation ~ ``sigma``): aluminium E (G follows with the same factor: the
   Poisson ratio is kept) and density; PZT E (and G), density and d31; the Rayleigh
   damping coefficients (one common factor); the RWA mass and each of its three
-  inertias;
+  inertias; the damping factor multiplies the Rayleigh coefficients and the modal
+  damping ratio alike (whichever ``design.damping.model`` uses);
 * additive, uniform on ``[-tol, +tol]`` (manufacturing tolerance bands): the
   aluminium thickness and width of each of the 20 beams, the PZT layer thickness
   of each of the 8 pairs, and every vertical (4 x 3) and horizontal (4 x 2)
@@ -98,7 +99,8 @@ def sample_design(nominal: Design, key, scatter: Scatter) -> Design:
                                 thickness=un(ks[8], scatter.pzt_thickness_tol, nominal.piezo.thickness))
     fd = ln(ks[9], scatter.damping)
     damping = dataclasses.replace(nominal.damping, stiffness_coef=nominal.damping.stiffness_coef * fd,
-                                  mass_coef=nominal.damping.mass_coef * fd)
+                                  mass_coef=nominal.damping.mass_coef * fd,
+                                  modal_zeta=nominal.damping.modal_zeta * fd)
     r = nominal.rwa
     rwa = dataclasses.replace(r, mass=r.mass * ln(ks[10], scatter.rwa_mass),
                               inertia=r.inertia * ln(ks[11], scatter.rwa_inertia, (3,)))

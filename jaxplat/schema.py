@@ -22,7 +22,7 @@ __all__ = ["Field", "BASE", "KINDS", "pos", "nonneg", "finite", "frac", "MAX_INT
            "as_array", "check_value", "list_depth"]
 
 #: The built-in experiment kinds (``experiment.kind``; ``jaxplat run NAME``).
-KINDS = ("paper", "optimize", "montecarlo", "rwa", "controllers")
+KINDS = ("paper", "optimize", "montecarlo", "rwa", "controllers", "robust")
 
 #: Upper bound of every integer key without a tighter one (counts, seeds): keeps every
 #: value inside int64 and far below what fits in memory.

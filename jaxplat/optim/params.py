@@ -49,6 +49,7 @@ class Bounds:
     piezo_thickness: tuple = _static((0.1e-3, 2.0e-3))
     piezo_start: tuple = _static((0.0, 0.5))
     piezo_extent: tuple = _static((0.2, 1.0))
+    split: tuple = _static((0.1, 0.9))
 
 
 def default_bounds() -> Bounds:
@@ -62,7 +63,11 @@ class Params:
     """Unconstrained design variables (every leaf is real-valued, any value is valid).
 
     A bounded physical value ``x`` in ``[lo, hi]`` is ``lo + (hi - lo) sigmoid(theta)``;
-    the POF gains are ``K = gain_scale * gains``.  Shapes in ``symmetric`` mode (one
+    the POF gains are ``K = gain_scale * gains`` (for the robust problem,
+    :mod:`jaxplat.optim.robust`, ``gains`` holds its controller's unconstrained
+    parameters instead).  ``split`` (``()`` or None) is the electrode split fraction of
+    the split layouts (``design.piezo.split``, box ``Bounds.split``); None: not a
+    design variable (the base design's value is kept).  Shapes in ``symmetric`` mode (one
     value per class, shared by the four folded beams) / ``free`` mode:
 
     ============================  ==============  ==========================
@@ -96,6 +101,7 @@ class Params:
     piezo_extent: jax.Array
     gains: jax.Array
     gain_scale: jax.Array = 1.0
+    split: jax.Array | None = None
     mode: str = _static("symmetric")
     bounds: Bounds = _static(Bounds())
     frozen: bool = _static(False)
@@ -178,6 +184,8 @@ def to_design(params: Params, base_design: Design) -> Design:
                               horizontal_lengths=lh.astype(dt))
     sec = dataclasses.replace(base_design.sections, width=width, thickness=thick)
     pz = dataclasses.replace(base_design.piezo, thickness=hp, start=start, extent=extent)
+    if params.split is not None:  # structural (None or a leaf), not a traced value
+        pz = dataclasses.replace(pz, split=_box(params.split, b.split).astype(dt))
     return dataclasses.replace(base_design, geometry=geo, sections=sec, piezo=pz)
 
 
@@ -189,8 +197,10 @@ def gains_of(params: Params):
 
 
 def init_params(design: Design, K, mode: str = "symmetric", bounds: Bounds | None = None,
-                gain_scale: float | None = None) -> Params:
+                gain_scale: float | None = None, split: bool = False) -> Params:
     """Unconstrained parameters that reproduce ``design`` (and gains ``K``).
+
+    ``split=True`` makes the electrode split fraction a design variable.
 
     Values on a bound are moved 0.1 % of the box width inside (e.g. the paper's full
     piezo coverage, start = 0 and extent = 1, becomes 0.0005 .. 0.9995), because a
@@ -265,5 +275,11 @@ def init_params(design: Design, K, mode: str = "symmetric", bounds: Bounds | Non
     if gain_scale is None:
         gain_scale = float(max(np.max(np.abs(np.asarray(K))), 1e-12))
     leaves = {k: jnp.asarray(_unbox(v, box[k]), dtype=dt) for k, v in vals.items()}
+    if split:
+        sp = float(np.asarray(design.piezo.split))
+        if not b.split[0] <= sp <= b.split[1]:
+            raise DesignError(f"optimisation start: design.piezo.split = {sp:g} lies outside its box "
+                              f"[{b.split[0]:g}, {b.split[1]:g}] (optim.Bounds.split)")
+        leaves["split"] = jnp.asarray(_unbox(sp, b.split), dtype=dt)
     return Params(**leaves, gains=(K / gain_scale).astype(dt), mode=mode, bounds=b,
                   gain_scale=jnp.asarray(float(gain_scale), dtype=dt))

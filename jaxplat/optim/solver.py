@@ -40,21 +40,46 @@ from ..design import Design
 from ..numerics import accept_or_backtrack, tree_all_finite, tree_select
 from ..runtime import Progress
 from .params import Params, gains_of, to_design
-from .problem import CONSTRAINT_NAMES, Limits, Problem, evaluate, evaluate_jit
+from .problem import CONSTRAINT_NAMES, Limits, Problem, evaluate
 
-__all__ = ["OptResult", "merit", "make_step", "adam_chain", "optimize", "run_al", "pareto", "stack_limits", "ADAM_B2", "CLIP_NORM"]
+__all__ = ["OptResult", "merit", "evaluate_params", "constraint_names", "make_step", "adam_chain", "optimize", "run_al", "pareto", "stack_limits", "ADAM_B2", "CLIP_NORM"]
 
 ADAM_B2 = 0.99
 CLIP_NORM = 10.0
 
 
-def merit(params: Params, lam, mu, prob: Problem, limits: Limits):
-    """``(merit, (J, g, aux))`` of the augmented Lagrangian (``inf`` where ``J`` is not finite)."""
+def constraint_names(prob) -> tuple:
+    """The constraint names of a problem, in the order of its ``g`` vector."""
+    return getattr(prob, "constraint_names", CONSTRAINT_NAMES)
+
+
+def evaluate_params(params: Params, prob, limits):
+    """``(J, g, aux)`` of the parameters on either problem: :func:`~jaxplat.optim.problem.evaluate`
+    (nominal :class:`~jaxplat.optim.problem.Problem`) or the problem's own ``evaluate_params``
+    (e.g. :class:`~jaxplat.optim.robust.RobustProblem`)."""
+    own = getattr(prob, "evaluate_params", None)
+    if own is not None:
+        return own(params, limits)
     design = to_design(params, prob.base)
     if params.frozen:
         # stop_gradient: gains-only optimisation, the design leaves must get no update
         design = jax.lax.stop_gradient(design)
-    J, g, aux = evaluate(design, gains_of(params), prob, limits)
+    return evaluate(design, gains_of(params), prob, limits)
+
+
+#: :func:`evaluate_params` jit-compiled (reporting outside the loop).
+_evaluate_params_jit = jax.jit(evaluate_params)
+
+
+def _at_step(prob, count):
+    """The problem seen by step ``count``: a stochastic problem draws new samples per step."""
+    own = getattr(prob, "at_step", None)
+    return prob if own is None else own(count)
+
+
+def merit(params: Params, lam, mu, prob: Problem, limits: Limits):
+    """``(merit, (J, g, aux))`` of the augmented Lagrangian (``inf`` where ``J`` is not finite)."""
+    J, g, aux = evaluate_params(params, prob, limits)
     ok = jnp.isfinite(J) & (J > 0)
     logj = jnp.log(jnp.where(ok, J, 1.0))
     pen = 0.5 * mu * (jnp.maximum(0.0, g + lam / mu) ** 2 - (lam / mu) ** 2)
@@ -68,7 +93,8 @@ def make_step(prob: Problem, sched, gain_lr: float = 1.0, b1=0.9, b2=ADAM_B2, cl
 
     def step(carry, lam, mu, limits):
         params, safe, opt_state, count, scale = carry
-        (val, (J, g, _aux)), grad = jax.value_and_grad(merit, has_aux=True)(params, lam, mu, prob, limits)
+        prob_k = _at_step(prob, count)
+        (val, (J, g, _aux)), grad = jax.value_and_grad(merit, has_aux=True)(params, lam, mu, prob_k, limits)
         finite = jnp.isfinite(val) & tree_all_finite(grad)
         upd, new_state = adam.update(grad, opt_state, params)
         upd = upd.replace(gains=upd.gains * gain_lr)
@@ -95,8 +121,7 @@ def _better(flag_new, val_new, flag_old, val_old):
     return (flag_new < flag_old) | ((flag_new == flag_old) & (val_new < val_old))
 
 
-def _init_state(params0: Params, lam0, mu0, dt):
-    nc = len(CONSTRAINT_NAMES)
+def _init_state(params0: Params, lam0, mu0, dt, nc: int = len(CONSTRAINT_NAMES)):
     inf = jnp.asarray(jnp.inf, dtype=dt)
     carry = (params0, params0, adam_chain().init(params0), jnp.asarray(0),
              jnp.asarray(1.0, dtype=dt))
@@ -113,7 +138,7 @@ def _outer_iteration(step, state, limits, n_inner, mu_max, update_multipliers):
     subproblem and the per-step history ``(val, J, g, finite, scale)`` (leading axis n_inner).
     """
     dt = state["mu"].dtype
-    nc = len(CONSTRAINT_NAMES)
+    nc = state["lam"].shape[0]
     inf = jnp.asarray(jnp.inf, dtype=dt)
     c = state["carry"]
     # a new subproblem: restart Adam's moments from the current point
@@ -168,6 +193,8 @@ class OptResult:
         history: dict of per-step lists (``objective``, ``objective_db``, ``merit``,
             ``worst_constraint``, one list per constraint, ``step_scale``, ``mu``).
         wall_time_s: time of the optimisation loop (compilation included).
+        outer_run: outer iterations actually run.  stopped_early: the stopping rule fired.
+        continued: ``{"params", "steps"}`` of the convergence check (``continue_fraction``), or None.
     """
 
     params: Params
@@ -180,17 +207,30 @@ class OptResult:
     mu: float
     history: dict
     wall_time_s: float
+    outer_run: int = 0
+    stopped_early: bool = False
+    continued: dict | None = None
 
 
 def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240, outer: int = 6,
              learning_rate: float = 0.05, gain_lr: float = 1.0, lbfgs_steps: int = 0, mu0: float = 10.0,
-             mu_max: float = 1e4, quiet: bool = False) -> OptResult:
+             mu_max: float = 1e4, quiet: bool = False, stop_tol_db: float | None = None,
+             min_outer: int = 2, lam0=None, continue_fraction: float = 0.0) -> OptResult:
     """Augmented-Lagrangian optimisation of the merit (module docstring), driven from Python.
 
     ``outer`` outer iterations of ``steps // outer`` Adam steps each; learning rate
     ``learning_rate`` with a cosine decay to 5 % over all the Adam steps; then
     ``lbfgs_steps`` steps of ``optax.lbfgs`` (backtracking line search) on the final
     merit with the multipliers frozen, kept only if they lower the merit.
+
+    Stopping rule (``stop_tol_db`` given): after at least ``min_outer`` outer
+    iterations, stop as soon as a subproblem's best iterate is feasible (worst smooth
+    violation <= 1e-3) and lowers the objective by less than ``stop_tol_db`` dB from
+    the previous subproblem's best; ``outer`` is then the most that are run.
+    ``continue_fraction > 0``: afterwards the run is continued for that fraction more of
+    the outer iterations it ran (at least one) and the continuation's selected iterate is
+    returned as ``OptResult.continued`` (a convergence check; the result is unchanged).
+    ``lam0``: starting multipliers (default zero).
 
     Returns:
         :class:`OptResult`.
@@ -200,25 +240,47 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
     total = n_inner * outer
     step = make_step(prob, _schedule(learning_rate, total), gain_lr)
     dt = prob.base.geometry.radius.dtype
-    state = _init_state(params0, None, mu0, dt)
+    names = constraint_names(prob)
+    state = _init_state(params0, lam0, mu0, dt, len(names))
     hist = {k: [] for k in ("objective", "objective_db", "merit", "worst_constraint", "step_scale",
-                            "mu", *CONSTRAINT_NAMES)}
+                            "mu", *names)}
     bar = Progress(total + lbfgs_steps, "optimize", enabled=not quiet)
     params = params0
+    outers_run, stopped, continued = 0, False, None
     if n_inner > 0:
         run_outer = jax.jit(lambda st, lim, upd: _outer_iteration(step, st, lim, n_inner, mu_max, upd))
         best = None
+        prev_db = math.inf
         for o in range(outer):
             mu_now = float(state["mu"])
             state, best, h = run_outer(state, limits, jnp.asarray(o < outer - 1))
             val, J, g, _finite, scale = (np.asarray(x) for x in h)
             for i in range(n_inner):
-                _record(hist, val[i], J[i], g[i], scale[i], mu_now)
+                _record(hist, val[i], J[i], g[i], scale[i], mu_now, names)
             worst = int(np.argmax(g[-1]))
             bar.update((o + 1) * n_inner, f"obj {hist['objective_db'][-1]:7.2f} dB  worst "
-                                          f"{CONSTRAINT_NAMES[worst]} {g[-1][worst]:+.3f}  mu {mu_now:.0f}",
+                                          f"{names[worst]} {g[-1][worst]:+.3f}  mu {mu_now:.0f}",
                        force=True)
+            outers_run = o + 1
+            # stopping rule: the subproblem's best iterate is feasible and improved the
+            # objective by less than stop_tol_db over the previous subproblem's best
+            b_found, b_flag, _bv, _bp, b_J, _bg = best
+            b_db = 10 * math.log10(float(b_J)) if bool(b_found) and float(b_J) > 0 else math.inf
+            if (stop_tol_db is not None and o + 1 >= min_outer and bool(b_found) and int(b_flag) == 0
+                    and prev_db - b_db < stop_tol_db):
+                stopped = True
+                break
+            prev_db = b_db if math.isfinite(b_db) else prev_db
         params = _select(state, best)
+        if continue_fraction > 0:
+            # the convergence check: the same run continued for continue_fraction more of
+            # the steps taken (whole subproblems), from where it stopped; its own result
+            # is returned beside the run's, which it does not replace
+            n_more = max(1, math.ceil(continue_fraction * outers_run))
+            st_c, best_c = state, best
+            for _ in range(n_more):
+                st_c, best_c, _h = run_outer(st_c, limits, jnp.asarray(True))
+            continued = dict(params=_select(st_c, best_c), steps=n_more * n_inner)
     lam, mu = np.asarray(state["lam"]), float(state["mu"])
     if lbfgs_steps > 0:
         params = _lbfgs_polish(prob, limits, params, lam, mu, lbfgs_steps, bar, hist, total)
@@ -226,10 +288,11 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
     design = to_design(params, prob.base)
     return OptResult(params=params, params0=params0, design=design, design0=to_design(params0, prob.base),
                      K=gains_of(params), K0=gains_of(params0), lam=lam, mu=mu, history=hist,
-                     wall_time_s=time.perf_counter() - t0)
+                     wall_time_s=time.perf_counter() - t0, outer_run=outers_run, stopped_early=stopped,
+                     continued=continued)
 
 
-def _record(hist, val, J, g, scale, mu):
+def _record(hist, val, J, g, scale, mu, names=CONSTRAINT_NAMES):
     J = float(J)
     g = np.asarray(g)
     hist["objective"].append(J)
@@ -238,7 +301,7 @@ def _record(hist, val, J, g, scale, mu):
     hist["worst_constraint"].append(float(np.max(g)))
     hist["step_scale"].append(float(scale))
     hist["mu"].append(mu)
-    for k, v in zip(CONSTRAINT_NAMES, g, strict=True):
+    for k, v in zip(names, g, strict=True):
         hist[k].append(float(v))
 
 
@@ -259,7 +322,7 @@ def _lbfgs_polish(prob, limits, params, lam, mu, n, bar, hist, it0):
         return optax.apply_updates(p, upd), st, val
 
     def full(p):
-        J, g, _ = evaluate_jit(to_design(p, prob.base), gains_of(p), prob, limits)
+        J, g, _ = _evaluate_params_jit(p, prob, limits)
         J, g = float(J), np.asarray(g)
         pen = 0.5 * mu * (np.maximum(0.0, g + lam / mu) ** 2 - (lam / mu) ** 2)
         v = math.log(J) + float(np.sum(pen)) if (math.isfinite(J) and J > 0) else math.inf
@@ -276,7 +339,7 @@ def _lbfgs_polish(prob, limits, params, lam, mu, n, bar, hist, it0):
             break
         p = p_new
         v, J, g = full(p)
-        _record(hist, v, J, g, 1.0, mu)
+        _record(hist, v, J, g, 1.0, mu, constraint_names(prob))
         feas_ok = max(float(np.max(g)), 0.0) <= max(float(np.max(best_g)), 0.0) + 1e-4
         if math.isfinite(float(v)) and float(v) < best_v and feas_ok:
             best, best_v, best_g = p, float(v), g
@@ -297,7 +360,7 @@ def run_al(prob: Problem, params0: Params, limits: Limits, *, steps: int = 60, o
     n_inner = max(steps // outer, 1)
     step = make_step(prob, _schedule(learning_rate, n_inner * outer), gain_lr)
     dt = prob.base.geometry.radius.dtype
-    state = _init_state(params0, lam0, mu0, dt)
+    state = _init_state(params0, lam0, mu0, dt, len(constraint_names(prob)))
 
     def body(st, o):
         st, best, _ = _outer_iteration(step, st, limits, n_inner, mu_max, o < outer - 1)
@@ -306,7 +369,7 @@ def run_al(prob: Problem, params0: Params, limits: Limits, *, steps: int = 60, o
     state, bests = jax.lax.scan(body, state, jnp.arange(outer))
     last = jax.tree_util.tree_map(lambda x: x[-1], bests)
     params = _select(state, last)
-    J, g, _ = evaluate(to_design(params, prob.base), gains_of(params), prob, limits)
+    J, g, _ = evaluate_params(params, prob, limits)
     return params, J, g
 
 
@@ -318,14 +381,14 @@ def stack_limits(limits: Limits, field: str, values, scale_field: bool = False) 
     capped by ``field * h_p`` (0.3 kV/mm x 2 mm = 60 V at the thickest layer allowed).
     """
     n = len(values)
-    d = {f.name: jnp.broadcast_to(getattr(limits, f.name), (n,)) for f in dataclasses.fields(Limits)}
+    d = {f.name: jnp.broadcast_to(getattr(limits, f.name), (n,)) for f in dataclasses.fields(limits)}
     v = jnp.asarray(np.asarray(values, dtype=np.float64), dtype=limits.voltage.dtype)
     d[field] = v
     if scale_field:
         if field != "voltage":
             raise ValueError(f"scale_field applies to the voltage level only, got field={field!r}")
         d["field"] = limits.field * v / limits.voltage
-    return Limits(**d)
+    return type(limits)(**d)
 
 
 PARETO_BATCHING = ("vmap", "lax_map", "loop")

@@ -184,6 +184,38 @@ def plot_pareto(pres: dict):
     return fig
 
 
+def plot_robust_pareto(pres: dict):
+    """Robust Pareto fronts: base-force attenuation (median of fresh samples, dB re the paper
+    design's open loop) and the feasible fraction against the voltage and the mass limit
+    (``pres`` = ``jaxplat run robust``'s ``pareto.json``)."""
+    with style():
+        fig = figure((9.0, 3.6))
+        for i, (key, xlabel) in enumerate((("voltage", "3-sigma voltage limit (V)"),
+                                           ("mass", "mass limit (x paper design)"))):
+            if key not in pres:
+                continue
+            ax = fig.add_subplot(1, 2, i + 1)
+            pts = pres[key]
+            x = [p["level"] for p in pts]
+            y = [np.nan if p["base_force_attenuation_db_re_paper"] is None else
+                 p["base_force_attenuation_db_re_paper"]["p50"] for p in pts]
+            ax.plot(x, y, marker="o", label="base force, median (dB)")
+            bad = [(xi, yi) for xi, yi, p in zip(x, y, pts, strict=True) if p["feasible_fraction"] < 0.99]
+            if bad:
+                ax.plot(*zip(*bad, strict=True), "kx", ms=9, label="< 99 % of samples feasible")
+            ax2 = ax.twinx()
+            ax2.plot(x, [p["feasible_fraction"] for p in pts], color="#999999", ls="--", label="feasible fraction")
+            ax2.set_ylim(0, 1.05)
+            ax2.set_ylabel("feasible fraction")
+            if key == "voltage":
+                ax.set_xscale("log")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("attenuation re paper open loop (dB)")
+            ax.legend(frameon=False, fontsize=7, loc="upper left")
+        fig.suptitle("Robust Pareto fronts (warm-started from the optimum)")
+    return fig
+
+
 def plot_geometry_pair(design0, design1, titles=("initial design", "optimised design")):
     """Two designs side by side in 3-D (before/after an optimisation)."""
     with style():

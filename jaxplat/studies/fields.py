@@ -31,7 +31,7 @@ SCATTER_DEFAULTS = {
     "rwa_inertia": (0.05, "relative sigma of each RWA inertia"),
 }
 
-__all__ = ["FIELDS", "ALIASES", "OPTIMIZE", "MONTECARLO", "RWA", "CONTROLLERS"]
+__all__ = ["FIELDS", "ALIASES", "OPTIMIZE", "MONTECARLO", "RWA", "CONTROLLERS", "ROBUST"]
 
 OPTIMIZE: dict[str, Field] = {
     "optimize.mode": Field("choice", "symmetric", choices=("symmetric", "free"),
@@ -147,10 +147,76 @@ CONTROLLERS: dict[str, Field] = {
     "controllers.h2_steps": Field("int", 40, lo=0, hi=100_000, doc="gradient steps of the H2-refined compensator"),
 }
 
+def _f(default, doc, unit="", lo=0.0, lo_open=True, hi=None):
+    return Field("float", default, lo=lo, lo_open=lo_open, hi=hi, unit=unit, doc=doc)
+
+
+ROBUST: dict[str, Field] = {
+    "robust.layout": Field("choice", "bimorph_differential",
+                           choices=("opposite_face", "same_face_split", "bimorph_differential"),
+                           doc="transducer layout (its electrode split fraction is a design variable)"),
+    "robust.modal_zeta": _f(0.005, "modal damping ratio of the realistic plant", hi=1.0),
+    "robust.aa_order": Field("int", 2, lo=0, hi=8, doc="anti-aliasing filter order per sensor (0 = none)"),
+    "robust.aa_cut_hz": _f(2000.0, "anti-aliasing filter cut-off", "Hz", hi=1e6),
+    "robust.delay_steps": Field("int", 1, lo=0, hi=64, doc="computation delay in fast steps"),
+    "robust.f_obj_hz": _f(8000.0, "modes kept exactly in the objective's plant (the rest: static correction)",
+                          "Hz", hi=1e7),
+    "robust.samples": Field("int", 16, lo=1, hi=4096, doc="Monte Carlo samples per optimiser step (resampled)"),
+    "robust.risk": Field("choice", "cvar", choices=("cvar", "mean"), doc="statistic of the objective over samples"),
+    "robust.alpha": Field("float", 0.9, lo=0.0, hi=1.0, hi_open=True, doc="CVaR level (mean of the worst 1 - alpha)"),
+    "robust.objective": Field("choice", "base", choices=("base", "rwa"),
+                              doc="closed-loop RMS to minimise: force into the base or RWA translation"),
+    "robust.mode": Field("choice", "symmetric", choices=("symmetric", "free"), doc="as optimize.mode"),
+    "robust.groups": Field("choice", "pairs", choices=("pairs", "each"),
+                           doc="PPF parameters per group: pairs 1-4 / 5-8, or every channel"),
+    "robust.ppf_gain": _f(1.0e4, "initial PPF gain (V per V s)"),
+    "robust.ppf_f_hz": _f(200.0, "initial PPF filter frequency", "Hz"),
+    "robust.ppf_zeta": _f(0.7, "initial PPF filter damping"),
+    "robust.steps": Field("int", 120, lo=0, doc="most Adam steps (split over at most robust.outer subproblems)"),
+    "robust.outer": Field("int", 6, lo=1, doc="most augmented-Lagrangian outer iterations"),
+    "robust.stop_tol_db": _f(0.1, "stop when a feasible subproblem gains less than this", "dB", lo=0.0,
+                             lo_open=False),
+    "robust.learning_rate": _f(0.05, "Adam learning rate (unconstrained parameters)"),
+    "robust.gain_lr": _f(1.0, "learning-rate factor of the controller parameters"),
+    "robust.mu0": _f(10.0, "initial penalty"),
+    "robust.mu_max": _f(1e4, "largest penalty"),
+    "robust.load_factor": _f(20.0, "quasi-static launch load on the RWA", "g"),
+    "robust.field_limit": _f(0.3e6, "PZT field limit", "V/m"),
+    "robust.deflection_limit": _f(1.0e-3, "RWA deflection under the launch load", "m"),
+    "robust.allowable_stress": _f(276e6, "aluminium von Mises stress at launch", "Pa"),
+    "robust.pzt_stress_limit": _f(50e6, "PZT layer stress at launch (enforced)", "Pa"),
+    "robust.mass_ratio": _f(1.10, "platform mass limit / the paper design's"),
+    "robust.f1_min": _f(40.0, "first natural frequency", "Hz", lo_open=False),
+    "robust.clearance_min": _f(2e-3, "beam-to-beam clearance", "m", lo_open=False),
+    "robust.decay_rate_min": _f(0.5, "closed-loop decay rate", "1/s"),
+    "robust.decay_rate_2x_min": _f(0.25, "closed-loop decay rate at 2x the gains", "1/s"),
+    "robust.validation_samples": Field("int", 1024, lo=1, hi=1_000_000,
+                                       doc="fresh Monte Carlo samples of the final design (objective's plant)"),
+    "robust.full_plant_samples": Field("int", 32, lo=0, hi=1_000_000,
+                                       doc="of them, evaluated on the plant with every mode"),
+    "robust.convergence_samples": Field("int", 64, lo=1, hi=100_000,
+                                        doc="fixed samples of the convergence check (another 25 % of steps)"),
+    "robust.gradient_check": Field("bool", True, doc="finite-difference check of the final gradient"),
+    "robust.gradient_check_samples": Field("int", 2, lo=1, hi=64, doc="samples in the gradient check"),
+    "robust.pareto": Field("bool", False, doc="Pareto fronts: attenuation vs voltage and vs mass limit"),
+    "robust.pareto_voltages": Field("array", [12.5, 25.0, 50.0, 100.0], shape=(4,), lo=0.0, unit="V",
+                                    doc="voltage limits of the Pareto front"),
+    "robust.pareto_mass_ratios": Field("array", [0.85, 1.0, 1.1, 1.3], shape=(4,), lo=0.0,
+                                       doc="mass limits of the Pareto front (x the paper design's)"),
+    "robust.pareto_steps": Field("int", 20, lo=1, doc="Adam steps per Pareto point (warm start)"),
+    "robust.pareto_samples": Field("int", 4, lo=1, hi=1024, doc="samples per step on the Pareto front"),
+    "robust.pareto_validation_samples": Field("int", 64, lo=1, hi=100_000, doc="fresh samples per Pareto point"),
+    "robust.chunk": Field("int", 64, lo=1, hi=100_000, doc="validation samples per batch"),
+    "robust.progress": Field("bool", True, doc="progress bar on stderr"),
+}
+
+# the robust study samples the Monte Carlo study's scatter model (same keys, same defaults)
+ROBUST.update({k: f for k, f in MONTECARLO.items() if k.startswith("montecarlo.scatter.") or k == "montecarlo.scale"})
+
 
 #: Each kind's own section (the paper run has none beyond the base sections).
 FIELDS: dict[str, dict[str, Field]] = {"paper": {}, "optimize": OPTIMIZE, "montecarlo": MONTECARLO, "rwa": RWA,
-                                        "controllers": CONTROLLERS}
+                                        "controllers": CONTROLLERS, "robust": ROBUST}
 
 #: Old spellings still accepted (kind -> {old key: new key}); docs/getting_started.md lists them.
 ALIASES: dict[str, dict[str, str]] = {"optimize": {"optimize.voltage_limit": "controller.voltage_limit"}}

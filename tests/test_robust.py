@@ -1,0 +1,190 @@
+"""The robust joint problem (jaxplat.optim.robust, robust_check) and its study.
+
+Oracles: the nominal realistic loop built through the package's other path
+(:func:`jaxplat.loop.evaluation_plant` on the modal-form plant, concrete squarings),
+Richardson-extrapolated finite differences, a brute-force NumPy clearance, and the
+samples a run wrote (the report must never call a violated constraint satisfied).
+"""
+
+import dataclasses
+import json
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from jaxplat.clearance import beam_clearance, clearance_points
+from jaxplat.design import paper_design
+from jaxplat.loop import delay_compensator, evaluation_plant, loop_response, sample_fast
+from jaxplat.optim import init_params, to_design
+from jaxplat.optim.problem import paper_sampling
+from jaxplat.optim.robust import (
+    controller_of,
+    cvar,
+    make_robust_problem,
+    ppf_theta,
+    robust_evaluate,
+)
+from jaxplat.scatter import Scatter
+from jaxplat.statespace import reduced_plant
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    d = paper_design()
+    tau, N, W = paper_sampling(d)
+    prob, lim = make_robust_problem(d, tau=tau, N=N, W=W, samples=1, risk="cvar",
+                                    scatter=Scatter().scaled(0.0), f_obj_hz=8000.0)
+    params = init_params(prob.base, ppf_theta(dtype=jnp.float64), split=True, gain_scale=1.0)
+    return prob, lim, params
+
+
+@pytest.mark.slow  # ~3 min: two compilations of the realistic loop
+def test_one_sample_without_scatter_is_the_nominal_objective(nominal):
+    prob, lim, params = nominal
+    J, g, aux = jax.jit(robust_evaluate)(params, prob, lim)
+    # the same loop through the other builders: modal-form plant, concrete squarings
+    d = to_design(params, prob.base)  # the start sits 0.1 % of each box inside (init_params)
+    ev = evaluation_plant(d, n_modes=prob.n_modes, aa_order=prob.aa_order, aa_cut_hz=prob.aa_cut_hz,
+                          full=reduced_plant(d, f_max_hz=np.inf))
+    fs = sample_fast(ev, prob.tau, prob.N, prob.W, f_band=prob.f_band)
+    res = loop_response(fs, delay_compensator(controller_of(params.gains, prob), prob.delay_steps))
+    z = np.asarray(res.z_rms)
+    J_ref = np.mean((z[11:14] / np.asarray(prob.ref["base"])) ** 2)
+    assert bool(res.stable)
+    np.testing.assert_allclose(float(J), J_ref, rtol=1e-8)
+    np.testing.assert_allclose(np.asarray(aux["z_rms"])[0], z, rtol=1e-8)
+    assert np.all(np.isfinite(np.asarray(g)))
+    # CVaR of one sample is that sample: the mean gives the same objective
+    J_mean, _, _ = jax.jit(robust_evaluate)(params, dataclasses.replace(prob, risk="mean"), lim)
+    assert float(J_mean) == pytest.approx(float(J), rel=1e-14)
+
+
+@pytest.mark.slow  # ~4 min: the reverse-mode Jacobian and 96 loop evaluations
+def test_robust_gradient_matches_finite_differences(nominal):
+    from jaxplat.optim.robust_check import gradient_check
+
+    prob, lim, params = nominal
+    rep = gradient_check(params, prob, lim)
+    assert rep["n_entries"] == 24  # 17 structural + 1 split + 6 PPF parameters (symmetric mode)
+    assert rep["max_rel_error"] <= 1e-5, rep["per_output"]
+
+
+@given(st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=40),
+       st.floats(0.0, 0.99))
+@settings(max_examples=60, deadline=None)
+def test_cvar_lies_between_mean_and_max_and_grows_with_alpha(xs, alpha):
+    x = jnp.asarray(xs, dtype=jnp.float64)
+    c = float(cvar(x, alpha))
+    assert float(jnp.mean(x)) - 1e-9 * (1 + abs(c)) <= c <= float(jnp.max(x)) + 1e-9 * (1 + abs(c))
+    assert float(cvar(x, 0.0)) == pytest.approx(float(jnp.mean(x)), rel=1e-12, abs=1e-9)
+    assert float(cvar(x, min(alpha + 0.005, 0.995))) >= c - 1e-9 * (1 + abs(c))
+
+
+def test_cvar_of_the_worst_tenth_by_hand():
+    x = jnp.arange(20.0)  # worst 10 %: 19 and 18
+    assert float(cvar(x, 0.9)) == pytest.approx(18.5)
+    # 16 samples at alpha = 0.9: 1.6 samples, the second worst with weight 0.6
+    x = jnp.arange(16.0)
+    assert float(cvar(x, 0.9)) == pytest.approx((15 + 0.6 * 14) / 1.6)
+
+
+def _segment_distance(p0, p1, q0, q1, n=4001):
+    # dense brute force of the centre-line distance between two segments
+    t = np.linspace(0, 1, n)[:, None]
+    a = p0 + (p1 - p0) * t
+    best = np.inf
+    for s in np.linspace(0, 1, 401):
+        b = q0 + (q1 - q0) * s
+        best = min(best, np.min(np.linalg.norm(a - b, axis=1)))
+    return best
+
+
+def test_clearance_against_brute_force_segments():
+    d = paper_design()
+    c = float(beam_clearance(d, n=65))
+    pts, r = clearance_points(d, n=2)  # segment end points
+    pts, r = np.asarray(pts).reshape(4, 5, 2, 3), np.asarray(r).reshape(4, 5, 2)[:, :, 0]
+    best = np.inf
+    for k in range(4):
+        for l in range(k + 1, 4):
+            for i in range(5):
+                for j in range(5):
+                    dd = _segment_distance(pts[k, i, 0], pts[k, i, 1], pts[l, j, 0], pts[l, j, 1])
+                    best = min(best, dd - r[k, i] - r[l, j])
+    # the 65-point sampling over-estimates the true distance by at most half a spacing
+    # (29 mm / 64 / 2 = 0.23 mm) and the soft minimum under-estimates it by < 0.1 mm
+    assert best - 1e-4 <= c <= best + 3e-4
+    # a fold angle that swings the beams into each other makes it negative
+    g = dataclasses.replace(d.geometry, fold_angle=d.geometry.fold_angle * 0 + 2.6,
+                            horizontal_lengths=d.geometry.horizontal_lengths * 0 + 0.07)
+    assert float(beam_clearance(dataclasses.replace(d, geometry=g))) < c
+
+
+@pytest.mark.slow
+def test_validation_statistics_identical_on_1_and_4_devices(tmp_path):
+    script = textwrap.dedent("""
+        import json, os, sys
+        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=" + sys.argv[1]
+        from jaxplat import xla_runtime; xla_runtime.configure()
+        import jax, jax.numpy as jnp, numpy as np
+        jax.config.update("jax_enable_x64", True)
+        from jaxplat.design import paper_design
+        from jaxplat.optim import init_params, to_design
+        from jaxplat.optim.problem import paper_sampling
+        from jaxplat.optim.robust import make_robust_problem, ppf_theta
+        from jaxplat.optim.robust_check import validate, statistics
+        d = paper_design(); tau, N, W = paper_sampling(d)
+        prob, lim = make_robust_problem(d, tau=tau, N=N, W=W, samples=2, f_obj_hz=5000.0)
+        p = init_params(prob.base, ppf_theta(), split=True, gain_scale=1.0)
+        s, t = validate(p, prob, lim, 8, chunk=2)
+        print(json.dumps(dict(devices=t["devices"], z=np.asarray(s["z_rms"]).tolist(),
+                              stats=statistics(s, lim, prob.ref))))
+    """)
+    out = {}
+    for nd in (1, 4):
+        r = subprocess.run([sys.executable, "-c", script, str(nd)], capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, r.stderr[-2000:]
+        out[nd] = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out[1]["devices"] == 1 and out[4]["devices"] == 4
+    np.testing.assert_allclose(np.asarray(out[4]["z"]), np.asarray(out[1]["z"]), rtol=1e-9)
+    s1, s4 = out[1]["stats"], out[4]["stats"]
+    for k in ("stable_fraction", "stable_2x_fraction", "all_constraints_fraction"):
+        assert s1[k] == s4[k]
+    for name, q in s1.get("quantiles", {}).items():
+        for p_, v in q.items():
+            assert s4["quantiles"][name][p_] == pytest.approx(v, rel=1e-9)
+
+
+@pytest.mark.slow
+def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path):
+    from jaxplat.cli import main
+
+    out = tmp_path / "rb"
+    rc = main(["run", "robust", "--out", str(out), "--set", "robust.steps=4", "--set", "robust.outer=2",
+               "--set", "robust.samples=2", "--set", "robust.validation_samples=4",
+               "--set", "robust.full_plant_samples=1", "--set", "robust.convergence_samples=2",
+               "--set", "robust.gradient_check=false", "--set", "robust.chunk=2", "--set", "output.plots=false",
+               "--set", "robust.f_obj_hz=5000"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    smp = np.load(out / "samples.npz")
+    for name, c in s["montecarlo"]["constraints"].items():
+        v = np.asarray(smp[name], dtype=float)
+        ok = v >= c["limit"] if c["kind"] == "min" else v <= c["limit"]
+        assert c["satisfied"] == bool(np.all(ok)), name
+        assert c["satisfied_fraction"] == pytest.approx(float(np.mean(ok)))
+    # the start violates the PZT stress limit (147 MPa > 50 MPa): four steps cannot fix it,
+    # and the target flag must say so
+    assert not s["targets"]["at_least_99pct_feasible_and_2x_stable"] or s["montecarlo"]["all_constraints_fraction"] >= 0.99
+    for f in ("design.json", "model.json", "plant_eval.npz", "controller.npz", "samples.npz", "history.json"):
+        assert (out / f).exists(), f
+    for k in ("objective_initial", "objective_final", "attenuation_db_initial", "attenuation_db_final",
+              "rwa_attenuation_db", "base_force_attenuation_db", "constraints", "gradient_check", "montecarlo"):
+        assert k in s, k
