@@ -105,6 +105,7 @@ nav:
       - jaxplat.scatter: api/scatter.md
       - jaxplat.montecarlo: api/montecarlo.md
       - jaxplat.batching: api/batching.md
+      - jaxplat.distributed: api/distributed.md
       - jaxplat.rwa: api/rwa.md
       - jaxplat.runtime: api/runtime.md
       - jaxplat.xla_runtime: api/xla_runtime.md

@@ -37,7 +37,7 @@ STRATEGIES = ("map", "vmap", "loop")
 
 
 def _to_host(tree):
-    if jax.process_count() > 1:  # pragma: no cover - multi-host only
+    if jax.process_count() > 1:  # jax.distributed: tests/test_distributed.py runs 2 processes
         from jax.experimental import multihost_utils
 
         return jax.tree_util.tree_map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
@@ -62,7 +62,9 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
             shard), ``"vmap"`` (``vmap(fn)`` on each shard) or ``"loop"`` (Python loop of a
             jitted ``fn``, first device only).
         batch_size: inner vectorisation width of ``"map"``.
-        devices: devices to use (default ``jax.devices()``: all of them, every process).
+        devices: devices to use (default ``jax.devices()``: all of them, every process;
+            with several processes every process gets all ``n`` results, in sample
+            order: :mod:`jaxplat.distributed`).
         progress: progress bar on stderr.
         watchdog_s: warn when the compilation or a chunk runs longer (None: off).
         timeout_s: log an error when a chunk runs longer than this (None: off).  The

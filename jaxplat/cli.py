@@ -6,6 +6,7 @@
     jaxplat export json|opensees|apdl|statespace --out FILE [--n-sub N] [--config FILE] [--set ...]
     jaxplat plot   modes|geometry|frf --out DIR [--n-sub N] [--config FILE] [--set ...]
     jaxplat run    NAME|FILE.toml --out DIR [--set KEY=VALUE ...] [--quiet]
+                   [--coordinator HOST:PORT --num-processes N --process-id I] [--local-devices K]
     jaxplat config [NAME|FILE.toml] [--set ...]      (print the resolved configuration)
 
 Every user error (bad configuration or design: :class:`~jaxplat.errors.ConfigError`,
@@ -253,13 +254,18 @@ def _write_json(path: Path, obj) -> None:
 def cmd_run(args) -> int:
     from .studies import runner as study_runner
 
+    group, given = _join_processes(args)  # before loading the configuration: validating it starts JAX
     cfg = load_config(args.experiment)
     overrides = list(args.set or [])
     if getattr(args, "samples", None) is not None:
         overrides.append(f"montecarlo.samples={args.samples}")
     cfg = apply_overrides(cfg, overrides)
     kind = get(cfg, "experiment.kind")
+    if given and kind != "montecarlo":
+        raise ConfigError(f"{', '.join(given)}: only for montecarlo experiments (this one is {kind!r})")
     runner = study_runner(kind)
+    if group is not None and group.process_id != 0:
+        return _run_as_helper(runner, cfg, args, group)
     _use_agg()
     resolved = resolved_config(cfg)
     rd = RunDirectory(args.out, overwrite=bool(getattr(args, "overwrite", False)))
@@ -274,6 +280,10 @@ def cmd_run(args) -> int:
         "output": str(Path(args.out)),
         **meta,
     }
+    if group is not None:
+        import jax
+
+        run["processes"] = dict(count=group.num_processes, devices=len(jax.devices()), coordinator=group.coordinator)
     rd.write_json("run.json", run)
     log.info("running %s experiment %r -> %s", kind, run["experiment"]["name"], args.out)
     t0 = time.perf_counter()
@@ -303,6 +313,46 @@ def cmd_run(args) -> int:
         if status != "ok":
             log.info("run %s; its run.json is in %s", status, where)
     log.info("done in %.1f s", run["wall_time_s"])
+    return 0
+
+
+_PROCESS_OPTIONS = ("coordinator", "num_processes", "process_id", "local_devices")
+
+
+def _join_processes(args):
+    """Join a multi-process run (``--coordinator``, ...) before any JAX computation.
+
+    Returns ``(group, given)``: the :class:`~jaxplat.distributed.ProcessGroup` (or None)
+    and the process options given.
+    """
+    from . import distributed
+
+    opts = {k: getattr(args, k, None) for k in _PROCESS_OPTIONS}
+    group = distributed.process_group(**opts, prefix="--")
+    given = [f"--{k.replace('_', '-')}" for k, v in opts.items() if v is not None]
+    if not given:
+        return None, given
+    try:
+        distributed.join(group, local_devices=None if opts["local_devices"] is None else int(opts["local_devices"]))
+    except Exception as e:  # coordinator unreachable, partners missing past the timeout, JAX already started
+        where = f"--coordinator {group.coordinator}: " if group is not None else "--local-devices: "
+        raise UserError(f"{where}could not join the run: {type(e).__name__}: {_one_line(e)}") from e
+    return group, given
+
+
+def _run_as_helper(runner, cfg, args, group) -> int:
+    """Process ``I > 0`` of a multi-process run: compute its share of the samples, write nothing.
+
+    Process 0 writes ``--out``; this one runs the same study (the collectives need every
+    process) into a temporary directory that is then deleted, without plots or the time
+    simulation check (process 0's summary has them).
+    """
+    import tempfile
+
+    cfg = apply_overrides(cfg, ["output.plots=false", "montecarlo.sim_samples=0"])
+    with tempfile.TemporaryDirectory(prefix="jaxplat-helper-") as tmp:
+        runner(resolved_config(cfg), Path(tmp), quiet=True)
+    log.info("process %d of %d done; process 0 writes %s", group.process_id, group.num_processes, args.out)
     return 0
 
 
@@ -361,6 +411,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace the previous run in a non-empty --out directory (other files are kept)")
     r.add_argument("--samples", type=int, metavar="N", default=None,
                    help="Monte Carlo samples (shorthand for --set montecarlo.samples=N)")
+    dist = r.add_argument_group("multi-process run (montecarlo; docs/montecarlo.md)")
+    dist.add_argument("--coordinator", metavar="HOST:PORT", default=None,
+                      help="join a jax.distributed run whose process 0 listens on HOST:PORT")
+    dist.add_argument("--num-processes", metavar="N", default=None, help="processes in the run")
+    dist.add_argument("--process-id", metavar="I", default=None,
+                      help="this process, 0..N-1; process 0 writes --out, the others write nothing")
+    dist.add_argument("--local-devices", metavar="K", default=None,
+                      help="CPU devices of this process (jax_num_cpu_devices; also without --coordinator)")
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser("config", parents=[common], help="print the resolved configuration (or the schema)")

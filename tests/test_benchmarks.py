@@ -89,6 +89,7 @@ def test_pof_cost_agrees(prob):
     assert abs(J_jax - J_sp) / abs(J_sp) < 1e-8
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_montecarlo_sample_agrees(prob):
     tau, K = prob["tau"], prob["K"]
@@ -142,6 +143,7 @@ def test_gpu_request_without_accelerator_exits_cleanly():
     assert "no accelerator" in p.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_harness_runs_tiny():
     """``--tiny``: one pinned configuration, forward, a loop Monte Carlo and dlyap (numbers not judged)."""

@@ -84,6 +84,7 @@ def test_dtype_argument():
     np.testing.assert_allclose(M32, M64, rtol=0, atol=1e-5 * float(jnp.abs(M64).max()))
 
 
+@pytest.mark.slow
 def test_float32_design_stays_float32_in_element_data():
     d32 = paper_design(dtype=jnp.float32)
     data = frame.element_data(d32)

@@ -80,6 +80,7 @@ def test_bimorph_has_no_axial_force():
     assert np.max(np.abs(m[:, :3, :])) < 1e-12 * np.max(np.abs(np.asarray(act_o)))
 
 
+@pytest.mark.slow
 def test_same_face_split_cb_psd_and_dvf_stable_every_truncation(full_models):
     red = full_models["same_face_split"]
     r_all = red.n_modes
@@ -97,6 +98,7 @@ def test_same_face_split_cb_psd_and_dvf_stable_every_truncation(full_models):
     assert worst < 0.0
 
 
+@pytest.mark.slow
 def test_opposite_face_dvf_unstable_somewhere(full_models):
     # the oracle above can fail: the paper's layout is unstable on some truncation/gain
     red = full_models["opposite_face"]
@@ -105,6 +107,7 @@ def test_opposite_face_dvf_unstable_somewhere(full_models):
     assert worst > 0.0
 
 
+@pytest.mark.slow
 def test_split_fraction_is_differentiable():
     d = paper_design()
 

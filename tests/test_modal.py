@@ -436,6 +436,7 @@ LEAF_NAMES = {jax.tree_util.keystr(p) for p, _ in
               jax.tree_util.tree_flatten_with_path(paper_design())[0]}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["symmetric", "broken"])
 def test_eigenvalue_gradients_match_finite_differences(fd_tables, which):
     """Cluster sums of omega^2 (and single eigenvalues where they are simple)."""
@@ -447,6 +448,7 @@ def test_eigenvalue_gradients_match_finite_differences(fd_tables, which):
 
 @pytest.mark.parametrize("which", ["symmetric",
                                    "broken"])
+@pytest.mark.slow
 def test_subspace_gradients_match_finite_differences(fd_tables, which):
     """Participations of a fixed load in the whole clusters (rock+vertical, torsion, horizontal)."""
     _check_fd(fd_tables[which], which, SUBSPACE_Q, "subspaces")
@@ -454,6 +456,7 @@ def test_subspace_gradients_match_finite_differences(fd_tables, which):
 
 @pytest.mark.parametrize("which", ["symmetric",
                                    "broken"])
+@pytest.mark.slow
 def test_rock_pair_and_vertical_subspace_gradients(fd_tables, which):
     """The rock pair's own subspace and the vertical mode's, separately (a regression check:
     a degeneracy tolerance that is too coarse merges them and breaks exactly these)."""

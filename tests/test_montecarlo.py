@@ -56,6 +56,17 @@ def _fd(f, x, e, eps=1e-8):
     return (f(x + eps * e) - f(x - eps * e)) / (2 * eps)
 
 
+def test_subspace_eigh_lowest_modes_of_a_scattered_design():
+    """The fast tier's case of the check below: values and projector, one design, no gradient."""
+    d = scatter.sample_design(paper_design(), scatter.sample_key(0, 1), scatter.Scatter())
+    K, M, _, _ = constrained_matrices(d)
+    lf, pf = generalized_eigh_lowest(K, M)
+    ls, ps = subspace.subspace_eigh(K, M, 6)
+    np.testing.assert_allclose(np.asarray(ls), np.asarray(lf[:6]), rtol=1e-11)
+    P = _projector(pf[:, :6], M)
+    np.testing.assert_allclose(np.asarray(_projector(ps, M)), np.asarray(P), atol=1e-8 * float(jnp.max(jnp.abs(P))))
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_subspace_eigh_values_and_gradient():
@@ -94,6 +105,7 @@ def test_subspace_eigh_values_and_gradient():
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-8 * float(jnp.max(jnp.abs(b))))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_modal_model_gradient_exact_at_the_symmetric_design(dvf):
     """The basis-invariant reduced plant has exact gradients in a symmetry-breaking direction."""

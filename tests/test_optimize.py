@@ -160,6 +160,7 @@ def test_constraints_at_paper_design(small):
     np.testing.assert_allclose(rep["decay_rate"]["spectral_radius_limit"], np.exp(-5.0 * prob.tau), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_objective_uses_the_paper_runs_band_limited_disturbance(small):
     """The optimiser's sensor RMS and voltages are the paper run's (Butterworth-shaped force).
 
@@ -184,6 +185,7 @@ def test_objective_uses_the_paper_runs_band_limited_disturbance(small):
 
 
 # ----------------------------------------------------------------------------- gradients
+@pytest.mark.slow
 def test_merit_gradient_vs_central_differences(small):
     """Directional derivatives of the whole merit (objective + AL terms) in free mode at the
     symmetric start (repeated pairs split by the perturbation), Richardson central differences."""

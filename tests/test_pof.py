@@ -232,6 +232,7 @@ def test_pof_cost_vmap_over_gains(setup):
 # ----------------------------------------------------------------------------- design
 
 
+@pytest.mark.slow
 def test_design_pof_toy_plant(setup):
     plant, sys, F, K0 = setup
     res = design_pof(sys, plant.C, Q, R)

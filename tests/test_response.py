@@ -219,6 +219,7 @@ def _objective(plant, k, cz, dz, tau):
     return jnp.sum(r.sensor_rms**2) + 1e-3 * jnp.sum(r.actuator_rms**2) + jnp.sum(r.output_rms**2)
 
 
+@pytest.mark.slow
 def test_covariance_gradient_finite_differences(toy_plant):
     k = dvf_gain(10.0)
     rng = np.random.default_rng(0)

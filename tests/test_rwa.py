@@ -67,6 +67,7 @@ def test_open_loop_is_continuous_frf_and_held_is_pof_frf(setup):
     assert np.all(ms >= 0.5 * np.abs(np.asarray(rwa.zeroth_harmonic(yc, f, tau))) ** 2 * (1 - 1e-12))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_harmonic_model_matches_time_simulation(setup):
     """Exact simulation (wheel as an exosystem) vs the predicted steady state, open and closed loop."""
@@ -84,6 +85,7 @@ def test_harmonic_model_matches_time_simulation(setup):
     assert np.max(np.abs(z[tail] - zp[tail]) / scale) < 1e-3
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_rms_formula_matches_simulated_rms(setup):
     """sqrt(sum_i mean_l |y_il|^2 / 2) = time RMS over the fast instants (distinct frequencies)."""

@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 
 from jaxplat.design import paper_design
 from jaxplat.modal import modes
@@ -97,6 +98,7 @@ def test_base_force_balances_static_load():
         np.testing.assert_allclose(F, expect, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_plant_is_differentiable():
     d = paper_design()
 

@@ -394,6 +394,7 @@ def _with_patch(d, start, extent):
                                        gc=p.gc, beams=p.beams))
 
 
+@pytest.mark.slow
 def test_platform_partial_coverage_exact_whatever_n_sub():
     """The issue's case: patches on 20-70 % of each beam, n_sub = 1 vs n_sub = 10 (ends on nodes)."""
     f = {}
@@ -448,6 +449,7 @@ def test_element_gradients_against_finite_differences():
         np.testing.assert_allclose(jac[:, i], fd, rtol=1e-5, atol=1e-6 * scale)
 
 
+@pytest.mark.slow
 def test_platform_gradients_against_finite_differences():
     d0 = paper_design(beam_theory="timoshenko")
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from .. import config as cfgmod
 from .. import io, plot
+from ..distributed import same_on_every_process
 from ..montecarlo import MonteCarloStudy, run_study, time_simulation_check
 from ..paper import evaluate_controller
 from ..runtime import Watchdog, blas_threads
@@ -70,8 +71,9 @@ def _run(cfg, out, quiet, s, wd, t_start):
     ev = evaluate_controller(prob, res.K)
     t_design = time.perf_counter() - t_start
     log.info("nominal design: attenuation %s dB (%.1f s)", np.round(ev["attenuation_db"], 2), t_design)
+    K, tau = same_on_every_process((np.asarray(res.K), np.float64(prob.tau)))  # process 0's (jax.distributed)
     study = MonteCarloStudy(
-        nominal=design, K=res.K, tau=prob.tau, W=prob.W, filt=prob.filt, scatter=scatter_from_config(cfg),
+        nominal=design, K=K, tau=float(tau), W=prob.W, filt=prob.filt, scatter=scatter_from_config(cfg),
         seed=int(get("experiment.seed")), n_modes=int(prob.reduced.n_modes),
         eigensolver=s["montecarlo.eigensolver"], controller=s["montecarlo.controller"],
         Q=prob.Q, R=prob.R, redesign_steps=int(s["montecarlo.redesign_steps"]),
