@@ -39,6 +39,7 @@ def test_reference_shares_no_code_with_jaxplat():
     assert "import jaxplat" not in src and "from jaxplat" not in src and "import jax" not in src
 
 
+@pytest.mark.slow
 def test_frequencies_agree(prob):
     fj = np.asarray(modes(paper_design(beam_theory="euler_bernoulli"), 6).frequencies_hz)
     p = sr.params_from_design(paper_design(beam_theory="euler_bernoulli"))
@@ -78,6 +79,7 @@ def test_links_by_index_equal_the_dense_transformation():
     assert np.max(np.abs(K - K.T)) <= 1e-9 * np.max(np.abs(K))
 
 
+@pytest.mark.slow
 def test_pof_cost_agrees(prob):
     red, tau, N, K, s = prob["red"], prob["tau"], prob["N"], prob["K"], prob["sys"]
     W = 5e-4 * jnp.eye(3)

@@ -123,10 +123,15 @@ def test_split_fraction_is_differentiable():
     assert float(jax.grad(f)(0.3)) > 0 > float(jax.grad(f)(0.7))
 
 
-def test_modal_damping_model_and_validation():
+@pytest.mark.slow
+def test_modal_damping_model_one_zeta_for_all_modes():
+    """The scalar case of the per-mode check below (a second compilation of the plant)."""
     d = _with_modal(paper_design(), 0.01)
     red = reduced_plant(d, 6)
     assert_trees_allclose(red.zeta, jnp.full(6, 0.01), rtol=0)
+
+
+def test_modal_damping_model_and_validation():
     with pytest.raises(ValueError, match="damping.modal_zeta"):
         validate_design(_with_modal(paper_design(), 1.5))
     with pytest.raises(ValueError, match="piezo.layout"):

@@ -176,6 +176,7 @@ def test_pof_special_case_matches_response_module(toy):
     np.testing.assert_allclose(res.u_rms, ref.actuator_rms, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_loop_response_unstable_is_inf_and_gradient_matches_fd(toy):
     plant, omega = toy
     fs = sample_fast(_ev(plant, omega), TAU, N, 0.02 * np.eye(2))

@@ -529,6 +529,7 @@ def test_rotated_broken_design_has_the_same_spectrum():
 # ------------------------------------------------------------------------- mesh refinement
 
 
+@pytest.mark.slow
 def test_refined_mesh_is_rayleigh_ritz_monotone():
     """n_sub = 2 contains the n_sub = 1 trial space: every frequency can only go down, a little.
 

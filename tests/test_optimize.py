@@ -73,6 +73,7 @@ def test_config_keys_registered():
 
 
 # ----------------------------------------------------------------------------- model and constraints
+@pytest.mark.slow
 def test_design_model_equals_reduced_plant():
     from jaxplat.response import steady_state_covariance
     from jaxplat.statespace import reduced_plant

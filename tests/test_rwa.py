@@ -43,6 +43,7 @@ def test_complex_representation_matches_wheel_disturbance():
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.max(np.abs(b)))
 
 
+@pytest.mark.slow
 def test_open_loop_is_continuous_frf_and_held_is_pof_frf(setup):
     pl, Cz, tau, K = setup["plant"], setup["Cz"], setup["tau"], setup["K"]
     f = np.array([5.0, 46.01, 100.0, 197.9, 420.0, 630.0])
