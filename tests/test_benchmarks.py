@@ -39,6 +39,7 @@ def test_reference_shares_no_code_with_jaxplat():
     assert "import jaxplat" not in src and "from jaxplat" not in src and "import jax" not in src
 
 
+@pytest.mark.slow
 def test_frequencies_agree(prob):
     fj = np.asarray(modes(paper_design(beam_theory="euler_bernoulli"), 6).frequencies_hz)
     p = sr.params_from_design(paper_design(beam_theory="euler_bernoulli"))
@@ -78,6 +79,7 @@ def test_links_by_index_equal_the_dense_transformation():
     assert np.max(np.abs(K - K.T)) <= 1e-9 * np.max(np.abs(K))
 
 
+@pytest.mark.slow
 def test_pof_cost_agrees(prob):
     red, tau, N, K, s = prob["red"], prob["tau"], prob["N"], prob["K"], prob["sys"]
     W = 5e-4 * jnp.eye(3)
@@ -89,6 +91,7 @@ def test_pof_cost_agrees(prob):
     assert abs(J_jax - J_sp) / abs(J_sp) < 1e-8
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_montecarlo_sample_agrees(prob):
     tau, K = prob["tau"], prob["K"]
@@ -142,6 +145,7 @@ def test_gpu_request_without_accelerator_exits_cleanly():
     assert "no accelerator" in p.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_harness_runs_tiny():
     """``--tiny``: one pinned configuration, forward, a loop Monte Carlo and dlyap (numbers not judged)."""

@@ -80,6 +80,7 @@ def test_bimorph_has_no_axial_force():
     assert np.max(np.abs(m[:, :3, :])) < 1e-12 * np.max(np.abs(np.asarray(act_o)))
 
 
+@pytest.mark.slow
 def test_same_face_split_cb_psd_and_dvf_stable_every_truncation(full_models):
     red = full_models["same_face_split"]
     r_all = red.n_modes
@@ -97,6 +98,7 @@ def test_same_face_split_cb_psd_and_dvf_stable_every_truncation(full_models):
     assert worst < 0.0
 
 
+@pytest.mark.slow
 def test_opposite_face_dvf_unstable_somewhere(full_models):
     # the oracle above can fail: the paper's layout is unstable on some truncation/gain
     red = full_models["opposite_face"]
@@ -105,6 +107,7 @@ def test_opposite_face_dvf_unstable_somewhere(full_models):
     assert worst > 0.0
 
 
+@pytest.mark.slow
 def test_split_fraction_is_differentiable():
     d = paper_design()
 
@@ -120,10 +123,15 @@ def test_split_fraction_is_differentiable():
     assert float(jax.grad(f)(0.3)) > 0 > float(jax.grad(f)(0.7))
 
 
-def test_modal_damping_model_and_validation():
+@pytest.mark.slow
+def test_modal_damping_model_one_zeta_for_all_modes():
+    """The scalar case of the per-mode check below (a second compilation of the plant)."""
     d = _with_modal(paper_design(), 0.01)
     red = reduced_plant(d, 6)
     assert_trees_allclose(red.zeta, jnp.full(6, 0.01), rtol=0)
+
+
+def test_modal_damping_model_and_validation():
     with pytest.raises(ValueError, match="damping.modal_zeta"):
         validate_design(_with_modal(paper_design(), 1.5))
     with pytest.raises(ValueError, match="piezo.layout"):

@@ -73,6 +73,7 @@ def test_config_keys_registered():
 
 
 # ----------------------------------------------------------------------------- model and constraints
+@pytest.mark.slow
 def test_design_model_equals_reduced_plant():
     from jaxplat.response import steady_state_covariance
     from jaxplat.statespace import reduced_plant
@@ -160,6 +161,7 @@ def test_constraints_at_paper_design(small):
     np.testing.assert_allclose(rep["decay_rate"]["spectral_radius_limit"], np.exp(-5.0 * prob.tau), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_objective_uses_the_paper_runs_band_limited_disturbance(small):
     """The optimiser's sensor RMS and voltages are the paper run's (Butterworth-shaped force).
 
@@ -184,6 +186,7 @@ def test_objective_uses_the_paper_runs_band_limited_disturbance(small):
 
 
 # ----------------------------------------------------------------------------- gradients
+@pytest.mark.slow
 def test_merit_gradient_vs_central_differences(small):
     """Directional derivatives of the whole merit (objective + AL terms) in free mode at the
     symmetric start (repeated pairs split by the perturbation), Richardson central differences."""
