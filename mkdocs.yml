@@ -66,6 +66,7 @@ nav:
   - Reaction-wheel sweeps: rwa.md
   - Monte Carlo: montecarlo.md
   - Realistic loop and controllers: realistic_loop.md
+  - Robust joint optimisation: robust.md
   - Batching and vmap: batching.md
   - Performance: performance.md
   - Theory:
@@ -85,6 +86,7 @@ nav:
       - jaxplat.design: api/design.md
       - jaxplat.errors: api/errors.md
       - jaxplat.frame: api/frame.md
+      - jaxplat.clearance: api/clearance.md
       - jaxplat.constraints: api/constraints.md
       - jaxplat.modal: api/modal.md
       - jaxplat.linalg: api/linalg.md

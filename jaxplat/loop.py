@@ -59,6 +59,7 @@ __all__ = [
     "delay_compensator",
     "scale_compensator",
     "closed_loop_periodic",
+    "balanced_monodromy",
     "LoopResult",
     "loop_response",
     "plant_eval_arrays",
@@ -310,6 +311,21 @@ class FastSystem:
     delta: jax.Array
     Gamma_w: jax.Array
     Dzw: jax.Array
+    scale: jax.Array | None = None
+
+
+def balanced_monodromy(fs: FastSystem, mono):
+    """``S^-1 M S`` with ``S = diag(fs.scale, 1 ...)``: the monodromy matrix in the balanced
+    coordinates of the sampling (modal rates scaled by omega), same eigenvalues.
+
+    In physical coordinates the entries of ``M`` span ~16 orders of magnitude with every
+    mode retained, and a nonsymmetric eigensolver's cost and accuracy suffer; balanced,
+    they are O(omega Delta).  ``fs.scale = None``: ``mono`` unchanged.
+    """
+    if fs.scale is None:
+        return mono
+    s = jnp.concatenate([fs.scale, jnp.ones(mono.shape[0] - fs.scale.shape[0], dtype=mono.dtype)])
+    return mono * s[None, :] / s[:, None]
 
 
 def squarings_for(A, scale, dt, target: float = 0.25) -> int:
@@ -354,7 +370,8 @@ def _sample_core(A, B, E, W, scale, dt, k, noise):
         p_, g_, q_ = c
         # e^{2hA} = (e^{hA})^2; Gamma(2h) = Phi(h) Gamma(h) + Gamma(h);
         # Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T (the two halves are independent)
-        return (p_ @ p_, p_ @ g_ + g_, q_ + p_ @ q_ @ p_.T), None
+        q_n = q_ + p_ @ q_ @ p_.T if noise == "continuous" else q_  # static branch
+        return (p_ @ p_, p_ @ g_ + g_, q_n), None
 
     (phi, gam, qd), _ = jax.lax.scan(body, (phi, gam, qd), None, length=k)
     _, gw = _held_gamma(At, Et, dt, k)
@@ -397,15 +414,16 @@ def sample_fast(ev: EvalPlant, tau, N: int, W, *, f_band: float = 1000.0, shaped
             (:func:`jaxplat.disturbance.band_limit_filter`), Hz.
         shaped: drive the plant through the shaping filter (the paper run's band-limited
             disturbance); False: the plant's ``E`` is driven directly.
-        noise: ``"continuous"`` (exact covariance of continuous white noise) or
-            ``"held"`` (one sample per step, held; the model of :mod:`jaxplat.response`).
+        noise: ``"continuous"`` (exact covariance of continuous white noise),
+            ``"held"`` (one sample per step, held; the model of :mod:`jaxplat.response`) or
+            ``"none"`` (``Qd = 0``: only the dynamics, e.g. for stability margins).
         k: number of squarings (static); default from the concrete norm.
 
     Raises:
         SamplingError: if the result is not finite (concrete inputs only).
     """
-    if noise not in ("continuous", "held"):
-        raise ValueError(f"noise must be 'continuous' or 'held', got {noise!r}")
+    if noise not in ("continuous", "held", "none"):
+        raise ValueError(f"noise must be 'continuous', 'held' or 'none', got {noise!r}")
     N = int(N)
     if N < 1:
         raise ValueError(f"N must be a positive integer, got {N}")
@@ -433,7 +451,8 @@ def sample_fast(ev: EvalPlant, tau, N: int, W, *, f_band: float = 1000.0, shaped
         if bad:
             raise SamplingError(f"sample_fast: non-finite {bad} at Delta={float(dt):.6g} s with k={k} squarings")
     dzw = jnp.zeros_like(ev.Dzw) if shaped else ev.Dzw
-    return FastSystem(Phi=phi, Gamma=gam, Qd=qd, C=pl.C, Cz=Cz, Dzu=ev.Dzu, delta=dt, Gamma_w=gw, Dzw=dzw)
+    return FastSystem(Phi=phi, Gamma=gam, Qd=qd, C=pl.C, Cz=Cz, Dzu=ev.Dzu, delta=dt, Gamma_w=gw, Dzw=dzw,
+                      scale=scale)
 
 
 @jax.jit
@@ -517,7 +536,7 @@ def periodic_covariance(fs: FastSystem, comp: Compensator):
     q_tau, _ = jax.lax.scan(prop, jnp.zeros((nt, nt), dtype=dtype), a_l)
     # stop_gradient: rho only selects the stable branch; eigvals' derivative is undefined
     # at the modulus ties of conjugate pairs, so it must not enter the gradient.
-    rho = jnp.max(jnp.abs(jnp.linalg.eigvals(jax.lax.stop_gradient(mono))))
+    rho = jnp.max(jnp.abs(jnp.linalg.eigvals(jax.lax.stop_gradient(balanced_monodromy(fs, mono)))))
     stable = rho < 1.0
     m_safe = jnp.where(stable, mono, jnp.zeros_like(mono))
     x0 = dlyap(m_safe, 0.5 * (q_tau + q_tau.T))  # doubling, O(n^3): fine for the ~250-state loops

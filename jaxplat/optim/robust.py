@@ -16,6 +16,8 @@ One evaluation of the robust objective (:meth:`RobustProblem.evaluate_params`)::
             rate of the closed loop at 1x and at ``gain_margin`` x the gains
     objective = mean or CVaR_alpha over the S platforms of ``mean((rms / ref)^2)``
     g_c = KS maximum over the S platforms of each normalised constraint
+    + the nominal platform's decay rates at 1x and 2x on the plant with *every* mode
+      (:func:`full_plant_margins`: the spill-over guard)
 
 The samples are drawn from ``fold_in(key, step)`` (:meth:`RobustProblem.at_step`), so
 each optimiser step sees fresh platforms.  With ``scatter`` all zero and ``S = 1`` the
@@ -40,6 +42,7 @@ from ..controllers import ppf_compensator
 from ..design import Design, paper_design
 from ..frame import mesh
 from ..loop import (
+    balanced_monodromy,
     closed_loop_periodic,
     evaluation_plant_from_model,
     loop_response,
@@ -54,7 +57,7 @@ from .model import STANDARD_GRAVITY, platform_mass, static_response
 from .params import Params, to_design
 
 __all__ = ["ROBUST_CONSTRAINTS", "RobustLimits", "RobustProblem", "make_robust_problem", "ppf_theta",
-           "controller_of", "sample_evaluate", "robust_evaluate", "cvar", "realistic_design", "n_dof"]
+           "controller_of", "sample_evaluate", "robust_evaluate", "full_plant_margins", "cvar", "realistic_design", "n_dof"]
 
 #: Constraint order of the robust ``g`` vector (``g <= 0`` feasible, normalised by the limit).
 ROBUST_CONSTRAINTS = (
@@ -68,6 +71,8 @@ ROBUST_CONSTRAINTS = (
     "beam_clearance",
     "decay_rate",
     "decay_rate_2x",
+    "decay_rate_full",
+    "decay_rate_2x_full",
 )
 
 #: Reference values of the PPF parametrisation: theta = 0 is g = 1e4, f = 200 Hz, zeta = 0.7
@@ -130,6 +135,7 @@ class RobustProblem:
     tau: float = _static(1e-4)
     N: int = _static(4)
     squarings: int = _static(8)
+    squarings_full: int = _static(10)
     n_all: int = _static(102)
     n_modes: int = _static(38)
     aa_order: int = _static(2)
@@ -218,8 +224,8 @@ def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLi
     else:
         raise ValueError(f"objective must be 'base' or 'rwa', got {prob.objective!r}")
     J = jnp.mean(ratio**2)
-    _, mono1 = closed_loop_periodic(fs, comp)
-    _, mono2 = closed_loop_periodic(fs, scale_compensator(comp, prob.gain_margin))
+    mono1 = balanced_monodromy(fs, closed_loop_periodic(fs, comp)[1])
+    mono2 = balanced_monodromy(fs, closed_loop_periodic(fs, scale_compensator(comp, prob.gain_margin))[1])
     dr1, dr2 = decay_rates(mono1, prob.tau), decay_rates(mono2, prob.tau)
     sig1, sig2 = soft_min(dr1, prob.decay_soft), soft_min(dr2, prob.decay_soft)
     ks = prob.ks
@@ -287,7 +293,32 @@ def robust_evaluate(params: Params, prob: RobustProblem, limits: RobustLimits):
     Js, gs, aux = jax.vmap(one)(keys)
     J = jnp.mean(Js) if prob.risk == "mean" else cvar(Js, prob.alpha)
     g = jax.vmap(lambda c: ks_max(c, prob.ks), in_axes=1)(gs)
-    return J, g, {**aux, "J_samples": Js, "g_samples": gs}
+    sig_f, sig2_f, dmin = full_plant_margins(design, params.gains, prob)
+    g_full = jnp.stack([1.0 - sig_f / limits.decay_min, 1.0 - sig2_f / limits.decay_2x_min])
+    return J, jnp.concatenate([g, g_full]), {**aux, "J_samples": Js, "g_samples": gs, "decay_full": dmin[0],
+                                             "decay_2x_full": dmin[1]}
+
+
+def full_plant_margins(design: Design, theta, prob: RobustProblem):
+    """Decay rates (1/s) of the nominal design's loop on the plant with *every* mode.
+
+    The samples are judged on the objective's plant (modes below ``f_obj_hz`` exactly,
+    the rest statically), which cannot show a spill-over instability of the modes it
+    corrects statically; this guard, on the nominal platform only, can: the closed loop
+    of every mode (no static correction needed), the AA filter and the delay, sampled
+    without the noise (only the dynamics matter), at 1x and ``gain_margin`` x the gains.
+
+    Returns:
+        ``(soft-min decay at 1x, soft-min at 2x, exact minima (2,))``.
+    """
+    full = projected_plant(design, prob.n_all, form="projected")
+    ev = evaluation_plant_from_model(full, prob.n_all, prob.aa_order, prob.aa_cut_hz)
+    fs = sample_fast(ev, prob.tau, prob.N, prob.W, f_band=prob.f_band, k=prob.squarings_full, noise="none")
+    comp = delay_compensator(controller_of(theta, prob), prob.delay_steps)
+    d1 = decay_rates(balanced_monodromy(fs, closed_loop_periodic(fs, comp)[1]), prob.tau)
+    d2 = decay_rates(balanced_monodromy(fs, closed_loop_periodic(fs, scale_compensator(comp, prob.gain_margin))[1]),
+                     prob.tau)
+    return (soft_min(d1, prob.decay_soft), soft_min(d2, prob.decay_soft), jnp.stack([jnp.min(d1), jnp.min(d2)]))
 
 
 # ----------------------------------------------------------------------------- set-up
@@ -327,10 +358,13 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str = "b
     r = min(r, n_all)
     ev = evaluation_plant_from_model(full, r, aa_order, aa_cut_hz)
     k = squarings_for(ev.plant.A, ev.scale, float(tau) / int(N)) + 2
+    ev_all = evaluation_plant_from_model(full, n_all, aa_order, aa_cut_hz)
+    k_full = squarings_for(ev_all.plant.A, ev_all.scale, float(tau) / int(N)) + 2
     a = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
     load = float(np.asarray(base.rwa.mass)) * float(load_factor) * STANDARD_GRAVITY
     prob = RobustProblem(base=base, W=jnp.asarray(W, dtype=dt), ref={}, load=a(load),
                          key=jax.random.PRNGKey(int(seed)), tau=float(tau), N=int(N), squarings=int(k),
+                         squarings_full=int(k_full),
                          n_all=int(n_all), n_modes=int(r), aa_order=int(aa_order), aa_cut_hz=float(aa_cut_hz),
                          delay_steps=int(delay_steps), f_band=float(f_band), samples=int(samples), risk=str(risk),
                          alpha=float(alpha), objective=str(objective), scatter=scatter or Scatter(),

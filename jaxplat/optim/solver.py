@@ -268,7 +268,7 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
             b_db = 10 * math.log10(float(b_J)) if bool(b_found) and float(b_J) > 0 else math.inf
             if (stop_tol_db is not None and o + 1 >= min_outer and bool(b_found) and int(b_flag) == 0
                     and prev_db - b_db < stop_tol_db):
-                stopped = True
+                stopped = o + 1 < outer  # the rule fired before the last subproblem
                 break
             prev_db = b_db if math.isfinite(b_db) else prev_db
         params = _select(state, best)
