@@ -97,7 +97,9 @@ nav:
       - jaxplat.pof: api/pof.md
       - jaxplat.disturbance: api/disturbance.md
       - jaxplat.response: api/response.md
+      - jaxplat.evalplant: api/evalplant.md
       - jaxplat.loop: api/loop.md
+      - jaxplat.realistic: api/realistic.md
       - jaxplat.compensator: api/compensator.md
       - jaxplat.controllers: api/controllers.md
       - jaxplat.paper: api/paper.md

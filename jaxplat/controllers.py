@@ -135,21 +135,30 @@ def lowpass_dvf_compensator(g, f_hz, zeta, tau, N: int, p: int = 8) -> Compensat
     return siso_bank(a, b, c, zero, tau, N)
 
 
-def ppf_compensator(g, f_hz, zeta, tau, N: int, p: int = 8, f_leak_hz=1.0) -> Compensator:
-    """Positive position feedback (Goh & Caughey) per channel, on a rate sensor.
+def ppf_compensator(g, f_hz, zeta, tau, N: int, p: int = 8, f_leak_hz=1.0, integrate: bool = True) -> Compensator:
+    """Positive position feedback (Goh & Caughey) per channel, on a rate or a charge sensor.
 
-    The sensors measure strain *rate*; the position (strain) signal is its leaky
-    integral ``q_i = y_i / (s + w_l)`` (``w_l = 2 pi f_leak_hz`` keeps DC bounded).  The
-    PPF filter ``xi'' + 2 zeta w_f xi' + w_f^2 xi = w_f^2 q`` feeds back ``u = +g xi``.
+    The current-amplifier sensors measure strain *rate*; the position (strain) signal is
+    its leaky integral ``q_i = y_i / (s + w_l)`` (``w_l = 2 pi f_leak_hz`` keeps DC
+    bounded).  A charge amplifier measures the strain itself: ``integrate=False`` takes
+    ``q_i = y_i``.  The PPF filter ``xi'' + 2 zeta w_f xi' + w_f^2 xi = w_f^2 q`` feeds
+    back ``u = +g xi``.
 
     Args:
-        g: gains (V per V s), f_hz: filter frequencies (Hz), zeta: filter damping
-            (scalars or (p,)); f_leak_hz: corner of the leaky integrator, Hz.
+        g: gains (V per V s, or V/V with ``integrate=False``), f_hz: filter frequencies
+            (Hz), zeta: filter damping (scalars or (p,)); f_leak_hz: corner of the leaky
+            integrator, Hz (ignored without ``integrate``).
     """
     dt = jnp.result_type(g, f_hz, zeta, f_leak_hz, float)
     g, f, z, fl = (_per_channel(x, p, dt) for x in (g, f_hz, zeta, f_leak_hz))
     w, wl = 2 * jnp.pi * f, 2 * jnp.pi * fl
     zero, one = jnp.zeros_like(w), jnp.ones_like(w)
+    if not integrate:
+        # state [xi, xi']
+        a = jnp.stack([jnp.stack([zero, one], -1), jnp.stack([-(w**2), -2 * z * w], -1)], -2)
+        b = jnp.stack([zero, w**2], -1)
+        c = jnp.stack([g, zero], -1)
+        return siso_bank(a, b, c, zero, tau, N)
     # state [q, xi, xi']
     a = jnp.stack([
         jnp.stack([-wl, zero, zero], -1),

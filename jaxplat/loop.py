@@ -26,6 +26,9 @@ docs/realistic_loop.md has the physics and the measured table.  Conventions:
   and the RMS / 3 sigma statistics over the fast instants, and the gain margin test
   (spectral radius with the compensator's output scaled by 2).
 
+The evaluation plant itself (incl. the sensor type, current or charge amplifier) is
+:mod:`jaxplat.evalplant`; its names are re-exported here.
+
 Everything numerical is pure JAX (``jit``/``grad``/``vmap``); the mode count and the
 number of squarings are static and are chosen from concrete values by the builders.
 """
@@ -42,8 +45,20 @@ import numpy as np
 
 from .compensator import Compensator, delay_compensator, scale_compensator
 from .disturbance import band_limit_filter, shaped_plant
+from .evalplant import (
+    CHARGE_GAIN,
+    SENSORS,
+    Z_NAMES,
+    EvalPlant,
+    aa_filter,
+    charge_ratio,
+    evaluation_plant,
+    evaluation_plant_from_model,
+    plant_eval_arrays,
+    static_correction,
+)
 from .linalg import dlyap, expm_small
-from .statespace import Plant, ReducedModel, modal_plant, reduced_plant
+from .statespace import reduced_plant
 
 __all__ = [
     "SamplingError",
@@ -52,6 +67,9 @@ __all__ = [
     "evaluation_plant",
     "evaluation_plant_from_model",
     "static_correction",
+    "SENSORS",
+    "CHARGE_GAIN",
+    "charge_ratio",
     "FastSystem",
     "sample_fast",
     "squarings_for",
@@ -71,212 +89,6 @@ __all__ = [
 
 class SamplingError(ValueError):
     """The fast-rate discretisation of a plant failed (non-finite or inaccurate)."""
-
-
-#: Names of the performance outputs after the p sensor rows.
-Z_NAMES = ("rwa_x", "rwa_y", "rwa_z", "base_fx", "base_fy", "base_fz")
-
-
-# ----------------------------------------------------------------------------- the plant
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class EvalPlant:
-    """Evaluation plant ``x' = A x + B u + E w``, ``y = C x``, ``z = Cz x + Dzu u + Dzw w``.
-
-    Attributes:
-        plant: :class:`~jaxplat.statespace.Plant`; state ``[eta (r), eta_dot (r), x_aa]``
-            (modal coordinates as in :mod:`jaxplat.statespace`, then the AA filter states,
-            ``order`` per sensor); ``C`` (p, n) is the filtered sensor voltage, V.
-        Cz: (p + 6, n) unfiltered sensors (V), RWA translation x, y, z (m), base force (N).
-        Dzu: (p + 6, m) static correction of the modes left out, per volt.
-        Dzw: (p + 6, q) the same per newton of disturbance.
-        scale: (n,) state scaling used for balanced sampling (``omega`` on the modal
-            rates, 1 elsewhere); not a design variable.
-        aa_A, aa_B, aa_C: one channel's AA filter (order, order), (order, 1), (1, order)
-            (empty when ``order == 0``).
-        n_modes: static number of retained modes.
-    """
-
-    plant: Plant
-    Cz: jax.Array
-    Dzu: jax.Array
-    Dzw: jax.Array
-    scale: jax.Array
-    aa_A: jax.Array
-    aa_B: jax.Array
-    aa_C: jax.Array
-    n_modes: int = dataclasses.field(metadata=dict(static=True))
-
-    @property
-    def z_names(self) -> tuple:
-        p = self.plant.C.shape[0]
-        return tuple(f"sensor_{i + 1}" for i in range(p)) + Z_NAMES
-
-
-def aa_filter(order: int, f_cut_hz: float):
-    """Analog Butterworth anti-aliasing low-pass of one channel, unit DC gain.
-
-    Args:
-        order: filter order (0: no filter).
-        f_cut_hz: -3 dB cut-off, Hz.
-
-    Returns:
-        ``(A, B, C)``: (order, order) 1/s, (order, 1), (1, order) as NumPy arrays.
-    """
-    import scipy.signal as ss
-
-    order = int(order)
-    if order < 0:
-        raise ValueError(f"aa order must be >= 0, got {order}")
-    if order == 0:
-        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0))
-    if not (f_cut_hz > 0 and math.isfinite(f_cut_hz)):
-        raise ValueError(f"aa f_cut_hz must be a positive frequency, got {f_cut_hz!r}")
-    z, p, k = ss.buttap(order)
-    a, b, c, d = ss.zpk2ss(z, p, k)
-    wc = 2 * np.pi * float(f_cut_hz)
-    a, b, c = wc * np.real(a), wc * np.real(b), np.real(c)
-    dc = float((c @ np.linalg.solve(-a, b)).squeeze())
-    return a, b, c / dc
-
-
-def static_correction(full: ReducedModel, r: int):
-    """Static (residual-flexibility) feed-through of the modes ``r..`` of ``full``.
-
-    A mode far above the excitation responds quasi-statically,
-    ``eta_i ~= (b_i u + e_i w) / omega_i^2``; its contribution to a displacement-type
-    output ``c_i eta_i`` is therefore a feed-through.  The rate sensors (Eq. 47) see
-    ``eta_i_dot``, whose quasi-static part is a derivative of the input, not a
-    feed-through: their rows are zero.
-
-    Returns:
-        ``(Dzu, Dzw)``: (6, m) and (6, q) for the RWA translation and base force rows.
-    """
-    n_all = full.n_modes
-    cz = jnp.concatenate([full.Cz_rwa[:3, :n_all], full.Cz_base[:, :n_all]], axis=0)[:, r:]
-    w2 = full.omega[r:] ** 2
-    bm = full.plant.B[n_all + r:]
-    em = full.plant.E[n_all + r:]
-    return (cz / w2) @ bm, (cz / w2) @ em
-
-
-def evaluation_plant_from_model(full: ReducedModel, r: int, aa_order: int = 0, aa_cut_hz: float = 2000.0,
-                                static: bool = True) -> EvalPlant:
-    """Evaluation plant from the first ``r`` modes of ``full`` (pure, differentiable).
-
-    Args:
-        full: a :class:`~jaxplat.statespace.ReducedModel` holding at least ``r`` modes.
-        r: static number of retained modes.
-        aa_order, aa_cut_hz: AA filter per sensor (:func:`aa_filter`; 0 = none).
-        static: add the static correction of the modes ``r..`` of ``full``.
-    """
-    n_all = full.n_modes
-    if not 1 <= r <= n_all:
-        raise ValueError(f"r must be in 1..{n_all}, got {r}")
-    sl = np.r_[0:r, n_all:n_all + r]
-    pl = full.plant
-    om, ze = full.omega[:r], full.zeta[:r]
-    base = modal_plant(om, ze, pl.B[n_all:n_all + r], pl.C[:, n_all:n_all + r], pl.E[n_all:n_all + r])
-    p, m, q = pl.C.shape[0], pl.B.shape[1], pl.E.shape[1]
-    dt = base.A.dtype
-    aA, aB, aC = aa_filter(aa_order, aa_cut_hz)
-    na = aA.shape[0] * p
-    if na:
-        Aa = jnp.asarray(np.kron(np.eye(p), aA), dtype=dt)
-        Ba = jnp.asarray(np.kron(np.eye(p), aB), dtype=dt)
-        Ca = jnp.asarray(np.kron(np.eye(p), aC), dtype=dt)
-        A = jnp.block([[base.A, jnp.zeros((2 * r, na), dtype=dt)], [Ba @ base.C, Aa]])
-        C = jnp.concatenate([jnp.zeros((p, 2 * r), dtype=dt), Ca], axis=1)
-    else:
-        A, C = base.A, base.C
-    B = jnp.concatenate([base.B, jnp.zeros((na, m), dtype=dt)], axis=0)
-    E = jnp.concatenate([base.E, jnp.zeros((na, q), dtype=dt)], axis=0)
-    cz_phys = jnp.concatenate([full.Cz_rwa[:3][:, sl], full.Cz_base[:, sl]], axis=0)
-    Cz = jnp.concatenate([jnp.concatenate([base.C, cz_phys], axis=0), jnp.zeros((p + 6, na), dtype=dt)], axis=1)
-    if static and r < n_all:
-        du, dw = static_correction(full, r)
-    else:
-        du, dw = jnp.zeros((6, m), dtype=dt), jnp.zeros((6, q), dtype=dt)
-    Dzu = jnp.concatenate([jnp.zeros((p, m), dtype=dt), du], axis=0)
-    Dzw = jnp.concatenate([jnp.zeros((p, q), dtype=dt), dw], axis=0)
-    # balanced sampling (sample_fast): the modal rates are scaled by omega; the AA states
-    # by one common factor that brings their coupling to the modal rates, |B_a c_j| omega_j
-    # in balanced coordinates (up to 1e15 1/s with every mode retained), down to the
-    # filter's own scale 2 pi f_cut, so the exponential needs ~8 squarings instead of ~38.
-    # Any positive scale is an exact similarity transform; the choice only conditions it.
-    s_modes = jnp.concatenate([jnp.ones(r, dtype=dt), om])
-    if na:
-        # stop_gradient: the scale is a conditioning choice, not a function of the design
-        cpl = jax.lax.stop_gradient(jnp.max(jnp.sum(jnp.abs(A[2 * r:, :2 * r]) * s_modes[None, :], axis=1)))
-        s_aa = jnp.maximum(1.0, cpl / (2 * np.pi * aa_cut_hz)) * jnp.ones(na, dtype=dt)
-    else:
-        s_aa = jnp.ones(0, dtype=dt)
-    scale = jnp.concatenate([s_modes, s_aa])
-    return EvalPlant(plant=Plant(A=A, B=B, C=C, E=E), Cz=Cz, Dzu=Dzu, Dzw=Dzw, scale=scale,
-                     aa_A=jnp.asarray(aA, dtype=dt), aa_B=jnp.asarray(aB, dtype=dt),
-                     aa_C=jnp.asarray(aC, dtype=dt), n_modes=int(r))
-
-
-def evaluation_plant(design, *, n_modes: int | None = None, f_max_hz: float | None = None,
-                     aa_order: int = 0, aa_cut_hz: float = 2000.0, static: bool = True,
-                     full: ReducedModel | None = None) -> EvalPlant:
-    """Evaluation plant of a (concrete) design.
-
-    Retains the first ``n_modes`` modes, or every mode below ``f_max_hz``, or (both
-    None) every mode of the FE model; the others enter through the static correction.
-    The damping is ``design.damping`` (:func:`jaxplat.statespace.damping_zeta`): pass a
-    design with ``Damping(model="modal")`` for the realistic plant.
-
-    Args:
-        design: the platform.
-        n_modes, f_max_hz: truncation (see above).
-        aa_order, aa_cut_hz: AA filter per sensor.
-        static: static correction of the truncated modes.
-        full: optional precomputed all-mode :class:`ReducedModel` of ``design``.
-    """
-    if full is None:
-        full = reduced_plant(design, f_max_hz=np.inf)
-    if n_modes is not None and f_max_hz is not None:
-        raise ValueError("give n_modes or f_max_hz, not both")
-    if f_max_hz is not None:
-        r = int(np.sum(np.asarray(full.omega) / (2 * np.pi) < f_max_hz))
-    else:
-        r = full.n_modes if n_modes is None else int(n_modes)
-    if r < 1:
-        raise ValueError(f"no mode retained (n_modes={n_modes!r}, f_max_hz={f_max_hz!r})")
-    return evaluation_plant_from_model(full, r, aa_order, aa_cut_hz, static)
-
-
-def plant_eval_arrays(ev: EvalPlant, noise_psd, shaping=None) -> dict:
-    """The export arrays of an evaluation plant (NumPy; the caller writes the files).
-
-    The anti-aliasing filter's states are part of ``A`` (``C`` reads the filtered sensor
-    signal); ``filter_*`` is only the disturbance shaping filter.
-
-    Args:
-        ev: :class:`EvalPlant`.
-        noise_psd: (q, q) or scalar two-sided intensity of the white noise driving the
-            disturbance's band-limiting filter, N^2/Hz (= N^2 s).
-        shaping: the disturbance shaping filter (:func:`jaxplat.disturbance.band_limit_filter`;
-            default: the paper run's 1 kHz band limit).
-
-    Returns:
-        dict of ``A, B, C, E, Cz, Dz`` (``Dz = [Dzu, Dzw]``), ``noise_psd``,
-        ``filter_A, filter_B, filter_C`` (the shaping filter), ``aa_A, aa_B, aa_C`` (one
-        AA channel, for reference: already inside ``A``) and ``z_names``.
-    """
-    q = ev.plant.E.shape[1]
-    w = np.asarray(noise_psd, dtype=float)
-    w = w * np.eye(q) if w.ndim == 0 else w
-    shaping = band_limit_filter(1000.0, q=q) if shaping is None else shaping
-    return dict(A=np.asarray(ev.plant.A), B=np.asarray(ev.plant.B), C=np.asarray(ev.plant.C),
-                E=np.asarray(ev.plant.E), Cz=np.asarray(ev.Cz),
-                Dz=np.concatenate([np.asarray(ev.Dzu), np.asarray(ev.Dzw)], axis=1),
-                noise_psd=w, filter_A=np.asarray(shaping.Af), filter_B=np.asarray(shaping.Bf),
-                filter_C=np.asarray(shaping.Cf), aa_A=np.asarray(ev.aa_A), aa_B=np.asarray(ev.aa_B),
-                aa_C=np.asarray(ev.aa_C), z_names=list(ev.z_names))
 
 
 # ----------------------------------------------------------------------------- sampling

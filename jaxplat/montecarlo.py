@@ -18,6 +18,14 @@ given design: ``tau``, ``N`` and ``K`` of the nominal design) or re-designed for
 sample (``controller="redesign"``, :func:`jaxplat.pof.design_pof` on the sample's
 plant; expensive).
 
+On the realistic evaluation plant (``MonteCarloStudy.plant = "evaluation"``,
+:func:`evaluate_realistic`) the same POF gains, delayed by the computation delay, are
+judged on every mode of the sample (the first ``loop.n_modes`` exactly, the rest by their
+static correction), modal damping, the AA filter per sensor
+(:func:`jaxplat.realistic.realistic_response`): stability at 1x and 2x the gains, the
+attenuation of the sensors, of the RWA translation and of the base force (each against
+the sample's own open loop on the same plant) and the 3-sigma voltage.
+
 Covariance statistics do not depend on a disturbance seed.  Seeds enter only through
 the optional short time simulation of the first few samples
 (:func:`time_simulation_check`), which compares the simulated attenuation of a
@@ -35,18 +43,24 @@ import numpy as np
 from scipy import stats as sst
 
 from .batching import run_batched
+from .controllers import pof_compensator
 from .design import Design
 from .discrete import sample
 from .disturbance import band_limited_white_noise, shaped_plant
 from .pof import design_pof
+from .realistic import RealisticLoop, realistic_response
 from .response import attenuation_db, simulate_pof, steady_state_covariance
 from .scatter import Scatter, sample_design, sample_key
 from .statespace import projected_plant
 
 __all__ = [
     "evaluate_design",
+    "evaluate_realistic",
     "make_sample_fn",
+    "make_realistic_sample_fn",
     "statistics",
+    "realistic_statistics",
+    "PLANTS",
     "MonteCarloStudy",
     "run_study",
     "time_simulation_check",
@@ -113,6 +127,59 @@ def evaluate_design(design: Design, K, tau, W, n_modes: int = 6, eigensolver: st
     )
 
 
+#: What a study judges its samples on (``MonteCarloStudy.plant``): the label and a description.
+PLANTS = {
+    "design": ("design_model", "the controller's 6-mode design model (the paper's Rayleigh damping, no AA "
+                               "filter, zero latency)"),
+    "evaluation": ("evaluation_plant", "the realistic evaluation plant: every mode of the sample (the lowest "
+                                       "exactly, the rest statically corrected), modal damping, an AA filter "
+                                       "per sensor and the computation delay (docs/realistic_loop.md)"),
+}
+
+
+def evaluate_realistic(design: Design, K, loop: RealisticLoop) -> dict:
+    """The POF gains ``K`` (N, m, p) on ``design``'s realistic plant (pure JAX, vmappable).
+
+    ``design`` carries the damping to evaluate with (modal, :func:`jaxplat.realistic.realistic_design`);
+    the gains act at period ``loop.tau`` after ``loop.delay_steps`` fast steps of delay.
+
+    Returns:
+        dict of arrays with the keys of :func:`evaluate_design` that :func:`statistics`
+        reads (``attenuation_db`` (p,) of the sensors, ``rwa_attenuation_db`` (3,),
+        ``stable``, ``valid``, ``spectral_radius``, ``frequencies_hz`` (6,),
+        ``actuator_peak_v`` (m,)) plus ``stable_2x``, ``spectral_radius_2x``,
+        ``base_attenuation_db`` (3,), the worst axes ``rwa_attenuation_db_min`` and
+        ``base_attenuation_db_min``, ``voltage_3sigma_v`` and the open/closed ``z`` RMS.
+        Unstable loops give ``-inf`` attenuation and ``inf`` voltage.
+    """
+    rr = realistic_response(design, pof_compensator(jnp.asarray(K), loop.tau), loop, with_open=True)
+    cl, op = rr.closed, rr.open
+    p = rr.ev.plant.C.shape[0]
+    att = attenuation_db(op.z_rms, cl.z_rms)
+    omega = rr.full.omega
+    rho2 = jnp.exp(-jnp.min(rr.decay_2x) * loop.tau)
+    valid = (jnp.all(jnp.isfinite(omega)) & jnp.all(omega > 0) & jnp.all(jnp.isfinite(op.z_rms))
+             & op.stable & jnp.isfinite(cl.spectral_radius))
+    return dict(
+        attenuation_db=att[:p],
+        min_attenuation_db=jnp.min(att[:p]),
+        rwa_attenuation_db=att[p:p + 3],
+        rwa_attenuation_db_min=jnp.min(att[p:p + 3]),
+        base_attenuation_db=att[p + 3:p + 6],
+        base_attenuation_db_min=jnp.min(att[p + 3:p + 6]),
+        stable=cl.stable & valid,
+        stable_2x=(rho2 < 1.0) & cl.stable & valid,
+        valid=valid,
+        spectral_radius=cl.spectral_radius,
+        spectral_radius_2x=rho2,
+        frequencies_hz=omega[:6] / (2 * jnp.pi),
+        actuator_peak_v=cl.u_peak,
+        voltage_3sigma_v=jnp.max(cl.u_peak),
+        z_rms_open=op.z_rms,
+        z_rms_closed=cl.z_rms,
+    )
+
+
 def make_sample_fn(nominal: Design, K, tau, W, scatter: Scatter, seed: int = 0, **kw):
     """``fn(i) -> evaluate_design(sample_design(nominal, sample_key(seed, i), scatter), ...)``."""
     K = jnp.asarray(K)
@@ -121,6 +188,16 @@ def make_sample_fn(nominal: Design, K, tau, W, scatter: Scatter, seed: int = 0, 
     def fn(i):
         d = sample_design(nominal, sample_key(seed, i), scatter)
         return evaluate_design(d, K, tau, W, **kw)
+
+    return fn
+
+
+def make_realistic_sample_fn(nominal: Design, K, loop: RealisticLoop, scatter: Scatter, seed: int = 0):
+    """``fn(i) -> evaluate_realistic(sample_design(nominal, sample_key(seed, i), scatter), K, loop)``."""
+    K = jnp.asarray(K)
+
+    def fn(i):
+        return evaluate_realistic(sample_design(nominal, sample_key(seed, i), scatter), K, loop)
 
     return fn
 
@@ -179,12 +256,53 @@ def statistics(out: dict) -> dict:
     )
 
 
+def realistic_statistics(out: dict) -> dict:
+    """Statistics of :func:`evaluate_realistic` samples beyond :func:`statistics` (NumPy).
+
+    Fractions over all samples (95 % Clopper-Pearson intervals); attenuation and voltage
+    quantiles over the stable samples, spectral radii over the valid ones.
+    """
+    valid = np.asarray(out["valid"], dtype=bool)
+    st = np.asarray(out["stable"], dtype=bool) & valid
+    st2 = np.asarray(out["stable_2x"], dtype=bool) & valid
+    n = int(st.size)
+
+    def frac(mask):
+        k = int(mask.sum())
+        lo = float(sst.beta.ppf(0.025, k, n - k + 1)) if k > 0 else 0.0
+        hi = float(sst.beta.ppf(0.975, k + 1, n - k)) if k < n else 1.0
+        return k / n, [lo, hi]
+
+    f1, ci1 = frac(st)
+    f2, ci2 = frac(st2)
+    rho = np.asarray(out["spectral_radius"], dtype=np.float64)[valid]
+    rho2 = np.asarray(out["spectral_radius_2x"], dtype=np.float64)[valid]
+    return dict(
+        samples=n,
+        stable_fraction=f1,
+        stable_fraction_ci95=ci1,
+        stable_2x_fraction=f2,
+        stable_2x_fraction_ci95=ci2,
+        sensor_attenuation_db_quantiles=_q(np.asarray(out["min_attenuation_db"])[st]),
+        rwa_attenuation_db_quantiles=_q(np.asarray(out["rwa_attenuation_db_min"])[st]),
+        base_attenuation_db_quantiles=_q(np.asarray(out["base_attenuation_db_min"])[st]),
+        voltage_3sigma_v_quantiles=_q(np.asarray(out["voltage_3sigma_v"])[st]),
+        spectral_radius_quantiles=_q(rho, (5, 50, 95)),
+        spectral_radius_2x_quantiles=_q(rho2, (5, 50, 95)),
+        spectral_radius_min=float(np.min(rho)) if rho.size else None,
+    )
+
+
 # --------------------------------------------------------------------------- study
 
 
 @dataclasses.dataclass(frozen=True)
 class MonteCarloStudy:
     """A robustness study: nominal design, fixed controller and scatter.
+
+    ``plant``: ``"design"`` (:func:`evaluate_design` on the ``n_modes`` design model) or
+    ``"evaluation"`` (:func:`evaluate_realistic` with the settings ``loop``; ``nominal``
+    then carries the evaluation damping, :func:`jaxplat.realistic.realistic_design`).
 
     ``W`` is the (3, 3) disturbance intensity (N^2 s); ``K`` (N, m, p) POF gains at
     period ``tau``.  ``Q``, ``R`` are needed only with ``controller="redesign"``.
@@ -204,8 +322,16 @@ class MonteCarloStudy:
     R: jax.Array | None = None
     redesign_steps: int = 100
     redesign_lbfgs_steps: int = 50
+    plant: str = "design"
+    loop: RealisticLoop | None = None
 
     def sample_fn(self):
+        if self.plant == "evaluation":
+            if self.controller != "fixed" or self.loop is None:
+                raise ValueError("plant='evaluation' needs controller='fixed' and the RealisticLoop settings (loop)")
+            return make_realistic_sample_fn(self.nominal, self.K, self.loop, self.scatter, self.seed)
+        if self.plant != "design":
+            raise ValueError(f"plant must be one of {tuple(PLANTS)}, got {self.plant!r}")
         kw = dict(n_modes=self.n_modes, eigensolver=self.eigensolver, controller=self.controller, filt=self.filt)
         if self.controller == "redesign":
             kw.update(Q=self.Q, R=self.R, redesign_steps=self.redesign_steps,
@@ -226,6 +352,8 @@ def run_study(study: MonteCarloStudy, n: int, **kw):
     """
     out, timing = run_batched(study.sample_fn(), n, **kw)
     stats = statistics(out)
+    if study.plant == "evaluation":
+        stats["realistic"] = realistic_statistics(out)
     stats["devices"] = timing["devices"]
     stats["throughput_samples_per_s"] = n / timing["run_s"] if timing["run_s"] > 0 else None
     return out, stats, timing

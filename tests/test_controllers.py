@@ -56,7 +56,7 @@ def test_pof_compensator_reproduces_paper_closed_loop(toy):
     assert np.all(np.asarray(mono)[:, n:] == 0)
 
 
-@pytest.mark.parametrize("which", ["lowpass", "ppf", "lag"])
+@pytest.mark.parametrize("which", ["lowpass", "ppf", "ppf_charge", "lag"])
 def test_filters_are_exact_zoh_of_their_continuous_transfer(which):
     g, f, z = 3.0, 120.0, 0.4
     w = 2 * np.pi * f
@@ -67,6 +67,9 @@ def test_filters_are_exact_zoh_of_their_continuous_transfer(which):
         wl = 2 * np.pi * 1.0
         comp = ppf_compensator(g, f, z, TAU, N, p=2)
         tf = control.tf([g * w**2], np.polymul([1, wl], [1, 2 * z * w, w**2]))
+    elif which == "ppf_charge":  # on a charge (strain) signal: no integrator
+        comp = ppf_compensator(g, f, z, TAU, N, p=2, integrate=False)
+        tf = control.tf([g * w**2], [1, 2 * z * w, w**2])
     else:
         comp = lag_compensator(g, f, TAU, N, p=2)
         tf = control.tf([-g * w], [1, w])

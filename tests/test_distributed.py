@@ -157,7 +157,8 @@ def test_two_processes_gather_the_single_process_samples(tmp_path):
 
 
 _CLI_SETS = ["--set", "montecarlo.samples=4", "--set", "montecarlo.chunk=1", "--set", "montecarlo.strategy=map",
-             "--set", "montecarlo.sim_samples=0", "--set", "controller.steps=20", "--set", "output.plots=false"]
+             "--set", "montecarlo.sim_samples=0", "--set", "controller.steps=20", "--set", "output.plots=false",
+             "--set", "montecarlo.plant=design"]
 
 
 @pytest.mark.slow

@@ -236,9 +236,10 @@ def test_run_montecarlo_cli_nominal_reproduces_paper_attenuation(tmp_path):
     rc = main(["run", "montecarlo", "--out", str(out), "-q", "--set", "montecarlo.samples=3",
                "--set", "montecarlo.scale=0", "--set", "montecarlo.chunk=4", "--set", "montecarlo.batch_size=1",
                "--set", "montecarlo.sim_samples=1", "--set", "montecarlo.sim_seconds=8.0",
-               "--set", "controller.steps=40"])
+               "--set", "controller.steps=40", "--set", "montecarlo.plant=design"])
     assert rc == 0
     s = json.loads((out / "summary.json").read_text())
+    assert s["plant"] == "design_model"
     for k in ("samples", "devices", "attenuation_db_quantiles", "stable_fraction", "throughput_samples_per_s"):
         assert k in s
     assert s["samples"] == 3 and s["devices"] == len(jax.devices()) and s["stable_fraction"] == 1.0
@@ -251,3 +252,34 @@ def test_run_montecarlo_cli_nominal_reproduces_paper_attenuation(tmp_path):
     for png in ("hist_min_attenuation.png", "hist_attenuation_per_sensor.png", "hist_frequencies.png",
                 "hist_spectral_radius.png"):
         assert (out / png).stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_run_montecarlo_on_the_evaluation_plant(tmp_path):
+    """plant = evaluation (the default): labelled, every old key kept, the realistic statistics added."""
+    from jaxplat.cli import main
+
+    out = tmp_path / "mce"
+    rc = main(["run", "montecarlo", "--out", str(out), "-q", "--set", "montecarlo.samples=2",
+               "--set", "montecarlo.chunk=2", "--set", "output.plots=false", "--set", "controller.steps=40",
+               "--set", "montecarlo.eval_f_max_hz=2000"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["plant"] == "evaluation_plant" and "realistic" in s["plant_description"]
+    for k in ("samples", "stable_fraction", "attenuation_db_quantiles", "counts", "batching", "statistics",
+              "nominal", "settings", "scatter", "timing"):
+        assert k in s, k
+    r = s["realistic"]
+    for k in ("stable_fraction", "stable_2x_fraction", "sensor_attenuation_db_quantiles",
+              "rwa_attenuation_db_quantiles", "base_attenuation_db_quantiles", "voltage_3sigma_v_quantiles",
+              "spectral_radius_quantiles", "spectral_radius_2x_quantiles"):
+        assert k in r, k
+    assert s["settings"]["montecarlo.plant"] == "evaluation"
+    assert s["stable_fraction"] == r["stable_fraction"] and 0.0 <= r["stable_2x_fraction"] <= r["stable_fraction"]
+    assert s["time_simulation_check"] is None
+    ev = s["nominal"]["evaluation_plant"]
+    samples = np.load(out / "samples.npz")
+    assert samples["spectral_radius"].shape == (2,) and samples["base_attenuation_db"].shape == (2, 3)
+    # the paper's POF (designed on the 6-mode model) is unstable on the realistic plant
+    assert ev["spectral_radius"] > 1.0 and not ev["stable"]
+    assert s["evaluation_plant"]["n_modes_exact"] < s["evaluation_plant"]["n_modes"]

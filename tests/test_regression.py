@@ -30,8 +30,10 @@ QUICK = {
                               "optimize.paper_reference=false", "output.plots=false"]),
     "rwa": ("rwa", ["output.plots=false"]),
     # recorded with the lax.map default of the time; vmap (the default now) agrees to round-off
-    # but the summary records the strategy, so the comparison pins it
-    "mc": ("montecarlo", ["montecarlo.samples=16", "output.plots=false", "montecarlo.strategy=map"]),
+    # but the summary records the strategy, so the comparison pins it; recorded on the 6-mode
+    # design model, the default of the time (the evaluation plant now)
+    "mc": ("montecarlo", ["montecarlo.samples=16", "output.plots=false", "montecarlo.strategy=map",
+                          "montecarlo.plant=design"]),
 }
 SKIP = ("wall_time", "timing", "throughput", "seconds", "_s", "design_time", "compile")
 

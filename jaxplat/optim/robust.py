@@ -34,22 +34,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..clearance import beam_clearance
-from ..compensator import Compensator, delay_compensator, scale_compensator
-from ..constraints import constraint_map
+from ..compensator import Compensator
 from ..controllers import ppf_compensator
 from ..design import Design, paper_design
-from ..frame import mesh
-from ..loop import (
-    closed_loop_periodic,
-    evaluation_plant_from_model,
-    loop_response,
-    sample_fast,
-    squarings_for,
-)
-from ..modal import cluster_safe_count
-from ..numerics import decay_rates, ks_max, soft_min
+from ..numerics import ks_max, soft_min
+from ..realistic import RealisticLoop, n_dof, realistic_design, realistic_loop, realistic_response
 from ..scatter import Scatter, sample_design
-from ..statespace import projected_plant
 from .model import STANDARD_GRAVITY, platform_mass, static_response
 from .params import Params, to_design
 
@@ -159,21 +149,6 @@ class RobustProblem:
         return robust_evaluate(params, self, limits)
 
 
-def n_dof(n_sub: int = 1) -> int:
-    """Number of constrained DOF (= modes) of the FE model: 6 per free node + the RWA's 6."""
-    return int(constraint_map(mesh(n_sub)).n_dof)
-
-
-def realistic_design(design: Design, modal_zeta: float = 0.005, layout: str | None = None) -> Design:
-    """``design`` with modal damping ``modal_zeta`` (and, if given, the transducer layout)."""
-    dt = design.damping.modal_zeta.dtype
-    d = dataclasses.replace(design, damping=dataclasses.replace(design.damping, model="modal",
-                                                                modal_zeta=jnp.asarray(modal_zeta, dtype=dt)))
-    if layout is not None:
-        d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, layout=layout))
-    return d
-
-
 # ----------------------------------------------------------------------------- controller
 def ppf_theta(g=PPF_REF[0], f_hz=PPF_REF[1], zeta=PPF_REF[2], n_groups: int = 2, dtype=jnp.float64):
     """Unconstrained PPF parameters (n_groups, 3): ``log(g / g_ref), log(f / f_ref), log(zeta / zeta_ref)``."""
@@ -197,6 +172,13 @@ def controller_of(theta, prob: RobustProblem) -> Compensator:
 
 
 # ----------------------------------------------------------------------------- one platform
+def loop_of(prob: RobustProblem) -> RealisticLoop:
+    """The :class:`~jaxplat.realistic.RealisticLoop` settings of the problem's plant."""
+    return RealisticLoop(W=prob.W, tau=prob.tau, N=prob.N, n_all=prob.n_all, n_modes=prob.n_modes,
+                         squarings=prob.squarings, aa_order=prob.aa_order, aa_cut_hz=prob.aa_cut_hz,
+                         delay_steps=prob.delay_steps, f_band=prob.f_band, gain_margin=prob.gain_margin)
+
+
 def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLimits, with_open: bool = False):
     """Objective term, normalised constraints and raw values of one platform (pure, vmappable).
 
@@ -204,11 +186,8 @@ def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLi
         ``(J_i, g_i (10,), aux)``; ``J_i = inf`` when the loop is not stable.  With
         ``with_open`` the open-loop RMS of the same plant is in ``aux["open_z_rms"]``.
     """
-    full = projected_plant(design, prob.n_all, form="projected")
-    ev = evaluation_plant_from_model(full, prob.n_modes, prob.aa_order, prob.aa_cut_hz)
-    fs = sample_fast(ev, prob.tau, prob.N, prob.W, f_band=prob.f_band, k=prob.squarings)
-    comp = delay_compensator(controller_of(theta, prob), prob.delay_steps)
-    res = loop_response(fs, comp)
+    rr = realistic_response(design, controller_of(theta, prob), loop_of(prob), with_open=with_open)
+    full, ev, res = rr.full, rr.ev, rr.closed
     p = ev.plant.C.shape[0]
     z = res.z_rms
     if prob.objective == "base":
@@ -218,9 +197,7 @@ def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLi
     else:
         raise ValueError(f"objective must be 'base' or 'rwa', got {prob.objective!r}")
     J = jnp.mean(ratio**2)
-    _, mono1 = closed_loop_periodic(fs, comp)
-    _, mono2 = closed_loop_periodic(fs, scale_compensator(comp, prob.gain_margin))
-    dr1, dr2 = decay_rates(mono1, prob.tau), decay_rates(mono2, prob.tau)
+    dr1, dr2 = rr.decay, rr.decay_2x
     sig1, sig2 = soft_min(dr1, prob.decay_soft), soft_min(dr2, prob.decay_soft)
     ks = prob.ks
     hp = design.piezo.thickness
@@ -248,9 +225,7 @@ def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLi
                decay_2x=d2, spectral_radius=res.spectral_radius, stable=res.stable,
                spectral_radius_2x=jnp.exp(-d2 * prob.tau))
     if with_open:
-        zero = delay_compensator(controller_of(theta, prob), prob.delay_steps)
-        zero = scale_compensator(zero, 0.0)
-        aux["open_z_rms"] = loop_response(fs, zero).z_rms
+        aux["open_z_rms"] = rr.open.z_rms
     return J, g, aux
 
 
@@ -320,26 +295,20 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str = "b
     base = realistic_design(base, modal_zeta, layout)
     dt = base.geometry.radius.dtype
     paper = realistic_design(paper_design(base.n_sub, dtype=dt, beam_theory=base.beam_theory), modal_zeta, layout)
-    n_all = n_dof(base.n_sub)
-    full = projected_plant(paper, n_all, form="projected")
-    f = np.sqrt(np.maximum(np.asarray(full.omega2), 0.0)) / (2 * np.pi)
-    r = cluster_safe_count(np.asarray(full.omega2), max(int(np.sum(f < f_obj_hz)), 1))
-    r = min(r, n_all)
-    ev = evaluation_plant_from_model(full, r, aa_order, aa_cut_hz)
-    k = squarings_for(ev.plant.A, ev.scale, float(tau) / int(N)) + 2
+    lp = realistic_loop(paper, tau=tau, N=N, W=W, f_max_hz=f_obj_hz, aa_order=aa_order, aa_cut_hz=aa_cut_hz,
+                        delay_steps=delay_steps, f_band=f_band, gain_margin=gain_margin)
     a = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
     load = float(np.asarray(base.rwa.mass)) * float(load_factor) * STANDARD_GRAVITY
     prob = RobustProblem(base=base, W=jnp.asarray(W, dtype=dt), ref={}, load=a(load),
-                         key=jax.random.PRNGKey(int(seed)), tau=float(tau), N=int(N), squarings=int(k),
-                         n_all=int(n_all), n_modes=int(r), aa_order=int(aa_order), aa_cut_hz=float(aa_cut_hz),
+                         key=jax.random.PRNGKey(int(seed)), tau=float(tau), N=int(N), squarings=lp.squarings,
+                         n_all=lp.n_all, n_modes=lp.n_modes, aa_order=int(aa_order), aa_cut_hz=float(aa_cut_hz),
                          delay_steps=int(delay_steps), f_band=float(f_band), samples=int(samples), risk=str(risk),
                          alpha=float(alpha), objective=str(objective), scatter=scatter or Scatter(),
                          groups=tuple(int(x) for x in groups), gain_margin=float(gain_margin))
-    fs = sample_fast(ev, prob.tau, prob.N, prob.W, f_band=prob.f_band, k=prob.squarings)
-    zero = scale_compensator(delay_compensator(controller_of(ppf_theta(n_groups=max(prob.groups) + 1, dtype=dt),
-                                                             prob), prob.delay_steps), 0.0)
-    z = loop_response(fs, zero).z_rms
-    p = ev.plant.C.shape[0]
+    # the paper design's open loop on the same plant (the PPF bank at zero gain)
+    rr = realistic_response(paper, controller_of(ppf_theta(n_groups=max(prob.groups) + 1, dtype=dt), prob),
+                            loop_of(prob), with_open=True)
+    z, p = rr.open.z_rms, rr.ev.plant.C.shape[0]
     prob = dataclasses.replace(prob, ref=dict(sensors=z[:p], rwa=z[p:p + 3], base=z[p + 3:p + 6]))
     mass = float(platform_mass(paper))
     limits = RobustLimits(voltage=a(voltage_limit), field=a(field_limit), deflection=a(deflection_limit),

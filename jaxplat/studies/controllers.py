@@ -8,6 +8,9 @@ measured table.
 Design model: 6 modes, the paper's Rayleigh damping, no AA filter, zero latency.
 Evaluation plant: every mode of the FE model, ``controllers.modal_zeta`` modal damping,
 a ``controllers.delay_steps`` fast-step computation delay and an AA filter per sensor.
+Sensor: ``controllers.sensor`` (``"current"``, the paper's rate signal, or ``"charge"``, a
+charge amplifier of gain ``controllers.charge_gain``; with a charge sensor the POF row is
+dropped and PPF reads the charge signal without the leaky integrator).
 Disturbance: the paper run's (``disturbance.rms`` N RMS per axis, band-limited to
 ``disturbance.f_max``).  A structure meets the target when, on the evaluation plant, it
 is stable at 2x its gains with >= 20 dB on every sensor, >= 10 dB on RWA translation and
@@ -98,10 +101,16 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
                                                              dtype=d_des.damping.modal_zeta.dtype)))
     aa_order, aa_cut, delay = int(get("controllers.aa_order")), float(get("controllers.aa_cut_hz")), \
         int(get("controllers.delay_steps"))
+    sensor, q_gain = get("controllers.sensor"), float(get("controllers.charge_gain"))
+    if sensor == "charge" and aa_order == 0:
+        raise cfgmod.ConfigError("controllers.sensor = 'charge' needs controllers.aa_order >= 1 (the charge rows' "
+                                 "static correction enters the loop through the AA filter)")
     _, prob = problem_from_config(cfg, d_des)  # the paper run's sampling, weights and disturbance
     tau, N, W = prob.tau, prob.N, prob.W
-    ev_des = evaluation_plant(d_des, n_modes=prob.reduced.n_modes, static=False)
-    ev_eval = evaluation_plant(d_eval, aa_order=aa_order, aa_cut_hz=aa_cut, full=reduced_plant(d_eval, f_max_hz=np.inf))
+    sk = dict(sensor=sensor, charge_gain=q_gain)
+    ev_des = evaluation_plant(d_des, n_modes=prob.reduced.n_modes, static=False, **sk)
+    ev_eval = evaluation_plant(d_eval, aa_order=aa_order, aa_cut_hz=aa_cut, full=reduced_plant(d_eval, f_max_hz=np.inf),
+                               **sk)
     fs = {"design_model": sample_fast(ev_des, tau, N, W), "evaluation_plant": sample_fast(ev_eval, tau, N, W)}
     lag = {"design_model": 0, "evaluation_plant": delay}
     op = {k: loop_response(v, dvf_compensator(0.0, tau, N)) for k, v in fs.items()}
@@ -115,10 +124,19 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         "PPF 200 Hz": lambda g: ppf_compensator(g, 200.0, 0.7, tau, N),
         "lag 300 Hz": lambda g: lag_compensator(g, 300.0, tau, N),
     }
+    sweeps_of = dict(SWEEPS)
+    if sensor == "charge":
+        # the POF gains are designed for the paper's rate signal: not applicable.  PPF reads the
+        # charge (strain) signal directly; its gains are the rate sweep's times G_c / G_q, the
+        # same loop gain as the integrated rate signal above the leak frequency.
+        builders.pop("POF (paper weights)")
+        s_q = float(d_des.piezo.gc) / q_gain
+        builders["PPF 200 Hz"] = lambda g: ppf_compensator(g, 200.0, 0.7, tau, N, integrate=False)
+        sweeps_of["PPF 200 Hz"] = [g * s_q for g in SWEEPS["PPF 200 Hz"]]
     sweeps, rows, best = {}, [], {}
     for name, build in builders.items():
         pts = []
-        for g in SWEEPS[name]:
+        for g in sweeps_of[name]:
             c = build(g)
             pts.append(dict(gain=float(g), **{k: assess(fs[k], delay_compensator(c, lag[k]), op[k], v_lim)
                                              for k in fs}))
@@ -156,7 +174,8 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     io.save_npz(out / "plant_eval.npz", **arrs)
     io.write_text(out / "table.md", _table(rows) + "\n")
     summary = dict(
-        layout=layout, tau=tau, N=N, delay_steps=delay, aa_filter=dict(order=aa_order, cut_hz=aa_cut),
+        layout=layout, sensor=sensor, charge_gain_v_per_c=q_gain if sensor == "charge" else None,
+        tau=tau, N=N, delay_steps=delay, aa_filter=dict(order=aa_order, cut_hz=aa_cut),
         modal_zeta=float(get("controllers.modal_zeta")), n_states_evaluation_plant=int(ev_eval.plant.A.shape[0]),
         voltage_limit_v=v_lim, rows=rows, sweeps=sweeps, best_structure=top,
         target_met=bool(any(r["evaluation_plant"]["meets_target"] for r in rows)),

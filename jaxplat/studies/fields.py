@@ -113,6 +113,18 @@ MONTECARLO: dict[str, Field] = {
     "montecarlo.redesign_steps": Field("int", 100, lo=0, hi=100_000, doc="Adam steps of a per-sample re-design"),
     "montecarlo.redesign_lbfgs_steps": Field("int", 50, lo=0, hi=100_000, doc="L-BFGS steps of a re-design"),
     "montecarlo.blas_threads": Field("int", 1, lo=0, hi=1024, doc="OpenBLAS threads during the run (0 = leave)"),
+    "montecarlo.plant": Field("choice", "evaluation", choices=("evaluation", "design"),
+                              doc="judge the samples on the realistic evaluation plant or on the 6-mode design "
+                                  "model (docs/montecarlo.md)"),
+    "montecarlo.modal_zeta": Field("float", 0.005, lo=0.0, lo_open=True, hi=1.0, hi_open=True,
+                                   doc="modal damping ratio of the evaluation plant (plant = evaluation)"),
+    "montecarlo.aa_order": Field("int", 2, lo=0, hi=8, doc="anti-aliasing filter order per sensor (0 = none)"),
+    "montecarlo.aa_cut_hz": Field("float", 2000.0, lo=0.0, lo_open=True, hi=1e6, unit="Hz",
+                                  doc="anti-aliasing filter cut-off"),
+    "montecarlo.delay_steps": Field("int", 1, lo=0, hi=64, doc="computation delay in fast steps (1 = one Delta)"),
+    "montecarlo.eval_f_max_hz": Field("float", 8000.0, lo=0.0, lo_open=True, unit="Hz",
+                                      doc="evaluation plant: modes below this kept exactly (whole clusters), "
+                                          "the others statically corrected"),
 }
 for _name, (_default, _doc) in SCATTER_DEFAULTS.items():
     MONTECARLO[f"montecarlo.scatter.{_name}"] = Field(
@@ -145,6 +157,10 @@ CONTROLLERS: dict[str, Field] = {
                                    doc="anti-aliasing filter cut-off"),
     "controllers.delay_steps": Field("int", 1, lo=0, hi=64, doc="computation delay in fast steps (1 = one Delta)"),
     "controllers.h2_steps": Field("int", 40, lo=0, hi=100_000, doc="gradient steps of the H2-refined compensator"),
+    "controllers.sensor": Field("choice", "current", choices=("current", "charge"),
+                                doc="sensor amplifier: current (the paper's rate signal) or charge (strain signal)"),
+    "controllers.charge_gain": Field("float", 1.0e6, lo=0.0, lo_open=True, unit="V/C",
+                                     doc="charge-amplifier gain 1 / C_f (sensor = charge)"),
 }
 
 def _f(default, doc, unit="", lo=0.0, lo_open=True, hi=None):

@@ -17,8 +17,15 @@ import numpy as np
 from .. import config as cfgmod
 from .. import io, plot
 from ..distributed import same_on_every_process
-from ..montecarlo import MonteCarloStudy, run_study, time_simulation_check
+from ..montecarlo import (
+    PLANTS,
+    MonteCarloStudy,
+    evaluate_realistic,
+    run_study,
+    time_simulation_check,
+)
 from ..paper import evaluate_controller
+from ..realistic import realistic_design, realistic_loop
 from ..runtime import Watchdog, blas_threads
 from ..scatter import Scatter
 from .common import paper_controller, problem_from_config, write_json
@@ -63,6 +70,9 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
 
 def _run(cfg, out, quiet, s, wd, t_start):
     get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    if s["montecarlo.plant"] == "evaluation" and s["montecarlo.controller"] != "fixed":
+        raise cfgmod.ConfigError("montecarlo.plant = 'evaluation' needs montecarlo.controller = 'fixed' "
+                                 "(set montecarlo.plant=design for a per-sample re-design)")
     design, prob = problem_from_config(cfg)
     res = paper_controller(cfg, prob)
     if not bool(res.stable):
@@ -72,12 +82,25 @@ def _run(cfg, out, quiet, s, wd, t_start):
     t_design = time.perf_counter() - t_start
     log.info("nominal design: attenuation %s dB (%.1f s)", np.round(ev["attenuation_db"], 2), t_design)
     K, tau = same_on_every_process((np.asarray(res.K), np.float64(prob.tau)))  # process 0's (jax.distributed)
+    plant = s["montecarlo.plant"]
+    loop, nominal, nominal_eval = None, design, None
+    if plant == "evaluation":
+        nominal = realistic_design(design, float(s["montecarlo.modal_zeta"]))
+        loop = realistic_loop(nominal, tau=float(tau), N=int(K.shape[0]), W=prob.W, f_max_hz=float(s["montecarlo.eval_f_max_hz"]),
+                              aa_order=int(s["montecarlo.aa_order"]), aa_cut_hz=float(s["montecarlo.aa_cut_hz"]),
+                              delay_steps=int(s["montecarlo.delay_steps"]), f_band=float(prob.f_max))
+        # an unstable loop has no attenuation or voltage (JSON has no inf): None
+        nom = {k: np.asarray(v) for k, v in evaluate_realistic(nominal, K, loop).items()
+               if k not in ("z_rms_open", "z_rms_closed")}
+        nominal_eval = {k: v.tolist() if v.dtype == bool or np.all(np.isfinite(v)) else None for k, v in nom.items()}
+        log.info("montecarlo: evaluation plant, %d of %d modes exact, %d squarings; nominal spectral radius %.6g",
+                 loop.n_modes, loop.n_all, loop.squarings, nominal_eval["spectral_radius"])
     study = MonteCarloStudy(
-        nominal=design, K=K, tau=float(tau), W=prob.W, filt=prob.filt, scatter=scatter_from_config(cfg),
+        nominal=nominal, K=K, tau=float(tau), W=prob.W, filt=prob.filt, scatter=scatter_from_config(cfg),
         seed=int(get("experiment.seed")), n_modes=int(prob.reduced.n_modes),
         eigensolver=s["montecarlo.eigensolver"], controller=s["montecarlo.controller"],
         Q=prob.Q, R=prob.R, redesign_steps=int(s["montecarlo.redesign_steps"]),
-        redesign_lbfgs_steps=int(s["montecarlo.redesign_lbfgs_steps"]))
+        redesign_lbfgs_steps=int(s["montecarlo.redesign_lbfgs_steps"]), plant=plant, loop=loop)
     n = int(s["montecarlo.samples"])
     samples, stats, timing = run_study(
         study, n, chunk=int(s["montecarlo.chunk"]), strategy=s["montecarlo.strategy"],
@@ -88,7 +111,7 @@ def _run(cfg, out, quiet, s, wd, t_start):
              stats["stable_fraction"], stats["attenuation_db_quantiles"])
     sim = None
     ns = min(int(s["montecarlo.sim_samples"]), n)
-    if ns > 0 and study.controller == "fixed":
+    if ns > 0 and study.controller == "fixed" and plant == "design":  # simulates the design model
         sim = time_simulation_check(study, range(ns), float(s["montecarlo.sim_seconds"]),
                                     int(get("disturbance.seed")))
     summary = dict(
@@ -112,10 +135,26 @@ def _run(cfg, out, quiet, s, wd, t_start):
                     chunks=len(timing["chunk_s"]), strategy=timing["strategy"],
                     batch_size=timing["batch_size"], per_sample_s=timing["run_s"] / n),
         time_simulation_check=sim,
+        plant=PLANTS[plant][0],
+        plant_description=PLANTS[plant][1],
         notes=("Attenuation = 20 log10(open/closed sensor RMS), exact stationary covariance of the "
                "sampled-data POF loop; quantiles over stable samples. Covariance statistics do not "
                "depend on the disturbance seed; time_simulation_check re-simulates the first samples."),
     )
+    if plant == "evaluation":
+        summary["realistic"] = stats["realistic"]
+        summary["nominal"]["evaluation_plant"] = nominal_eval
+        summary["evaluation_plant"] = dict(n_modes_exact=loop.n_modes, n_modes=loop.n_all, squarings=loop.squarings,
+                                           modal_zeta=float(s["montecarlo.modal_zeta"]), aa_order=loop.aa_order,
+                                           aa_cut_hz=loop.aa_cut_hz, delay_steps=loop.delay_steps,
+                                           f_max_hz=float(s["montecarlo.eval_f_max_hz"]))
+        summary["notes"] = ("Plant: evaluation_plant. Attenuation = 20 log10(open/closed) RMS of the sample's own "
+                            "open loop on the same evaluation plant (sensors: worst sensor; RWA translation and base "
+                            "force: worst axis), exact stationary covariance of the periodic loop over the fast "
+                            "instants; quantiles over stable samples. The top-level attenuation_db_quantiles and "
+                            "stable_fraction are those of the evaluation plant; nominal.attenuation_db is the "
+                            "controller's design-model value. No time-simulation check (it simulates the design "
+                            "model).")
     summary["wall_time_s"] = time.perf_counter() - t_start
     io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
     if get("output.plots"):

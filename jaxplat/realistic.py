@@ -1,0 +1,157 @@
+"""One (scattered) platform on the realistic plant with any compensator (pure, vmappable).
+
+The single implementation of "evaluate a platform on the realistic plant", shared by the
+robust problem (:func:`jaxplat.optim.robust.sample_evaluate`, PPF bank) and the Monte
+Carlo study on the evaluation plant (:func:`jaxplat.montecarlo.evaluate_realistic`, the
+paper's POF)::
+
+    design --projected_plant (every mode, projected form)--> full model
+        --evaluation_plant_from_model (first n_modes, static correction of the rest,
+          AA filter, current or charge sensor)--> EvalPlant
+        --sample_fast (fixed squarings)--> FastSystem
+        compensator --delay_compensator--> loop_response (closed; open with zero gains)
+        decay rates of the one-period monodromy at 1x and at gain_margin x the gains
+
+docs/realistic_loop.md has the physics.  :func:`realistic_loop` chooses the static
+settings (mode count, squarings) from a concrete nominal design.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .compensator import Compensator, delay_compensator, scale_compensator
+from .constraints import constraint_map
+from .design import Design
+from .evalplant import CHARGE_GAIN, EvalPlant, charge_ratio, evaluation_plant_from_model
+from .frame import mesh
+from .loop import (
+    FastSystem,
+    LoopResult,
+    closed_loop_periodic,
+    loop_response,
+    sample_fast,
+    squarings_for,
+)
+from .modal import cluster_safe_count
+from .numerics import decay_rates
+from .statespace import ReducedModel, projected_plant
+
+__all__ = ["RealisticLoop", "RealisticResponse", "realistic_loop", "realistic_response", "realistic_design", "n_dof"]
+
+
+def _static(default=None):
+    return dataclasses.field(default=default, metadata=dict(static=True))
+
+
+def n_dof(n_sub: int = 1) -> int:
+    """Number of constrained DOF (= modes) of the FE model: 6 per free node + the RWA's 6."""
+    return int(constraint_map(mesh(n_sub)).n_dof)
+
+
+def realistic_design(design: Design, modal_zeta: float = 0.005, layout: str | None = None) -> Design:
+    """``design`` with modal damping ``modal_zeta`` (and, if given, the transducer layout)."""
+    dt = design.damping.modal_zeta.dtype
+    d = dataclasses.replace(design, damping=dataclasses.replace(design.damping, model="modal",
+                                                                modal_zeta=jnp.asarray(modal_zeta, dtype=dt)))
+    if layout is not None:
+        d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, layout=layout))
+    return d
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RealisticLoop:
+    """Settings of the realistic evaluation (``W`` a leaf, the rest static).
+
+    Attributes:
+        W: (q, q) disturbance intensity of the white noise into the band-limit filter, N^2 s.
+        tau, N: output period (s) and fast sub-steps per period.
+        n_all: modes computed (every constrained DOF); n_modes: modes kept exactly (the
+            others through their static correction).
+        squarings: squarings of the fast-rate exponential (:func:`jaxplat.loop.sample_fast`).
+        aa_order, aa_cut_hz: AA filter per sensor.  delay_steps: computation delay (fast steps).
+        f_band: band edge of the disturbance, Hz.  gain_margin: the gain factor of the
+            second decay rate.  sensor: ``"current"`` | ``"charge"``; charge_gain: V/C.
+    """
+
+    W: jax.Array
+    tau: float = _static(1e-4)
+    N: int = _static(4)
+    n_all: int = _static(102)
+    n_modes: int = _static(102)
+    squarings: int = _static(8)
+    aa_order: int = _static(2)
+    aa_cut_hz: float = _static(2000.0)
+    delay_steps: int = _static(1)
+    f_band: float = _static(1000.0)
+    gain_margin: float = _static(2.0)
+    sensor: str = _static("current")
+    charge_gain: float = _static(CHARGE_GAIN)
+
+
+class RealisticResponse(NamedTuple):
+    """What :func:`realistic_response` computed (the plant pieces are for further use).
+
+    ``closed``/``open`` are :class:`~jaxplat.loop.LoopResult` (``open`` is None unless
+    asked for); ``decay``/``decay_2x`` the decay rates (1/s) of every eigenvalue of the
+    one-period monodromy at 1x and ``gain_margin`` x the gains; ``comp`` the delayed
+    compensator that was evaluated.
+    """
+
+    full: ReducedModel
+    ev: EvalPlant
+    fs: FastSystem
+    comp: Compensator
+    closed: LoopResult
+    open: LoopResult | None
+    decay: jax.Array
+    decay_2x: jax.Array
+
+
+def realistic_response(design, comp: Compensator, loop: RealisticLoop, with_open: bool = False) -> RealisticResponse:
+    """Evaluate the (undelayed) compensator ``comp`` on ``design``'s realistic plant (module docstring).
+
+    Pure and vmappable over ``design`` (the damping model is ``design.damping``: pass a
+    modal-damping design, e.g. :func:`jaxplat.optim.robust.realistic_design`).
+    """
+    full = projected_plant(design, loop.n_all, form="projected")
+    ratio = charge_ratio(design, loop.charge_gain) if loop.sensor == "charge" else None
+    ev = evaluation_plant_from_model(full, loop.n_modes, loop.aa_order, loop.aa_cut_hz, sensor=loop.sensor,
+                                     ratio=ratio)
+    fs = sample_fast(ev, loop.tau, loop.N, loop.W, f_band=loop.f_band, k=loop.squarings)
+    c = delay_compensator(comp, loop.delay_steps)
+    closed = loop_response(fs, c)
+    _, mono1 = closed_loop_periodic(fs, c)
+    _, mono2 = closed_loop_periodic(fs, scale_compensator(c, loop.gain_margin))
+    op = loop_response(fs, scale_compensator(c, 0.0)) if with_open else None
+    return RealisticResponse(full=full, ev=ev, fs=fs, comp=c, closed=closed, open=op,
+                             decay=decay_rates(mono1, loop.tau), decay_2x=decay_rates(mono2, loop.tau))
+
+
+def realistic_loop(design, *, tau: float, N: int, W, f_max_hz: float = 8000.0, aa_order: int = 2,
+                   aa_cut_hz: float = 2000.0, delay_steps: int = 1, f_band: float = 1000.0,
+                   gain_margin: float = 2.0, sensor: str = "current", charge_gain: float = CHARGE_GAIN,
+                   spare_squarings: int = 2) -> RealisticLoop:
+    """The :class:`RealisticLoop` of a concrete nominal ``design`` (its damping as it will be evaluated).
+
+    Keeps the modes below ``f_max_hz`` (rounded up to whole clusters,
+    :func:`jaxplat.modal.cluster_safe_count`); the squarings are those of the nominal
+    plant plus ``spare_squarings`` (scatter moves the highest mode).
+    """
+    n_all = n_dof(design.n_sub)
+    full = projected_plant(design, n_all, form="projected")
+    f = np.sqrt(np.maximum(np.asarray(full.omega2), 0.0)) / (2 * np.pi)
+    r = min(cluster_safe_count(np.asarray(full.omega2), max(int(np.sum(f < f_max_hz)), 1)), n_all)
+    ratio = charge_ratio(design, charge_gain) if sensor == "charge" else None
+    ev = evaluation_plant_from_model(full, r, aa_order, aa_cut_hz, sensor=sensor, ratio=ratio)
+    k = squarings_for(ev.plant.A, ev.scale, float(tau) / int(N)) + int(spare_squarings)
+    return RealisticLoop(W=jnp.asarray(W, dtype=full.omega.dtype), tau=float(tau), N=int(N), n_all=int(n_all),
+                         n_modes=int(r), squarings=int(k), aa_order=int(aa_order), aa_cut_hz=float(aa_cut_hz),
+                         delay_steps=int(delay_steps), f_band=float(f_band), gain_margin=float(gain_margin),
+                         sensor=str(sensor), charge_gain=float(charge_gain))
