@@ -1,7 +1,9 @@
 """``jaxplat run montecarlo``: robustness of the paper's POF design to manufacturing scatter.
 
 Thin driver: the scatter model is :mod:`jaxplat.scatter`, the per-sample evaluation
-and statistics :mod:`jaxplat.montecarlo`, the batching :func:`jaxplat.batching.run_batched`.
+and statistics :mod:`jaxplat.montecarlo` (on the realistic evaluation plant,
+``montecarlo.plant = "evaluation"``, the default, or on the 6-mode design model,
+``"design"``), the batching :func:`jaxplat.batching.run_batched`.
 Writes ``summary.json``, ``samples.npz`` and histogram PNGs (docs/montecarlo.md).
 """
 
