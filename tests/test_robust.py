@@ -95,15 +95,12 @@ def test_cvar_of_the_worst_tenth_by_hand():
     assert float(cvar(x, 0.9)) == pytest.approx((15 + 0.6 * 14) / 1.6)
 
 
-def _segment_distance(p0, p1, q0, q1, n=4001):
-    # dense brute force of the centre-line distance between two segments
-    t = np.linspace(0, 1, n)[:, None]
-    a = p0 + (p1 - p0) * t
-    best = np.inf
-    for s in np.linspace(0, 1, 401):
-        b = q0 + (q1 - q0) * s
-        best = min(best, np.min(np.linalg.norm(a - b, axis=1)))
-    return best
+def _segment_distance(p0, p1, q0, q1, n=801):
+    # dense brute force of the centre-line distance between two segments (0.04 mm grid)
+    t = np.linspace(0, 1, n)
+    a = p0[None, :] + (p1 - p0)[None, :] * t[:, None]
+    b = q0[None, :] + (q1 - q0)[None, :] * t[:, None]
+    return float(np.sqrt(np.min(np.sum((a[:, None, :] - b[None, :, :]) ** 2, axis=-1))))
 
 
 def test_clearance_against_brute_force_segments():
