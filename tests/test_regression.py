@@ -11,6 +11,15 @@ ill-conditioned spillover-aware redesign by up to 8 %.  The files were then re-r
 with the submitted code, so the test guards every later change at 1e-9.  Every number is
 compared with ``rtol = 1e-9`` and ``atol = 1e-9`` (the absolute floor only matters for
 quantities near zero); timings are not compared.
+
+Measured 2026-12-17 on a new machine (AMD EPYC, 2 cores): the paper, rwa and Monte Carlo
+cases fail against these files by up to 3e-4 relative in POF-derived values (RWA
+closed-loop base force), and the code of commit 35354b6 (the one that recorded them) fails
+identically there, giving the same numbers as the code of this session; two runs of the
+rwa case in different processes on that machine also differed by 3e-4 (3.10992e-5 vs
+3.10812e-5 N).  The POF gain design amplifies round-off differences between machines and
+processes beyond 1e-9, so these cases are not reproducible at this tolerance across
+machines: re-recording them would not help.  Still open (issue 11's notes).
 """
 
 import json
