@@ -27,7 +27,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from .runtime import Progress, Watchdog
-from .xla_runtime import deadlock_possible
+from .xla_runtime import deadlock_possible, intra_op_threads
 
 __all__ = ["run_batched", "measure_strategies", "STRATEGIES"]
 
@@ -81,6 +81,13 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
             shard), ``"vmap"`` (``vmap(fn)`` on each shard) or ``"loop"`` (Python loop of a
             jitted ``fn``, first device only).
         batch_size: inner vectorisation width of ``"map"``.
+
+            Where batched LAPACK calls could deadlock (:func:`jaxplat.xla_runtime.
+            deadlock_possible`: an affected jaxlib and an XLA CPU pool of more than one
+            thread, i.e. ``configure()`` not called, or several CPU devices in the
+            process, which get at least one pool thread each), ``"vmap"`` and ``"map"``
+            with ``batch_size > 1`` run as ``"map"`` with ``batch_size = 1`` instead: the
+            same samples, equal to round-off, recorded in ``timing["fallback"]``.
         devices: devices to use (default ``jax.devices()``: all of them, every process;
             with several processes every process gets all ``n`` results, in sample
             order: :mod:`jaxplat.distributed`).
@@ -101,18 +108,30 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
     Returns:
         ``(out, timing)``: ``out`` the PyTree of NumPy arrays with leading axis n (sample
         order), ``timing`` a dict with ``compile_s``, ``run_s`` (after compilation),
-        ``chunk_s`` (list), ``devices``, ``chunk``, ``strategy``, ``batch_size``.
+        ``chunk_s`` (list), ``devices``, ``chunk``, ``strategy``, ``batch_size`` (what
+        ran); after a fallback also ``requested_strategy``, ``requested_batch_size`` and
+        ``fallback`` (why).
     """
     n = int(n)
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
-    if (strategy == "vmap" or (strategy == "map" and int(batch_size) > 1)) and deadlock_possible():
-        log.warning("%s: strategy=%s%s batches LAPACK calls on a multi-thread XLA pool; jaxlib 0.10 can deadlock "
-                    "on them: call jaxplat.xla_runtime.configure() before JAX starts (the CLI does; "
-                    "docs/batching.md); the watchdog will report a hang", label, strategy,
-                    f"(batch_size={batch_size})" if strategy == "map" else "")
+    # the devices first: listing them starts the CPU backend, whose pool size the check reads
     devices = list(jax.devices() if devices is None else devices)
     nd = len(devices)
+    requested = (strategy, int(batch_size))
+    fallback = None
+    if (strategy == "vmap" or (strategy == "map" and int(batch_size) > 1)) and deadlock_possible():
+        # A multi-thread XLA pool (configure() not called, or several CPU devices in the
+        # process: the pool has at least one thread per device) and a jaxlib whose batched
+        # LAPACK kernels fan out and block: vmap could hang (docs/batching.md).  lax.map
+        # with batch 1 calls every LAPACK kernel unbatched, which runs inline: same
+        # samples, results equal to round-off.
+        fallback = (f"strategy={strategy}{f' batch_size={batch_size}' if strategy == 'map' else ''} -> map "
+                    "batch_size=1: the XLA CPU pool has more than one thread "
+                    f"({intra_op_threads() or 'not started'}; several CPU devices, or xla_runtime.configure() "
+                    "not called) and this jaxlib's batched LAPACK calls can deadlock on it")
+        log.info("%s: %s", label, fallback)
+        strategy, batch_size = "map", 1
     own_wd = watchdog is None
     wd = Watchdog(watchdog_s, timeout_s, label) if own_wd else watchdog
     bar = Progress(n, label, progress)
@@ -199,6 +218,8 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
     out = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *outs)
     timing = dict(compile_s=compile_s, run_s=run_s, chunk_s=chunk_s, devices=nd_used, chunk=chunk_used,
                   strategy=strategy, batch_size=int(batch_size) if strategy == "map" else None)
+    if fallback is not None:
+        timing.update(requested_strategy=requested[0], requested_batch_size=requested[1], fallback=fallback)
     return out, timing
 
 

@@ -19,7 +19,8 @@ from .disturbance import band_limit_filter
 from .statespace import Plant, ReducedModel, modal_plant, reduced_plant
 
 __all__ = ["Z_NAMES", "SENSORS", "CHARGE_GAIN", "EvalPlant", "aa_filter", "static_correction",
-           "residual_feedthrough", "charge_ratio", "charge_rows", "evaluation_plant_from_model",
+           "residual_feedthrough", "rate_correction_applies", "charge_ratio", "charge_rows",
+           "evaluation_plant_from_model",
            "evaluation_plant", "plant_eval_arrays"]
 
 #: Sensor signal conditioners: the paper's current (transimpedance) amplifier, or a charge amplifier.
@@ -149,6 +150,17 @@ def charge_rows(full: ReducedModel, ratio):
     return ratio * full.plant.C[:, full.n_modes:]
 
 
+def rate_correction_applies(aa_order: int) -> bool:
+    """Whether the rate sensor's static correction can enter the loop: an AA filter of order >= 2.
+
+    The truncated modes' quasi-static rate signal is a derivative of the inputs; a filter
+    of relative degree >= 2 turns it into an exact input term of the filter states
+    (:func:`evaluation_plant_from_model`); with order 1 it would need a sensor
+    feed-through the sampled loop does not have, with no filter it is an impulse.
+    """
+    return int(aa_order) >= 2
+
+
 def evaluation_plant_from_model(full: ReducedModel, r: int, aa_order: int = 0, aa_cut_hz: float = 2000.0,
                                 static: bool = True, sensor: str = "current", ratio=None) -> EvalPlant:
     """Evaluation plant from the first ``r`` modes of ``full`` (pure, differentiable).
@@ -157,7 +169,13 @@ def evaluation_plant_from_model(full: ReducedModel, r: int, aa_order: int = 0, a
         full: a :class:`~jaxplat.statespace.ReducedModel` holding at least ``r`` modes.
         r: static number of retained modes.
         aa_order, aa_cut_hz: AA filter per sensor (:func:`aa_filter`; 0 = none).
-        static: add the static correction of the modes ``r..`` of ``full``.
+        static: add the static correction of the modes ``r..`` of ``full``: a feed-through
+            into the RWA / base rows of ``z``, and into the loop's filtered sensor signal:
+            the charge sensor's through the AA filter's input, the rate sensor's (a
+            derivative of the inputs) as the exact input term ``A_a B_a D_r`` of the
+            filter states when the filter's order is >= 2 (:func:`rate_correction_applies`;
+            without such a filter the rate sensor's truncated modes are simply left out
+            of the loop).  The sensor rows of ``z`` (unfiltered rates) get no correction.
         sensor: ``"current"`` (the paper's rate signal, Eq. 28/47) or ``"charge"``
             (a charge amplifier: :func:`charge_rows`, displacement-type, so the static
             correction of the truncated modes adds a feed-through into the sensor signal;
@@ -193,7 +211,7 @@ def evaluation_plant_from_model(full: ReducedModel, r: int, aa_order: int = 0, a
                              "residual-mode feed-through enters the loop through the filter's input")
         dyu, dyw = residual_feedthrough(cq, full, r) if corrected else (jnp.zeros((p, m), dtype=dt),
                                                                         jnp.zeros((p, q), dtype=dt))
-    else:  # rate rows: no quasi-static feed-through
+    else:  # rate rows: no quasi-static feed-through into z (see the filter below for the loop)
         dyu, dyw = jnp.zeros((p, m), dtype=dt), jnp.zeros((p, q), dtype=dt)
     if na:
         Aa = jnp.asarray(np.kron(np.eye(p), aA), dtype=dt)
@@ -202,8 +220,18 @@ def evaluation_plant_from_model(full: ReducedModel, r: int, aa_order: int = 0, a
         A = jnp.block([[base.A, jnp.zeros((2 * r, na), dtype=dt)], [Ba @ base.C, Aa]])
         C = jnp.concatenate([jnp.zeros((p, 2 * r), dtype=dt), Ca], axis=1)
         # the filter's input is the whole sensor signal, incl. the charge rows' feed-through
-        B = jnp.concatenate([base.B, Ba @ dyu], axis=0)
-        E = jnp.concatenate([base.E, Ba @ dyw], axis=0)
+        bu, bw = Ba @ dyu, Ba @ dyw
+        if corrected and not charge and rate_correction_applies(aa_order):
+            # Rate sensor: the truncated modes' quasi-static part is D_r v' (v = [u; w],
+            # D_r = residual_feedthrough(rate rows), the rows acting on eta_dot), a
+            # derivative.  Through the filter x_a' = A_a x_a + B_a (y_r + D_r v'), the
+            # state x~ = x_a - B_a D_r v obeys x~' = A_a x~ + B_a y_r + A_a B_a D_r v and
+            # the filtered output is C_a x_a = C_a x~ + C_a B_a D_r v = C_a x~ (C_a B_a = 0
+            # for relative degree >= 2): an exact realisation, with x~ as the filter state.
+            dru, drw = residual_feedthrough(pl.C[:, n_all:], full, r)
+            bu, bw = bu + Aa @ Ba @ dru, bw + Aa @ Ba @ drw
+        B = jnp.concatenate([base.B, bu], axis=0)
+        E = jnp.concatenate([base.E, bw], axis=0)
     else:
         A, C, B, E = base.A, base.C, base.B, base.E
     cz_phys = jnp.concatenate([full.Cz_rwa[:3][:, sl], full.Cz_base[:, sl]], axis=0)

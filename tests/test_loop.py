@@ -304,6 +304,11 @@ def test_aa_filter_and_export_arrays(paper_full):
     assert out["filter_A"].shape == (12, 12) and out["filter_C"].shape == (3, 12)
     assert out["aa_A"].shape == (2, 2) and out["noise_psd"].shape == (3, 3)
     assert out["z_names"][8:] == ["rwa_x", "rwa_y", "rwa_z", "base_fx", "base_fy", "base_fz"]
-    # the sensor rows of C read the filter; at DC the filtered sensor equals the raw one
-    np.testing.assert_allclose(_dc(ev.plant.A, ev.plant.B, ev.plant.C, np.zeros((8, 8))),
-                               _dc(ev.plant.A, ev.plant.B, ev.Cz[:8], np.zeros((8, 8))), rtol=1e-9, atol=1e-20)
+    # the sensor rows of C read the filter; at DC both the filtered and the raw rate signal
+    # vanish (the rate correction through the filter included: C_a B_a = 0), to round-off
+    # of the signal's size at 100 Hz
+    s = 2j * np.pi * 100.0
+    h100 = np.max(np.abs(np.asarray(ev.plant.C) @ np.linalg.solve(s * np.eye(28) - np.asarray(ev.plant.A),
+                                                                    np.asarray(ev.plant.B))))
+    np.testing.assert_allclose(_dc(ev.plant.A, ev.plant.B, ev.plant.C, np.zeros((8, 8))), 0.0, atol=1e-12 * h100)
+    np.testing.assert_allclose(_dc(ev.plant.A, ev.plant.B, ev.Cz[:8], np.zeros((8, 8))), 0.0, atol=1e-12 * h100)

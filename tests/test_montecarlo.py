@@ -283,3 +283,41 @@ def test_run_montecarlo_on_the_evaluation_plant(tmp_path):
     # the paper's POF (designed on the 6-mode model) is unstable on the realistic plant
     assert ev["spectral_radius"] > 1.0 and not ev["stable"]
     assert s["evaluation_plant"]["n_modes_exact"] < s["evaluation_plant"]["n_modes"]
+
+
+@pytest.mark.timeout(120)
+def test_vmap_falls_back_to_map_where_the_pool_has_several_threads():
+    """Two CPU devices give the XLA pool two threads even after configure(): vmap then runs as map(batch 1)."""
+    script = textwrap.dedent("""
+        import json
+        from jaxplat import xla_runtime
+        xla_runtime.configure()
+        import jax, jax.numpy as jnp, numpy as np
+        from jaxplat import batching
+
+        def fn(i):
+            a = jnp.eye(6) * (2.0 + i) + 0.1 * jnp.ones((6, 6))
+            return dict(w=jnp.linalg.eigh(a)[0], x=jnp.linalg.solve(a, jnp.ones(6)))
+
+        out, t = batching.run_batched(fn, 6, chunk=2, strategy="vmap", progress=False, watchdog_s=None)
+        ref = jax.vmap(fn)(jnp.arange(6))
+        print(json.dumps(dict(devices=t["devices"], strategy=t["strategy"], requested=t.get("requested_strategy"),
+                              why=t.get("fallback", ""), possible=xla_runtime.deadlock_possible(),
+                              err=max(float(np.max(np.abs(out[k] - np.asarray(ref[k])))) for k in out))))
+    """)
+    res = {}
+    for nd in (1, 2):
+        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={nd}", JAX_PLATFORMS="cpu",
+                   PYTHONPATH=str(ROOT))
+        env.pop("PJRT_NPROC", None)
+        p = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=110)
+        assert p.returncode == 0, p.stderr[-3000:]
+        res[nd] = json.loads(p.stdout.strip().splitlines()[-1])
+    assert res[1]["devices"] == 1 and res[1]["strategy"] == "vmap" and res[1]["requested"] is None
+    assert res[2]["devices"] == 2
+    if res[2]["possible"]:  # an affected jaxlib (0.10.x): the pool of 2 threads is exposed
+        assert res[2]["strategy"] == "map", res
+        assert res[2]["requested"] == "vmap" and "more than one thread" in res[2]["why"]
+    else:
+        assert res[2]["strategy"] == "vmap"
+    assert res[1]["err"] < 1e-12 and res[2]["err"] < 1e-12

@@ -72,6 +72,36 @@ def test_charge_static_correction_restores_the_dc_gain_of_the_full_plant(modal):
     assert np.all(np.asarray(ev_i.Dzu[:8]) == 0.0)
 
 
+def test_rate_sensor_static_correction_enters_the_loop_through_the_aa_filter(modal):
+    """The truncated modes' quasi-static rate signal D_r v' is realised through the AA filter.
+
+    Two independent checks: the corrected current plant is exactly s / (G_q / G_c) times
+    the corrected charge plant (whose correction is the plain feed-through D_q = (G_q /
+    G_c) D_r); and below the first mode its filtered signal is the 102-mode plant's,
+    which the uncorrected 6-mode plant misses by most of the collocated compliance.
+    """
+    d, full = modal
+    ratio = float(charge_ratio(d))
+    kw = dict(n_modes=6, aa_order=2, full=full)
+    hi, hq = _ss(evaluation_plant(d, **kw)), _ss(evaluation_plant(d, sensor="charge", **kw))
+    w = 2 * np.pi * np.array([5.0, 20.0, 46.0, 300.0, 1500.0])
+    fi, fq = hi.frequency_response(w).complex, hq.frequency_response(w).complex
+    err = np.max(np.abs(fq * (1j * w)[None, None, :] - ratio * fi), axis=(0, 1)) / np.max(np.abs(ratio * fi), axis=(0, 1))
+    assert np.all(err < 1e-9), err
+    # against every mode, below the first mode (46 Hz): quasi-static error O((f / f_7)^2)
+    w_lo = 2 * np.pi * np.array([5.0, 20.0])
+    ref = _ss(evaluation_plant(d, aa_order=2, full=full)).frequency_response(w_lo).complex
+    raw = _ss(evaluation_plant(d, static=False, **kw)).frequency_response(w_lo).complex
+    scale = np.max(np.abs(ref), axis=(0, 1))
+    e_cor = np.max(np.abs(fi[:, :, :2] - ref), axis=(0, 1)) / scale
+    e_raw = np.max(np.abs(raw - ref), axis=(0, 1)) / scale
+    assert np.all(e_cor < 2e-3) and np.all(e_raw > 0.3), (e_cor, e_raw)
+    # a first-order filter cannot carry it (it would need a sensor feed-through): left out
+    b1 = np.asarray(evaluation_plant(d, n_modes=6, aa_order=1, full=full).plant.B)
+    b1_raw = np.asarray(evaluation_plant(d, n_modes=6, aa_order=1, full=full, static=False).plant.B)
+    np.testing.assert_array_equal(b1, b1_raw)
+
+
 def test_charge_sensor_errors(modal):
     d, full = modal
     with pytest.raises(ValueError, match="AA filter"):

@@ -1,49 +1,37 @@
-"""The four studies give the numbers they gave before the restructuring (issue: one way down).
+"""The four studies give the numbers recorded for this CPU model (issue: one way down).
 
-``tests/data/regression/*.json`` are the ``summary.json`` files of the quick runs below.
-They were first recorded with the code before the restructuring (commit 0a24f0c), and the
-restructured tree reproduced them (commit 423b584): paper and rwa bit-identical, the Monte
-Carlo to 2.9e-13 relative, the optimiser to 1.8e-9 (6.6e-11 dB on a 0.036 dB value).
-Later, intended numerical changes (the O(n^3) doubling Lyapunov solver, the one-thread XLA
-pool) perturb round-off, which the POF gain design amplifies on its flat optimum: the
-paper POF attenuation moved by 1e-5 relative, the Monte Carlo quantiles by 3e-5, the
-ill-conditioned spillover-aware redesign by up to 8 %.  The files were then re-recorded
-with the submitted code, so the test guards every later change at 1e-9.  Every number is
-compared with ``rtol = 1e-9`` and ``atol = 1e-9`` (the absolute floor only matters for
-quantities near zero); timings are not compared.
+``tests/data/regression/<machine>/*.json`` are the ``summary.json`` files of the quick runs
+of ``tests/regression_run.py`` (``QUICK``), one directory per CPU model
+(``regression_run.machine()``).  History: they were first recorded with the code before the
+restructuring (commit 0a24f0c), which the restructured tree reproduced (commit 423b584:
+paper and rwa bit-identical, the Monte Carlo to 2.9e-13 relative, the optimiser to 1.8e-9);
+intended numerical changes since (the O(n^3) doubling Lyapunov solver, the one-thread XLA
+pool) were re-recorded (commit 4323930, on an "Intel(R) Xeon(R) Processor":
+``intel-r-xeon-r-processor/``).
 
-Measured 2026-12-17 on a new machine (AMD EPYC, 2 cores): the paper, rwa and Monte Carlo
-cases fail against these files by up to 3e-4 relative in POF-derived values (RWA
-closed-loop base force), and the code of commit 35354b6 (the one that recorded them) fails
-identically there, giving the same numbers as the code of this session; two runs of the
-rwa case in different processes on that machine also differed by 3e-4 (3.10992e-5 vs
-3.10812e-5 N).  The POF gain design amplifies round-off differences between machines and
-processes beyond 1e-9, so these cases are not reproducible at this tolerance across
-machines: re-recording them would not help.  Still open (issue 11's notes).
+Why per CPU model: on an AMD EPYC the code of the recording commit gives the numbers of
+the current code there, and they differ from the Intel files by 3e-5 relative in the
+paper POF attenuation, 4e-4 in the full-order spectral radius, up to 20 % in the
+ill-conditioned spill-over-aware redesign and 6 % somewhere in the rwa study.  The same
+machine reproduces itself bit for bit across processes and hash seeds (measured: paper
+and rwa, two fresh processes each).  So each CPU model gets its own files, compared at
+``rtol = 1e-9``, ``atol = 1e-9`` (the absolute floor only matters near zero; timings are
+not compared); the study runs in a fresh process so that no earlier test's state can
+enter.  A CPU model with no files skips with the command that records them.
 """
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from jaxplat import config
-from jaxplat.studies import runner
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from regression_run import DATA, QUICK, machine  # noqa: E402
 
-DATA = Path(__file__).resolve().parent / "data" / "regression"
-
-QUICK = {
-    "paper": ("paper", ["disturbance.duration=0.2", "output.plots=false"]),
-    "optimize": ("optimize", ["optimize.steps=12", "optimize.outer=2", "optimize.gradient_check=false",
-                              "optimize.paper_reference=false", "output.plots=false"]),
-    "rwa": ("rwa", ["output.plots=false"]),
-    # recorded with the lax.map default of the time; vmap (the default now) agrees to round-off
-    # but the summary records the strategy, so the comparison pins it; recorded on the 6-mode
-    # design model, the default of the time (the evaluation plant now)
-    "mc": ("montecarlo", ["montecarlo.samples=16", "output.plots=false", "montecarlo.strategy=map",
-                          "montecarlo.plant=design"]),
-}
 SKIP = ("wall_time", "timing", "throughput", "seconds", "_s", "design_time", "compile")
 
 
@@ -70,14 +58,21 @@ def compare(a, b, path, out):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(QUICK))
-def test_study_reproduces_the_numbers_from_before_the_restructuring(name, tmp_path):
-    kind, sets = QUICK[name]
-    # recorded with the Euler-Bernoulli model, the default of the time (Timoshenko now)
-    cfg = config.apply_overrides(config.load_config(kind), [*sets, "design.beam_theory=euler_bernoulli"])
-    s = runner(kind)(config.resolved_config(cfg), tmp_path, quiet=True)
+def test_study_reproduces_the_numbers_recorded_for_this_cpu(name, tmp_path):
+    ref_path = DATA / machine() / f"{name}.json"
+    if not ref_path.exists():
+        pytest.skip(f"no baseline for CPU {machine()!r}: record it with python tests/regression_run.py {name} --record "
+                    "(with the code of a commit that reproduced the others)")
+    r = subprocess.run([sys.executable, str(HERE / "regression_run.py"), name, str(tmp_path)], capture_output=True,
+                       text=True, timeout=1200)
+    assert r.returncode == 0, r.stderr[-3000:]
     got = json.loads((tmp_path / "summary.json").read_text())
-    ref = json.loads((DATA / f"{name}.json").read_text())
+    ref = json.loads(ref_path.read_text())
     bad = []
     compare(ref, got, name, bad)
     assert not bad, bad[:10]
-    assert isinstance(s, dict)
+
+
+def test_machine_names_a_directory():
+    m = machine()
+    assert m and "/" not in m and m == m.lower()

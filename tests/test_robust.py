@@ -128,7 +128,7 @@ def test_clearance_against_brute_force_segments():
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(2400)  # two subprocesses, each compiling the realistic loop (over 600 s under load)
+@pytest.mark.timeout(900)  # two subprocesses, each ~60 s (measured under load); 4 devices hung before the fallback
 def test_validation_statistics_identical_on_1_and_4_devices(tmp_path):
     script = textwrap.dedent("""
         import json, os, sys
@@ -145,7 +145,7 @@ def test_validation_statistics_identical_on_1_and_4_devices(tmp_path):
         prob, lim = make_robust_problem(d, tau=tau, N=N, W=W, samples=2, f_obj_hz=5000.0)
         p = init_params(prob.base, ppf_theta(), split=True, gain_scale=1.0)
         s, t = validate(p, prob, lim, 8, chunk=2)
-        print(json.dumps(dict(devices=t["devices"], z=np.asarray(s["z_rms"]).tolist(),
+        print(json.dumps(dict(devices=t["devices"], strategy=t["strategy"], z=np.asarray(s["z_rms"]).tolist(),
                               stats=statistics(s, lim, prob.ref))))
     """)
     out = {}
@@ -154,6 +154,9 @@ def test_validation_statistics_identical_on_1_and_4_devices(tmp_path):
         assert r.returncode == 0, r.stderr[-2000:]
         out[nd] = json.loads(r.stdout.strip().splitlines()[-1])
     assert out[1]["devices"] == 1 and out[4]["devices"] == 4
+    # one device: the configured one-thread pool runs vmap; four devices get a pool of four
+    # threads, where vmap's batched LAPACK calls hung (measured): run_batched falls back to map
+    assert out[1]["strategy"] == "vmap" and out[4]["strategy"] == "map"
     np.testing.assert_allclose(np.asarray(out[4]["z"]), np.asarray(out[1]["z"]), rtol=1e-9)
     s1, s4 = out[1]["stats"], out[4]["stats"]
     for k in ("stable_fraction", "stable_2x_fraction", "all_constraints_fraction"):

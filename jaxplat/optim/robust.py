@@ -16,8 +16,15 @@ One evaluation of the robust objective (:meth:`RobustProblem.evaluate_params`)::
             rate of the closed loop at 1x and at ``gain_margin`` x the gains
     objective = mean or CVaR_alpha over the S platforms of ``mean((rms / ref)^2)``
     g_c = KS maximum over the S platforms of each normalised constraint
-    + the nominal platform's decay rates at 1x and 2x on the plant with *every* mode
-      (:func:`full_plant_margins`: the spill-over guard)
+    + with ``full_plant_guard``, the nominal platform's decay rates at 1x and 2x on the
+      plant with *every* mode (:func:`full_plant_margins`: the spill-over guard; off by
+      default, its two entries of ``g`` are then a constant -1)
+
+The objective's plant carries the truncated modes' static correction into the loop,
+also for the rate sensor (through the AA filter, :func:`jaxplat.evalplant.
+evaluation_plant_from_model`): without it the collocated quasi-static compliance of the
+local beam modes, about half of the PPF's low-frequency loop gain, is missing, and a
+design 2x-stable on the objective's plant is not on the plant with every mode.
 
 The samples are drawn from ``fold_in(key, step)`` (:meth:`RobustProblem.at_step`), so
 each optimiser step sees fresh platforms.  With ``scatter`` all zero and ``S = 1`` the
@@ -145,6 +152,7 @@ class RobustProblem:
     scatter: Scatter = _static(Scatter())
     groups: tuple = _static((0, 0, 0, 0, 1, 1, 1, 1))
     gain_margin: float = _static(2.0)
+    full_plant_guard: bool = _static(False)
     f_leak_hz: float = _static(1.0)
     ks: float = _static(100.0)
     f_soft: float = _static(0.5)
@@ -274,10 +282,15 @@ def robust_evaluate(params: Params, prob: RobustProblem, limits: RobustLimits):
     Js, gs, aux = jax.vmap(one)(keys)
     J = jnp.mean(Js) if prob.risk == "mean" else cvar(Js, prob.alpha)
     g = jax.vmap(lambda c: ks_max(c, prob.ks), in_axes=1)(gs)
-    sig_f, sig2_f, dmin = full_plant_margins(design, params.gains, prob)
-    g_full = jnp.stack([1.0 - sig_f / limits.decay_min, 1.0 - sig2_f / limits.decay_2x_min])
-    return J, jnp.concatenate([g, g_full]), {**aux, "J_samples": Js, "g_samples": gs, "decay_full": dmin[0],
-                                             "decay_2x_full": dmin[1]}
+    extra = {"J_samples": Js, "g_samples": gs}
+    if prob.full_plant_guard:
+        sig_f, sig2_f, dmin = full_plant_margins(design, params.gains, prob)
+        g_full = jnp.stack([1.0 - sig_f / limits.decay_min, 1.0 - sig2_f / limits.decay_2x_min])
+        extra.update(decay_full=dmin[0], decay_2x_full=dmin[1])
+    else:
+        # the guard is off: its two entries are constant and inactive (same g layout)
+        g_full = -jnp.ones(2, dtype=g.dtype)
+    return J, jnp.concatenate([g, g_full]), {**aux, **extra}
 
 
 def full_plant_margins(design: Design, theta, prob: RobustProblem):
@@ -303,7 +316,8 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str = "b
                         aa_cut_hz: float = 2000.0, delay_steps: int = 1, f_band: float = 1000.0,
                         samples: int = 16, risk: str = "cvar", alpha: float = 0.9, objective: str = "base",
                         scatter: Scatter | None = None, seed: int = 0, groups=(0, 0, 0, 0, 1, 1, 1, 1),
-                        gain_margin: float = 2.0, load_factor: float = 20.0, voltage_limit: float = 50.0,
+                        gain_margin: float = 2.0, full_plant_guard: bool = False, load_factor: float = 20.0,
+                        voltage_limit: float = 50.0,
                         field_limit: float = 0.3e6, deflection_limit: float = 1.0e-3,
                         allowable_stress: float = 276e6, pzt_stress_limit: float = 50e6, mass_ratio: float = 1.10,
                         f1_min: float = 40.0, clearance_min: float = 2e-3, decay_rate_min: float = 0.5,
@@ -338,7 +352,8 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str = "b
                          n_all=lp.n_all, n_modes=lp.n_modes, aa_order=int(aa_order), aa_cut_hz=float(aa_cut_hz),
                          delay_steps=int(delay_steps), f_band=float(f_band), samples=int(samples), risk=str(risk),
                          alpha=float(alpha), objective=str(objective), scatter=scatter or Scatter(),
-                         groups=tuple(int(x) for x in groups), gain_margin=float(gain_margin))
+                         groups=tuple(int(x) for x in groups), gain_margin=float(gain_margin),
+                         full_plant_guard=bool(full_plant_guard))
     # the paper design's open loop on the same plant (the PPF bank at zero gain)
     rr = realistic_response(paper, controller_of(ppf_theta(n_groups=max(prob.groups) + 1, dtype=dt), prob),
                             loop_of(prob), with_open=True)

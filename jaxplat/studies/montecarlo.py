@@ -124,7 +124,9 @@ def _run(cfg, out, quiet, s, wd, t_start):
         counts=dict(stable=stats["samples"] - stats["n_unstable"] - stats["n_invalid"],
                     unstable=stats["n_unstable"], invalid=stats["n_invalid"]),
         batching=dict(strategy=timing["strategy"], batch_size=timing["batch_size"], chunk=timing["chunk"],
-                      devices=timing["devices"]),
+                      devices=timing["devices"],
+                      **{k: timing[k] for k in ("requested_strategy", "requested_batch_size", "fallback")
+                         if k in timing}),
         throughput_samples_per_s=stats["throughput_samples_per_s"],
         statistics=stats,
         nominal=dict(attenuation_db=ev["attenuation_db"], min_attenuation_db=float(min(ev["attenuation_db"])),

@@ -86,7 +86,7 @@ def robust_problem_from_config(cfg: dict, base=None):
         deflection_limit=r("deflection_limit"), allowable_stress=r("allowable_stress"),
         pzt_stress_limit=r("pzt_stress_limit"), mass_ratio=r("mass_ratio"), f1_min=r("f1_min"),
         clearance_min=r("clearance_min"), decay_rate_min=r("decay_rate_min"),
-        decay_rate_2x_min=r("decay_rate_2x_min"))
+        decay_rate_2x_min=r("decay_rate_2x_min"), full_plant_guard=bool(get("robust.full_plant_guard")))
 
 
 def _nominal(params, prob, limits, full: bool):
@@ -201,7 +201,8 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
                                progress=not bar_quiet)
     mc = statistics(samples, limits, prob.ref)
     mc.update(plant=f"objective plant ({prob.n_modes} modes exactly, the rest statically)",
-              batching=dict(strategy=timing["strategy"], chunk=timing["chunk"], devices=timing["devices"]),
+              batching=dict(strategy=timing["strategy"], chunk=timing["chunk"], devices=timing["devices"],
+                            **{k: timing[k] for k in ("requested_strategy", "fallback") if k in timing}),
               run_s=timing["run_s"], constraints=constraint_table(samples, limits))
     n_full = min(int(get("robust.full_plant_samples")), n_val)
     mc_full = None
@@ -271,6 +272,8 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         all_constraints_fraction=mc["all_constraints_fraction"],
         at_least_99pct_feasible_and_2x_stable=bool(mc["all_constraints_fraction"] >= 0.99
                                                    and mc["stable_2x_fraction"] >= 0.99),
+        full_plant_all_constraints_fraction=None if mc_full is None else mc_full["all_constraints_fraction"],
+        full_plant_stable_2x_fraction=None if mc_full is None else mc_full["stable_2x_fraction"],
         converged=convergence["converged"])
     if grad is not None:
         targets["gradient_within_1e-5"] = bool(grad["max_rel_error"] <= 1e-5)
@@ -292,6 +295,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         split_initial=float(np.asarray(prob.base.piezo.split)), split_final=float(np.asarray(res.design.piezo.split)),
         multipliers={k: float(v) for k, v in zip(ROBUST_CONSTRAINTS, res.lam, strict=True)}, penalty=res.mu,
         layout=prob.base.piezo.layout, tau=prob.tau, N=prob.N, n_modes_objective_plant=prob.n_modes,
+        full_plant_guard=prob.full_plant_guard,
         n_modes_all=prob.n_all, squarings=prob.squarings, constraints_worst_sample=cons, timings=timings)
     summary["wall_time_s"] = time.perf_counter() - t_start
     write_json(out / "summary.json", summary, undefined={"pareto": "unstable points"})
