@@ -391,6 +391,7 @@ def mc_worker(strategy: str, n: int, repeats: int) -> dict:
         res, tm = run_batched(fn, n, chunk=n, strategy=strategy, batch_size=1, progress=False,
                               watchdog_s=None, timeout_s=None)
         state["res"], state["compile_s"] = res, state.get("compile_s", tm["compile_s"])
+        state["ran"] = tm["strategy"]  # what ran: run_batched falls back from vmap where it could hang
         return tm["run_s"]
 
     def sp():
@@ -414,7 +415,8 @@ def mc_worker(strategy: str, n: int, repeats: int) -> dict:
         return float(np.max(np.abs(a[both] - np.asarray(b)[both]))) if both.any() else None
 
     sj, ss = summary(tj), summary(ts)
-    return dict(strategy=strategy, samples=n, devices=len(jax.devices()), compile_s=state["compile_s"],
+    return dict(strategy=strategy, ran_strategy=state["ran"], samples=n, devices=len(jax.devices()),
+                compile_s=state["compile_s"],
                 per_sample_jaxplat=sj, per_sample_scipy=ss, speedup_vs_scipy=ss["median"] / sj["median"],
                 samples_stable=int(stable.sum()),
                 stability_agrees=bool(np.array_equal(stable, np.array([s["stable"] for s in spr]))),

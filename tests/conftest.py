@@ -1,5 +1,9 @@
 """Shared test fixtures.  Tests run in float64 (the library never switches it on itself)."""
 
+import os
+import shutil
+import tempfile
+
 import jax
 import numpy as np
 import pytest
@@ -7,6 +11,26 @@ import pytest
 from jaxplat import xla_runtime
 
 jax.config.update("jax_enable_x64", True)
+
+# One JAX compilation cache per test session, shared by the pytest-xdist workers (they
+# inherit the variable from the controller, which creates the directory): a program that
+# several test modules compile (the paper plant, the realistic loop) is compiled once.
+# Set JAXPLAT_TEST_JAX_CACHE to keep a cache between sessions; "off" disables it.
+_CACHE_ENV = "JAXPLAT_TEST_JAX_CACHE"
+_OWN_CACHE = None
+if _CACHE_ENV not in os.environ:
+    _OWN_CACHE = tempfile.mkdtemp(prefix="jaxplat-test-jax-cache-")
+    os.environ[_CACHE_ENV] = _OWN_CACHE
+if os.environ[_CACHE_ENV] != "off":
+    jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE_ENV])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def pytest_unconfigure(config):
+    # the process that created the session's cache removes it (the controller under xdist)
+    if _OWN_CACHE is not None and not hasattr(config, "workerinput"):
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 # what every entry point does before JAX's CPU backend starts: a one-thread XLA pool, so
 # vmapped LAPACK calls cannot deadlock (docs/batching.md)
 xla_runtime.configure()

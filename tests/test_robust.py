@@ -67,10 +67,10 @@ def test_one_sample_without_scatter_is_the_nominal_objective(nominal):
 
 
 @pytest.mark.slow  # ~4 min: the reverse-mode Jacobian and 96 loop evaluations
-@pytest.mark.xfail(strict=True, reason="issue-13 target missed, measured 2026-12-17: the decay-rate outputs "
-                   "(eigenvalue derivatives of the monodromy) reach 5.0e-5 norm-wise; objective 1.0e-6, "
-                   "voltage 1.2e-6, static outputs <= 3e-8")
 def test_robust_gradient_matches_finite_differences(nominal):
+    # with the old step h = 1e-4 the decay-rate outputs missed by 5.0e-5 (the differences'
+    # round-off noise, proportional to 1/h), with h = 1e-2 the clearance by 1.7e-3
+    # (truncation); h = 1e-3 measured 5.8e-6 at worst (robust_check.gradient_check)
     from jaxplat.optim.robust_check import gradient_check
 
     prob, lim, params = nominal
@@ -98,12 +98,23 @@ def test_cvar_of_the_worst_tenth_by_hand():
     assert float(cvar(x, 0.9)) == pytest.approx((15 + 0.6 * 14) / 1.6)
 
 
-def _segment_distance(p0, p1, q0, q1, n=801):
-    # dense brute force of the centre-line distance between two segments (0.04 mm grid)
+def _segment_distance(p0, p1, q0, q1, n=101):
+    # brute force of the centre-line distance between two segments: a 101 x 101 grid of
+    # parameter pairs, then a 101 x 101 grid over +-2 cells around its best pair (the
+    # squared distance is convex in the parameters, so the minimum lies there): a final
+    # spacing of 4/100 of a coarse cell, 0.01 mm on a 29 mm segment
+    def dist(ta, tb):
+        a = p0[None, :] + (p1 - p0)[None, :] * ta[:, None]
+        b = q0[None, :] + (q1 - q0)[None, :] * tb[:, None]
+        d2 = np.sum((a[:, None, :] - b[None, :, :]) ** 2, axis=-1)
+        i, j = np.unravel_index(np.argmin(d2), d2.shape)
+        return d2[i, j], ta[i], tb[j]
+
     t = np.linspace(0, 1, n)
-    a = p0[None, :] + (p1 - p0)[None, :] * t[:, None]
-    b = q0[None, :] + (q1 - q0)[None, :] * t[:, None]
-    return float(np.sqrt(np.min(np.sum((a[:, None, :] - b[None, :, :]) ** 2, axis=-1))))
+    _, ti, tj = dist(t, t)
+    h = 2.0 / (n - 1)
+    d2, _, _ = dist(np.linspace(max(ti - h, 0), min(ti + h, 1), n), np.linspace(max(tj - h, 0), min(tj + h, 1), n))
+    return float(np.sqrt(d2))
 
 
 def test_clearance_against_brute_force_segments():
@@ -119,7 +130,8 @@ def test_clearance_against_brute_force_segments():
                     dd = _segment_distance(pts[k, i, 0], pts[k, i, 1], pts[l, j, 0], pts[l, j, 1])
                     best = min(best, dd - r[k, i] - r[l, j])
     # the 65-point sampling over-estimates the true distance by at most half a spacing
-    # (29 mm / 64 / 2 = 0.23 mm) and the soft minimum under-estimates it by < 0.1 mm
+    # (29 mm / 64 / 2 = 0.23 mm) and the soft minimum under-estimates it by < 0.1 mm; the
+    # brute force is exact to the 0.01 mm of its refined grid
     assert best - 1e-4 <= c <= best + 3e-4
     # a fold angle that swings the beams into each other makes it negative
     g = dataclasses.replace(d.geometry, fold_angle=d.geometry.fold_angle * 0 + 2.6,

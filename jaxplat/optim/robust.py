@@ -321,7 +321,7 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str = "b
                         field_limit: float = 0.3e6, deflection_limit: float = 1.0e-3,
                         allowable_stress: float = 276e6, pzt_stress_limit: float = 50e6, mass_ratio: float = 1.10,
                         f1_min: float = 40.0, clearance_min: float = 2e-3, decay_rate_min: float = 0.5,
-                        decay_rate_2x_min: float = 0.25) -> tuple[RobustProblem, RobustLimits]:
+                        decay_rate_2x_min: float = 1.5) -> tuple[RobustProblem, RobustLimits]:
     """Build the :class:`RobustProblem` and its :class:`RobustLimits` (concrete set-up).
 
     ``base`` supplies the non-design leaves; its damping becomes modal (``modal_zeta``)

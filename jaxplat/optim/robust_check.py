@@ -150,13 +150,20 @@ def constraint_table(samples: dict, limits: RobustLimits) -> dict:
     return out
 
 
-def gradient_check(params: Params, prob: RobustProblem, limits: RobustLimits, *, rel_step: float = 1e-4) -> dict:
+def gradient_check(params: Params, prob: RobustProblem, limits: RobustLimits, *, rel_step: float = 1e-3) -> dict:
     """Reverse-mode Jacobian of ``F = [log J, g_1 .. g_10]`` against finite differences.
 
     On the fixed draw ``prob.key`` (no resampling).  Every scalar entry ``x_j`` of every
     leaf of ``params`` (unconstrained: an O(1) scale, so the step is ``h = rel_step``,
     absolute) gets the central differences at ``h`` and ``h/2``, Richardson-extrapolated
-    ``(4 D(h/2) - D(h)) / 3`` (truncation O(h^4)).  Headline ``max_rel_error``: the
+    ``(4 D(h/2) - D(h)) / 3`` (truncation O(h^4)).  Why ``h = 1e-3``: the decay-rate
+    outputs come from monodromy eigenvalues within 3e-4 of the unit circle, whose
+    round-off (about 1e-15 times their condition number, over tau) the differences divide
+    by ``h``; the clearance and stress outputs (soft minima and KS maxima of sampled
+    points) have curvature that a large ``h`` sees.  Measured on the paper design with PPF,
+    every entry (docs/robust.md): the worst output is the decay rate at 1x, 5.8e-6, at
+    ``h = 1e-3``; at 1e-4 the decay outputs' noise reaches 5e-5, and at 1e-2 the
+    clearance's truncation 1.7e-3.  Headline ``max_rel_error``: the
     largest over the outputs of ``||J_ad - J_fd||_2 / ||J_ad||_2`` (norm-wise over all
     entries), as in :func:`jaxplat.optim.gradcheck.gradient_check`.
     """

@@ -205,7 +205,7 @@ ROBUST: dict[str, Field] = {
     "robust.f1_min": _f(40.0, "first natural frequency", "Hz", lo_open=False),
     "robust.clearance_min": _f(2e-3, "beam-to-beam clearance", "m", lo_open=False),
     "robust.decay_rate_min": _f(0.5, "closed-loop decay rate", "1/s"),
-    "robust.decay_rate_2x_min": _f(0.25, "closed-loop decay rate at 2x the gains", "1/s"),
+    "robust.decay_rate_2x_min": _f(1.5, "closed-loop decay rate at 2x the gains", "1/s"),
     "robust.full_plant_guard": Field("bool", False,
                                      doc="also constrain the nominal design's decay at 1x and 2x on the plant with "
                                          "every mode (the spill-over guard; slower, see docs/robust.md)"),
