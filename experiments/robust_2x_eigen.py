@@ -9,7 +9,6 @@ the AA-filter, disturbance-filter and controller states).
 Run:  python experiments/robust_2x_eigen.py RUN [n]
 """
 
-import json
 import sys
 
 from jaxplat import xla_runtime
@@ -24,22 +23,15 @@ jax.config.update("jax_enable_x64", True)
 
 from jaxplat.compensator import delay_compensator, scale_compensator  # noqa: E402
 from jaxplat.evalplant import evaluation_plant_from_model  # noqa: E402
-from jaxplat.io.design_json import load_design  # noqa: E402
 from jaxplat.loop import balanced_monodromy, closed_loop_periodic, sample_fast  # noqa: E402
 from jaxplat.optim.robust import controller_of  # noqa: E402
-from jaxplat.realistic import realistic_design  # noqa: E402
 from jaxplat.scatter import sample_design, sample_key  # noqa: E402
 from jaxplat.statespace import projected_plant  # noqa: E402
-from jaxplat.studies.robust import robust_problem_from_config  # noqa: E402
+from jaxplat.studies.robust import load_run  # noqa: E402
 
 
 def main(run: str, n: int):
-    cfg = json.load(open(f"{run}/config.json"))
-    prob, _ = robust_problem_from_config(cfg)
-    d0 = realistic_design(load_design(f"{run}/design.json"), float(cfg["robust"]["modal_zeta"]))
-    c = json.load(open(f"{run}/summary.json"))["controller_final"]
-    theta = jnp.asarray([[np.log(c["gain"][i] / 1e4), np.log(c["f_hz"][i] / 200.0), np.log(c["zeta"][i] / 0.7)]
-                         for i in (0, 4)])
+    prob, _, d0, theta = load_run(run)
     comp = delay_compensator(controller_of(theta, prob), prob.delay_steps)
 
     @jax.jit

@@ -9,7 +9,6 @@ design is "2x-stable" at factor ``f`` when the loop is stable at ``2 f``.
 Run:  python experiments/robust_gain_sweep.py RUN
 """
 
-import json
 import sys
 
 from jaxplat import xla_runtime
@@ -22,21 +21,15 @@ import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-from jaxplat.io.design_json import load_design  # noqa: E402
 from jaxplat.optim.robust import controller_of, loop_of  # noqa: E402
-from jaxplat.realistic import realistic_design, realistic_response  # noqa: E402
-from jaxplat.studies.robust import robust_problem_from_config  # noqa: E402
+from jaxplat.realistic import realistic_response  # noqa: E402
+from jaxplat.studies.robust import load_run  # noqa: E402
 
 FACTORS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
 
 
 def main(run: str):
-    cfg = json.load(open(f"{run}/config.json"))
-    prob, _ = robust_problem_from_config(cfg)
-    d = realistic_design(load_design(f"{run}/design.json"), float(cfg["robust"]["modal_zeta"]))
-    c = json.load(open(f"{run}/summary.json"))["controller_final"]
-    theta = np.array([[np.log(c["gain"][i] / 1e4), np.log(c["f_hz"][i] / 200.0), np.log(c["zeta"][i] / 0.7)]
-                      for i in (0, 4)])
+    prob, _, d, theta = load_run(run)
     p = 8
 
     @jax.jit
@@ -48,9 +41,7 @@ def main(run: str):
 
     print("factor  base force re paper (dB)  min decay (1/s)  stable  3-sigma V")
     for f in FACTORS:
-        th = theta.copy()
-        th[:, 0] += np.log(f)
-        a, dr, st, v = (np.asarray(x) for x in at(jnp.asarray(th)))
+        a, dr, st, v = (np.asarray(x) for x in at(theta.at[:, 0].add(np.log(f))))
         print(f"{f:6.2f}  {float(a):24.2f}  {float(dr):15.3f}  {bool(st)!s:6}  {float(v):8.2f}", flush=True)
 
 

@@ -204,3 +204,15 @@ def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path)
     for k in ("objective_initial", "objective_final", "attenuation_db_initial", "attenuation_db_final",
               "rwa_attenuation_db", "base_force_attenuation_db", "constraints", "gradient_check", "montecarlo"):
         assert k in s, k
+    # the run can be loaded back: its problem, final design and PPF parameters
+    from jaxplat.optim.robust import ppf_values
+    from jaxplat.studies.robust import load_run
+
+    prob2, lim2, d2, theta2 = load_run(out)
+    assert prob2.n_modes == s["n_modes_objective_plant"] and prob2.samples == 2
+    g, f, z = (np.asarray(x) for x in ppf_values(theta2, prob2.groups))
+    c = s["controller_final"]
+    np.testing.assert_allclose(g, c["gain"], rtol=1e-12)
+    np.testing.assert_allclose(f, c["f_hz"], rtol=1e-12)
+    np.testing.assert_allclose(z, c["zeta"], rtol=1e-12)
+    assert float(np.asarray(d2.piezo.split)) == pytest.approx(s["split_final"], rel=1e-12)

@@ -48,13 +48,14 @@ from ..optim.robust import (
     ppf_values,
 )
 from ..optim.robust_check import constraint_table, gradient_check, statistics, validate
+from ..realistic import realistic_design
 from ..scatter import Scatter
 from ..statespace import reduced_plant
 from .common import write_json
 from .fields import FIELDS as _ALL_FIELDS
 from .montecarlo import scatter_from_config
 
-__all__ = ["FIELDS", "run", "robust_problem_from_config"]
+__all__ = ["FIELDS", "run", "robust_problem_from_config", "load_run"]
 
 #: The ``[robust]`` keys (with their defaults).
 FIELDS = _ALL_FIELDS["robust"]
@@ -87,6 +88,28 @@ def robust_problem_from_config(cfg: dict, base=None):
         pzt_stress_limit=r("pzt_stress_limit"), mass_ratio=r("mass_ratio"), f1_min=r("f1_min"),
         clearance_min=r("clearance_min"), decay_rate_min=r("decay_rate_min"),
         decay_rate_2x_min=r("decay_rate_2x_min"), full_plant_guard=bool(get("robust.full_plant_guard")))
+
+
+def load_run(run_dir):
+    """The problem, limits, final design and PPF parameters of a finished ``jaxplat run robust --out RUN``.
+
+    Reads ``config.json`` (the problem as the run built it), ``design.json`` (the final
+    design, with the problem's modal damping) and ``summary.json``'s ``controller_final``
+    (the PPF gain, frequency and damping per channel, back to the parameters ``theta``
+    (n_groups, 3) of :func:`jaxplat.optim.robust.ppf_theta`).
+
+    Returns:
+        ``(prob, limits, design, theta)``.
+    """
+    run = Path(run_dir)
+    cfg = json.loads((run / "config.json").read_text())
+    prob, limits = robust_problem_from_config(cfg)
+    design = realistic_design(io.load_design(run / "design.json"), float(cfgmod.get(cfg, "robust.modal_zeta")))
+    c = json.loads((run / "summary.json").read_text())["controller_final"]
+    first = [prob.groups.index(k) for k in range(max(prob.groups) + 1)]  # one channel per group
+    theta = jnp.stack([ppf_theta(c["gain"][i], c["f_hz"][i], c["zeta"][i], n_groups=1,
+                                 dtype=design.geometry.radius.dtype)[0] for i in first])
+    return prob, limits, design, theta
 
 
 def _nominal(params, prob, limits, full: bool):
