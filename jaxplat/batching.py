@@ -29,7 +29,7 @@ from jax.sharding import PartitionSpec as P
 from .runtime import Progress, Watchdog
 from .xla_runtime import deadlock_possible, intra_op_threads
 
-__all__ = ["run_batched", "measure_strategies", "STRATEGIES"]
+__all__ = ["run_batched", "fallback_record", "measure_strategies", "STRATEGIES"]
 
 log = logging.getLogger("jaxplat")
 
@@ -61,6 +61,15 @@ def _remember(key, compiled):
     if len(_COMPILED) >= _COMPILED_MAX:
         _COMPILED.pop(next(iter(_COMPILED)))
     _COMPILED[key] = compiled
+
+
+def fallback_record(timing: dict) -> dict:
+    """The fallback entries of a :func:`run_batched` timing (empty when the requested strategy ran).
+
+    For the ``batching`` records of the studies: ``requested_strategy``,
+    ``requested_batch_size`` and ``fallback`` (the reason).
+    """
+    return {k: timing[k] for k in ("requested_strategy", "requested_batch_size", "fallback") if k in timing}
 
 
 def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_size: int = 1,

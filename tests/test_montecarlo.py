@@ -301,6 +301,8 @@ def test_vmap_falls_back_to_map_where_the_pool_has_several_threads():
 
         out, t = batching.run_batched(fn, 6, chunk=2, strategy="vmap", progress=False, watchdog_s=None)
         ref = jax.vmap(fn)(jnp.arange(6))
+        assert set(batching.fallback_record(t)) == ({"requested_strategy", "requested_batch_size", "fallback"}
+                                                    if "fallback" in t else set())
         print(json.dumps(dict(devices=t["devices"], strategy=t["strategy"], requested=t.get("requested_strategy"),
                               why=t.get("fallback", ""), possible=xla_runtime.deadlock_possible(),
                               err=max(float(np.max(np.abs(out[k] - np.asarray(ref[k])))) for k in out))))

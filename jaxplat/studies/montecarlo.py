@@ -18,6 +18,7 @@ import numpy as np
 
 from .. import config as cfgmod
 from .. import io, plot
+from ..batching import fallback_record
 from ..distributed import same_on_every_process
 from ..montecarlo import (
     PLANTS,
@@ -124,9 +125,7 @@ def _run(cfg, out, quiet, s, wd, t_start):
         counts=dict(stable=stats["samples"] - stats["n_unstable"] - stats["n_invalid"],
                     unstable=stats["n_unstable"], invalid=stats["n_invalid"]),
         batching=dict(strategy=timing["strategy"], batch_size=timing["batch_size"], chunk=timing["chunk"],
-                      devices=timing["devices"],
-                      **{k: timing[k] for k in ("requested_strategy", "requested_batch_size", "fallback")
-                         if k in timing}),
+                      devices=timing["devices"], **fallback_record(timing)),
         throughput_samples_per_s=stats["throughput_samples_per_s"],
         statistics=stats,
         nominal=dict(attenuation_db=ev["attenuation_db"], min_attenuation_db=float(min(ev["attenuation_db"])),

@@ -26,6 +26,7 @@ import numpy as np
 
 from .. import config as cfgmod
 from .. import io, plot
+from ..batching import fallback_record
 from ..controllers import controller_arrays
 from ..design import paper_design
 from ..disturbance import band_limit_filter
@@ -225,7 +226,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     mc = statistics(samples, limits, prob.ref)
     mc.update(plant=f"objective plant ({prob.n_modes} modes exactly, the rest statically)",
               batching=dict(strategy=timing["strategy"], chunk=timing["chunk"], devices=timing["devices"],
-                            **{k: timing[k] for k in ("requested_strategy", "fallback") if k in timing}),
+                            **fallback_record(timing)),
               run_s=timing["run_s"], constraints=constraint_table(samples, limits))
     n_full = min(int(get("robust.full_plant_samples")), n_val)
     mc_full = None
