@@ -83,38 +83,45 @@ nav:
   - Extending jaxplat: extending.md
   - API reference:
       - Overview: api/index.md
-      - jaxplat.design: api/design.md
       - jaxplat.errors: api/errors.md
-      - jaxplat.frame: api/frame.md
-      - jaxplat.clearance: api/clearance.md
-      - jaxplat.constraints: api/constraints.md
-      - jaxplat.modal: api/modal.md
-      - jaxplat.linalg: api/linalg.md
-      - jaxplat.subspace: api/subspace.md
-      - jaxplat.numerics: api/numerics.md
-      - jaxplat.piezo: api/piezo.md
-      - jaxplat.statespace: api/statespace.md
-      - jaxplat.discrete: api/discrete.md
-      - jaxplat.lqr: api/lqr.md
-      - jaxplat.pof: api/pof.md
-      - jaxplat.disturbance: api/disturbance.md
-      - jaxplat.response: api/response.md
-      - jaxplat.evalplant: api/evalplant.md
-      - jaxplat.loop: api/loop.md
-      - jaxplat.realistic: api/realistic.md
-      - jaxplat.compensator: api/compensator.md
-      - jaxplat.controllers: api/controllers.md
-      - jaxplat.paper: api/paper.md
+      - jaxplat.design: api/design.md
+      - kernels:
+          - jaxplat.kernels.linalg: api/kernels/linalg.md
+          - jaxplat.kernels.subspace: api/kernels/subspace.md
+          - jaxplat.kernels.numerics: api/kernels/numerics.md
+      - runtime:
+          - jaxplat.runtime.process: api/runtime/process.md
+          - jaxplat.runtime.xla: api/runtime/xla.md
+          - jaxplat.runtime.batching: api/runtime/batching.md
+          - jaxplat.runtime.distributed: api/runtime/distributed.md
+      - structure:
+          - jaxplat.structure.frame: api/structure/frame.md
+          - jaxplat.structure.constraints: api/structure/constraints.md
+          - jaxplat.structure.modal: api/structure/modal.md
+          - jaxplat.structure.piezo: api/structure/piezo.md
+          - jaxplat.structure.clearance: api/structure/clearance.md
+      - plant:
+          - jaxplat.plant.statespace: api/plant/statespace.md
+          - jaxplat.plant.evalplant: api/plant/evalplant.md
+          - jaxplat.plant.disturbance: api/plant/disturbance.md
+          - jaxplat.plant.scatter: api/plant/scatter.md
+      - control:
+          - jaxplat.control.sampling: api/control/sampling.md
+          - jaxplat.control.compensator: api/control/compensator.md
+          - jaxplat.control.controllers: api/control/controllers.md
+          - jaxplat.control.pof: api/control/pof.md
+          - jaxplat.control.lqr: api/control/lqr.md
+          - jaxplat.control.loop: api/control/loop.md
+          - jaxplat.control.response: api/control/response.md
+      - analyses:
+          - jaxplat.paper: api/paper.md
+          - jaxplat.realistic: api/realistic.md
+          - jaxplat.montecarlo: api/montecarlo.md
+          - jaxplat.rwa: api/rwa.md
       - jaxplat.optim: api/optim.md
-      - jaxplat.scatter: api/scatter.md
-      - jaxplat.montecarlo: api/montecarlo.md
-      - jaxplat.batching: api/batching.md
-      - jaxplat.distributed: api/distributed.md
-      - jaxplat.rwa: api/rwa.md
-      - jaxplat.runtime: api/runtime.md
-      - jaxplat.xla_runtime: api/xla_runtime.md
-      - jaxplat.config: api/config.md
-      - jaxplat.schema: api/schema.md
       - jaxplat.io: api/io.md
       - jaxplat.plot: api/plot.md
-      - jaxplat.studies: api/studies.md
+      - app:
+          - jaxplat.app.config: api/app/config.md
+          - jaxplat.app.schema: api/app/schema.md
+          - jaxplat.app.studies: api/app/studies.md

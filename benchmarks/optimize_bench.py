@@ -30,9 +30,9 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from jaxplat import optim as o  # noqa: E402
+from jaxplat.app.studies.optimize import problem_from_config  # noqa: E402
+from jaxplat.control.pof import dvf_gains  # noqa: E402
 from jaxplat.optim.baseline import scipy_baseline  # noqa: E402
-from jaxplat.pof import dvf_gains  # noqa: E402
-from jaxplat.studies.optimize import problem_from_config  # noqa: E402
 
 
 def bench_worker(method: str, n_levels: int, steps: int) -> dict:

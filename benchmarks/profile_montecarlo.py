@@ -8,8 +8,8 @@ Usage (pin the pools first, as ``benchmarks/run.py`` does)::
 
 Stages of :func:`jaxplat.montecarlo.evaluate_design` on the sampled designs of the
 benchmark's study: the design sample (scatter), the 6-mode plant
-(:func:`jaxplat.statespace.projected_plant`), the ZOH (:func:`jaxplat.discrete.zoh`, one
-``expm``), one :func:`jaxplat.response.steady_state_covariance` (the sample does two: open
+(:func:`jaxplat.plant.statespace.projected_plant`), the ZOH (:func:`jaxplat.control.sampling.zoh`, one
+``expm``), one :func:`jaxplat.control.response.steady_state_covariance` (the sample does two: open
 and closed loop) and the whole sample.  Each stage is timed as a Python loop of one jitted
 call per sample and as one jitted ``vmap`` over all samples; the numbers are per sample.
 This is an entry point: it switches float64 on itself.
@@ -39,10 +39,10 @@ def main(argv=None) -> int:
     from run import Problem, interleaved, verify_threads
 
     from jaxplat import montecarlo as mc
-    from jaxplat.discrete import zoh
-    from jaxplat.response import steady_state_covariance
-    from jaxplat.scatter import sample_design, sample_key
-    from jaxplat.statespace import projected_plant
+    from jaxplat.control.response import steady_state_covariance
+    from jaxplat.control.sampling import zoh
+    from jaxplat.plant.scatter import sample_design, sample_key
+    from jaxplat.plant.statespace import projected_plant
 
     prob = Problem(1)
     study = mc.MonteCarloStudy(nominal=prob.design, K=prob.K, tau=prob.tau, W=prob.W)

@@ -27,7 +27,7 @@ Measured (keys of the last JSON line with ``--json``):
   lifted POF cost), medians;
 * ``montecarlo_speedup_vs_scipy``: per-sample SciPy loop
   (``scipy_reference.montecarlo_sample``, the designs sampled beforehand) / jaxplat
-  :func:`jaxplat.batching.run_batched` with ``strategy="vmap"`` on one device; every
+  :func:`jaxplat.runtime.batching.run_batched` with ``strategy="vmap"`` on one device; every
   strategy runs in its own process with a timeout, so a hang is reported as a hang;
 * ``ad_speedup_vs_fd``: central differences of jaxplat's own jitted forward over every
   parameter the gradient gives (all design leaves and all gains) / one jitted
@@ -36,7 +36,7 @@ Measured (keys of the last JSON line with ``--json``):
   default ``jaxplat run optimize`` problem (``load_config("optimize")``);
 * ``grad_compile_s``: lowering + XLA compile of the forward's gradient on the paper mesh
   (``compile`` also has n_sub = 1, 2, 4 with trace and compile apart);
-* ``dlyap_n40_vs_scipy``: :func:`jaxplat.linalg.dlyap` forward + VJP over
+* ``dlyap_n40_vs_scipy``: :func:`jaxplat.kernels.linalg.dlyap` forward + VJP over
   :func:`scipy.linalg.solve_discrete_lyapunov` forward, n = 40, random stable ``A``;
 * ``blas_threads``: the thread count the headline configuration ran with (verified).
 
@@ -92,7 +92,7 @@ def config_env(config: str, device: str = "cpu") -> dict:
     env["XLA_FLAGS"] = " ".join(flags)
     if device == "cpu":
         env["JAX_PLATFORMS"] = "cpu"
-        # what jaxplat's entry points do (jaxplat.xla_runtime.configure): a one-thread XLA CPU
+        # what jaxplat's entry points do (jaxplat.runtime.xla.configure): a one-thread XLA CPU
         # pool, so that vmapped LAPACK calls cannot deadlock (docs/batching.md)
         env["PJRT_NPROC"] = "1"
     else:
@@ -187,10 +187,10 @@ class Problem:
     def __init__(self, n_sub: int = 1):
         import jax.numpy as jnp
 
+        from jaxplat.control.pof import dvf_gains
+        from jaxplat.control.sampling import choose_tau_N, sample
         from jaxplat.design import paper_design
-        from jaxplat.discrete import choose_tau_N, sample
-        from jaxplat.pof import dvf_gains
-        from jaxplat.statespace import reduced_plant
+        from jaxplat.plant.statespace import reduced_plant
 
         self.n_sub = n_sub
         self.design = paper_design(n_sub, beam_theory="euler_bernoulli")
@@ -208,9 +208,9 @@ def jax_objective(prob: Problem, eigensolver: str = "full"):
     """``f(design, K) -> POF cost`` (pure JAX): the benchmark's forward."""
     import jax.numpy as jnp
 
-    from jaxplat.discrete import sample
-    from jaxplat.pof import pof_cost
-    from jaxplat.statespace import projected_plant
+    from jaxplat.control.pof import pof_cost
+    from jaxplat.control.sampling import sample
+    from jaxplat.plant.statespace import projected_plant
 
     tau, N, Q, R, W = prob.tau, prob.N, prob.Q, prob.R, prob.W
 
@@ -313,11 +313,11 @@ def bench_stages(prob: Problem, repeats: int) -> dict:
     import numpy as np
     import scipy_reference as sr
 
-    from jaxplat.constraints import constrained_matrices
-    from jaxplat.discrete import sample
-    from jaxplat.linalg import generalized_eigh_lowest
-    from jaxplat.pof import pof_cost
-    from jaxplat.statespace import projected_plant
+    from jaxplat.control.pof import pof_cost
+    from jaxplat.control.sampling import sample
+    from jaxplat.kernels.linalg import generalized_eigh_lowest
+    from jaxplat.plant.statespace import projected_plant
+    from jaxplat.structure.constraints import constrained_matrices
 
     d = prob.design
     Kc, Mc, _, _ = constrained_matrices(d)
@@ -378,7 +378,7 @@ def mc_worker(strategy: str, n: int, repeats: int) -> dict:
     import scipy_reference as sr
 
     from jaxplat import montecarlo as mc
-    from jaxplat.batching import run_batched
+    from jaxplat.runtime.batching import run_batched
 
     prob = Problem(1)
     study = mc.MonteCarloStudy(nominal=prob.design, K=prob.K, tau=prob.tau, W=prob.W)
@@ -432,7 +432,7 @@ def bench_dlyap(n: int, repeats: int) -> dict:
     import numpy as np
     import scipy.linalg as sla
 
-    from jaxplat.linalg import dlyap
+    from jaxplat.kernels.linalg import dlyap
 
     rng = np.random.default_rng(0)
     a = rng.standard_normal((n, n))
@@ -466,11 +466,11 @@ def bench_optimize(repeats: int) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxplat import config as cfgmod
     from jaxplat import optim as o
-    from jaxplat.linalg import dlyap
-    from jaxplat.pof import dvf_gains
-    from jaxplat.studies.optimize import problem_from_config
+    from jaxplat.app import config as cfgmod
+    from jaxplat.app.studies.optimize import problem_from_config
+    from jaxplat.control.pof import dvf_gains
+    from jaxplat.kernels.linalg import dlyap
 
     cfg = cfgmod.load_config("optimize")
     prob, limits = problem_from_config(cfg)
@@ -512,7 +512,7 @@ def bench_compile(n_subs, repeats: int) -> list:
     """Trace+lower and XLA compile of the forward's gradient per n_sub, and the HLO size."""
     import jax
 
-    from jaxplat.constraints import constrained_matrices
+    from jaxplat.structure.constraints import constrained_matrices
 
     base = Problem(1)
     rows = []

@@ -1,7 +1,7 @@
 """Why the B4/B3 actuator ratios differ from the paper's: per-mode decomposition and sweeps.
 
 For each of the six modes of the calibrated platform, the modal force of actuator i is
-``phi^T h_i = N_p (du_i - z_p dpsi_i) . phi`` (jaxplat.piezo): an axial part (the patch's
+``phi^T h_i = N_p (du_i - z_p dpsi_i) . phi`` (jaxplat.structure.piezo): an axial part (the patch's
 end-to-end stretch) and a bending part (its end-rotation difference).  This script prints
 both parts for the first (beams 5-8) and second (13-16) horizontal segments of folded
 beam 1, the cluster ratios rho_c = tr(B3 B4^T) / tr(B3 B3^T), and how rho_c moves when the
@@ -20,10 +20,10 @@ import json  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxplat import frame  # noqa: E402
 from jaxplat.design import paper_design  # noqa: E402
-from jaxplat.modal import classify_modes, modes  # noqa: E402
-from jaxplat.piezo import actuator_matrix  # noqa: E402
+from jaxplat.structure import frame  # noqa: E402
+from jaxplat.structure.modal import classify_modes, modes  # noqa: E402
+from jaxplat.structure.piezo import actuator_matrix  # noqa: E402
 
 CLUSTERS = {"rock": [0, 1], "vertical": [2], "torsion": [3], "horizontal": [4, 5]}
 

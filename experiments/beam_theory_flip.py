@@ -23,8 +23,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from jaxplat.pipeline import full_order_problem, paper_problem  # noqa: E402
 
+from jaxplat.control.response import attenuation_db, steady_state_covariance  # noqa: E402
 from jaxplat.design import paper_design  # noqa: E402
-from jaxplat.response import attenuation_db, steady_state_covariance  # noqa: E402
 
 
 def evaluate(prob, K):

@@ -39,12 +39,12 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.optimize as so  # noqa: E402
 
-from jaxplat import frame  # noqa: E402
-from jaxplat.constraints import constrained_matrices  # noqa: E402
 from jaxplat.design import PIEZO_BEAMS, paper_design  # noqa: E402
-from jaxplat.linalg import generalized_eigh_lowest  # noqa: E402
-from jaxplat.modal import PAPER_MODE_KINDS, PAPER_TABLE3_EQUATION, classify_modes, modes  # noqa: E402
-from jaxplat.piezo import actuator_matrix  # noqa: E402
+from jaxplat.kernels.linalg import generalized_eigh_lowest  # noqa: E402
+from jaxplat.structure import frame  # noqa: E402
+from jaxplat.structure.constraints import constrained_matrices  # noqa: E402
+from jaxplat.structure.modal import PAPER_MODE_KINDS, PAPER_TABLE3_EQUATION, classify_modes, modes  # noqa: E402
+from jaxplat.structure.piezo import actuator_matrix  # noqa: E402
 
 TARGET = np.array([46.01, 76.28, 123.29, 197.90])
 LV_MID = 0.005  # m, the paper's vertical beam length
@@ -99,7 +99,7 @@ def eq38_actuator(d):
 
     ``h = b E_p d31 zbar [-1, 0, 1, 0]`` on ``[w1, th1, w2, th2]``: it couples to the
     relative transverse end displacement ``w2 - w1`` of each piezo beam (local z), where
-    the bending moments of a layer couple to the end-rotation difference (jaxplat.piezo).
+    the bending moments of a layer couple to the end-rotation difference (jaxplat.structure.piezo).
     """
     data = frame.element_data(d)
     msh = data["mesh"]

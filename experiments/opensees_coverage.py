@@ -1,7 +1,7 @@
 """Partial piezo coverage against OpenSeesPy: jaxplat's Timoshenko element vs ElasticTimoshenkoBeam.
 
 Builds the platform (Timoshenko geometry, patches on 20-70 % of each piezo beam) in
-OpenSeesPy directly from :func:`jaxplat.frame.element_data` / :func:`jaxplat.frame.section_data`,
+OpenSeesPy directly from :func:`jaxplat.structure.frame.element_data` / :func:`jaxplat.structure.frame.section_data`,
 with every partially covered element split at the patch ends into uniform
 ``ElasticTimoshenkoBeam`` elements (consistent mass), and compares its lowest six
 frequencies with jaxplat's at ``n_sub = 1`` (one element per beam, coverage exact
@@ -26,9 +26,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import openseespy.opensees as ops  # noqa: E402
 
-from jaxplat import frame  # noqa: E402
 from jaxplat.design import CLAMPED_NODES, LINKED_NODES, RWA_NODE, paper_design  # noqa: E402
-from jaxplat.modal import modes  # noqa: E402
+from jaxplat.structure import frame  # noqa: E402
+from jaxplat.structure.modal import modes  # noqa: E402
 
 
 def with_patch(d, start, extent):

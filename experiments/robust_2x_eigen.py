@@ -11,7 +11,7 @@ Run:  python experiments/robust_2x_eigen.py RUN [n]
 
 import sys
 
-from jaxplat import xla_runtime
+from jaxplat.runtime import xla as xla_runtime
 
 xla_runtime.configure()
 
@@ -21,13 +21,13 @@ import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-from jaxplat.compensator import delay_compensator, scale_compensator  # noqa: E402
-from jaxplat.evalplant import evaluation_plant_from_model  # noqa: E402
-from jaxplat.loop import balanced_monodromy, closed_loop_periodic, sample_fast  # noqa: E402
+from jaxplat.app.studies.robust import load_run  # noqa: E402
+from jaxplat.control.compensator import delay_compensator, scale_compensator  # noqa: E402
+from jaxplat.control.loop import balanced_monodromy, closed_loop_periodic, sample_fast  # noqa: E402
 from jaxplat.optim.robust import controller_of  # noqa: E402
-from jaxplat.scatter import sample_design, sample_key  # noqa: E402
-from jaxplat.statespace import projected_plant  # noqa: E402
-from jaxplat.studies.robust import load_run  # noqa: E402
+from jaxplat.plant.evalplant import evaluation_plant_from_model  # noqa: E402
+from jaxplat.plant.scatter import sample_design, sample_key  # noqa: E402
+from jaxplat.plant.statespace import projected_plant  # noqa: E402
 
 
 def main(run: str, n: int):

@@ -11,7 +11,7 @@ Run:  python experiments/robust_gain_sweep.py RUN
 
 import sys
 
-from jaxplat import xla_runtime
+from jaxplat.runtime import xla as xla_runtime
 
 xla_runtime.configure()
 
@@ -21,9 +21,9 @@ import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+from jaxplat.app.studies.robust import load_run  # noqa: E402
 from jaxplat.optim.robust import controller_of, loop_of  # noqa: E402
 from jaxplat.realistic import realistic_response  # noqa: E402
-from jaxplat.studies.robust import load_run  # noqa: E402
 
 FACTORS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
 

@@ -11,7 +11,7 @@ Run:  python experiments/robust_gradient_steps.py      (about 5 minutes on 2 cor
 
 import dataclasses
 
-from jaxplat import xla_runtime
+from jaxplat.runtime import xla as xla_runtime
 
 xla_runtime.configure()
 
@@ -25,7 +25,7 @@ from jaxplat.design import paper_design  # noqa: E402
 from jaxplat.optim import init_params  # noqa: E402
 from jaxplat.optim.problem import paper_sampling  # noqa: E402
 from jaxplat.optim.robust import make_robust_problem, ppf_theta, robust_evaluate  # noqa: E402
-from jaxplat.scatter import Scatter  # noqa: E402
+from jaxplat.plant.scatter import Scatter  # noqa: E402
 
 
 def main():

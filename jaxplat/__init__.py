@@ -1,25 +1,25 @@
 """jaxplat: differentiable design optimisation of piezoelectric micro-vibration control platforms.
 
-The numerical core, one module per stage (docs/index.md has the full layout)::
+The package in layers, each importing only the layers above it in this list
+(``tests/test_structure.py`` checks it; docs/index.md has the full module map)::
 
-    design      Design PyTree, paper_design()          (Tables 1-2)
-    frame       12-DOF beams, laminated piezo beams    (Eq. 1-20)
-    constraints supports, rigid links, RWA mass        (Sec. 3.1.1)
-    modal       degenerate-safe modes                  (Sec. 4.1, Table 3)
-    piezo       actuator / sensor maps                 (Eq. 22-38)
-    statespace  the one reduced-plant builder          (Eq. 39-47)
-    discrete    ZOH, tau/Delta systems, lifting        (Eq. 48-54)
-    pof         periodic output feedback design        (Eq. 55)
-    disturbance white noise, reaction-wheel harmonics
-    response    simulation, covariance, FRF, H2
-    paper       the paper's problem and controllers
-    optim       joint shape / layout / gain optimisation
-    scatter, montecarlo, batching   robustness studies
-    rwa         wheel-speed sweeps
+    errors, design   every exception; the Design PyTree, paper_design()   (Tables 1-2)
+    kernels/         linalg, subspace, numerics: eigh, dlyap, smooth max
+    runtime/         process, xla, batching, distributed, provenance
+    structure/       frame, constraints, modal, piezo, clearance           (Eq. 1-38)
+    plant/           statespace, evalplant, disturbance, scatter           (Eq. 39-47)
+    control/         sampling, compensator, controllers, pof, lqr, loop, response  (Eq. 48-55)
+    paper, realistic, montecarlo, rwa   the analyses
+    optim/           joint shape / layout / gain optimisation, the robust problem
+    io/, plot/       files and figures
+    app/             cli, config, schema, rundir, studies/, experiments/*.toml
 
-``jaxplat.studies`` (what ``jaxplat run`` runs), ``jaxplat.io`` (files) and
-``jaxplat.plot`` (figures) sit on top; the core imports none of them.  Names below are
-imported on first use, so ``import jaxplat`` is cheap.
+The core (everything above ``io``) imports none of ``io``, ``plot`` or ``app``.  Names
+below are imported on first use, so ``import jaxplat`` is cheap.
+
+Module paths from before the layered packages (``jaxplat.loop``, ``jaxplat.frame``,
+``jaxplat.studies.paper``, ``jaxplat.cli``, ...) still import: they are aliases of the
+same module objects (``LEGACY_MODULES``), resolved on first import.
 
 The library never switches float64 on; do it at your entry point::
 
@@ -30,30 +30,103 @@ The library never switches float64 on; do it at your entry point::
 from __future__ import annotations
 
 import importlib
+import importlib.abc
+import importlib.util
+import sys
 
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "constraints": ("constrained_matrices", "fe_model"),
     "design": ("PIEZO_BEAMS", "PZT", "RWA", "Aluminium", "Damping", "Design", "Geometry", "PiezoLayout",
                "Sections", "paper_design", "validate_design"),
-    "discrete": ("SampledSystem", "check_sampling", "choose_tau_N", "controllability_index", "sample", "zoh",
-                 "resolve_sampling"),
-    "disturbance": ("HarmonicWheel", "band_limited_white_noise", "imbalance_wheel", "ithaco_e_wheel",
-                    "wheel_disturbance", "white_noise_intensity"),
     "errors": ("ConfigError", "DesignError", "SamplingError"),
-    "frame": ("assemble", "element_matrices", "node_coordinates"),
-    "linalg": ("dlyap", "clyap", "LyapunovInputError", "generalized_eigh", "generalized_eigh_lowest",
-               "spectral_radius", "sym_eigh"),
-    "modal": ("Modes", "classify_modes", "frequencies_hz", "modes"),
-    "piezo": ("actuator_matrix", "sensor_matrix"),
-    "pof": ("POFResult", "best_dvf_gain", "closed_loop", "design_pof", "dlqr", "pof_cost", "state_feedback_lqr"),
-    "response": ("attenuation_db", "frf", "h2_norm", "h2_norm_discrete", "pof_frf", "simulate_pof",
-                 "steady_state_covariance"),
-    "statespace": ("Plant", "ReducedModel", "modal_plant", "reduced_plant", "projected_plant"),
+    "kernels.linalg": ("dlyap", "clyap", "LyapunovInputError", "generalized_eigh", "generalized_eigh_lowest",
+                       "spectral_radius", "sym_eigh"),
+    "structure.frame": ("assemble", "element_matrices", "node_coordinates"),
+    "structure.constraints": ("constrained_matrices", "fe_model"),
+    "structure.modal": ("Modes", "classify_modes", "frequencies_hz", "modes"),
+    "structure.piezo": ("actuator_matrix", "sensor_matrix"),
+    "plant.statespace": ("Plant", "ReducedModel", "modal_plant", "reduced_plant", "projected_plant"),
+    "plant.disturbance": ("HarmonicWheel", "band_limited_white_noise", "imbalance_wheel", "ithaco_e_wheel",
+                          "wheel_disturbance", "white_noise_intensity"),
+    "control.sampling": ("SampledSystem", "check_sampling", "choose_tau_N", "controllability_index", "sample",
+                         "zoh", "resolve_sampling"),
+    "control.pof": ("POFResult", "best_dvf_gain", "closed_loop", "design_pof", "dlqr", "pof_cost",
+                    "state_feedback_lqr"),
+    "control.response": ("attenuation_db", "frf", "h2_norm", "h2_norm_discrete", "pof_frf", "simulate_pof",
+                         "steady_state_covariance"),
     "io": ("to_control",),
 }
 _WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
+
+#: Module paths from before the layered packages -> where the module lives now.  A
+#: path below one of them maps likewise (``jaxplat.studies.paper`` ->
+#: ``jaxplat.app.studies.paper``).  ``jaxplat.runtime`` is a package now and keeps the
+#: old module's names itself (:mod:`jaxplat.runtime`).
+LEGACY_MODULES = {
+    "jaxplat.linalg": "jaxplat.kernels.linalg",
+    "jaxplat.subspace": "jaxplat.kernels.subspace",
+    "jaxplat.numerics": "jaxplat.kernels.numerics",
+    "jaxplat.frame": "jaxplat.structure.frame",
+    "jaxplat.constraints": "jaxplat.structure.constraints",
+    "jaxplat.modal": "jaxplat.structure.modal",
+    "jaxplat.piezo": "jaxplat.structure.piezo",
+    "jaxplat.clearance": "jaxplat.structure.clearance",
+    "jaxplat.statespace": "jaxplat.plant.statespace",
+    "jaxplat.evalplant": "jaxplat.plant.evalplant",
+    "jaxplat.disturbance": "jaxplat.plant.disturbance",
+    "jaxplat.scatter": "jaxplat.plant.scatter",
+    "jaxplat.discrete": "jaxplat.control.sampling",
+    "jaxplat.compensator": "jaxplat.control.compensator",
+    "jaxplat.controllers": "jaxplat.control.controllers",
+    "jaxplat.pof": "jaxplat.control.pof",
+    "jaxplat.lqr": "jaxplat.control.lqr",
+    "jaxplat.loop": "jaxplat.control.loop",
+    "jaxplat.response": "jaxplat.control.response",
+    "jaxplat.xla_runtime": "jaxplat.runtime.xla",
+    "jaxplat.batching": "jaxplat.runtime.batching",
+    "jaxplat.distributed": "jaxplat.runtime.distributed",
+    "jaxplat.provenance": "jaxplat.runtime.provenance",
+    "jaxplat.atomic": "jaxplat.io.atomic",
+    "jaxplat.cli": "jaxplat.app.cli",
+    "jaxplat.config": "jaxplat.app.config",
+    "jaxplat.schema": "jaxplat.app.schema",
+    "jaxplat.rundir": "jaxplat.app.rundir",
+    "jaxplat.studies": "jaxplat.app.studies",
+}
+
+
+def _current_name(fullname: str) -> str | None:
+    """Where the legacy module ``fullname`` lives now, or None if it is no legacy path."""
+    parts = fullname.split(".")
+    prefix = ".".join(parts[:2])  # "jaxplat.x"; a path below it keeps its tail
+    if prefix not in LEGACY_MODULES:
+        return None
+    return ".".join([LEGACY_MODULES[prefix]] + parts[2:])
+
+
+class _LegacyAlias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Imports a legacy path as the module object of its current path (one object, two names)."""
+
+    def find_spec(self, fullname, path=None, target=None):
+        if not fullname.startswith("jaxplat."):
+            return None
+        current = _current_name(fullname)
+        if current is None:
+            return None
+        return importlib.util.spec_from_loader(fullname, self)
+
+    def create_module(self, spec):
+        return importlib.import_module(_current_name(spec.name))
+
+    def exec_module(self, module):
+        pass  # already executed under its current name
+
+
+if not any(isinstance(f, _LegacyAlias) for f in sys.meta_path):
+    # first: a path below an alias (jaxplat.studies.paper) must not be found again as a
+    # second copy of the file by the path finder
+    sys.meta_path.insert(0, _LegacyAlias())
 
 __all__ = sorted(_WHERE)
 

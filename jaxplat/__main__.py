@@ -1,8 +1,8 @@
-"""``python -m jaxplat``: the command line (:mod:`jaxplat.cli`)."""
+"""``python -m jaxplat``: the command line (:mod:`jaxplat.app.cli`)."""
 
 import sys
 
-from jaxplat.cli import main
+from jaxplat.app.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

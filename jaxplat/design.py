@@ -170,7 +170,7 @@ class PiezoLayout:
             given to the sensing electrode in the split layouts (the actuating
             electrode gets 1 - s).  Unused by ``"opposite_face"`` (default 0.5).
         beams: static tuple of the beams carrying pair i (Table 1).
-        layout: static transducer layout (:mod:`jaxplat.piezo`, docs/realistic_loop.md):
+        layout: static transducer layout (:mod:`jaxplat.structure.piezo`, docs/realistic_loop.md):
             ``"opposite_face"`` (the paper's: upper layer actuates, lower senses; default),
             ``"same_face_split"`` (sensor and actuator side by side on the upper face) or
             ``"bimorph_differential"`` (both faces split; actuators driven +-V, sensor
@@ -210,7 +210,7 @@ class Damping:
             of retained modes), used when ``model == "modal"`` (default 0.005, the
             evaluation plant's 0.5 %; docs/realistic_loop.md).
         model: static damping model, ``"rayleigh"`` (the paper's, default) or ``"modal"``
-            (:func:`jaxplat.statespace.damping_zeta`).
+            (:func:`jaxplat.plant.statespace.damping_zeta`).
     """
 
     stiffness_coef: jax.Array
@@ -232,7 +232,7 @@ class Design:
         damping: Rayleigh coefficients.
         n_sub: static number of finite elements per beam (mesh subdivision).
         beam_theory: static, ``"timoshenko"`` (default: shear deformation and rotary
-            inertia; partially covered elements are exact, see :mod:`jaxplat.frame`) or
+            inertia; partially covered elements are exact, see :mod:`jaxplat.structure.frame`) or
             ``"euler_bernoulli"`` (the legacy 12-DOF element, cubic fields over partially
             covered elements).
     """

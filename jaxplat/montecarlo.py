@@ -1,21 +1,21 @@
 """Monte Carlo robustness studies: per-sample evaluation, statistics, time-simulation check.
 
-The scatter model is :mod:`jaxplat.scatter`; batching over samples and devices is
-:func:`jaxplat.batching.run_batched`; ``jaxplat run montecarlo`` is
-:mod:`jaxplat.studies.montecarlo`.
+The scatter model is :mod:`jaxplat.plant.scatter`; batching over samples and devices is
+:func:`jaxplat.runtime.batching.run_batched`; ``jaxplat run montecarlo`` is
+:mod:`jaxplat.app.studies.montecarlo`.
 
 What is computed per sample (:func:`evaluate_design`): assembly, constraints, the
 generalised eigenproblem (full, or the partial subspace solver
-:func:`jaxplat.subspace.subspace_eigh`), the reduced plant
-(:func:`jaxplat.statespace.projected_plant`, Eq. 39-47) and the exact stationary
+:func:`jaxplat.kernels.subspace.subspace_eigh`), the reduced plant
+(:func:`jaxplat.plant.statespace.projected_plant`, Eq. 39-47) and the exact stationary
 covariance of the POF loop under the disturbance
-(:func:`jaxplat.response.steady_state_covariance`; ``jaxplat run montecarlo`` uses the
+(:func:`jaxplat.control.response.steady_state_covariance`; ``jaxplat run montecarlo`` uses the
 paper run's band-limited force, the Butterworth shaping filter ``filt``, so a nominal
 sample reproduces ``jaxplat run paper`` exactly), open loop and closed loop with POF
 gains ``K``: sensor attenuation (dB), RWA-centroid translation attenuation,
 closed-loop spectral radius and stability.  The controller is fixed (robustness of a
 given design: ``tau``, ``N`` and ``K`` of the nominal design) or re-designed for every
-sample (``controller="redesign"``, :func:`jaxplat.pof.design_pof` on the sample's
+sample (``controller="redesign"``, :func:`jaxplat.control.pof.design_pof` on the sample's
 plant; expensive).
 
 On the realistic evaluation plant (``MonteCarloStudy.plant = "evaluation"``,
@@ -42,16 +42,16 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats as sst
 
-from .batching import run_batched
-from .controllers import pof_compensator
+from .control.controllers import pof_compensator
+from .control.pof import design_pof
+from .control.response import attenuation_db, simulate_pof, steady_state_covariance
+from .control.sampling import sample
 from .design import Design
-from .discrete import sample
-from .disturbance import band_limited_white_noise, shaped_plant
-from .pof import design_pof
+from .plant.disturbance import band_limited_white_noise, shaped_plant
+from .plant.scatter import Scatter, sample_design, sample_key
+from .plant.statespace import projected_plant
 from .realistic import RealisticLoop, realistic_response
-from .response import attenuation_db, simulate_pof, steady_state_covariance
-from .scatter import Scatter, sample_design, sample_key
-from .statespace import projected_plant
+from .runtime.batching import run_batched
 
 __all__ = [
     "evaluate_design",
@@ -77,8 +77,8 @@ def evaluate_design(design: Design, K, tau, W, n_modes: int = 6, eigensolver: st
         K: (N, m, p) POF gains of the fixed controller (also the shape/N of a re-design).
         tau: output period, s.  W: (3, 3) disturbance intensity, N^2 s (of the white
             noise that drives ``filt`` when a filter is given).
-        filt: optional :class:`~jaxplat.disturbance.ShapingFilter` (the paper run's
-            band limit, :func:`~jaxplat.disturbance.band_limit_filter`); ``None``: the
+        filt: optional :class:`~jaxplat.plant.disturbance.ShapingFilter` (the paper run's
+            band limit, :func:`~jaxplat.plant.disturbance.band_limit_filter`); ``None``: the
             force at node 1 is white with intensity ``W``.
         controller: ``"fixed"`` (use K) or ``"redesign"`` (design_pof on this plant with
             Q, R, the lifted disturbance covariance as X0; needs Q and R).

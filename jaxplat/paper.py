@@ -3,7 +3,7 @@
 :func:`paper_problem` builds everything the experiment needs from a design (the
 6-mode design model, the higher-order spillover plant, the sampling rule, the
 weights and the band-limited disturbance); the other functions design and evaluate
-controllers on it.  ``jaxplat run paper`` (:mod:`jaxplat.studies.paper`) wires them
+controllers on it.  ``jaxplat run paper`` (:mod:`jaxplat.app.studies.paper`) wires them
 into the reproduction report.  The library never enables float64: call
 ``jax.config.update("jax_enable_x64", True)`` first.
 """
@@ -14,18 +14,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .control.pof import closed_loop, design_pof
+from .control.response import attenuation_db, simulate_pof, steady_state_covariance
+from .control.sampling import resolve_sampling, sample
 from .design import Design
-from .discrete import resolve_sampling, sample
-from .disturbance import (
+from .kernels.linalg import spectral_radius
+from .plant.disturbance import (
     band_limit_filter,
     band_limited_white_noise,
     shaped_plant,
     white_noise_intensity,
 )
-from .linalg import spectral_radius
-from .pof import closed_loop, design_pof
-from .response import attenuation_db, simulate_pof, steady_state_covariance
-from .statespace import Plant, ReducedModel, reduced_plant
+from .plant.statespace import Plant, ReducedModel, reduced_plant
 
 __all__ = ["PaperProblem", "paper_problem", "evaluate_controller", "paper_pof_design",
            "voltage_limited_design", "full_order_problem", "spillover_aware_design",
@@ -44,7 +44,7 @@ class PaperProblem:
         full: the higher-order plant (every mode below 2 kHz).
         tau: output-sampling period (s).
         N: sub-intervals per tau.
-        sys: :class:`~jaxplat.discrete.SampledSystem` of the reduced plant.
+        sys: :class:`~jaxplat.control.sampling.SampledSystem` of the reduced plant.
         W: (3, 3) disturbance intensity (N^2 s).
         X0: (n, n) the state covariance the disturbance injects per output period
             (the POF cost's initial-state weight).
@@ -55,7 +55,7 @@ class PaperProblem:
     The controller is designed on the reduced plant driven by white noise of
     intensity W (the design model); every evaluation (covariances, time
     simulations, attenuation, voltages) uses the plant with the disturbance
-    band-limited by ``filt`` (:func:`jaxplat.disturbance.band_limit_filter`), so
+    band-limited by ``filt`` (:func:`jaxplat.plant.disturbance.band_limit_filter`), so
     the residual modes above 1 kHz are not excited by noise outside the band.
     """
 
@@ -88,7 +88,7 @@ def paper_problem(design: Design, *, n_modes=6, tau="auto", N="auto", samples_pe
     mode ``samples_per_period`` output samples per period (default 40, i.e. the
     output Nyquist frequency, 3.9 kHz for the paper design, lies above every mode of
     the 2 kHz spillover plant, so no residual mode aliases onto the controlled
-    band), ``N = max(controllability index, 4)`` (:func:`jaxplat.discrete.choose_tau_N`).
+    band), ``N = max(controllability index, 4)`` (:func:`jaxplat.control.sampling.choose_tau_N`).
     """
     red = reduced_plant(design, n_modes=n_modes)
     full = reduced_plant(design, f_max_hz=FULL_ORDER_HZ)
@@ -171,7 +171,7 @@ def spillover_aware_design(prob: PaperProblem, K_reduced, steps=300, learning_ra
     observable than the platform modes).  The reduced-model gains are scaled
     by the largest ``s`` in (0, 1] (bisection) that keeps the *full-order*
     closed loop's spectral radius below ``rho_target``; from there the Eq. 55 cost
-    of the full-order plant is minimised by :func:`jaxplat.pof.design_pof`, whose
+    of the full-order plant is minimised by :func:`jaxplat.control.pof.design_pof`, whose
     steps never leave the stable region.  The state weight is output-weighted,
     ``Q = q_y C^T C + 1e-6 ||q_y C^T C|| I`` with ``q_y ||C||^2 = Q_paper``: a uniform
     weight on all 28 modal states would favour the stiff residual modes, whose

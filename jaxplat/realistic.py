@@ -25,12 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .compensator import Compensator, delay_compensator, scale_compensator
-from .constraints import constraint_map
-from .design import Design
-from .evalplant import CHARGE_GAIN, EvalPlant, charge_ratio, evaluation_plant_from_model
-from .frame import mesh
-from .loop import (
+from .control.compensator import Compensator, delay_compensator, scale_compensator
+from .control.loop import (
     FastSystem,
     LoopResult,
     balanced_monodromy,
@@ -39,9 +35,13 @@ from .loop import (
     sample_fast,
     squarings_for,
 )
-from .modal import cluster_safe_count
-from .numerics import decay_rates
-from .statespace import ReducedModel, projected_plant
+from .design import Design
+from .kernels.numerics import decay_rates
+from .plant.evalplant import CHARGE_GAIN, EvalPlant, charge_ratio, evaluation_plant_from_model
+from .plant.statespace import ReducedModel, projected_plant
+from .structure.constraints import constraint_map
+from .structure.frame import mesh
+from .structure.modal import cluster_safe_count
 
 __all__ = ["RealisticLoop", "RealisticResponse", "realistic_loop", "realistic_response", "realistic_margins",
            "realistic_design", "n_dof"]
@@ -76,7 +76,7 @@ class RealisticLoop:
         tau, N: output period (s) and fast sub-steps per period.
         n_all: modes computed (every constrained DOF); n_modes: modes kept exactly (the
             others through their static correction).
-        squarings: squarings of the fast-rate exponential (:func:`jaxplat.loop.sample_fast`).
+        squarings: squarings of the fast-rate exponential (:func:`jaxplat.control.loop.sample_fast`).
         aa_order, aa_cut_hz: AA filter per sensor.  delay_steps: computation delay (fast steps).
         f_band: band edge of the disturbance, Hz.  gain_margin: the gain factor of the
             second decay rate.  sensor: ``"current"`` | ``"charge"``; charge_gain: V/C.
@@ -100,7 +100,7 @@ class RealisticLoop:
 class RealisticResponse(NamedTuple):
     """What :func:`realistic_response` computed (the plant pieces are for further use).
 
-    ``closed``/``open`` are :class:`~jaxplat.loop.LoopResult` (``open`` is None unless
+    ``closed``/``open`` are :class:`~jaxplat.control.loop.LoopResult` (``open`` is None unless
     asked for); ``decay``/``decay_2x`` the decay rates (1/s) of every eigenvalue of the
     one-period monodromy at 1x and ``gain_margin`` x the gains; ``comp`` the delayed
     compensator that was evaluated.
@@ -164,7 +164,7 @@ def realistic_loop(design, *, tau: float, N: int, W, f_max_hz: float = 8000.0, a
     """The :class:`RealisticLoop` of a concrete nominal ``design`` (its damping as it will be evaluated).
 
     Keeps the modes below ``f_max_hz`` (rounded up to whole clusters,
-    :func:`jaxplat.modal.cluster_safe_count`); the squarings are those of the nominal
+    :func:`jaxplat.structure.modal.cluster_safe_count`); the squarings are those of the nominal
     plant plus ``spare_squarings`` (scatter moves the highest mode).
     """
     n_all = n_dof(design.n_sub)

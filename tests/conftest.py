@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxplat import xla_runtime
+from jaxplat.runtime import xla as xla_runtime
 
 jax.config.update("jax_enable_x64", True)
 
@@ -55,10 +55,10 @@ def paper_dvf_problem(beam_theory: str = "timoshenko"):
     """
     import jax.numpy as jnp
 
+    from jaxplat.control.pof import dvf_gains
+    from jaxplat.control.sampling import choose_tau_N, sample
     from jaxplat.design import paper_design
-    from jaxplat.discrete import choose_tau_N, sample
-    from jaxplat.pof import dvf_gains
-    from jaxplat.statespace import reduced_plant
+    from jaxplat.plant.statespace import reduced_plant
 
     red = reduced_plant(paper_design(beam_theory=beam_theory), 6)
     tau, N = choose_tau_N(red.plant, samples_per_period=40.0)
@@ -81,7 +81,7 @@ def toy_plant():
     modal velocities as in Eq. 47), 2 disturbance forces.  Entries are scaled
     like the platform's (B ~ 1e-4 per volt, E ~ 0.3 per newton, C ~ 1e2).
     """
-    from jaxplat.statespace import modal_plant
+    from jaxplat.plant.statespace import modal_plant
 
     omega = 2 * np.pi * np.array([46.0, 76.0, 198.0])
     zeta = np.array([0.002, 0.003, 0.006])

@@ -47,14 +47,14 @@ def machine() -> str:
 
 
 def run(name: str, out: Path) -> dict:
-    from jaxplat import xla_runtime
+    from jaxplat.runtime import xla as xla_runtime
 
     xla_runtime.configure()
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from jaxplat import config
-    from jaxplat.studies import runner
+    from jaxplat.app import config
+    from jaxplat.app.studies import runner
 
     kind, sets = QUICK[name]
     # recorded with the Euler-Bernoulli model, the default of the time (Timoshenko now)

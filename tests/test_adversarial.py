@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from jaxplat.cli import main
+from jaxplat.app.cli import main
 
 DEEP_LIST = "1"
 for _ in range(80):
@@ -161,9 +161,9 @@ def test_failed_run_leaves_run_json_failed_and_no_summary(capsys, tmp_path, monk
 
         raise NonFiniteError("non-finite result: summary.attenuation_db[0] = nan")
 
-    fake = types.ModuleType("jaxplat.studies.paper")
+    fake = types.ModuleType("jaxplat.app.studies.paper")
     fake.run = runner
-    monkeypatch.setitem(sys.modules, "jaxplat.studies.paper", fake)
+    monkeypatch.setitem(sys.modules, "jaxplat.app.studies.paper", fake)
     out = tmp_path / "r"
     assert main(["run", "paper", "--out", str(out), "-q"]) == 2
     assert "non-finite" in _one_line(capsys.readouterr().err)
@@ -181,9 +181,9 @@ def test_overwrite_replaces_the_run_and_keeps_other_files(capsys, tmp_path, monk
         (out_dir / f"only_{cfg['disturbance']['seed']}.txt").write_text("x")
         return {}
 
-    fake = types.ModuleType("jaxplat.studies.paper")
+    fake = types.ModuleType("jaxplat.app.studies.paper")
     fake.run = runner
-    monkeypatch.setitem(sys.modules, "jaxplat.studies.paper", fake)
+    monkeypatch.setitem(sys.modules, "jaxplat.app.studies.paper", fake)
     out = tmp_path / "r"
     assert main(["run", "paper", "--out", str(out), "-q", "--set", "disturbance.seed=1"]) == 0
     (out / "notes.txt").write_text("mine")
@@ -211,9 +211,9 @@ import sys, time, types
 def run(cfg, out_dir, quiet=False):
     (out_dir / "started").write_text("1")
     time.sleep(60)
-fake = types.ModuleType("jaxplat.studies.paper"); fake.run = run
-sys.modules["jaxplat.studies.paper"] = fake
-from jaxplat.cli import main
+fake = types.ModuleType("jaxplat.app.studies.paper"); fake.run = run
+sys.modules["jaxplat.app.studies.paper"] = fake
+from jaxplat.app.cli import main
 sys.exit(main(["run", "paper", "--out", sys.argv[1], "-q"]))
 """)
     out = tmp_path / "r"

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from jaxplat import montecarlo as mc
-from jaxplat.constraints import constrained_matrices
+from jaxplat.control.pof import pof_cost
 from jaxplat.design import paper_design
-from jaxplat.modal import modes
-from jaxplat.pof import pof_cost
-from jaxplat.runtime import set_blas_threads
+from jaxplat.runtime.process import set_blas_threads
+from jaxplat.structure.constraints import constrained_matrices
+from jaxplat.structure.modal import modes
 
 set_blas_threads(1)
 

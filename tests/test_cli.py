@@ -1,4 +1,4 @@
-"""The command line, run in-process through ``jaxplat.cli.main``."""
+"""The command line, run in-process through ``jaxplat.app.cli.main``."""
 
 import json
 import sys
@@ -7,8 +7,8 @@ import types
 import numpy as np
 import pytest
 
-from jaxplat.cli import main
-from jaxplat.modal import PAPER_TABLE3_EQUATION
+from jaxplat.app.cli import main
+from jaxplat.structure.modal import PAPER_TABLE3_EQUATION
 
 
 def _run(capsys, *argv):
@@ -112,9 +112,9 @@ def test_run_dispatches_and_records(capsys, tmp_path, monkeypatch):
         (out_dir / "result.txt").write_text("ok")
         return {"attenuation_db": 21.5}
 
-    fake = types.ModuleType("jaxplat.studies.paper")
+    fake = types.ModuleType("jaxplat.app.studies.paper")
     fake.run = runner
-    monkeypatch.setitem(sys.modules, "jaxplat.studies.paper", fake)
+    monkeypatch.setitem(sys.modules, "jaxplat.app.studies.paper", fake)
     out = tmp_path / "run1"
     rc, _, err = _run(capsys, "run", "paper", "--out", str(out), "--set", "disturbance.seed=7", "--quiet")
     assert rc == 0, err
@@ -141,9 +141,9 @@ def test_run_runner_sampling_error_is_one_line(capsys, tmp_path, monkeypatch):
     def runner(cfg, out_dir, quiet=False):
         raise SamplingError("N=2 is below the controllability index nu=3")
 
-    fake = types.ModuleType("jaxplat.studies.paper")
+    fake = types.ModuleType("jaxplat.app.studies.paper")
     fake.run = runner
-    monkeypatch.setitem(sys.modules, "jaxplat.studies.paper", fake)
+    monkeypatch.setitem(sys.modules, "jaxplat.app.studies.paper", fake)
     rc, _, err = _run(capsys, "run", "paper", "--out", str(tmp_path / "o"), "--quiet")
     assert rc == 2
     assert "controllability index" in _one_error_line(err)
@@ -157,9 +157,9 @@ def test_internal_error_is_exit_1_and_one_line(capsys, tmp_path, monkeypatch):
     def runner(cfg, out_dir, quiet=False):
         raise ValueError("shapes (3,) and (4,) not aligned")
 
-    fake = types.ModuleType("jaxplat.studies.paper")
+    fake = types.ModuleType("jaxplat.app.studies.paper")
     fake.run = runner
-    monkeypatch.setitem(sys.modules, "jaxplat.studies.paper", fake)
+    monkeypatch.setitem(sys.modules, "jaxplat.app.studies.paper", fake)
     rc, _, err = _run(capsys, "run", "paper", "--out", str(tmp_path / "o"), "--quiet")
     assert rc == 1
     lines = [ln for ln in err.splitlines() if ln.strip()]

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from jaxplat.config import (
+from jaxplat.app.config import (
     ConfigError,
     apply_overrides,
     design_from_config,
@@ -216,7 +216,7 @@ def test_apply_overrides_does_not_mutate():
 
 def test_schema_is_a_value_per_kind():
     """What a configuration accepts depends on its kind only, not on what was imported."""
-    from jaxplat.config import schema_for
+    from jaxplat.app.config import schema_for
 
     with pytest.raises(ConfigError, match="'optimize'.*experiment kind 'optimize'"):
         validate_config({"optimize": {"steps": 3}}, "x.toml")

@@ -1,4 +1,4 @@
-"""Controller structures (jaxplat.controllers) in the periodic compensator form."""
+"""Controller structures (jaxplat.control.controllers) in the periodic compensator form."""
 
 import control
 import jax.numpy as jnp
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from jaxplat.controllers import (
+from jaxplat.control.controllers import (
     controller_arrays,
     design_dynamic,
     dvf_compensator,
@@ -16,10 +16,10 @@ from jaxplat.controllers import (
     pof_compensator,
     ppf_compensator,
 )
-from jaxplat.discrete import sample
-from jaxplat.loop import EvalPlant, closed_loop_periodic, delay_compensator, sample_fast
-from jaxplat.pof import closed_loop
-from jaxplat.statespace import modal_plant
+from jaxplat.control.loop import EvalPlant, closed_loop_periodic, delay_compensator, sample_fast
+from jaxplat.control.pof import closed_loop
+from jaxplat.control.sampling import sample
+from jaxplat.plant.statespace import modal_plant
 
 TAU, N = 5e-4, 4
 

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from conftest import assert_trees_allclose
 
-from jaxplat import constraints, frame, modal
 from jaxplat.design import (
     HORIZONTAL_BEAMS,
     N_ELEMENTS,
@@ -18,6 +17,7 @@ from jaxplat.design import (
     paper_design,
     validate_design,
 )
+from jaxplat.structure import constraints, frame, modal
 
 
 def test_paper_design_is_a_pytree_of_arrays():

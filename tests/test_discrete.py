@@ -1,4 +1,4 @@
-"""Tests of jaxplat.discrete: ZOH, Van Loan, lifting, controllability index, sampling checks."""
+"""Tests of jaxplat.control.sampling: ZOH, Van Loan, lifting, controllability index, sampling checks."""
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +9,7 @@ import scipy.linalg
 import scipy.signal
 from conftest import assert_trees_allclose
 
-from jaxplat.discrete import (
+from jaxplat.control.sampling import (
     SampledSystem,
     check_sampling,
     choose_tau_N,
@@ -20,7 +20,7 @@ from jaxplat.discrete import (
     zoh,
     zoh_noise_covariance,
 )
-from jaxplat.statespace import Plant
+from jaxplat.plant.statespace import Plant
 
 TAU = 5e-4  # s, about 10 samples per period of the toy plant's 198 Hz mode
 N = 4

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxplat import distributed
-from jaxplat.cli import main
+from jaxplat.app.cli import main
 from jaxplat.errors import ConfigError
+from jaxplat.runtime import distributed
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,11 +1,11 @@
-"""Tests of jaxplat.disturbance: band-limited white noise and the reaction-wheel harmonic model."""
+"""Tests of jaxplat.plant.disturbance: band-limited white noise and the reaction-wheel harmonic model."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplat.disturbance import (
+from jaxplat.plant.disturbance import (
     ITHACO_E_WHEEL_PROPERTIES,
     HarmonicWheel,
     band_limited_white_noise,

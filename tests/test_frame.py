@@ -1,4 +1,4 @@
-"""Tests of jaxplat.frame: the 12-DOF space-frame element, the laminated (piezo) element,
+"""Tests of jaxplat.structure.frame: the 12-DOF space-frame element, the laminated (piezo) element,
 coordinate transformations and assembly, against Euler-Bernoulli closed forms (DESIGN.md 5).
 
 Eigenvalues of the small beam models are computed in the *inverted* form
@@ -18,8 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from jaxplat import constraints, frame
 from jaxplat.design import paper_design
+from jaxplat.structure import constraints, frame
 
 # ----------------------------------------------------------------------------- helpers
 

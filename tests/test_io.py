@@ -162,7 +162,7 @@ def rebuild_frequencies(model: dict, n: int = 6):
 
 def _accurate_jaxplat_frequencies(design, n=6):
     """jaxplat's constrained K, M solved with the same scaling + Rayleigh quotients as the rebuild."""
-    from jaxplat.modal import modes
+    from jaxplat.structure.modal import modes
 
     m = modes(design, check=False)
     K, M = np.asarray(m.K), np.asarray(m.M)
@@ -225,7 +225,7 @@ def test_independent_fe_rebuild_partial_coverage(design, tmp_path):
     assert el5["piezo"]["a"] == pytest.approx(0.2 * 0.055) and el5["piezo"]["b"] == pytest.approx(0.7 * 0.055)
     assert el5["EA"] == pytest.approx(73.1e9 * 0.02 * 0.005, rel=1e-12)  # base only
     _, f = rebuild_frequencies(m)
-    # measured 1.1e-8 (mode 3): rounding of jaxplat.modal's unscaled eigen-solution
+    # measured 1.1e-8 (mode 3): rounding of jaxplat.structure.modal's unscaled eigen-solution
     np.testing.assert_allclose(f, m["frequencies_hz"], rtol=2e-8)
     np.testing.assert_allclose(f, _accurate_jaxplat_frequencies(d), rtol=1e-11)
 

@@ -1,4 +1,4 @@
-"""Transducer layouts (jaxplat.piezo, PiezoLayout.layout) and the damping model."""
+"""Transducer layouts (jaxplat.structure.piezo, PiezoLayout.layout) and the damping model."""
 
 import jax
 import jax.numpy as jnp
@@ -7,8 +7,8 @@ import pytest
 from conftest import assert_trees_allclose
 
 from jaxplat.design import paper_design, validate_design
-from jaxplat.piezo import piezo_vectors
-from jaxplat.statespace import damping_zeta, rayleigh_zeta, reduced_plant
+from jaxplat.plant.statespace import damping_zeta, rayleigh_zeta, reduced_plant
+from jaxplat.structure.piezo import piezo_vectors
 
 
 def _with_layout(d, layout, split=0.5):

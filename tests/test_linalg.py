@@ -1,4 +1,4 @@
-"""Tests of jaxplat.linalg's Lyapunov solvers: dlyap (squared Smith) and clyap (Cayley).
+"""Tests of jaxplat.kernels.linalg's Lyapunov solvers: dlyap (squared Smith) and clyap (Cayley).
 
 Oracles: SciPy's ``solve_discrete_lyapunov`` / ``solve_continuous_lyapunov`` (Schur
 based), the Kronecker formula ``(I - A (x) A) vec X = vec Q`` differentiated by JAX's
@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from jax.test_util import check_grads
 
-from jaxplat.linalg import LyapunovInputError, clyap, dlyap
+from jaxplat.kernels.linalg import LyapunovInputError, clyap, dlyap
 
 
 def _stable(rng, n, rho):

@@ -1,4 +1,4 @@
-"""The realistic sampled loop (jaxplat.loop): sampling, compensator form, closed loop, statistics."""
+"""The realistic sampled loop (jaxplat.control.loop): sampling, compensator form, closed loop, statistics."""
 
 import dataclasses
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from jaxplat.controllers import dvf_compensator, pof_compensator, ppf_compensator
-from jaxplat.loop import (
+from jaxplat.control.controllers import dvf_compensator, pof_compensator, ppf_compensator
+from jaxplat.control.loop import (
     Compensator,
     EvalPlant,
     SamplingError,
@@ -21,8 +21,8 @@ from jaxplat.loop import (
     sample_fast,
     scale_compensator,
 )
-from jaxplat.response import steady_state_covariance
-from jaxplat.statespace import Plant, modal_plant
+from jaxplat.control.response import steady_state_covariance
+from jaxplat.plant.statespace import Plant, modal_plant
 
 TAU, N = 5e-4, 4
 
@@ -254,7 +254,7 @@ def paper_full():
     from dataclasses import replace
 
     from jaxplat.design import paper_design
-    from jaxplat.statespace import reduced_plant
+    from jaxplat.plant.statespace import reduced_plant
 
     d = paper_design()
     d = d.replace(damping=replace(d.damping, model="modal"))
@@ -266,7 +266,7 @@ def _dc(A, B, C, D):
 
 
 def test_static_correction_restores_the_dc_gain_of_the_full_plant(paper_full):
-    from jaxplat.loop import evaluation_plant
+    from jaxplat.control.loop import evaluation_plant
 
     d, full = paper_full
     ref = evaluation_plant(d, full=full)  # every mode, nothing to correct
@@ -287,7 +287,7 @@ def test_static_correction_restores_the_dc_gain_of_the_full_plant(paper_full):
 
 
 def test_aa_filter_and_export_arrays(paper_full):
-    from jaxplat.loop import aa_filter, evaluation_plant, plant_eval_arrays
+    from jaxplat.control.loop import aa_filter, evaluation_plant, plant_eval_arrays
 
     a, b, c = aa_filter(2, 2000.0)
     h = lambda f: (c @ np.linalg.solve(2j * np.pi * f * np.eye(2) - a, b)).item()  # noqa: E731

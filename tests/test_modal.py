@@ -1,4 +1,4 @@
-"""Tests of jaxplat.modal and jaxplat.linalg's eigen-solvers: the platform's modes against
+"""Tests of jaxplat.structure.modal and jaxplat.kernels.linalg's eigen-solvers: the platform's modes against
 SciPy and Table 3, degenerate-safe derivatives (DESIGN.md 3) and the four-fold symmetry.
 
 Accuracy note.  The constrained model's spectrum spans omega^2 = 8.4e4 .. 1.9e13
@@ -19,10 +19,11 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from jaxplat import linalg, modal
-from jaxplat.constraints import constrained_matrices
 from jaxplat.design import paper_design
-from jaxplat.linalg import generalized_eigh, sym_eigh
+from jaxplat.kernels import linalg
+from jaxplat.kernels.linalg import generalized_eigh, sym_eigh
+from jaxplat.structure import modal
+from jaxplat.structure.constraints import constrained_matrices
 
 #: physical clusters of the lowest six modes: rock pair, vertical, torsion, horizontal pair
 CLUSTERS = ((0, 2), (2, 3), (3, 4), (4, 6))

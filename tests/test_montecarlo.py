@@ -14,13 +14,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplat import batching, runtime, scatter, subspace
 from jaxplat import montecarlo as mc
-from jaxplat.constraints import constrained_matrices
+from jaxplat.control.sampling import sample
 from jaxplat.design import paper_design
-from jaxplat.discrete import sample
-from jaxplat.linalg import generalized_eigh_lowest
-from jaxplat.statespace import projected_plant
+from jaxplat.kernels import subspace
+from jaxplat.kernels.linalg import generalized_eigh_lowest
+from jaxplat.plant import scatter
+from jaxplat.plant.statespace import projected_plant
+from jaxplat.runtime import batching
+from jaxplat.runtime import process as runtime
+from jaxplat.structure.constraints import constrained_matrices
 
 runtime.set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
 
@@ -110,7 +113,7 @@ def test_subspace_eigh_values_and_gradient():
 def test_modal_model_gradient_exact_at_the_symmetric_design(dvf):
     """The basis-invariant reduced plant has exact gradients in a symmetry-breaking direction."""
     tau, K = dvf
-    from jaxplat.pof import pof_cost
+    from jaxplat.control.pof import pof_cost
 
     def cost(t, solver):
         d = paper_design()
@@ -230,7 +233,7 @@ def test_watchdog_ends_a_hung_run(tmp_path):
 @pytest.mark.timeout(300)
 def test_run_montecarlo_cli_nominal_reproduces_paper_attenuation(tmp_path):
     """Zero scatter: every sample is the nominal design and reproduces evaluate_controller of the paper run."""
-    from jaxplat.cli import main
+    from jaxplat.app.cli import main
 
     out = tmp_path / "mc"
     rc = main(["run", "montecarlo", "--out", str(out), "-q", "--set", "montecarlo.samples=3",
@@ -257,7 +260,7 @@ def test_run_montecarlo_cli_nominal_reproduces_paper_attenuation(tmp_path):
 @pytest.mark.slow
 def test_run_montecarlo_on_the_evaluation_plant(tmp_path):
     """plant = evaluation (the default): labelled, every old key kept, the realistic statistics added."""
-    from jaxplat.cli import main
+    from jaxplat.app.cli import main
 
     out = tmp_path / "mce"
     rc = main(["run", "montecarlo", "--out", str(out), "-q", "--set", "montecarlo.samples=2",

@@ -1,4 +1,4 @@
-"""Joint design optimisation (jaxplat.optim, jaxplat.studies.optimize): parameters, model, constraints, gradients, loop."""
+"""Joint design optimisation (jaxplat.optim, jaxplat.app.studies.optimize): parameters, model, constraints, gradients, loop."""
 
 import dataclasses
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from jaxplat import optim as opt
-from jaxplat import runtime
+from jaxplat.app.studies.optimize import problem_from_config
+from jaxplat.control.pof import dvf_gains
 from jaxplat.design import paper_design
-from jaxplat.pof import dvf_gains
-from jaxplat.studies.optimize import problem_from_config
+from jaxplat.runtime import process as runtime
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -58,7 +58,7 @@ def test_to_design_reproduces_start_and_respects_bounds(mode):
 
 
 def test_config_keys_registered():
-    from jaxplat import config
+    from jaxplat.app import config
 
     assert config.schema_for("optimize")["controller.voltage_limit"].default == 50.0
     assert "optimize.objective" not in config.schema_for("paper")
@@ -75,8 +75,8 @@ def test_config_keys_registered():
 # ----------------------------------------------------------------------------- model and constraints
 @pytest.mark.slow
 def test_design_model_equals_reduced_plant():
-    from jaxplat.response import steady_state_covariance
-    from jaxplat.statespace import reduced_plant
+    from jaxplat.control.response import steady_state_covariance
+    from jaxplat.plant.statespace import reduced_plant
 
     d = paper_design()
     m = jax.jit(lambda d: opt.design_model(d, 14))(d)
@@ -280,8 +280,9 @@ def test_progress_bar_quiet(capsys):
 def test_run_optimize_end_to_end(tmp_path):
     import json
 
-    from jaxplat import config, io
-    from jaxplat.studies import runner
+    from jaxplat import io
+    from jaxplat.app import config
+    from jaxplat.app.studies import runner
 
     cfg = config.apply_overrides(config.load_config("optimize"), [
         "optimize.steps=12", "optimize.outer=2", "optimize.gradient_check=false",

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from jaxplat.design import paper_design
-from jaxplat.frame import SectionProps, element_matrices
-from jaxplat.piezo import element_piezo_vectors, piezo_vectors
+from jaxplat.structure.frame import SectionProps, element_matrices
+from jaxplat.structure.piezo import element_piezo_vectors, piezo_vectors
 
 E_B, E_P, HB, HP, B, D31 = 73.1e9, 109.9e9, 0.005, 0.001, 0.02, 320e-12
 L_BEAM = 0.055

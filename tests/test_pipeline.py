@@ -1,4 +1,4 @@
-"""The paper experiment (jaxplat.paper, jaxplat.studies.paper) and the band-limited disturbance."""
+"""The paper experiment (jaxplat.paper, jaxplat.app.studies.paper) and the band-limited disturbance."""
 
 import json
 
@@ -8,7 +8,7 @@ import pytest
 import scipy.linalg as sl
 
 from jaxplat.design import paper_design
-from jaxplat.disturbance import band_limit_filter, shaped_plant, white_noise_intensity
+from jaxplat.plant.disturbance import band_limit_filter, shaped_plant, white_noise_intensity
 
 
 def test_band_limit_filter_variance_and_band():
@@ -79,8 +79,8 @@ def test_paper_weights_design_is_stable_and_attenuates(problem):
 
 @pytest.mark.slow
 def test_run_paper_end_to_end(tmp_path):
-    from jaxplat import config
-    from jaxplat.studies.paper import run as run_paper
+    from jaxplat.app import config
+    from jaxplat.app.studies.paper import run as run_paper
 
     cfg = config.apply_overrides(config.load_config("paper"), ["disturbance.duration=0.2"])
     s = run_paper(cfg, tmp_path)

@@ -1,4 +1,4 @@
-"""Tests of jaxplat.pof: closed loop, DLQR, lifted cost, gradients, design, baselines."""
+"""Tests of jaxplat.control.pof: closed loop, DLQR, lifted cost, gradients, design, baselines."""
 
 import warnings
 
@@ -11,9 +11,7 @@ import scipy.linalg
 import scipy.signal
 from jax.test_util import check_grads
 
-from jaxplat.discrete import sample
-from jaxplat.linalg import dlyap, spectral_radius
-from jaxplat.pof import (
+from jaxplat.control.pof import (
     best_dvf_gain,
     closed_loop,
     design_pof,
@@ -25,7 +23,9 @@ from jaxplat.pof import (
     state_feedback_lqr,
     tau_state_feedback,
 )
-from jaxplat.statespace import Plant
+from jaxplat.control.sampling import sample
+from jaxplat.kernels.linalg import dlyap, spectral_radius
+from jaxplat.plant.statespace import Plant
 
 TAU = 5e-4  # s
 N = 4

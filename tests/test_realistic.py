@@ -1,4 +1,4 @@
-"""One platform on the realistic plant (jaxplat.realistic) and the charge-amplifier sensor (jaxplat.evalplant)."""
+"""One platform on the realistic plant (jaxplat.realistic) and the charge-amplifier sensor (jaxplat.plant.evalplant)."""
 
 import control
 import jax
@@ -6,14 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplat import loop as L
-from jaxplat.controllers import pof_compensator
+from jaxplat.control import loop as L
+from jaxplat.control.controllers import pof_compensator
 from jaxplat.design import paper_design
-from jaxplat.evalplant import CHARGE_GAIN, charge_ratio, evaluation_plant
 from jaxplat.montecarlo import evaluate_realistic, make_realistic_sample_fn
+from jaxplat.plant.evalplant import CHARGE_GAIN, charge_ratio, evaluation_plant
+from jaxplat.plant.scatter import Scatter
+from jaxplat.plant.statespace import reduced_plant
 from jaxplat.realistic import realistic_design, realistic_loop
-from jaxplat.scatter import Scatter
-from jaxplat.statespace import reduced_plant
 
 TAU, N = 127.3e-6, 4
 

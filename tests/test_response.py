@@ -1,4 +1,4 @@
-"""Tests of jaxplat.response: POF time simulation, steady-state covariance, H2, FRF, PSD."""
+"""Tests of jaxplat.control.response: POF time simulation, steady-state covariance, H2, FRF, PSD."""
 
 import control
 import jax
@@ -8,9 +8,7 @@ import pytest
 import scipy.linalg as sla
 from scipy import signal
 
-from jaxplat.disturbance import band_limited_white_noise, white_noise_intensity
-from jaxplat.linalg import spectral_radius
-from jaxplat.response import (
+from jaxplat.control.response import (
     attenuation_db,
     frf,
     frf_discrete,
@@ -21,7 +19,9 @@ from jaxplat.response import (
     simulate_pof,
     steady_state_covariance,
 )
-from jaxplat.statespace import Plant
+from jaxplat.kernels.linalg import spectral_radius
+from jaxplat.plant.disturbance import band_limited_white_noise, white_noise_intensity
+from jaxplat.plant.statespace import Plant
 
 TAU = 1e-3  # output sampling period, s
 N_SUB = 4  # sub-intervals, Delta = 0.25 ms

@@ -1,7 +1,7 @@
 """The robust joint problem (jaxplat.optim.robust, robust_check) and its study.
 
 Oracles: the nominal realistic loop built through the package's other path
-(:func:`jaxplat.loop.evaluation_plant` on the modal-form plant, concrete squarings),
+(:func:`jaxplat.control.loop.evaluation_plant` on the modal-form plant, concrete squarings),
 Richardson-extrapolated finite differences, a brute-force NumPy clearance, and the
 samples a run wrote (the report must never call a violated constraint satisfied).
 """
@@ -19,9 +19,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jaxplat.clearance import beam_clearance, clearance_points
+from jaxplat.control.loop import delay_compensator, evaluation_plant, loop_response, sample_fast
 from jaxplat.design import paper_design
-from jaxplat.loop import delay_compensator, evaluation_plant, loop_response, sample_fast
 from jaxplat.optim import init_params, to_design
 from jaxplat.optim.problem import paper_sampling
 from jaxplat.optim.robust import (
@@ -31,8 +30,9 @@ from jaxplat.optim.robust import (
     ppf_theta,
     robust_evaluate,
 )
-from jaxplat.scatter import Scatter
-from jaxplat.statespace import reduced_plant
+from jaxplat.plant.scatter import Scatter
+from jaxplat.plant.statespace import reduced_plant
+from jaxplat.structure.clearance import beam_clearance, clearance_points
 
 
 @pytest.fixture(scope="module")
@@ -180,7 +180,7 @@ def test_validation_statistics_identical_on_1_and_4_devices(tmp_path):
 
 @pytest.mark.slow
 def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path):
-    from jaxplat.cli import main
+    from jaxplat.app.cli import main
 
     out = tmp_path / "rb"
     rc = main(["run", "robust", "--out", str(out), "--set", "robust.steps=4", "--set", "robust.outer=2",
@@ -205,8 +205,8 @@ def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path)
               "rwa_attenuation_db", "base_force_attenuation_db", "constraints", "gradient_check", "montecarlo"):
         assert k in s, k
     # the run can be loaded back: its problem, final design and PPF parameters
+    from jaxplat.app.studies.robust import load_run
     from jaxplat.optim.robust import ppf_values
-    from jaxplat.studies.robust import load_run
 
     prob2, lim2, d2, theta2 = load_run(out)
     assert prob2.n_modes == s["n_modes_objective_plant"] and prob2.samples == 2

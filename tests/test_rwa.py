@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from jaxplat import rwa
-from jaxplat.disturbance import HarmonicWheel, ithaco_e_wheel, wheel_disturbance
-from jaxplat.linalg import spectral_radius
-from jaxplat.pof import closed_loop
-from jaxplat.response import frf, pof_frf
-from jaxplat.runtime import set_blas_threads
+from jaxplat.control.pof import closed_loop
+from jaxplat.control.response import frf, pof_frf
+from jaxplat.kernels.linalg import spectral_radius
+from jaxplat.plant.disturbance import HarmonicWheel, ithaco_e_wheel, wheel_disturbance
+from jaxplat.runtime.process import set_blas_threads
 
 set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
 
@@ -58,7 +58,7 @@ def test_open_loop_is_continuous_frf_and_held_is_pof_frf(setup):
     np.testing.assert_allclose(np.asarray(y) * rot[..., None], np.repeat(Hc[:, None], y.shape[1], 1),
                                rtol=0, atol=1e-10 * np.abs(Hc).max())
     np.testing.assert_allclose(h0[:, :8], np.asarray(frf(pl, f))[:, :, 1], rtol=1e-9)
-    # held input: the zeroth harmonic is jaxplat.response.pof_frf
+    # held input: the zeroth harmonic is jaxplat.control.response.pof_frf
     _, yh = rwa.harmonic_response(pl, K, tau, f, w, Cz, input="held")
     Hp = np.asarray(pof_frf(pl, K, tau, f, Cz))[:, :, 1]
     np.testing.assert_allclose(np.asarray(rwa.zeroth_harmonic(yh, f, tau)), Hp, rtol=0, atol=1e-12 * np.abs(Hp).max())
@@ -135,7 +135,7 @@ def test_sweep_and_crossings(setup):
 
 @pytest.mark.timeout(300)
 def test_run_rwa_cli(tmp_path):
-    from jaxplat.cli import main
+    from jaxplat.app.cli import main
 
     out = tmp_path / "rwa"
     rc = main(["run", "rwa", "--out", str(out), "-q", "--set", "rwa.n_rpm=25", "--set", "controller.steps=30",

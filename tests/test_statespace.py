@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from jaxplat.design import paper_design
-from jaxplat.modal import modes
-from jaxplat.piezo import actuator_matrix, sensor_matrix
-from jaxplat.statespace import reduced_plant
+from jaxplat.plant.statespace import reduced_plant
+from jaxplat.structure.modal import modes
+from jaxplat.structure.piezo import actuator_matrix, sensor_matrix
 
 
 def test_shapes_and_structure():

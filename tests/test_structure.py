@@ -1,4 +1,4 @@
-"""The package's structure: one way down, no private names across modules, schema as a value."""
+"""The package's structure: layers one way down, no private names across modules, schema as a value."""
 
 import ast
 import json
@@ -12,8 +12,23 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "jaxplat"
 #: Layers on top of the numerical core: the core imports none of them.
-TOP = ("jaxplat.studies", "jaxplat.cli", "jaxplat.io", "jaxplat.plot", "jaxplat.config", "jaxplat.__main__",
-       "jaxplat.rundir")
+TOP = ("jaxplat.app", "jaxplat.io", "jaxplat.plot", "jaxplat.__main__")
+
+#: The layers, lowest first: a module imports only modules of its own layer or a lower one
+#: (jaxplat/__init__.py and docs/index.md describe the same order).
+LAYERS = (
+    ("jaxplat.errors", "jaxplat.kernels", "jaxplat.runtime"),
+    ("jaxplat.design",),
+    ("jaxplat.structure",),
+    ("jaxplat.plant",),
+    ("jaxplat.control",),
+    ("jaxplat.paper", "jaxplat.realistic", "jaxplat.montecarlo", "jaxplat.rwa"),
+    ("jaxplat.optim",),
+    ("jaxplat.io", "jaxplat.plot"),
+    ("jaxplat.app", "jaxplat.__main__"),
+)
+#: At most this many modules directly in jaxplat/ (the rest live in the layer packages).
+MAX_ROOT_MODULES = 15
 
 
 def _module_name(path: Path) -> str:
@@ -91,7 +106,7 @@ def test_import_graph_has_no_cycle():
 def test_core_imports_no_studies_cli_io_plot():
     g = _graph()
     core = [n for n in g if not any(n == t or n.startswith(t + ".") for t in TOP)]
-    assert "jaxplat.statespace" in core and "jaxplat.optim.solver" in core
+    assert "jaxplat.plant.statespace" in core and "jaxplat.optim.solver" in core
     for n in core:
         bad = [d for d in g[n] if any(d == t or d.startswith(t + ".") for t in TOP)]
         assert not bad, f"{n} imports {bad}"
@@ -110,10 +125,106 @@ def test_no_private_names_across_modules():
             elif isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
                 v = node.value
                 if isinstance(v, ast.Name) and v.id in {"io", "plot", "config", "cfgmod", "mc", "opt", "modal",
-                                                        "linalg", "pof", "discrete", "statespace", "runtime",
-                                                        "batching", "paper", "design", "frame", "piezo"}:
+                                                        "linalg", "pof", "discrete", "sampling", "statespace", "runtime",
+                                                        "batching", "paper", "design", "frame", "piezo", "process",
+                                                        "xla", "loop", "controllers", "compensator"}:
                     offenders.append(f"{name}: {v.id}.{node.attr}")
     assert not offenders, offenders
+
+
+def _layer(name: str) -> int:
+    for i, layer in enumerate(LAYERS):
+        if any(name == p or name.startswith(p + ".") for p in layer):
+            return i
+    raise AssertionError(f"{name} is in no layer of tests/test_structure.py LAYERS")
+
+
+def test_every_module_imports_only_its_own_layer_or_lower():
+    g = _graph()
+    bad = [f"{n} (layer {_layer(n)}) imports {d} (layer {_layer(d)})"
+           for n in sorted(g) if n != "jaxplat" for d in sorted(g[n]) if _layer(d) > _layer(n)]
+    assert not bad, bad
+
+
+@pytest.mark.parametrize("package, forbidden", [
+    ("jaxplat.kernels", ("jaxplat.structure", "jaxplat.plant", "jaxplat.control", "jaxplat.design")),
+    ("jaxplat.runtime", ("jaxplat.structure", "jaxplat.plant", "jaxplat.control", "jaxplat.design")),
+    ("jaxplat.structure", ("jaxplat.plant", "jaxplat.control")),
+    ("jaxplat.plant", ("jaxplat.control",)),
+    ("jaxplat.control", ("jaxplat.optim", "jaxplat.paper", "jaxplat.realistic", "jaxplat.montecarlo",
+                         "jaxplat.rwa")),
+    ("jaxplat", ("jaxplat.app",)),  # nothing below app imports app
+])
+def test_package_rules(package, forbidden):
+    g = _graph()
+    inside = [n for n in g if (n == package or n.startswith(package + "."))
+              and not (package == "jaxplat" and (n.startswith("jaxplat.app") or n == "jaxplat.__main__"))]
+    assert inside
+    bad = [f"{n} imports {d}" for n in inside for d in g[n]
+           if any(d == f or d.startswith(f + ".") for f in forbidden)]
+    assert not bad, bad
+
+
+def test_at_most_15_modules_at_the_package_root():
+    root = sorted(p.name for p in PKG.glob("*.py"))
+    assert len(root) <= MAX_ROOT_MODULES, root
+    assert set(p.name for p in PKG.iterdir() if p.is_dir() and (p / "__init__.py").exists()) == {
+        "kernels", "runtime", "structure", "plant", "control", "optim", "io", "plot", "app"}
+
+
+def test_legacy_module_paths_are_aliases_not_files():
+    import jaxplat
+
+    for old, new in jaxplat.LEGACY_MODULES.items():
+        leaf = old.split(".", 1)[1]
+        assert not (PKG / f"{leaf}.py").exists() and not (PKG / leaf).exists(), f"{old} is still a file"
+        assert new in _modules(), f"{old} -> {new}: no such module"
+
+
+_LEGACY = """
+import importlib, json, sys
+import jaxplat
+out = {"after_import": sorted(m for m in sys.modules if m.startswith("jaxplat"))}
+same = {}
+for old, new in jaxplat.LEGACY_MODULES.items():
+    same[old] = importlib.import_module(old) is importlib.import_module(new)
+import jaxplat.studies.paper as sp, jaxplat.app.studies.paper as sp2
+same["jaxplat.studies.paper"] = sp is sp2
+from jaxplat.frame import element_data
+from jaxplat.structure.frame import element_data as ed2
+same["from jaxplat.frame import"] = element_data is ed2
+from jaxplat import loop, runtime
+same["from jaxplat import loop"] = loop is sys.modules["jaxplat.control.loop"]
+from jaxplat.runtime import Progress, set_blas_threads
+same["jaxplat.runtime names"] = Progress is sys.modules["jaxplat.runtime.process"].Progress
+from jaxplat.cli import main
+same["jaxplat.cli:main"] = main is sys.modules["jaxplat.app.cli"].main
+out["same"] = same
+print(json.dumps(out))
+"""
+
+
+def test_legacy_module_paths_import_the_same_module_objects():
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    p = subprocess.run([sys.executable, "-c", _LEGACY], env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["after_import"] == ["jaxplat"], out["after_import"]  # "import jaxplat" stays cheap
+    assert all(out["same"].values()), {k: v for k, v in out["same"].items() if not v}
+
+
+def test_built_in_experiments_are_package_data():
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+
+    text = (ROOT / "pyproject.toml").read_text()
+    data = tomllib.loads(text)
+    assert data["project"]["scripts"]["jaxplat"] == "jaxplat.app.cli:main"
+    assert data["tool"]["setuptools"]["package-data"] == {"jaxplat.app": ["experiments/*.toml"]}
+    assert sorted(p.stem for p in (PKG / "app" / "experiments").glob("*.toml")) == sorted(
+        ("paper", "optimize", "montecarlo", "rwa", "controllers", "robust"))
 
 
 def test_no_module_over_about_600_lines():
@@ -123,7 +234,7 @@ def test_no_module_over_about_600_lines():
 
 def test_no_process_exit_or_global_settings_in_the_library():
     for name, path in _modules().items():
-        if name in ("jaxplat.runtime", "jaxplat.cli", "jaxplat.__main__"):
+        if name in ("jaxplat.runtime.process", "jaxplat.app.cli", "jaxplat.__main__"):
             continue
         for node in ast.walk(ast.parse(path.read_text())):
             if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)):
@@ -146,8 +257,10 @@ def test_no_dangling_references_to_files_outside_the_repo():
 def test_fields_choices_match_the_library():
     import dataclasses
 
-    from jaxplat import batching, optim, scatter, statespace
-    from jaxplat.studies import fields
+    from jaxplat import optim
+    from jaxplat.app.studies import fields
+    from jaxplat.plant import scatter, statespace
+    from jaxplat.runtime import batching
 
     assert fields.STRATEGIES == batching.STRATEGIES
     assert set(fields.PARETO_BATCHING) == set(optim.PARETO_BATCHING)
@@ -158,7 +271,7 @@ def test_fields_choices_match_the_library():
 
 _FRESH = """
 import json, sys
-import jaxplat.config as c
+import jaxplat.app.config as c
 out = {}
 for kind in ("paper", "optimize", "montecarlo", "rwa"):
     r = c.resolved_config(c.load_config(kind))
@@ -179,5 +292,5 @@ def test_configs_load_in_a_fresh_interpreter_that_imported_only_config():
     assert out["montecarlo"] == sorted(base + ["montecarlo"])
     assert out["rwa"] == sorted(base + ["rwa"])
     # reading a configuration pulls in no study, optimiser or plotting code
-    assert not [m for m in out["modules"] if m.startswith(("jaxplat.optim", "jaxplat.plot", "jaxplat.studies."))
-                and m != "jaxplat.studies.fields"], out["modules"]
+    assert not [m for m in out["modules"] if m.startswith(("jaxplat.optim", "jaxplat.plot", "jaxplat.app.studies."))
+                and m != "jaxplat.app.studies.fields"], out["modules"]

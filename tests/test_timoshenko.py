@@ -1,4 +1,4 @@
-"""Tests of the Timoshenko space-frame element (jaxplat.frame, ``beam_theory="timoshenko"``).
+"""Tests of the Timoshenko space-frame element (jaxplat.structure.frame, ``beam_theory="timoshenko"``).
 
 References: Przemieniecki's closed-form uniform element (stiffness and consistent mass
 with shear and rotary inertia), the clamped-free Timoshenko beam's exact frequencies
@@ -18,10 +18,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from jaxplat import frame
 from jaxplat.design import Design, paper_design, validate_design
-from jaxplat.modal import PAPER_TABLE3_EQUATION, classify_modes, modes
-from jaxplat.piezo import element_piezo_vectors
+from jaxplat.structure import frame
+from jaxplat.structure.modal import PAPER_TABLE3_EQUATION, classify_modes, modes
+from jaxplat.structure.piezo import element_piezo_vectors
 
 E_AL, G_AL, RHO_AL, K_RECT = 73.1e9, 30e9, 2790.0, 5.0 / 6.0
 E_P, G_P, RHO_P = 109.9e9, 109.9e9 / 2.62, 7800.0

@@ -1,5 +1,5 @@
 """Stress tests of ``jit(vmap(value_and_grad(...)))`` on XLA's CPU runtime, and of
-:mod:`jaxplat.xla_runtime` (the stress tests are marked slow).
+:mod:`jaxplat.runtime.xla` (the stress tests are marked slow).
 
 Each run is a fresh Python process (the pool size is fixed when JAX's CPU backend
 starts) watched with a wall-clock limit.  A run that has not finished by then is a
@@ -33,7 +33,7 @@ if sys.argv[1] == "fixed":
     st = xla_runtime.configure()
     assert st.effective, st
 import jax.numpy as jnp
-from jaxplat.linalg import dlyap, generalized_eigh_lowest
+from jaxplat.kernels.linalg import dlyap, generalized_eigh_lowest
 
 NDOF, NMODE, DT, ZETA, CALLS = 80, 6, 1e-4, 0.02, int(sys.argv[2])
 T = jnp.eye(NDOF) + 0.02 * jax.random.normal(jax.random.PRNGKey(1), (NDOF, NDOF))

@@ -35,7 +35,7 @@ RUNS = {
 
 
 def main(argv=None) -> int:
-    from jaxplat.cli import main as cli
+    from jaxplat.app.cli import main as cli
 
     only = set(argv or sys.argv[1:]) or set(RUNS)
     with tempfile.TemporaryDirectory() as tmp:

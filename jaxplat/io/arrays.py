@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
-from ..statespace import Plant
+from ..plant.statespace import Plant
 from .files import replace_atomically
 
 __all__ = ["save_npz", "load_npz", "save_statespace", "load_statespace", "to_control"]
@@ -55,7 +55,7 @@ def _plant_arrays(plant):
 
 
 def save_statespace(path, plant, noise_psd=None, **extra) -> Path:
-    """Save a :class:`jaxplat.statespace.Plant` (``A, B, C, E`` and optional ``noise_psd``).
+    """Save a :class:`jaxplat.plant.statespace.Plant` (``A, B, C, E`` and optional ``noise_psd``).
 
     ``.mat`` paths are written with :func:`scipy.io.savemat`; anything else as
     ``.npz`` (:func:`save_npz`).  Input/output names ``u1..um``, ``w1..wq``,
@@ -90,7 +90,7 @@ def load_statespace(path):
     """Read a file written by :func:`save_statespace`.
 
     Returns:
-        ``(plant, extras)``: a :class:`jaxplat.statespace.Plant` (NumPy-backed arrays
+        ``(plant, extras)``: a :class:`jaxplat.plant.statespace.Plant` (NumPy-backed arrays
         converted with ``jnp.asarray``) and a dict of the other arrays.
     """
     import jax.numpy as jnp

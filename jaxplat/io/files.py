@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..atomic import replace_atomically, write_bytes, write_text  # noqa: F401 - re-exported
 from ..errors import NonFiniteError
+from .atomic import replace_atomically, write_bytes, write_text  # noqa: F401 - re-exported
 
 __all__ = ["json_safe", "strict_json", "write_text", "write_bytes", "replace_atomically", "as_float", "generator_version"]
 

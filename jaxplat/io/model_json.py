@@ -9,8 +9,8 @@ import numpy as np
 
 from ..design import CLAMPED_NODES, LINKED_NODES, RWA_NODE, validate_design
 from ..errors import ConfigError
-from ..frame import element_data, section_data
-from ..modal import checked_modes, classify_modes
+from ..structure.frame import element_data, section_data
+from ..structure.modal import checked_modes, classify_modes
 from .design_json import design_to_dict
 from .files import as_float, generator_version, write_text
 
@@ -31,7 +31,7 @@ def model_dict(design, n_modes: int = 6, *, frequencies: bool = True) -> dict:
     Args:
         design: a concrete :class:`jaxplat.design.Design`.
         n_modes: number of reference frequencies to include.
-        frequencies: compute ``frequencies_hz``/``mode_kinds`` with :mod:`jaxplat.modal`
+        frequencies: compute ``frequencies_hz``/``mode_kinds`` with :mod:`jaxplat.structure.modal`
             (set False to skip the eigen-solution).
     """
     validate_design(design)

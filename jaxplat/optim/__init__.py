@@ -6,7 +6,7 @@
 * :mod:`~jaxplat.optim.solver` -- the augmented-Lagrangian solver and the Pareto study;
 * :mod:`~jaxplat.optim.gradcheck` -- the finite-difference check of the whole gradient.
 
-``jaxplat run optimize`` is :mod:`jaxplat.studies.optimize`; docs/optimize.md explains
+``jaxplat run optimize`` is :mod:`jaxplat.app.studies.optimize`; docs/optimize.md explains
 the problem.  The library never enables float64; the optimisation is validated in
 float64 only.
 """

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..design import Design
-from ..runtime import Progress
+from ..runtime.process import Progress
 from .problem import (
     CONSTRAINT_NAMES,
     Limits,

@@ -1,6 +1,6 @@
 """The design model of the optimisation: FE model, Rayleigh-Ritz plant, static response, mass.
 
-The plant is :func:`jaxplat.statespace.projected_plant` (the package's one plant
+The plant is :func:`jaxplat.plant.statespace.projected_plant` (the package's one plant
 builder) on the lowest ``n_modes`` modes (default 14: every mode below 2 kHz of the
 paper design, the "full-order" spillover plant of the paper run), so the controller is
 designed *with* the piezo-beam modes near 1.0 and 1.6 kHz in the loop.  The
@@ -15,25 +15,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..constraints import constraint_map
+from ..control.response import steady_state_covariance
 from ..design import PIEZO_BEAMS, Design
-from ..disturbance import ShapingFilter, shaped_plant
-from ..frame import element_data, element_matrices, mesh, transform
-from ..response import steady_state_covariance
-from ..statespace import Plant, ReducedModel, projected_plant
+from ..plant.disturbance import ShapingFilter, shaped_plant
+from ..plant.statespace import Plant, ReducedModel, projected_plant
+from ..structure.constraints import constraint_map
+from ..structure.frame import element_data, element_matrices, mesh, transform
 
 __all__ = ["DesignModel", "design_model", "design_model_jit", "truncate", "platform_mass", "static_response",
            "shaped_covariance", "STANDARD_GRAVITY"]
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
 
-#: The design model is a :class:`~jaxplat.statespace.ReducedModel` (``fe`` holds the
+#: The design model is a :class:`~jaxplat.plant.statespace.ReducedModel` (``fe`` holds the
 #: constrained stiffness, the constraint map and the element data).
 DesignModel = ReducedModel
 
 
 def design_model(design: Design, n_modes: int = 14) -> DesignModel:
-    """FE assembly, modes and the Rayleigh-Ritz reduced plant (:func:`~jaxplat.statespace.projected_plant`)."""
+    """FE assembly, modes and the Rayleigh-Ritz reduced plant (:func:`~jaxplat.plant.statespace.projected_plant`)."""
     return projected_plant(design, n_modes)
 
 
@@ -42,10 +42,10 @@ design_model_jit = jax.jit(design_model, static_argnums=1)
 
 
 def shaped_covariance(plant: Plant, K, tau, W, Cz, filt: ShapingFilter | None):
-    """:func:`~jaxplat.response.steady_state_covariance` under the band-limited disturbance.
+    """:func:`~jaxplat.control.response.steady_state_covariance` under the band-limited disturbance.
 
-    ``filt`` (:func:`~jaxplat.disturbance.band_limit_filter`) is appended to the plant's
-    disturbance input (:func:`~jaxplat.disturbance.shaped_plant`) and ``Cz`` (r, n) is
+    ``filt`` (:func:`~jaxplat.plant.disturbance.band_limit_filter`) is appended to the plant's
+    disturbance input (:func:`~jaxplat.plant.disturbance.shaped_plant`) and ``Cz`` (r, n) is
     padded with zeros for the filter states, exactly as ``jaxplat run paper`` evaluates
     a controller (:func:`jaxplat.paper.evaluate_controller`); ``W`` is then the intensity of the
     filter's white input.  ``filt = None``: white force of intensity ``W`` held at the

@@ -21,7 +21,7 @@ One evaluation of the robust objective (:meth:`RobustProblem.evaluate_params`)::
       default, its two entries of ``g`` are then a constant -1)
 
 The objective's plant carries the truncated modes' static correction into the loop,
-also for the rate sensor (through the AA filter, :func:`jaxplat.evalplant.
+also for the rate sensor (through the AA filter, :func:`jaxplat.plant.evalplant.
 evaluation_plant_from_model`): without it the collocated quasi-static compliance of the
 local beam modes, about half of the PPF's low-frequency loop gain, is missing, and a
 design 2x-stable on the objective's plant is not on the plant with every mode.
@@ -31,7 +31,7 @@ each optimiser step sees fresh platforms.  With ``scatter`` all zero and ``S = 1
 objective is the nominal objective on the same plant (tested).  The realistic plant of
 the objective keeps the modes below ``f_obj_hz`` (default 16 kHz, above the fast-rate
 Nyquist frequency of 15.7 kHz) exactly and the rest through their static correction; the
-final design is also judged on the plant with every mode (jaxplat.studies.robust).
+final design is also judged on the plant with every mode (jaxplat.app.studies.robust).
 """
 
 from __future__ import annotations
@@ -42,11 +42,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..clearance import beam_clearance
-from ..compensator import Compensator
-from ..controllers import ppf_compensator
+from ..control.compensator import Compensator
+from ..control.controllers import ppf_compensator
 from ..design import Design, paper_design
-from ..numerics import ks_max, soft_min
+from ..kernels.numerics import ks_max, soft_min
+from ..plant.scatter import Scatter, sample_design
 from ..realistic import (
     RealisticLoop,
     n_dof,
@@ -55,7 +55,7 @@ from ..realistic import (
     realistic_margins,
     realistic_response,
 )
-from ..scatter import Scatter, sample_design
+from ..structure.clearance import beam_clearance
 from .model import STANDARD_GRAVITY, platform_mass, static_response
 from .params import Params, to_design
 
@@ -186,7 +186,7 @@ def ppf_values(theta, groups):
 
 
 def controller_of(theta, prob: RobustProblem) -> Compensator:
-    """The undelayed PPF bank of ``theta`` (:func:`jaxplat.controllers.ppf_compensator`)."""
+    """The undelayed PPF bank of ``theta`` (:func:`jaxplat.control.controllers.ppf_compensator`)."""
     g, f, z = ppf_values(theta, prob.groups)
     return ppf_compensator(g, f, z, prob.tau, prob.N, f_leak_hz=prob.f_leak_hz)
 

@@ -1,7 +1,7 @@
 """Independent judgement of a robust design: fresh Monte Carlo, exact constraints, gradient check.
 
 * :func:`validate` -- ``n`` fresh platforms (a seed the optimiser never saw), batched
-  with :func:`jaxplat.batching.run_batched` (``vmap`` by default), on the objective's
+  with :func:`jaxplat.runtime.batching.run_batched` (``vmap`` by default), on the objective's
   plant or on the plant with every mode (``full=True``); per sample the exact
   (not smoothed) constraint values, the closed- and open-loop RMS and the stability at
   1x and 2x gains.
@@ -21,10 +21,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..batching import run_batched
-from ..loop import evaluation_plant_from_model, squarings_for
-from ..scatter import sample_design, sample_key
-from ..statespace import projected_plant
+from ..control.loop import evaluation_plant_from_model, squarings_for
+from ..plant.scatter import sample_design, sample_key
+from ..plant.statespace import projected_plant
+from ..runtime.batching import run_batched
 from .params import Params, to_design
 from .robust import (
     ROBUST_CONSTRAINTS,
@@ -81,7 +81,7 @@ def validate(params: Params, prob: RobustProblem, limits: RobustLimits, n: int, 
     Returns:
         ``(samples, timing)``: dict of (n, ...) NumPy arrays (``J``, ``z_rms``,
         ``open_z_rms``, ``stable``, one entry per constraint in :data:`ROBUST_CONSTRAINTS`,
-        ...) and :func:`jaxplat.batching.run_batched`'s timing.
+        ...) and :func:`jaxplat.runtime.batching.run_batched`'s timing.
     """
     pr = full_plant_problem(prob, to_design(params, prob.base)) if full else prob
     out, timing = run_batched(_validate_one, int(n), chunk=min(int(chunk), int(n)), strategy=strategy,

@@ -13,7 +13,7 @@ steps and apply the same best-iterate rule:
   boundary it is orders of magnitude larger than elsewhere and would otherwise freeze
   Adam's second-moment estimate, ``b2 = 0.99``), Adam, the gains' step scaled by
   ``gain_lr``, a cosine learning-rate schedule; a step that reaches a non-finite merit
-  (closed loop unstable, or a mechanism) is rejected (:func:`jaxplat.numerics.tree_select`)
+  (closed loop unstable, or a mechanism) is rejected (:func:`jaxplat.kernels.numerics.tree_select`)
   and the step scale halved, a finite one grows it back towards 1 (x1.1).
 * multipliers ``lam <- max(0, lam + mu g)`` after each outer iteration but the last
   (with the last step's ``g``, when finite), ``mu <- 4 mu`` (up to ``mu_max``) when the
@@ -37,8 +37,8 @@ import numpy as np
 import optax
 
 from ..design import Design
-from ..numerics import accept_or_backtrack, tree_all_finite, tree_select
-from ..runtime import Progress
+from ..kernels.numerics import accept_or_backtrack, tree_all_finite, tree_select
+from ..runtime.process import Progress
 from .params import Params, gains_of, to_design
 from .problem import CONSTRAINT_NAMES, Limits, Problem, evaluate
 

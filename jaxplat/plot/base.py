@@ -67,7 +67,7 @@ def figure(figsize):
 
 def _geometry_arrays(design):
     from ..design import CLAMPED_NODES, LINKED_NODES, RWA_NODE
-    from ..frame import element_data
+    from ..structure.frame import element_data
 
     data = element_data(design)
     msh = data["mesh"]
@@ -208,12 +208,12 @@ def plot_modes(design, n: int = 6, scale: float | None = None, *, ncols: int | N
         scale: displacement magnification; default: the largest nodal translation of
             each mode is drawn as 20 % of the frame's size.
         ncols: panels per row (default 3).
-        modes: precomputed :class:`jaxplat.modal.Modes` (at least ``n``), optional.
+        modes: precomputed :class:`jaxplat.structure.modal.Modes` (at least ``n``), optional.
 
     Returns:
         The :class:`~matplotlib.figure.Figure`; panel titles give frequency and kind.
     """
-    from ..modal import checked_modes, classify_modes
+    from ..structure.modal import checked_modes, classify_modes
 
     m = modes if modes is not None else checked_modes(design, n)
     kinds = classify_modes(m, design)

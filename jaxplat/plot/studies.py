@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib import colors
 
-from ..disturbance import HarmonicWheel
+from ..plant.disturbance import HarmonicWheel
 from ..rwa import SENSORS, TYPES, harmonic_table
 from .base import figure, plot_geometry, style
 
@@ -250,7 +250,7 @@ def plot_controller_pareto(sweeps: dict, voltage_limit: float = 50.0):
 
 def plot_controller_frf(freqs_hz, h_open, h_closed: dict):
     """RWA vertical translation and base force per newton of vertical disturbance, open
-    loop against each structure's best closed loop (``|H|`` of :func:`jaxplat.loop.loop_frf`)."""
+    loop against each structure's best closed loop (``|H|`` of :func:`jaxplat.control.loop.loop_frf`)."""
     with style():
         fig = figure((10.0, 4.0))
         axs = fig.subplots(1, 2)

@@ -1,0 +1,219 @@
+"""``jaxplat run controllers``: controller structures on the design model and on the realistic plant.
+
+Thin driver over :mod:`jaxplat.control.loop` (evaluation plant, fast-rate sampling, periodic
+closed loop) and :mod:`jaxplat.control.controllers` (POF, DVF, low-pass DVF, PPF, lag and an
+H2-refined dynamic compensator); docs/realistic_loop.md explains the physics and the
+measured table.
+
+Design model: 6 modes, the paper's Rayleigh damping, no AA filter, zero latency.
+Evaluation plant: every mode of the FE model, ``controllers.modal_zeta`` modal damping,
+a ``controllers.delay_steps`` fast-step computation delay and an AA filter per sensor.
+Sensor: ``controllers.sensor`` (``"current"``, the paper's rate signal, or ``"charge"``, a
+charge amplifier of gain ``controllers.charge_gain``; with a charge sensor the POF row is
+dropped and PPF reads the charge signal without the leaky integrator).
+Disturbance: the paper run's (``disturbance.rms`` N RMS per axis, band-limited to
+``disturbance.f_max``).  A structure meets the target when, on the evaluation plant, it
+is stable at 2x its gains with >= 20 dB on every sensor, >= 10 dB on RWA translation and
+on base force, at <= ``controller.voltage_limit`` 3-sigma.
+
+Writes ``summary.json`` (every point of every sweep, the table rows, the target),
+``table.md``, ``plant_eval.npz``, ``controller.npz`` (the best structure) and
+``controllers/<name>.npz`` for every structure (docs/export.md), ``pareto.png`` and
+``frf.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import re
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from ... import io, plot
+from ...control.controllers import (
+    assess,
+    controller_arrays,
+    design_dynamic,
+    dvf_compensator,
+    lag_compensator,
+    lowpass_dvf_compensator,
+    pof_compensator,
+    ppf_compensator,
+)
+from ...control.loop import (
+    delay_compensator,
+    evaluation_plant,
+    loop_frf,
+    loop_response,
+    plant_eval_arrays,
+    sample_fast,
+)
+from ...plant.disturbance import band_limit_filter
+from ...plant.statespace import reduced_plant
+from .. import config as cfgmod
+from .common import paper_controller, problem_from_config, write_json
+from .fields import FIELDS as _ALL_FIELDS
+
+__all__ = ["FIELDS", "run"]
+
+#: The ``[controllers]`` keys (with their defaults).
+FIELDS = _ALL_FIELDS["controllers"]
+
+log = logging.getLogger("jaxplat")
+
+#: Gains swept per structure (chosen around each structure's 2x-gain stability limit on
+#: the paper geometry, docs/realistic_loop.md).
+SWEEPS = {
+    "POF (paper weights)": [0.03, 0.1, 0.3, 1.0],
+    "DVF": [0.03, 0.1, 0.3, 1.0, 3.0],
+    "low-pass DVF 300 Hz": [1.0, 3.0, 10.0, 30.0, 100.0],
+    "PPF 200 Hz": [2e3, 5e3, 1e4, 1.5e4, 2e4],
+    "lag 300 Hz": [1.0, 3.0, 10.0, 30.0],
+}
+
+
+def _score(m, v_limit):
+    if not (m["stable_2x"] and m.get("voltage_3sigma_v", np.inf) <= v_limit):
+        return -np.inf
+    return min(m["sensor_attenuation_db_min"] - 20, m["rwa_attenuation_db"] - 10, m["base_force_attenuation_db"] - 10)
+
+
+def _slug(name: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+
+
+def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
+    """``jaxplat run controllers`` (module docstring)."""
+    t_start = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    v_lim = float(get("controller.voltage_limit"))
+    d_cfg = cfgmod.design_from_config(cfg)
+    layout = get("controllers.layout")
+    d_des = dataclasses.replace(d_cfg, piezo=dataclasses.replace(d_cfg.piezo, layout=layout))
+    d_eval = dataclasses.replace(d_des, damping=dataclasses.replace(
+        d_des.damping, model="modal", modal_zeta=jnp.asarray(get("controllers.modal_zeta"),
+                                                             dtype=d_des.damping.modal_zeta.dtype)))
+    aa_order, aa_cut, delay = int(get("controllers.aa_order")), float(get("controllers.aa_cut_hz")), \
+        int(get("controllers.delay_steps"))
+    sensor, q_gain = get("controllers.sensor"), float(get("controllers.charge_gain"))
+    if sensor == "charge" and aa_order == 0:
+        raise cfgmod.ConfigError("controllers.sensor = 'charge' needs controllers.aa_order >= 1 (the charge rows' "
+                                 "static correction enters the loop through the AA filter)")
+    _, prob = problem_from_config(cfg, d_des)  # the paper run's sampling, weights and disturbance
+    tau, N, W = prob.tau, prob.N, prob.W
+    sk = dict(sensor=sensor, charge_gain=q_gain)
+    ev_des = evaluation_plant(d_des, n_modes=prob.reduced.n_modes, static=False, **sk)
+    ev_eval = evaluation_plant(d_eval, aa_order=aa_order, aa_cut_hz=aa_cut, full=reduced_plant(d_eval, f_max_hz=np.inf),
+                               **sk)
+    fs = {"design_model": sample_fast(ev_des, tau, N, W), "evaluation_plant": sample_fast(ev_eval, tau, N, W)}
+    lag = {"design_model": 0, "evaluation_plant": delay}
+    op = {k: loop_response(v, dvf_compensator(0.0, tau, N)) for k, v in fs.items()}
+    log.info("controllers: tau = %.4g s, N = %d; evaluation plant %d modes, %d states", tau, N, ev_eval.n_modes,
+             ev_eval.plant.A.shape[0])
+    K = paper_controller(cfg, prob).K
+    builders = {
+        "POF (paper weights)": lambda s: pof_compensator(K * s, tau),
+        "DVF": lambda g: dvf_compensator(g, tau, N),
+        "low-pass DVF 300 Hz": lambda g: lowpass_dvf_compensator(g, 300.0, 0.7, tau, N),
+        "PPF 200 Hz": lambda g: ppf_compensator(g, 200.0, 0.7, tau, N),
+        "lag 300 Hz": lambda g: lag_compensator(g, 300.0, tau, N),
+    }
+    sweeps_of = dict(SWEEPS)
+    if sensor == "charge":
+        # the POF gains are designed for the paper's rate signal: not applicable.  PPF reads the
+        # charge (strain) signal directly; its gains are the rate sweep's times G_c / G_q, the
+        # same loop gain as the integrated rate signal above the leak frequency.
+        builders.pop("POF (paper weights)")
+        s_q = float(d_des.piezo.gc) / q_gain
+        builders["PPF 200 Hz"] = lambda g: ppf_compensator(g, 200.0, 0.7, tau, N, integrate=False)
+        sweeps_of["PPF 200 Hz"] = [g * s_q for g in SWEEPS["PPF 200 Hz"]]
+    sweeps, rows, best = {}, [], {}
+    for name, build in builders.items():
+        pts = []
+        for g in sweeps_of[name]:
+            c = build(g)
+            pts.append(dict(gain=float(g), **{k: assess(fs[k], delay_compensator(c, lag[k]), op[k], v_lim)
+                                             for k in fs}))
+        sweeps[name] = pts
+        scores = [_score(p["evaluation_plant"], v_lim) for p in pts]
+        i = int(np.argmax(scores)) if np.isfinite(max(scores)) else (len(pts) - 1 if name.startswith("POF") else 0)
+        rows.append(dict(structure=name, **pts[i]))
+        best[name] = build(pts[i]["gain"])
+        log.info("controllers: %s done", name)
+    # a general dynamic compensator: the best low-pass DVF refined by gradient on the design
+    # model's H2 cost (with the evaluation plant's delay), then judged like the others
+    steps = int(get("controllers.h2_steps"))
+    if steps > 0:
+        fs_h2 = sample_fast(ev_des, tau, N, W, shaped=False, noise="held")
+        try:
+            c_h2, hist = design_dynamic(fs_h2, best["low-pass DVF 300 Hz"], prob.Q, prob.R, steps=steps,
+                                        learning_rate=0.02, delay=delay)
+            pt = dict(gain=1.0, h2_cost=[float(hist[0]), float(hist[-1])],
+                      **{k: assess(fs[k], delay_compensator(c_h2, lag[k]), op[k], v_lim) for k in fs})
+            sweeps["H2-refined dynamic"] = [pt]
+            rows.append(dict(structure="H2-refined dynamic", **pt))
+            best["H2-refined dynamic"] = c_h2
+        except ValueError as exc:  # the start was not stabilising on the design model
+            log.warning("controllers: H2 refinement skipped: %s", exc)
+
+    ranked = sorted(rows, key=lambda r: -_score(r["evaluation_plant"], v_lim)
+                    if np.isfinite(_score(r["evaluation_plant"], v_lim)) else np.inf)
+    top = ranked[0]["structure"]
+    (out / "controllers").mkdir(exist_ok=True)
+    for name, comp in best.items():
+        io.save_npz(out / "controllers" / f"{_slug(name)}.npz",
+                    **controller_arrays(comp, K if name.startswith("POF") else None))
+    io.save_npz(out / "controller.npz", **controller_arrays(best[top], K if top.startswith("POF") else None))
+    arrs = plant_eval_arrays_of(ev_eval, prob)
+    io.save_npz(out / "plant_eval.npz", **arrs)
+    io.write_text(out / "table.md", _table(rows) + "\n")
+    summary = dict(
+        layout=layout, sensor=sensor, charge_gain_v_per_c=q_gain if sensor == "charge" else None,
+        tau=tau, N=N, delay_steps=delay, aa_filter=dict(order=aa_order, cut_hz=aa_cut),
+        modal_zeta=float(get("controllers.modal_zeta")), n_states_evaluation_plant=int(ev_eval.plant.A.shape[0]),
+        voltage_limit_v=v_lim, rows=rows, sweeps=sweeps, best_structure=top,
+        target_met=bool(any(r["evaluation_plant"]["meets_target"] for r in rows)),
+        notes=("attenuation = 20 log10(open / closed) RMS over the fast instants, worst axis for RWA translation "
+               "and base force; unstable loops have no attenuation"),
+    )
+    if get("output.plots"):
+        dpi = int(get("output.dpi"))
+        plot.save(plot.plot_controller_pareto(sweeps, v_lim), out / "pareto.png", dpi)
+        fsw = sample_fast(ev_eval, tau, N, W, shaped=False)
+        freqs = np.logspace(0, np.log10(0.45 / float(fsw.delta)), 400)
+        h_open = np.abs(np.asarray(loop_frf(fsw, dvf_compensator(0.0, tau, N), freqs)))
+        closed = {n: np.abs(np.asarray(loop_frf(fsw, delay_compensator(best[n], delay), freqs)))
+                  for n in best if not n.startswith("POF")}
+        plot.save(plot.plot_controller_frf(freqs, h_open, closed), out / "frf.png", dpi)
+    summary["wall_time_s"] = time.perf_counter() - t_start
+    write_json(out / "summary.json", summary, indent=1)
+    return summary
+
+
+def plant_eval_arrays_of(ev, prob) -> dict:
+    """``plant_eval.npz`` arrays of an evaluation plant under the paper run's disturbance."""
+    return plant_eval_arrays(ev, np.asarray(prob.W), band_limit_filter(prob.f_max, q=prob.W.shape[0]))
+
+
+def _table(rows) -> str:
+    def f(m, k):
+        return f"{m[k]:.1f}" if k in m else "unstable"
+
+    lines = ["| structure | gain | plant | sensors 1-4 / 5-8 (dB, worst) | RWA (dB) | base (dB) | 3 sigma V | rho "
+             "| rho at 2x | target |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        for k, label in (("design_model", "design model"), ("evaluation_plant", "evaluation plant")):
+            m = r[k]
+            s = m.get("sensor_attenuation_db")
+            sens = f"{min(s[:4]):.1f} / {min(s[4:]):.1f}" if s else "unstable"
+            tgt = ("yes" if m["meets_target"] else "no") if k == "evaluation_plant" else "-"
+            lines.append(f"| {r['structure']} | {r['gain']:.3g} | {label} | {sens} | {f(m, 'rwa_attenuation_db')} "
+                         f"| {f(m, 'base_force_attenuation_db')} | {f(m, 'voltage_3sigma_v')} "
+                         f"| {m['spectral_radius']:.6f} | {m['spectral_radius_2x']:.6f} | {tgt} |")
+    return "\n".join(lines)

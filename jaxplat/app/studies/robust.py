@@ -1,0 +1,326 @@
+"""``jaxplat run robust``: robust joint optimisation of shape, layout and PPF controller.
+
+Thin driver over :mod:`jaxplat.optim.robust` (the problem), :func:`jaxplat.optim.optimize`
+(the package's one augmented-Lagrangian loop, with its stopping rule) and
+:mod:`jaxplat.optim.robust_check` (fresh Monte Carlo, exact constraints, gradient
+check); docs/robust.md describes the problem, every output and the measured result.
+
+Writes ``summary.json``, ``history.json``, ``design.json``, ``model.json``,
+``plant_eval.npz`` (the final design's evaluation plant, every mode), ``controller.npz``
+(the PPF bank in the periodic compensator form), ``samples.npz`` (the validation
+samples), ``history.png``, ``frf.png``, ``geometry_before_after.png`` and, with
+``robust.pareto``, ``pareto.json`` and ``pareto.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ... import io, plot
+from ...control.controllers import controller_arrays
+from ...control.loop import (
+    delay_compensator,
+    evaluation_plant,
+    loop_frf,
+    plant_eval_arrays,
+    sample_fast,
+    scale_compensator,
+)
+from ...design import paper_design
+from ...optim import init_params, optimize, pareto, stack_limits
+from ...optim.problem import paper_sampling
+from ...optim.robust import (
+    ROBUST_CONSTRAINTS,
+    controller_of,
+    cvar,
+    make_robust_problem,
+    ppf_theta,
+    ppf_values,
+)
+from ...optim.robust_check import constraint_table, gradient_check, statistics, validate
+from ...plant.disturbance import band_limit_filter
+from ...plant.scatter import Scatter
+from ...plant.statespace import reduced_plant
+from ...realistic import realistic_design
+from ...runtime.batching import fallback_record
+from .. import config as cfgmod
+from .common import write_json
+from .fields import FIELDS as _ALL_FIELDS
+from .montecarlo import scatter_from_config
+
+__all__ = ["FIELDS", "run", "robust_problem_from_config", "load_run"]
+
+#: The ``[robust]`` keys (with their defaults).
+FIELDS = _ALL_FIELDS["robust"]
+
+log = logging.getLogger("jaxplat")
+
+
+def robust_problem_from_config(cfg: dict, base=None):
+    """:func:`jaxplat.optim.robust.make_robust_problem` with every setting read from a configuration.
+
+    The sampling (tau, N) and the disturbance are the paper run's (``[controller]``,
+    ``[disturbance]``); the scatter is ``[montecarlo.scatter]`` scaled by ``montecarlo.scale``.
+    """
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    base = base if base is not None else cfgmod.design_from_config(cfg)
+    paper = paper_design(base.n_sub, dtype=base.geometry.radius.dtype, beam_theory=base.beam_theory)
+    tau, N, W = paper_sampling(paper, tau=get("controller.tau"), N=get("controller.N"),
+                               n_modes=get("controller.n_modes"), samples_per_period=get("controller.samples_per_period"),
+                               rms=get("disturbance.rms"), f_max=get("disturbance.f_max"))
+    groups = (0, 0, 0, 0, 1, 1, 1, 1) if get("robust.groups") == "pairs" else tuple(range(8))
+    r = lambda k: float(get(f"robust.{k}"))  # noqa: E731
+    return make_robust_problem(
+        base, tau=tau, N=N, W=W, layout=get("robust.layout"), modal_zeta=r("modal_zeta"), f_obj_hz=r("f_obj_hz"),
+        aa_order=int(get("robust.aa_order")), aa_cut_hz=r("aa_cut_hz"), delay_steps=int(get("robust.delay_steps")),
+        f_band=float(get("disturbance.f_max")), samples=int(get("robust.samples")), risk=get("robust.risk"),
+        alpha=r("alpha"), objective=get("robust.objective"), scatter=scatter_from_config(cfg),
+        seed=int(get("experiment.seed")), groups=groups, load_factor=r("load_factor"),
+        voltage_limit=float(get("controller.voltage_limit")), field_limit=r("field_limit"),
+        deflection_limit=r("deflection_limit"), allowable_stress=r("allowable_stress"),
+        pzt_stress_limit=r("pzt_stress_limit"), mass_ratio=r("mass_ratio"), f1_min=r("f1_min"),
+        clearance_min=r("clearance_min"), decay_rate_min=r("decay_rate_min"),
+        decay_rate_2x_min=r("decay_rate_2x_min"), full_plant_guard=bool(get("robust.full_plant_guard")))
+
+
+def load_run(run_dir):
+    """The problem, limits, final design and PPF parameters of a finished ``jaxplat run robust --out RUN``.
+
+    Reads ``config.json`` (the problem as the run built it), ``design.json`` (the final
+    design, with the problem's modal damping) and ``summary.json``'s ``controller_final``
+    (the PPF gain, frequency and damping per channel, back to the parameters ``theta``
+    (n_groups, 3) of :func:`jaxplat.optim.robust.ppf_theta`).
+
+    Returns:
+        ``(prob, limits, design, theta)``.
+    """
+    run = Path(run_dir)
+    cfg = json.loads((run / "config.json").read_text())
+    prob, limits = robust_problem_from_config(cfg)
+    design = realistic_design(io.load_design(run / "design.json"), float(cfgmod.get(cfg, "robust.modal_zeta")))
+    c = json.loads((run / "summary.json").read_text())["controller_final"]
+    first = [prob.groups.index(k) for k in range(max(prob.groups) + 1)]  # one channel per group
+    theta = jnp.stack([ppf_theta(c["gain"][i], c["f_hz"][i], c["zeta"][i], n_groups=1,
+                                 dtype=design.geometry.radius.dtype)[0] for i in first])
+    return prob, limits, design, theta
+
+
+def _nominal(params, prob, limits, full: bool):
+    """The nominal platform (no scatter) of ``params``: one :func:`validate` sample."""
+    p0 = dataclasses.replace(prob, scatter=Scatter().scaled(0.0))
+    s, _ = validate(params, p0, limits, 1, full=full, strategy="loop")
+    z, z0 = s["z_rms"][0], s["open_z_rms"][0]
+    p = 8
+    with np.errstate(divide="ignore"):
+        own = 20 * np.log10(z0 / z)
+        rp = np.concatenate([np.asarray(prob.ref["sensors"]), np.asarray(prob.ref["rwa"]),
+                             np.asarray(prob.ref["base"])])
+        rep = 20 * np.log10(rp / z)
+    stable = bool(s["stable"][0]) and bool(np.all(np.isfinite(z)))
+    out = dict(stable=stable, stable_2x=bool(s["decay_rate_2x"][0] > 0), n_states_plant=int(s["n_states"]),
+               spectral_radius=float(s["spectral_radius"][0]), spectral_radius_2x=float(s["spectral_radius_2x"][0]),
+               voltage_3sigma_v=float(s["actuator_voltage_3sigma"][0]),
+               constraints=constraint_table(s, limits))
+    if stable:
+        out.update(attenuation_db=own[:p].tolist(), rwa_attenuation_db=float(own[p:p + 3].min()),
+                   base_force_attenuation_db=float(own[p + 3:p + 6].min()),
+                   rwa_attenuation_db_re_paper=float(rep[p:p + 3].min()),
+                   base_force_attenuation_db_re_paper=float(rep[p + 3:p + 6].min()),
+                   base_force_attenuation_db_axes=own[p + 3:p + 6].tolist())
+    return out
+
+
+def _objective_on(params, prob, limits, n, seed):
+    """Risk measure of the objective over ``n`` fixed samples (the convergence check)."""
+    s, _ = validate(params, prob, limits, n, seed=seed)
+    J = jnp.asarray(s["J"])
+    return float(jnp.mean(J) if prob.risk == "mean" else cvar(J, prob.alpha))
+
+
+def _ppf_report(theta, prob) -> dict:
+    g, f, z = (np.asarray(x).tolist() for x in ppf_values(jnp.asarray(theta), prob.groups))
+    return dict(gain=g, f_hz=f, zeta=z, f_leak_hz=prob.f_leak_hz, delay_steps=prob.delay_steps)
+
+
+def _pareto(prob, limits, res, field, levels, get, scale=1.0):
+    prob_p = dataclasses.replace(prob, samples=int(get("robust.pareto_samples")))
+    vals = [float(v) * scale for v in levels]
+    pts_raw = pareto(prob_p, res.params, limits, field, vals, steps=int(get("robust.pareto_steps")), outer=2,
+                     learning_rate=0.3 * float(get("robust.learning_rate")), gain_lr=float(get("robust.gain_lr")),
+                     lam0=res.lam, mu0=res.mu, batch="vmap", quiet=True)
+    pts = []
+    for lvl, (v, p, _J, g) in zip(levels, pts_raw, strict=True):
+        lim = jax.tree_util.tree_map(lambda x: x[0], stack_limits(limits, field, [v]))
+        s, _ = validate(p, prob, lim, int(get("robust.pareto_validation_samples")))
+        st = statistics(s, lim, prob.ref)
+        q = st.get("quantiles", {})
+        pts.append(dict(level=float(lvl), limit_si=float(v), feasible_fraction=st["all_constraints_fraction"],
+                        stable_2x_fraction=st["stable_2x_fraction"],
+                        base_force_attenuation_db_re_paper=q.get("base_force_attenuation_db_re_paper"),
+                        voltage_3sigma_v=q.get("voltage_3sigma_v"),
+                        active_constraints=[k for k, gi in zip(ROBUST_CONSTRAINTS, np.asarray(g), strict=True)
+                                            if gi > -0.02]))
+    return pts
+
+
+def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
+    """``jaxplat run robust --out DIR`` (module docstring)."""
+    t_start = time.perf_counter()
+    timings = {}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    bar_quiet = bool(quiet or not get("robust.progress"))
+    prob, limits = robust_problem_from_config(cfg)
+    n_groups = max(prob.groups) + 1
+    dt = prob.base.geometry.radius.dtype
+    theta0 = ppf_theta(float(get("robust.ppf_gain")), float(get("robust.ppf_f_hz")), float(get("robust.ppf_zeta")),
+                       n_groups, dt)
+    params0 = init_params(prob.base, theta0, mode=get("robust.mode"), split=True, gain_scale=1.0)
+    timings["setup_s"] = time.perf_counter() - t_start
+    log.info("robust: %d samples/step (%s), objective plant %d modes + static correction, tau = %.4g s, N = %d",
+             prob.samples, prob.risk, prob.n_modes, prob.tau, prob.N)
+
+    t0 = time.perf_counter()
+    start = dict(objective_plant=_nominal(params0, prob, limits, False), full_plant=_nominal(params0, prob, limits, True))
+    timings["baseline_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    res = optimize(prob, limits, params0, steps=int(get("robust.steps")), outer=int(get("robust.outer")),
+                   learning_rate=float(get("robust.learning_rate")), gain_lr=float(get("robust.gain_lr")),
+                   mu0=float(get("robust.mu0")), mu_max=float(get("robust.mu_max")), quiet=bar_quiet,
+                   stop_tol_db=float(get("robust.stop_tol_db")), continue_fraction=0.25)
+    timings["optimisation_s"] = time.perf_counter() - t0
+    steps_run = res.outer_run * max(int(get("robust.steps")) // int(get("robust.outer")), 1)
+
+    t0 = time.perf_counter()
+    n_conv = int(get("robust.convergence_samples"))
+    j_fin = _objective_on(res.params, prob, limits, n_conv, 7_000_001)
+    j_more = _objective_on(res.continued["params"], prob, limits, n_conv, 7_000_001) if res.continued else None
+    j_ini = _objective_on(params0, prob, limits, n_conv, 7_000_001)
+    gain_more = None if j_more is None else float(10 * np.log10(j_fin / j_more))
+    convergence = dict(
+        rule=f"stop when a feasible subproblem's best improves by < {float(get('robust.stop_tol_db'))} dB",
+        stopped_early=bool(res.stopped_early), outer_iterations=int(res.outer_run), steps=int(steps_run),
+        check_steps=None if res.continued is None else int(res.continued["steps"]),
+        check_samples=n_conv, objective_db_initial=float(10 * np.log10(j_ini)),
+        objective_db_final=float(10 * np.log10(j_fin)),
+        objective_db_after_more_steps=None if j_more is None else float(10 * np.log10(j_more)),
+        gain_db_from_more_steps=gain_more, converged=bool(gain_more is not None and gain_more < 0.1))
+    timings["convergence_check_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    final = dict(objective_plant=_nominal(res.params, prob, limits, False),
+                 full_plant=_nominal(res.params, prob, limits, True))
+    n_val = int(get("robust.validation_samples"))
+    samples, timing = validate(res.params, prob, limits, n_val, chunk=int(get("robust.chunk")),
+                               progress=not bar_quiet)
+    mc = statistics(samples, limits, prob.ref)
+    mc.update(plant=f"objective plant ({prob.n_modes} modes exactly, the rest statically)",
+              batching=dict(strategy=timing["strategy"], chunk=timing["chunk"], devices=timing["devices"],
+                            **fallback_record(timing)),
+              run_s=timing["run_s"], constraints=constraint_table(samples, limits))
+    n_full = min(int(get("robust.full_plant_samples")), n_val)
+    mc_full = None
+    if n_full > 0:
+        sf, _ = validate(res.params, prob, limits, n_full, full=True, chunk=int(get("robust.chunk")))
+        mc_full = statistics(sf, limits, prob.ref)
+        mc_full["plant"] = f"every mode ({prob.n_all})"
+    timings["validation_s"] = time.perf_counter() - t0
+
+    grad = None
+    if get("robust.gradient_check"):
+        t0 = time.perf_counter()
+        grad = gradient_check(res.params, dataclasses.replace(prob, samples=int(get("robust.gradient_check_samples"))),
+                              limits)
+        timings["gradient_check_s"] = time.perf_counter() - t0
+        log.info("robust gradient check: max relative error %.2e over %d entries", grad["max_rel_error"],
+                 grad["n_entries"])
+
+    pareto_res = None
+    if get("robust.pareto"):
+        t0 = time.perf_counter()
+        pareto_res = dict(
+            voltage=_pareto(prob, limits, res, "voltage", np.asarray(get("robust.pareto_voltages")).tolist(), get),
+            mass=_pareto(prob, limits, res, "mass", np.asarray(get("robust.pareto_mass_ratios")).tolist(), get,
+                         scale=float(limits.mass) / float(get("robust.mass_ratio"))))
+        timings["pareto_s"] = time.perf_counter() - t0
+        write_json(out / "pareto.json", pareto_res, undefined={"voltage": "unstable points", "mass": "unstable points"})
+
+    # files
+    d_eval = res.design
+    ev = evaluation_plant(d_eval, aa_order=prob.aa_order, aa_cut_hz=prob.aa_cut_hz,
+                          full=reduced_plant(d_eval, f_max_hz=np.inf))
+    comp = controller_of(res.params.gains, prob)
+    io.save_design(res.design, out / "design.json")
+    io.export_json(res.design, out / "model.json")
+    io.save_npz(out / "plant_eval.npz", **plant_eval_arrays(ev, np.asarray(prob.W),
+                                                            band_limit_filter(prob.f_band, q=prob.W.shape[0])))
+    io.save_npz(out / "controller.npz", **controller_arrays(comp), delay_steps=np.asarray(prob.delay_steps),
+                N=np.asarray(prob.N))
+    io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
+    io.write_text(out / "history.json", json.dumps(res.history))
+    if get("output.plots"):
+        t0 = time.perf_counter()
+        dpi = int(get("output.dpi"))
+        h = {"objective (dB re paper open loop)": res.history["objective_db"],
+             "worst normalised constraint": res.history["worst_constraint"],
+             **{f"g: {k}": res.history[k] for k in ROBUST_CONSTRAINTS}}
+        plot.save(plot.plot_history(h, title=f"Robust optimisation ({prob.risk}, S = {prob.samples})"),
+                  out / "history.png", dpi)
+        fsw = sample_fast(ev, prob.tau, prob.N, prob.W, shaped=False)
+        freqs = np.logspace(0, np.log10(0.45 / float(fsw.delta)), 200)
+        zero = scale_compensator(delay_compensator(comp, prob.delay_steps), 0.0)
+        h_open = np.abs(np.asarray(loop_frf(fsw, zero, freqs)))
+        closed = {"optimised PPF": np.abs(np.asarray(loop_frf(fsw, delay_compensator(comp, prob.delay_steps), freqs)))}
+        plot.save(plot.plot_controller_frf(freqs, h_open, closed), out / "frf.png", dpi)
+        plot.save(plot.plot_geometry_pair(res.design0, res.design), out / "geometry_before_after.png", dpi)
+        if pareto_res:
+            plot.save(plot.plot_robust_pareto(pareto_res), out / "pareto.png", dpi)
+        timings["plots_s"] = time.perf_counter() - t0
+
+    b0 = start["full_plant"].get("base_force_attenuation_db")
+    b1 = final["full_plant"].get("base_force_attenuation_db")
+    cons = mc["constraints"]
+    targets = dict(
+        base_force_gain_db_full_plant_nominal=None if (b0 is None or b1 is None) else float(b1 - b0),
+        beats_start_by_10db=bool(b0 is not None and b1 is not None and b1 - b0 >= 10.0),
+        all_constraints_fraction=mc["all_constraints_fraction"],
+        at_least_99pct_feasible_and_2x_stable=bool(mc["all_constraints_fraction"] >= 0.99
+                                                   and mc["stable_2x_fraction"] >= 0.99),
+        full_plant_all_constraints_fraction=None if mc_full is None else mc_full["all_constraints_fraction"],
+        full_plant_stable_2x_fraction=None if mc_full is None else mc_full["stable_2x_fraction"],
+        converged=convergence["converged"])
+    if grad is not None:
+        targets["gradient_within_1e-5"] = bool(grad["max_rel_error"] <= 1e-5)
+    summary = dict(
+        objective_name=prob.objective, risk=prob.risk, alpha=prob.alpha, samples_per_step=prob.samples,
+        objective_definition=(f"{prob.risk} over the samples of mean over the axes of (closed-loop RMS / the paper "
+                              "design's nominal open-loop RMS)^2, realistic plant (modal damping, AA filter, "
+                              f"{prob.delay_steps}-step delay, {prob.n_modes} modes + static correction)"),
+        objective_initial=float(j_ini), objective_final=float(j_fin),
+        attenuation_db_initial=start["objective_plant"].get("attenuation_db"),
+        attenuation_db_final=final["objective_plant"].get("attenuation_db"),
+        attenuation_definition="20 log10(own open-loop RMS / closed-loop RMS), nominal platform, objective plant",
+        rwa_attenuation_db=final["objective_plant"].get("rwa_attenuation_db"),
+        base_force_attenuation_db=final["objective_plant"].get("base_force_attenuation_db"),
+        start=start, final=final, constraints=final["objective_plant"]["constraints"],
+        montecarlo=mc, montecarlo_full_plant=mc_full, convergence=convergence, gradient_check=grad,
+        pareto=pareto_res, targets=targets, controller_initial=_ppf_report(theta0, prob),
+        controller_final=_ppf_report(res.params.gains, prob),
+        split_initial=float(np.asarray(prob.base.piezo.split)), split_final=float(np.asarray(res.design.piezo.split)),
+        multipliers={k: float(v) for k, v in zip(ROBUST_CONSTRAINTS, res.lam, strict=True)}, penalty=res.mu,
+        layout=prob.base.piezo.layout, tau=prob.tau, N=prob.N, n_modes_objective_plant=prob.n_modes,
+        full_plant_guard=prob.full_plant_guard,
+        n_modes_all=prob.n_all, squarings=prob.squarings, constraints_worst_sample=cons, timings=timings)
+    summary["wall_time_s"] = time.perf_counter() - t_start
+    write_json(out / "summary.json", summary, undefined={"pareto": "unstable points"})
+    return summary

@@ -1,0 +1,193 @@
+"""``jaxplat run rwa``: wheel-speed sweep, open vs closed loop with the paper's POF design.
+
+Thin driver over :mod:`jaxplat.rwa` (harmonic response, sweep, time-simulation check)
+and :mod:`jaxplat.plot` (waterfall, Campbell, RMS vs speed); docs/rwa.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ... import io, plot
+from ...control.pof import closed_loop
+from ...control.sampling import sample
+from ...kernels.linalg import spectral_radius
+from ...plant.disturbance import HarmonicWheel, imbalance_wheel, ithaco_e_wheel
+from ...runtime.process import Watchdog, blas_threads
+from ...rwa import (
+    BASE_FORCE,
+    OUTPUT_LABELS,
+    RWA_MOTION,
+    SENSORS,
+    harmonic_table,
+    mode_crossings,
+    output_matrix,
+    rss,
+    simulate_wheel,
+    sweep,
+    wheel_plant,
+)
+from .. import config as cfgmod
+from .common import paper_controller, problem_from_config, write_json
+from .fields import FIELDS as _ALL_FIELDS
+
+__all__ = ["FIELDS", "run", "wheel_from_config"]
+
+#: The ``[rwa]`` keys (with their defaults).
+FIELDS = _ALL_FIELDS["rwa"]
+
+log = logging.getLogger("jaxplat")
+
+
+def _get(cfg, key):
+    return cfgmod.get(cfg, key)
+
+
+def wheel_from_config(cfg) -> HarmonicWheel:
+    """The wheel disturbance model of a configuration (``rwa.wheel``)."""
+    if _get(cfg, "rwa.wheel") == "imbalance":
+        return imbalance_wheel(float(_get(cfg, "rwa.Us_gcm")), float(_get(cfg, "rwa.Ud_gcm2")))
+    return ithaco_e_wheel()
+
+
+def _summary_block(sw, prefix):
+    rms = sw["rms"]
+    return {
+        f"{prefix}sensor_rms_v": rms[:, SENSORS].tolist(),
+        f"{prefix}sensor_rss_v": rss(rms, SENSORS).tolist(),
+        f"{prefix}rwa_motion_rms": rms[:, RWA_MOTION].tolist(),
+        f"{prefix}rwa_translation_rss_m": rss(rms, slice(8, 11)).tolist(),
+        f"{prefix}rwa_rotation_rss_rad": rss(rms, slice(11, 14)).tolist(),
+        f"{prefix}base_force_rms_n": rms[:, BASE_FORCE].tolist(),
+        f"{prefix}base_force_rss_n": rss(rms, BASE_FORCE).tolist(),
+    }
+
+
+def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
+    """``jaxplat run rwa``: wheel-speed sweep open vs closed loop with the paper's POF design.
+
+    The controller is designed as in ``jaxplat run paper`` (paper weights).  Writes
+    ``summary.json``, ``sweep.npz`` and ``waterfall.png``, ``waterfall_base_force.png``,
+    ``campbell.png``, ``sweep_rms.png``.
+    """
+    t_start = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    design = cfgmod.design_from_config(cfg)
+    with blas_threads(int(_get(cfg, "rwa.blas_threads"))), Watchdog(300.0, None, "rwa") as wd:
+        return _run_rwa(cfg, out, quiet, design, wd, t_start)
+
+
+def _run_rwa(cfg, out, quiet, design, wd, t_start):
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    wd.phase("nominal problem")
+    log.info("rwa: building the nominal problem and designing the POF controller")
+    _, prob = problem_from_config(cfg, design)
+    res = paper_controller(cfg, prob)
+    K = res.K
+    wd.phase("sweep")
+    log.info("rwa: sweep of %d speeds", int(_get(cfg, "rwa.n_rpm")))
+    which = _get(cfg, "rwa.plant")
+    red = prob.reduced if which == "reduced" else prob.full
+    plant = wheel_plant(red, design.n_sub)
+    Cz = output_matrix(red)
+    wheel = wheel_from_config(cfg)
+    rpm = np.linspace(float(_get(cfg, "rwa.rpm_min")), float(_get(cfg, "rwa.rpm_max")), int(_get(cfg, "rwa.n_rpm")))
+    sw_o = sweep(plant, jnp.zeros_like(K), prob.tau, wheel, rpm, Cz)
+    sw_c = sweep(plant, K, prob.tau, wheel, rpm, Cz)
+    sys_eval = prob.sys if which == "reduced" else sample(red.plant, prob.tau, prob.N)
+    rho = float(spectral_radius(closed_loop(sys_eval, K, red.plant.C)))
+    mode_f = np.asarray(prob.reduced.omega) / (2 * np.pi)
+    cross = mode_crossings(mode_f, wheel, rpm[-1], rpm[0])
+
+    def worst(vals):
+        v = np.asarray(vals)
+        i = int(np.argmax(v))
+        return dict(rpm=float(rpm[i]), value=float(v[i]))
+
+    blk_o, blk_c = _summary_block(sw_o, "open_"), _summary_block(sw_c, "closed_")
+    worst_case = {}
+    for name, key in (("sensor_rss_v", "sensor_rss_v"), ("rwa_translation_rss_m", "rwa_translation_rss_m"),
+                      ("base_force_rss_n", "base_force_rss_n")):
+        worst_case[name] = dict(open=worst(blk_o["open_" + key]), closed=worst(blk_c["closed_" + key]))
+    att = {}
+    for name, sl in (("sensor_rss", SENSORS), ("rwa_translation_rss", slice(8, 11)), ("base_force_rss", BASE_FORCE)):
+        o, c = rss(sw_o["rms"], sl), rss(sw_c["rms"], sl)
+        ok = (o > 0) & (c > 0)
+        db = np.full(o.shape, np.nan)
+        db[ok] = 20 * np.log10(o[ok] / c[ok])
+        att[name] = db
+    # time-simulation check at one speed
+    check = None
+    secs = float(_get(cfg, "rwa.check_seconds"))
+    if secs > 0:
+        wd.phase("time-simulation check")
+        log.info("rwa: time-simulation check at %.0f rpm", float(_get(cfg, "rwa.check_rpm")))
+        rpm_c = float(_get(cfg, "rwa.check_rpm"))
+        H = harmonic_table(wheel)[0].size
+        phases = np.asarray(jax.random.uniform(jax.random.PRNGKey(int(get("disturbance.seed"))), (H,),
+                                               maxval=2 * np.pi))
+        check = {}
+        for name, Kx in (("open", jnp.zeros_like(K)), ("closed", K)):
+            t, z, zp = simulate_wheel(plant, Kx, prob.tau, wheel, rpm_c, phases, secs, Cz)
+            scale = np.max(np.abs(zp), axis=0)
+            scale = np.where(scale > 0, scale, 1.0)
+            check[name] = dict(max_rel_error=float(np.max(np.abs(z - zp) / scale)),
+                               sim_rms_sensor_rss_v=float(rss(np.sqrt(np.mean(z**2, 0)), SENSORS)))
+        check["rpm"] = rpm_c
+        check["seconds"] = secs
+        check["note"] = ("exact simulation (wheel as exosystem) started in the predicted periodic steady "
+                         "state; max_rel_error is the largest deviation from the predicted waveform, per "
+                         "output relative to its peak")
+    summary = dict(
+        wheel=dict(name=wheel.name, unverified=list(wheel.unverified), kind=_get(cfg, "rwa.wheel")),
+        plant=which, n_states=int(plant.n_states), tau=prob.tau, N=prob.N,
+        closed_loop_spectral_radius=rho,
+        mode_frequencies_hz=mode_f.tolist(),
+        rpm=rpm.tolist(),
+        output_labels=list(OUTPUT_LABELS),
+        **blk_o, **blk_c,
+        attenuation_db=dict((k, [None if not np.isfinite(x) else float(x) for x in v]) for k, v in att.items()),
+        worst_case_speed=worst_case,
+        closed_actuator_rms_v=sw_c["voltage_rms"].tolist(),
+        closed_actuator_peak_bound_v=sw_c["voltage_peak_bound"].tolist(),
+        closed_actuator_worst=dict(rms=worst(np.max(sw_c["voltage_rms"], axis=1)),
+                                   peak_bound=worst(np.max(sw_c["voltage_peak_bound"], axis=1))),
+        crossings=cross,
+        time_simulation_check=check,
+        notes=("RMS over the fast instants of the sampled-data loop, expected over the random harmonic "
+               "phases: sqrt(sum_i a_i^2 mean_l |y_il|^2 / 2) (independent harmonics). Open loop = the "
+               "continuous FRF; closed loop = lifted periodic response (zeroth harmonic for the "
+               "waterfall, exact fast-instant mean square for RMS). See jaxplat/rwa.py."),
+    )
+    summary["wall_time_s"] = time.perf_counter() - t_start
+    io.save_npz(out / "sweep.npz", rpm=rpm, freqs_hz=sw_o["freqs_hz"], amplitude=sw_o["amplitude"],
+                h=sw_o["h"], kind=sw_o["kind"], h0_open=sw_o["h0_abs"], h0_closed=sw_c["h0_abs"],
+                rms_open=sw_o["rms"], rms_closed=sw_c["rms"], output_labels=np.asarray(OUTPUT_LABELS))
+    if get("output.plots"):
+        wd.phase("plots")
+        dpi = int(get("output.dpi"))
+        fmax = float(_get(cfg, "rwa.f_max_plot"))
+        plot.save(plot.plot_waterfall(sw_o, sw_c, mode_f, f_max=fmax), out / "waterfall.png", dpi)
+        plot.save(plot.plot_waterfall(sw_o, sw_c, mode_f, group=BASE_FORCE, f_max=fmax, unit="N",
+                            title="Waterfall: force transmitted to the base (nodes 22-25)"),
+             out / "waterfall_base_force.png", dpi)
+        plot.save(plot.plot_campbell(wheel, rpm[-1], mode_f, crossings=cross["in_range"], f_max=fmax, rpm_min=rpm[0]),
+             out / "campbell.png", dpi)
+        plot.save(plot.plot_sweep(rpm, {
+            "sensors (root-sum-square of 8)": (rss(sw_o["rms"], SENSORS), rss(sw_c["rms"], SENSORS), "V"),
+            "RWA centroid translation": (rss(sw_o["rms"], slice(8, 11)), rss(sw_c["rms"], slice(8, 11)), "m"),
+            "force transmitted to the base": (rss(sw_o["rms"], BASE_FORCE), rss(sw_c["rms"], BASE_FORCE), "N"),
+        }), out / "sweep_rms.png", dpi)
+    write_json(out / "summary.json", summary, indent=1)
+    if not quiet:
+        wc = worst_case["sensor_rss_v"]
+        log.info("rwa: worst sensor speed open %.0f rpm, closed %.0f rpm", wc["open"]["rpm"], wc["closed"]["rpm"])
+    return summary
+

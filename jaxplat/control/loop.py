@@ -1,0 +1,442 @@
+"""The realistic sampled loop: evaluation plant, fast-rate sampling, periodic compensators.
+
+docs/realistic_loop.md has the physics and the measured table.  Conventions:
+
+* **Evaluation plant** (:func:`evaluation_plant`): the modal plant of
+  :mod:`jaxplat.plant.statespace` with every mode below ``f_max_hz`` (default: every mode of
+  the FE model), the damping model of ``design.damping`` (use ``model="modal"``,
+  0.5 %, for evaluation), an optional analog anti-aliasing (AA) low-pass per sensor
+  whose states are part of ``A`` (``C`` reads the *filtered* sensor voltage), and the
+  static correction of the modes left out (a feed-through ``Dz`` of actuator voltage
+  and disturbance force into the displacement-type outputs).  The performance output
+  ``z = Cz x + Dzu u + Dzw w`` stacks the *unfiltered* sensor voltages (p, V), the RWA
+  translation (3, m) and the force transmitted to the base (3, N).
+* **Fast-rate sampling** (:func:`sample_fast`): ``x_{j+1} = Phi x_j + Gamma u_j + n_j``
+  at ``Delta = tau / N`` with ``u`` held over each step (exact ZOH), and the exact
+  covariance ``Qd`` of the continuous band-limited disturbance over one step.  The
+  exponential is taken in balanced modal coordinates by scaling and squaring, so it
+  stays accurate where ``||A Delta|| ~ 1e8`` (the 688 kHz modes); a non-finite result
+  raises :class:`SamplingError`.
+* **Compensator** (:class:`Compensator`): one N-periodic form at the fast rate,
+  ``u_j = Cc[l] xc_j + Dc[l] y_j``, ``xc_{j+1} = Ac[l] xc_j + Bc[l] y_j``, ``l = j mod N``,
+  ``y_j = y(j Delta)``.  A computation delay of d fast steps is a shift register in
+  front of the output (:func:`delay_compensator`), which makes ``Dc = 0``.
+* **Closed loop** (:func:`closed_loop_periodic`, :func:`loop_response`): the monodromy
+  matrix over one ``tau``, its spectral radius, the stationary periodic covariance
+  and the RMS / 3 sigma statistics over the fast instants, and the gain margin test
+  (spectral radius with the compensator's output scaled by 2).
+
+The evaluation plant itself (incl. the sensor type, current or charge amplifier) is
+:mod:`jaxplat.plant.evalplant`; its names are re-exported here.
+
+Everything numerical is pure JAX (``jit``/``grad``/``vmap``); the mode count and the
+number of squarings are static and are chosen from concrete values by the builders.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..kernels.linalg import dlyap, expm_small
+from ..plant.disturbance import band_limit_filter, shaped_plant
+from ..plant.evalplant import (
+    CHARGE_GAIN,
+    SENSORS,
+    Z_NAMES,
+    EvalPlant,
+    aa_filter,
+    charge_ratio,
+    evaluation_plant,
+    evaluation_plant_from_model,
+    plant_eval_arrays,
+    static_correction,
+)
+from ..plant.statespace import reduced_plant
+from .compensator import Compensator, delay_compensator, scale_compensator
+
+__all__ = [
+    "SamplingError",
+    "EvalPlant",
+    "aa_filter",
+    "evaluation_plant",
+    "evaluation_plant_from_model",
+    "static_correction",
+    "SENSORS",
+    "CHARGE_GAIN",
+    "charge_ratio",
+    "FastSystem",
+    "sample_fast",
+    "squarings_for",
+    "Compensator",
+    "delay_compensator",
+    "scale_compensator",
+    "closed_loop_periodic",
+    "balanced_monodromy",
+    "LoopResult",
+    "loop_response",
+    "plant_eval_arrays",
+    "realistic_evaluation_plant",
+    "REALISTIC",
+    "loop_frf",
+    "Z_NAMES",
+]
+
+
+class SamplingError(ValueError):
+    """The fast-rate discretisation of a plant failed (non-finite or inaccurate)."""
+
+
+# ----------------------------------------------------------------------------- sampling
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FastSystem:
+    """The shaped evaluation plant sampled at ``Delta``.
+
+    State ``[x (plant), x_d (disturbance filter)]``.
+
+    Attributes:
+        Phi: (n, n) ``e^{A Delta}``;  Gamma: (n, m) ZOH input matrix.
+        Qd: (n, n) covariance of the disturbance increment over one step.
+        C: (p, n) sensor rows (AA-filtered if the plant has the filter).
+        Cz: (r, n) performance rows incl. ``Dzw`` acting on the filter's output.
+        Dzu: (r, m) feed-through of ``u`` into ``z``.
+        delta: () fast step, s.
+        Gamma_w: (n, q) ZOH input matrix of the (held) input that drives ``E``: the
+            white noise into the shaping filter when shaped, else the forces.
+        Dzw: (r, q) feed-through of that input into ``z`` (zero when shaped).
+    """
+
+    Phi: jax.Array
+    Gamma: jax.Array
+    Qd: jax.Array
+    C: jax.Array
+    Cz: jax.Array
+    Dzu: jax.Array
+    delta: jax.Array
+    Gamma_w: jax.Array
+    Dzw: jax.Array
+    scale: jax.Array | None = None
+
+
+def balanced_monodromy(fs: FastSystem, mono):
+    """``S^-1 M S`` with ``S = diag(fs.scale, 1 ...)``: the monodromy matrix in the balanced
+    coordinates of the sampling (modal rates scaled by omega), same eigenvalues.
+
+    In physical coordinates the entries of ``M`` span ~16 orders of magnitude with every
+    mode retained, and a nonsymmetric eigensolver's cost and accuracy suffer; balanced,
+    they are O(omega Delta).  ``fs.scale = None``: ``mono`` unchanged.
+    """
+    if fs.scale is None:
+        return mono
+    s = jnp.concatenate([fs.scale, jnp.ones(mono.shape[0] - fs.scale.shape[0], dtype=mono.dtype)])
+    return mono * s[None, :] / s[:, None]
+
+
+def squarings_for(A, scale, dt, target: float = 0.25) -> int:
+    """Number of squarings so that ``||S^-1 A S dt / 2^k|| <= target`` in the 1- and inf-norms (concrete)."""
+    s = np.asarray(scale, dtype=float)
+    a = np.asarray(A, dtype=float) * s[None, :] / s[:, None]
+    # both the 1- and the inf-norm: the Van Loan block holds A^T as well as A
+    nrm = max(float(np.max(np.sum(np.abs(a), axis=0))), float(np.max(np.sum(np.abs(a), axis=1)))) * float(dt)
+    return max(0, int(math.ceil(math.log2(max(nrm, 1e-300) / target))))
+
+
+@functools.partial(jax.jit, static_argnames=("k", "noise"))
+def _sample_core(A, B, E, W, scale, dt, k, noise):
+    # Balanced coordinates x = S xt (S = diag(scale)): the modal blocks become
+    # [[0, w], [-w, -2 zeta w]], whose norm is w instead of w^2 (1e13 -> 4e6 1/s).
+    n = A.shape[0]
+    s = scale
+    At = A * s[None, :] / s[:, None]
+    Bt = B / s[:, None]
+    Et = E / s[:, None]
+    h = dt / 2.0**k
+    m = B.shape[1]
+    # expm_small needs ||At h||_1 <= 0.25 (squarings_for); a static k that is too small
+    # for this plant (a traced design stiffer than the one k was chosen for) gives NaN,
+    # never a silently inaccurate exponential (sample_fast raises on concrete input)
+    ok = jnp.maximum(jnp.max(jnp.sum(jnp.abs(At), axis=0)), jnp.max(jnp.sum(jnp.abs(At), axis=1))) * h <= 0.5
+    blk = jnp.zeros((n + m, n + m), dtype=A.dtype).at[:n, :n].set(At).at[:n, n:].set(Bt)
+    ex = expm_small(blk * h)
+    phi, gam = ex[:n, :n], ex[:n, n:]
+    if noise == "continuous":
+        # Van Loan at the small step h: expm([[-A, EWE^T], [0, A^T]] h) = [[., F12], [0, F22]],
+        # Q(h) = F22^T F12.  It cannot be taken at dt directly: -A's stiff modes overflow.
+        qc = Et @ W @ Et.T
+        vl = jnp.zeros((2 * n, 2 * n), dtype=A.dtype).at[:n, :n].set(-At).at[:n, n:].set(qc)
+        vl = vl.at[n:, n:].set(At.T)
+        ev = expm_small(vl * h)
+        qd = ev[n:, n:].T @ ev[:n, n:]
+    else:
+        qd = jnp.zeros((n, n), dtype=A.dtype)
+
+    def body(c, _):
+        p_, g_, q_ = c
+        # e^{2hA} = (e^{hA})^2; Gamma(2h) = Phi(h) Gamma(h) + Gamma(h);
+        # Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T (the two halves are independent)
+        q_n = q_ + p_ @ q_ @ p_.T if noise == "continuous" else q_  # static branch
+        return (p_ @ p_, p_ @ g_ + g_, q_n), None
+
+    (phi, gam, qd), _ = jax.lax.scan(body, (phi, gam, qd), None, length=k)
+    _, gw = _held_gamma(At, Et, dt, k)
+    if noise == "held":
+        # white noise of intensity W held over each step: covariance W / dt per step
+        qd = gw @ (W / dt) @ gw.T
+    qd = 0.5 * (qd + qd.T)
+    nan = jnp.asarray(jnp.nan, dtype=A.dtype)
+    phi, gam, qd, gw = (jnp.where(ok, x, nan) for x in (phi, gam, qd, gw))
+    phi = phi * s[:, None] / s[None, :]
+    gam = gam * s[:, None]
+    gw = gw * s[:, None]
+    qd = qd * s[:, None] * s[None, :]
+    return phi, gam, qd, gw
+
+
+def _held_gamma(At, Et, dt, k):
+    n, q = Et.shape
+    blk = jnp.zeros((n + q, n + q), dtype=At.dtype).at[:n, :n].set(At).at[:n, n:].set(Et)
+    ex = expm_small(blk * dt / 2.0**k)
+    phi, g = ex[:n, :n], ex[:n, n:]
+
+    def body(c, _):
+        p_, g_ = c
+        return (p_ @ p_, p_ @ g_ + g_), None
+
+    (phi, g), _ = jax.lax.scan(body, (phi, g), None, length=k)
+    return phi, g
+
+
+def sample_fast(ev: EvalPlant, tau, N: int, W, *, f_band: float = 1000.0, shaped: bool = True,
+                noise: str = "continuous", k: int | None = None) -> FastSystem:
+    """Sample the evaluation plant at ``Delta = tau / N`` (exact ZOH, exact noise).
+
+    Args:
+        ev: :class:`EvalPlant`.
+        tau: output period, s; N: sub-steps per period (static).
+        W: (q, q) two-sided intensity of the white noise, N^2 s.
+        f_band: band edge of the disturbance's shaping filter
+            (:func:`jaxplat.plant.disturbance.band_limit_filter`), Hz.
+        shaped: drive the plant through the shaping filter (the paper run's band-limited
+            disturbance); False: the plant's ``E`` is driven directly.
+        noise: ``"continuous"`` (exact covariance of continuous white noise),
+            ``"held"`` (one sample per step, held; the model of :mod:`jaxplat.control.response`) or
+            ``"none"`` (``Qd = 0``: only the dynamics, e.g. for stability margins).
+        k: number of squarings (static); default from the concrete norm.
+
+    Raises:
+        SamplingError: if the result is not finite (concrete inputs only).
+    """
+    if noise not in ("continuous", "held", "none"):
+        raise ValueError(f"noise must be 'continuous', 'held' or 'none', got {noise!r}")
+    N = int(N)
+    if N < 1:
+        raise ValueError(f"N must be a positive integer, got {N}")
+    pl = ev.plant
+    dtype = pl.A.dtype
+    W = jnp.asarray(W, dtype=dtype)
+    W = W * jnp.eye(pl.E.shape[1], dtype=dtype) if W.ndim == 0 else W
+    Cz = ev.Cz
+    scale = ev.scale
+    if shaped:
+        filt = band_limit_filter(f_band, q=pl.E.shape[1])
+        pl = shaped_plant(pl, filt)
+        nf = filt.Af.shape[0]
+        Cz = jnp.concatenate([Cz, ev.Dzw @ jnp.asarray(filt.Cf, dtype=dtype)], axis=1)
+        scale = jnp.concatenate([scale, jnp.ones(nf, dtype=dtype)])
+    dt = jnp.asarray(tau, dtype=dtype) / N
+    if k is None:
+        if isinstance(pl.A, jax.core.Tracer) or isinstance(dt, jax.core.Tracer):
+            k = 40
+        else:
+            k = squarings_for(pl.A, scale, dt)
+    phi, gam, qd, gw = _sample_core(pl.A, pl.B, pl.E, W, scale, dt, int(k), noise)
+    if not isinstance(phi, jax.core.Tracer):
+        bad = [nm for nm, x in (("Phi", phi), ("Gamma", gam), ("Qd", qd)) if not np.all(np.isfinite(np.asarray(x)))]
+        if bad:
+            raise SamplingError(f"sample_fast: non-finite {bad} at Delta={float(dt):.6g} s with k={k} squarings")
+    dzw = jnp.zeros_like(ev.Dzw) if shaped else ev.Dzw
+    return FastSystem(Phi=phi, Gamma=gam, Qd=qd, C=pl.C, Cz=Cz, Dzu=ev.Dzu, delta=dt, Gamma_w=gw, Dzw=dzw,
+                      scale=scale)
+
+
+@jax.jit
+def closed_loop_periodic(fs: FastSystem, comp: Compensator):
+    """Per-step closed-loop matrices and the monodromy matrix over one tau.
+
+    With ``xi = [x; xc]``, ``xi_{j+1} = A_l xi_j + [n_j; 0]``,
+
+        A_l = [[Phi + Gamma Dc_l C, Gamma Cc_l], [Bc_l C, Ac_l]],
+
+    and the monodromy ``M = A_{N-1} ... A_1 A_0``.
+
+    Returns:
+        ``(A_l (N, n+nc, n+nc), M (n+nc, n+nc))``.
+    """
+    C = fs.C
+
+    def one(ac, bc, cc, dc):
+        top = jnp.concatenate([fs.Phi + fs.Gamma @ dc @ C, fs.Gamma @ cc], axis=1)
+        bot = jnp.concatenate([bc @ C, ac], axis=1)
+        return jnp.concatenate([top, bot], axis=0)
+
+    a_l = jax.vmap(one)(comp.Ac, comp.Bc, comp.Cc, comp.Dc)
+
+    def step(mm, a):
+        return a @ mm, None
+
+    mono, _ = jax.lax.scan(step, jnp.eye(a_l.shape[1], dtype=a_l.dtype), a_l)
+    return a_l, mono
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LoopResult:
+    """Stationary statistics of a periodic loop (over the fast instants of one tau).
+
+    Attributes:
+        z_rms: (r,) RMS of the performance outputs (:class:`EvalPlant` ``Cz`` rows).
+        z_peak: (r,) ``3 max_l sigma``.
+        u_rms: (m,) actuator voltage RMS, V;  u_peak: (m,) ``3 max_l sigma_u``, V.
+        y_rms: (p,) RMS of the sensor signal the compensator reads, V.
+        spectral_radius: () of the monodromy matrix.
+        stable: ``spectral_radius < 1``; when False the statistics are ``+inf``.
+    """
+
+    z_rms: jax.Array
+    z_peak: jax.Array
+    u_rms: jax.Array
+    u_peak: jax.Array
+    y_rms: jax.Array
+    spectral_radius: jax.Array
+    stable: jax.Array
+
+
+def _sqrt_pos(v):
+    pos = v > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, v, 1.0)), 0.0)
+
+
+def periodic_covariance(fs: FastSystem, comp: Compensator):
+    """Stationary state covariances of the periodic loop at the N fast instants of a period.
+
+    ``Xi_0 = dlyap(M, Q_tau)`` with ``Q_tau`` the noise accumulated over one tau
+    (``S_0 = 0``, ``S_{l+1} = A_l S_l A_l^T + blkdiag(Qd, 0)``), then
+    ``Xi_{l+1} = A_l Xi_l A_l^T + blkdiag(Qd, 0)``.
+
+    Returns:
+        ``(xs, rho, stable)``: (N, nt, nt) covariances (zeros where not stable), the
+        monodromy matrix's spectral radius, and whether the loop is Schur stable with a
+        converged Lyapunov solve.
+    """
+    a_l, mono = closed_loop_periodic(fs, comp)
+    n = fs.Phi.shape[0]
+    nt = a_l.shape[1]
+    dtype = a_l.dtype
+    qbar = jnp.zeros((nt, nt), dtype=dtype).at[:n, :n].set(fs.Qd)
+
+    def prop(s, a):
+        return a @ s @ a.T + qbar, s
+
+    q_tau, _ = jax.lax.scan(prop, jnp.zeros((nt, nt), dtype=dtype), a_l)
+    # stop_gradient: rho only selects the stable branch; eigvals' derivative is undefined
+    # at the modulus ties of conjugate pairs, so it must not enter the gradient.
+    rho = jnp.max(jnp.abs(jnp.linalg.eigvals(jax.lax.stop_gradient(balanced_monodromy(fs, mono)))))
+    stable = rho < 1.0
+    m_safe = jnp.where(stable, mono, jnp.zeros_like(mono))
+    x0 = dlyap(m_safe, 0.5 * (q_tau + q_tau.T))  # doubling, O(n^3): fine for the ~250-state loops
+    # a loop so close to the stability boundary that the solve cannot converge is not stable
+    stable = stable & jnp.all(jnp.isfinite(x0))
+    x0 = jnp.where(stable, x0, jnp.zeros_like(x0))
+    _, xs = jax.lax.scan(prop, x0, a_l)  # xs[l] = Xi_l, l = 0..N-1
+    return xs, rho, stable
+
+
+@jax.jit
+def loop_response(fs: FastSystem, comp: Compensator) -> LoopResult:
+    """Stationary covariance response of the periodic loop (fast-instant statistics).
+
+    ``Xi_0 = dlyap(M, Q_tau)`` with ``Q_tau`` the noise accumulated over one tau
+    (``S_0 = 0``, ``S_{l+1} = A_l S_l A_l^T + blkdiag(Qd, 0)``), then
+    ``Xi_{l+1} = A_l Xi_l A_l^T + blkdiag(Qd, 0)``; at step ``l``
+    ``u_l = [Dc_l C, Cc_l] xi_l``, ``z_l = [Cz + Dzu Dc_l C, Dzu Cc_l] xi_l``.
+    RMS is the mean of the N sub-instant variances, peaks ``3 max_l sigma``.
+    """
+    xs, rho, stable = periodic_covariance(fs, comp)
+    n = fs.Phi.shape[0]
+    nt = xs.shape[1]
+    dtype = xs.dtype
+
+    zc = jnp.concatenate([fs.Cz, jnp.zeros((fs.Cz.shape[0], nt - n), dtype=dtype)], axis=1)
+
+    def rows(cc, dc):
+        u = jnp.concatenate([dc @ fs.C, cc], axis=1)
+        return u, zc + fs.Dzu @ u
+
+    gu, gz = jax.vmap(rows)(comp.Cc, comp.Dc)
+    gy = jnp.concatenate([fs.C, jnp.zeros((fs.C.shape[0], nt - n), dtype=dtype)], axis=1)
+    var_u = jnp.einsum("lri,lij,lrj->lr", gu, xs, gu)
+    var_z = jnp.einsum("lri,lij,lrj->lr", gz, xs, gz)
+    var_y = jnp.einsum("ri,lij,rj->lr", gy, xs, gy)
+    inf = jnp.asarray(jnp.inf, dtype=dtype)
+
+    def g(v):
+        return jnp.where(stable, v, inf)
+
+    return LoopResult(z_rms=g(_sqrt_pos(jnp.mean(var_z, 0))), z_peak=g(3 * _sqrt_pos(jnp.max(var_z, 0))),
+                      u_rms=g(_sqrt_pos(jnp.mean(var_u, 0))), u_peak=g(3 * _sqrt_pos(jnp.max(var_u, 0))),
+                      y_rms=g(_sqrt_pos(jnp.mean(var_y, 0))), spectral_radius=rho, stable=stable)
+
+
+def loop_frf(fs: FastSystem, comp: Compensator, freqs_hz):
+    """Frequency response from the held disturbance input to ``z`` of a time-invariant loop.
+
+    Only for compensators whose matrices are the same for every l (everything here
+    but POF, which is periodic).  ``H(e^{i w Delta}) = Gz (zI - A)^-1 [Gamma_w; 0] + Dzw``
+    with ``A`` the one-step closed loop and ``Gz = [Cz + Dzu Dc C, Dzu Cc]``.
+
+    Args:
+        fs: :class:`FastSystem` (use ``shaped=False`` for force-to-output FRFs).
+        comp: time-invariant :class:`Compensator`.
+        freqs_hz: (F,) frequencies, Hz (below ``1 / (2 Delta)``).
+
+    Returns:
+        (F, r, q) complex.
+    """
+    if not isinstance(comp.Ac, jax.core.Tracer):
+        for x in (comp.Ac, comp.Bc, comp.Cc, comp.Dc):
+            if np.asarray(x).shape[0] > 1 and not np.allclose(np.asarray(x), np.asarray(x)[:1]):
+                raise ValueError("loop_frf needs a time-invariant compensator (same matrices for every l)")
+    a_l, _ = closed_loop_periodic(fs, comp)
+    a = a_l[0]
+    n, nt = fs.Phi.shape[0], a.shape[0]
+    bw = jnp.concatenate([fs.Gamma_w, jnp.zeros((nt - n, fs.Gamma_w.shape[1]), dtype=a.dtype)], axis=0)
+    gz = jnp.concatenate([fs.Cz + fs.Dzu @ comp.Dc[0] @ fs.C, fs.Dzu @ comp.Cc[0]], axis=1)
+    zs = jnp.exp(2j * jnp.pi * jnp.asarray(freqs_hz) * fs.delta)
+
+    def one(z):
+        return gz @ jnp.linalg.solve(z * jnp.eye(nt, dtype=a.dtype) - a, bw) + fs.Dzw
+
+    return jax.vmap(one)(zs)
+
+
+#: The realistic evaluation of the acceptance tests (docs/realistic_loop.md): every mode,
+#: 0.5 % modal damping, a one-Delta computation delay, a 2nd-order 2 kHz AA filter per sensor.
+REALISTIC = dict(modal_zeta=0.005, delay_steps=1, aa_order=2, aa_cut_hz=2000.0)
+
+
+def realistic_evaluation_plant(design, *, modal_zeta: float = REALISTIC["modal_zeta"],
+                               aa_order: int = REALISTIC["aa_order"],
+                               aa_cut_hz: float = REALISTIC["aa_cut_hz"]) -> EvalPlant:
+    """:func:`evaluation_plant` of ``design`` with every mode and modal damping ``modal_zeta``
+    (the design's own damping model is replaced), and the AA filter (concrete design)."""
+    d = dataclasses.replace(design, damping=dataclasses.replace(
+        design.damping, model="modal", modal_zeta=jnp.asarray(modal_zeta, dtype=design.damping.modal_zeta.dtype)))
+    return evaluation_plant(d, aa_order=aa_order, aa_cut_hz=aa_cut_hz, full=reduced_plant(d, f_max_hz=np.inf))

@@ -1,0 +1,162 @@
+"""Joining a multi-process run (``jax.distributed``) and agreeing on values across it.
+
+:func:`jaxplat.runtime.batching.run_batched` shards its samples over ``jax.devices()``, which
+after :func:`join` holds every device of every process, and gathers the results on
+every process (``multihost_utils.process_allgather``).  :func:`join` is the one place
+that starts such a run: it checks the settings (one-line
+:class:`~jaxplat.errors.ConfigError` naming the bad one), selects the CPU collectives
+(``gloo``: cross-process collectives of CPU devices), optionally sets the number of
+local CPU devices, and calls :func:`jax.distributed.initialize`.
+
+Like :func:`jaxplat.runtime.xla.configure` it is process-wide, so the library never
+calls it itself: entry points (``jaxplat run montecarlo --coordinator ...``) and
+library users call it **before the first JAX computation**.  Tested with two
+processes on one host (``tests/test_distributed.py``); docs/montecarlo.md gives the
+commands for a cluster.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from ..errors import ConfigError
+
+__all__ = ["ProcessGroup", "process_group", "join", "same_on_every_process", "is_writer"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ProcessGroup:
+    """Settings of one process of a multi-process run.
+
+    Attributes:
+        host: coordinator host name or address (process 0 runs the coordinator there).
+        port: coordinator port.
+        num_processes: processes in the run.
+        process_id: this process, ``0 .. num_processes - 1``.
+        local_devices: CPU devices of this process (``None``: leave JAX's default).
+        timeout_s: how long to wait for every process to join.
+    """
+
+    host: str
+    port: int
+    num_processes: int
+    process_id: int
+    local_devices: int | None = None
+    timeout_s: int = 300
+
+    @property
+    def coordinator(self) -> str:
+        """``host:port`` (IPv6 hosts in brackets)."""
+        return f"[{self.host}]:{self.port}" if ":" in self.host else f"{self.host}:{self.port}"
+
+
+def _name(prefix: str, param: str) -> str:
+    return f"--{param.replace('_', '-')}" if prefix == "--" else f"{prefix}{param}"
+
+
+def _int(prefix: str, param: str, value, lo: int, hi: int) -> int:
+    try:
+        ok = not isinstance(value, bool) and float(value) == int(value)
+        v = int(value)
+    except (TypeError, ValueError):
+        ok, v = False, None
+    if not ok or not lo <= v <= hi:
+        raise ConfigError(f"{_name(prefix, param)} {value!r}: must be an integer in {lo}..{hi}")
+    return v
+
+
+def process_group(coordinator=None, num_processes=None, process_id=None, local_devices=None, *,
+                  timeout_s=300, prefix: str = "") -> ProcessGroup | None:
+    """Check the settings of a multi-process run.
+
+    Args:
+        coordinator: ``HOST:PORT`` of process 0 (``[v6addr]:PORT`` for IPv6).
+        num_processes: number of processes (``>= 1``).
+        process_id: this process (``0 .. num_processes - 1``).
+        local_devices: CPU devices of this process (``None``: JAX's default).
+        timeout_s: seconds to wait for every process to join.
+        prefix: how errors name the settings: ``""`` (the parameter names) or ``"--"``
+            (command-line options, ``--num-processes``).
+
+    Returns:
+        The :class:`ProcessGroup`, or ``None`` when none of ``coordinator``,
+        ``num_processes``, ``process_id`` is given (a single-process run).
+
+    Raises:
+        ConfigError: a bad value, or only some of the three partner settings given.
+    """
+    given = {k: v for k, v in dict(coordinator=coordinator, num_processes=num_processes,
+                                   process_id=process_id).items() if v is not None}
+    if not given:
+        if local_devices is not None:
+            _int(prefix, "local_devices", local_devices, 1, 4096)
+        return None
+    missing = [_name(prefix, k) for k in ("coordinator", "num_processes", "process_id") if k not in given]
+    if missing:
+        have = ", ".join(_name(prefix, k) for k in given)
+        raise ConfigError(f"{have} given without {' and '.join(missing)}: a multi-process run needs all three")
+    text = str(coordinator).strip()
+    host, sep, port_s = text.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not sep or not host:
+        raise ConfigError(f"{_name(prefix, 'coordinator')} {coordinator!r}: must be HOST:PORT")
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise ConfigError(f"{_name(prefix, 'coordinator')} {coordinator!r}: port {port_s!r} is not an "
+                          "integer") from None
+    if not 1 <= port <= 65535:
+        raise ConfigError(f"{_name(prefix, 'coordinator')} {coordinator!r}: port must be in 1..65535")
+    n = _int(prefix, "num_processes", num_processes, 1, 65536)
+    i = _int(prefix, "process_id", process_id, 0, 65535)
+    if i >= n:
+        raise ConfigError(f"{_name(prefix, 'process_id')} {process_id!r}: must be below "
+                          f"{_name(prefix, 'num_processes')} ({n})")
+    ld = None if local_devices is None else _int(prefix, "local_devices", local_devices, 1, 4096)
+    t = _int(prefix, "timeout_s", timeout_s, 1, 86400)
+    return ProcessGroup(host, port, n, i, ld, t)
+
+
+def join(group: ProcessGroup | None, local_devices: int | None = None) -> None:
+    """Join the run described by ``group`` (from :func:`process_group`).
+
+    **Call before the first JAX computation.**  Selects the ``gloo`` CPU collectives,
+    sets ``jax_num_cpu_devices`` when ``group.local_devices`` (or, for ``group=None``,
+    ``local_devices``) is given, and calls :func:`jax.distributed.initialize`, which
+    blocks until all ``num_processes`` processes have joined (up to
+    ``group.timeout_s``).  ``group=None`` only applies ``local_devices``.
+    """
+    import jax
+
+    ld = group.local_devices if group is not None else local_devices
+    if ld is not None:
+        jax.config.update("jax_num_cpu_devices", int(ld))
+    if group is None:
+        return
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator_address=group.coordinator, num_processes=group.num_processes,
+                               process_id=group.process_id, initialization_timeout=group.timeout_s)
+
+
+def same_on_every_process(tree):
+    """``tree`` as process 0 has it, on every process (unchanged in a one-process run).
+
+    Every leaf must have the same shape and dtype on every process.  Use it for values
+    that each process computes for itself but that must be identical for the samples
+    to form one study (e.g. a nominal controller from an optimisation whose round-off
+    may differ between hosts).
+    """
+    import jax
+
+    if jax.process_count() == 1:
+        return tree
+    from jax.experimental import multihost_utils
+
+    return multihost_utils.broadcast_one_to_all(tree)
+
+
+def is_writer() -> bool:
+    """True on the process that writes a run's results: process 0 (the only one, alone)."""
+    import jax
+
+    return jax.process_index() == 0

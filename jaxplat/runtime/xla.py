@@ -1,0 +1,171 @@
+"""XLA CPU runtime settings that keep ``jit(vmap(...))`` from deadlocking (jaxlib 0.10).
+
+The mechanism (measured; ``docs/batching.md``).  jaxlib 0.10's LAPACK custom calls
+(``lapack_dgetrf_ffi``, ``dpotrf``, ``dsyevd``, ...) split a batch into chunks when
+``batch * cost >= 2e5`` flop and the intra-op thread pool has more than one thread,
+schedule the chunks on that same pool and block (``ParallelBatchMap`` ->
+``BlockingCounter::Wait``).  XLA's thunk executor runs independent custom calls
+concurrently on the pool's threads, so once every pool thread sits in such a wait,
+the queued chunks have no thread left to run on: the process hangs at 0 % CPU.
+With the default pool (one thread per core, 2 here) the reproduction in
+``docs/batching.md`` hangs in 3 of 3 runs; with a pool of 1 thread the kernels run
+their batch inline (jaxlib's own rule for ``num_threads <= 1``) and nothing waits.
+``--xla_cpu_multi_thread_eigen=false`` does not change the pool and does not help.
+jaxlib 0.11.1+ no longer fans out in open-source builds.
+
+:func:`configure` sets the pool size through ``PJRT_NPROC``, the variable XLA's CPU
+client reads when it creates its thread pools.  It is a process-wide setting, so
+the library never calls it itself: entry points (the CLI) and library users call it
+**before JAX's CPU backend starts** -- before the first ``jax.devices()``, array
+creation or computation; importing ``jax`` or ``jaxplat`` and ``jax.config.update``
+are fine.  Called too late, it cannot take effect; it detects that (Linux: the
+pool's ``tf_XLAEigen`` threads already exist) and warns.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import warnings
+
+__all__ = ["configure", "intra_op_threads", "deadlock_possible", "RuntimeStatus", "XlaRuntimeError", "POOL_ENV",
+           "POOL_THREAD_NAME", "FAN_OUT_JAXLIB"]
+
+#: Environment variable XLA's CPU client reads for its thread-pool size (before ``NPROC``).
+POOL_ENV = "PJRT_NPROC"
+#: Thread name (``/proc/<pid>/task/*/comm``) of XLA's CPU intra-op pool workers.
+POOL_THREAD_NAME = "tf_XLAEigen"
+#: jaxlib versions ``[first, end)`` whose CPU LAPACK kernels fan batches out over the pool
+#: and block (0.10.0 introduced ``ParallelBatchMap`` in ``lapack_kernels.cc``; 0.11.1's
+#: open-source builds no longer fan out).
+FAN_OUT_JAXLIB = ((0, 10, 0), (0, 11, 1))
+
+
+class XlaRuntimeError(ValueError):
+    """A runtime setting was given a bad value."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RuntimeStatus:
+    """What :func:`configure` found and did.
+
+    Attributes:
+        requested: pool size asked for.
+        env_value: value of ``PJRT_NPROC`` after the call (``None`` if unset).
+        running_threads: intra-op threads of an already running CPU backend
+            (``None``: not started yet, or not measurable on this OS).
+        effective: True when the requested size is (or will be) the pool size:
+            the variable was set before the backend started, or the running pool
+            already has that size.
+    """
+
+    requested: int
+    env_value: str | None
+    running_threads: int | None
+    effective: bool
+
+
+def intra_op_threads() -> int | None:
+    """Number of threads of XLA's CPU intra-op pool in this process.
+
+    Counted from the thread names in ``/proc/self/task`` (Linux).  Returns ``None``
+    when the CPU backend has not started yet (no such threads) or when ``/proc`` is
+    not available.  Starts nothing.
+    """
+    root = "/proc/self/task"
+    try:
+        tids = os.listdir(root)
+    except OSError:
+        return None
+    count = 0
+    for tid in tids:
+        try:
+            with open(f"{root}/{tid}/comm") as fh:
+                count += fh.read().strip() == POOL_THREAD_NAME
+        except OSError:  # thread exited while we looked
+            continue
+    return count or None
+
+
+def _jaxlib_version():
+    try:
+        from importlib.metadata import version
+
+        return tuple(int(x) for x in version("jaxlib").split(".")[:3])
+    except Exception:  # not installed as a distribution, or a non-numeric version
+        return None
+
+
+def _configured_pool_size():
+    """Pool size the CPU client will use: ``PJRT_NPROC``, else ``NPROC``, else the cores."""
+    for name in (POOL_ENV, "NPROC"):
+        try:
+            return max(int(os.environ[name]), 1)
+        except (KeyError, ValueError):
+            continue
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def deadlock_possible() -> bool:
+    """True when ``vmap`` over batched CPU LAPACK calls can deadlock in this process.
+
+    That is: the installed jaxlib is in :data:`FAN_OUT_JAXLIB` (an unknown version
+    counts as affected) **and** the intra-op pool has more than one thread -- the
+    running pool if the backend has started (:func:`intra_op_threads`), else the size
+    the environment will give it.  Starts nothing.
+    """
+    v = _jaxlib_version()
+    if v is not None and not (FAN_OUT_JAXLIB[0] <= v < FAN_OUT_JAXLIB[1]):
+        return False
+    running = intra_op_threads()
+    return (running if running is not None else _configured_pool_size()) > 1
+
+
+def configure(threads: int = 1, *, override: bool = False) -> RuntimeStatus:
+    """Size XLA's CPU intra-op pool so that batched LAPACK calls cannot deadlock.
+
+    **Call before JAX's CPU backend starts** (see the module docstring); a later
+    call warns (``RuntimeWarning``) and changes nothing.  Idempotent.
+
+    Args:
+        threads: pool size.  1 (the default) is the only value that rules
+            the deadlock out: a pool of ``p > 1`` threads hangs as soon as ``p``
+            batched LAPACK calls run at once, and how many do depends on the
+            program's graph (measured: 2 hangs, 8 passed the reproduction at 5.4x
+            the run time of 1 on 2 cores).
+        override: replace a ``PJRT_NPROC`` that the environment already sets
+            (default: keep the user's value, warn if it is not 1).
+
+    Returns:
+        :class:`RuntimeStatus`.
+
+    Raises:
+        XlaRuntimeError: ``threads`` is not a positive integer.
+    """
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise XlaRuntimeError(f"threads must be a positive int; got {threads!r}")
+    want = str(threads)
+    running = intra_op_threads()
+    if running is not None:
+        ok = running == threads
+        if not ok:
+            risk = (" jit(vmap(...)) over batched LAPACK calls (solve, cholesky, eigh) can "
+                    "deadlock." if running > 1 else "")
+            warnings.warn(
+                f"jaxplat.runtime.xla.configure({threads}) called after JAX's CPU backend started "
+                f"with {running} intra-op thread(s); the running pool cannot be resized.{risk} "
+                f"Call configure() before the first JAX computation, or start Python with "
+                f"{POOL_ENV}={threads}.", RuntimeWarning, stacklevel=2)
+        return RuntimeStatus(threads, os.environ.get(POOL_ENV), running, ok)
+    current = os.environ.get(POOL_ENV)
+    if current is not None and current != want and not override:
+        warnings.warn(
+            f"{POOL_ENV}={current!r} is set in the environment; keeping it (pass override=True "
+            f"to replace it). Only {POOL_ENV}=1 rules out the batched-LAPACK deadlock.",
+            RuntimeWarning, stacklevel=2)
+        return RuntimeStatus(threads, current, None, False)
+    os.environ[POOL_ENV] = want
+    return RuntimeStatus(threads, want, None, True)
