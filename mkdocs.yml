@@ -66,6 +66,7 @@ nav:
   - Reaction-wheel sweeps: rwa.md
   - Monte Carlo: montecarlo.md
   - Realistic loop and controllers: realistic_loop.md
+  - Model-based synthesis: synthesis.md
   - Robust joint optimisation: robust.md
   - Batching and vmap: batching.md
   - Performance: performance.md
@@ -113,6 +114,8 @@ nav:
           - jaxplat.control.lqr: api/control/lqr.md
           - jaxplat.control.loop: api/control/loop.md
           - jaxplat.control.response: api/control/response.md
+          - jaxplat.control.riccati: api/control/riccati.md
+          - jaxplat.control.synthesis: api/control/synthesis.md
       - analyses:
           - jaxplat.paper: api/paper.md
           - jaxplat.realistic: api/realistic.md

@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats as sst
 
+from .control.compensator import Compensator
 from .control.controllers import pof_compensator
 from .control.pof import design_pof
 from .control.response import attenuation_db, simulate_pof, steady_state_covariance
@@ -138,7 +139,8 @@ PLANTS = {
 
 
 def evaluate_realistic(design: Design, K, loop: RealisticLoop) -> dict:
-    """The POF gains ``K`` (N, m, p) on ``design``'s realistic plant (pure JAX, vmappable).
+    """The POF gains ``K`` (N, m, p), or any undelayed :class:`~jaxplat.control.compensator.Compensator`,
+    on ``design``'s realistic plant (pure JAX, vmappable).
 
     ``design`` carries the damping to evaluate with (modal, :func:`jaxplat.realistic.realistic_design`);
     the gains act at period ``loop.tau`` after ``loop.delay_steps`` fast steps of delay.
@@ -152,7 +154,8 @@ def evaluate_realistic(design: Design, K, loop: RealisticLoop) -> dict:
         ``base_attenuation_db_min``, ``voltage_3sigma_v`` and the open/closed ``z`` RMS.
         Unstable loops give ``-inf`` attenuation and ``inf`` voltage.
     """
-    rr = realistic_response(design, pof_compensator(jnp.asarray(K), loop.tau), loop, with_open=True)
+    comp = K if isinstance(K, Compensator) else pof_compensator(jnp.asarray(K), loop.tau)
+    rr = realistic_response(design, comp, loop, with_open=True)
     cl, op = rr.closed, rr.open
     p = rr.ev.plant.C.shape[0]
     att = attenuation_db(op.z_rms, cl.z_rms)
@@ -193,8 +196,9 @@ def make_sample_fn(nominal: Design, K, tau, W, scatter: Scatter, seed: int = 0, 
 
 
 def make_realistic_sample_fn(nominal: Design, K, loop: RealisticLoop, scatter: Scatter, seed: int = 0):
-    """``fn(i) -> evaluate_realistic(sample_design(nominal, sample_key(seed, i), scatter), K, loop)``."""
-    K = jnp.asarray(K)
+    """``fn(i) -> evaluate_realistic(sample_design(nominal, sample_key(seed, i), scatter), K, loop)``
+    (``K``: POF gains or an undelayed compensator)."""
+    K = K if isinstance(K, Compensator) else jnp.asarray(K)
 
     def fn(i):
         return evaluate_realistic(sample_design(nominal, sample_key(seed, i), scatter), K, loop)
@@ -305,7 +309,8 @@ class MonteCarloStudy:
     then carries the evaluation damping, :func:`jaxplat.realistic.realistic_design`).
 
     ``W`` is the (3, 3) disturbance intensity (N^2 s); ``K`` (N, m, p) POF gains at
-    period ``tau``.  ``Q``, ``R`` are needed only with ``controller="redesign"``.
+    period ``tau`` or, on the evaluation plant, any undelayed compensator (``jaxplat run
+    montecarlo --from RUN``).  ``Q``, ``R`` are needed only with ``controller="redesign"``.
     """
 
     nominal: Design

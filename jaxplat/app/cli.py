@@ -264,6 +264,8 @@ def cmd_run(args) -> int:
     overrides = list(args.set or [])
     if getattr(args, "samples", None) is not None:
         overrides.append(f"montecarlo.samples={args.samples}")
+    if getattr(args, "from_run", None) is not None:  # a JSON string is a TOML basic string
+        overrides.append("montecarlo.from_run=" + json.dumps(str(args.from_run)))
     cfg = apply_overrides(cfg, overrides)
     kind = get(cfg, "experiment.kind")
     if given and kind != "montecarlo":
@@ -416,6 +418,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace the previous run in a non-empty --out directory (other files are kept)")
     r.add_argument("--samples", type=int, metavar="N", default=None,
                    help="Monte Carlo samples (shorthand for --set montecarlo.samples=N)")
+    r.add_argument("--from", dest="from_run", metavar="RUN", default=None,
+                   help="montecarlo: check a finished run's design and controller.npz over scatter "
+                        "(shorthand for --set montecarlo.from_run=RUN)")
     dist = r.add_argument_group("multi-process run (montecarlo; docs/montecarlo.md)")
     dist.add_argument("--coordinator", metavar="HOST:PORT", default=None,
                       help="join a jax.distributed run whose process 0 listens on HOST:PORT")

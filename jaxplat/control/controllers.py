@@ -201,51 +201,76 @@ def h2_cost(fs: FastSystem, comp: Compensator, Q, R):
 
 
 def design_dynamic(fs: FastSystem, comp0: Compensator, Q, R, *, steps: int = 200,
-                   learning_rate: float = 0.01, delay: int = 1, rho_max: float = 1.0 - 1e-9):
-    """Refine a compensator of order nc by gradient on :func:`h2_cost`.
+                   learning_rate: float = 0.01, delay: int = 1, rho_max: float = 1.0 - 1e-9,
+                   models=((1.0, 0, 1.0),), time_invariant: bool = False):
+    """Refine a compensator of order nc by gradient on :func:`h2_cost`, on one or several models.
 
-    The parameters are all of ``Ac, Bc, Cc, Dc`` of ``comp0`` (time-invariant or
-    periodic, as given), in units relative to their starting values' scale; Adam with
-    step rejection: a step that leaves the loop unstable (cost ``inf``) is not taken
-    and the learning rate of the following steps is halved.  The computation delay
-    ``delay`` (fast steps) is applied inside the cost, so ``comp0`` and the result are
-    the undelayed compensator (``delay_compensator(result, delay)`` is what runs).
+    The parameters are all of ``Ac, Bc, Cc, Dc`` of ``comp0`` (periodic as given, or with
+    ``time_invariant`` one copy shared by the N sub-steps), in units relative to their
+    starting values' scale; Adam with step rejection: a step that leaves any model's loop
+    unstable (cost ``inf``) or raises the objective is not taken and the learning rate of
+    the following steps is halved.  The computation delay ``delay`` (fast steps) is
+    applied inside the cost, so ``comp0`` and the result are the undelayed compensator
+    (``delay_compensator(result, delay)`` is what runs).
+
+    Multi-model refinement (``models``: tuples ``(gain scale, extra delay steps, weight)``):
+    the objective is ``sum_k weight_k J(scale_k, delay + extra_k) / J_k(comp0)``, each model
+    the compensator's output scaled by ``scale_k`` and delayed by ``extra_k`` more steps.
+    Every model must be stabilised by ``comp0``, and stays so: robustness kept by
+    construction while the nominal cost falls (docs/synthesis.md).
 
     Returns:
-        ``(comp, history)``: the best stable iterate and the cost per step (normalised by
-        the start cost).  Raises ``ValueError`` if ``comp0`` is not stabilising.
+        ``(comp, history)``: the best iterate and the objective per step (normalised so
+        that ``comp0`` gives ``sum_k weight_k``).  Raises ``ValueError`` if ``comp0`` does
+        not stabilise every model.
     """
-    def cost(c):
-        return h2_cost(fs, delay_compensator(c, delay), Q, R)
+    models = tuple((float(k), int(e), float(w)) for k, e, w in models)
 
-    j0 = cost(comp0)
-    if not bool(jnp.isfinite(j0)):
-        raise ValueError("design_dynamic: comp0 is not stabilising on the design system (cost inf)")
+    def costs(c):
+        return [h2_cost(fs, scale_compensator(delay_compensator(c, delay + e), k), Q, R) for k, e, _ in models]
+
+    j0 = [float(j) for j in costs(comp0)]
+    if not all(np.isfinite(j0)):
+        raise ValueError("design_dynamic: comp0 is not stabilising on the design system (cost inf) for model(s) "
+                         f"{[m for m, j in zip(models, j0, strict=True) if not np.isfinite(j)]}")
     leaves0, treedef = jax.tree_util.tree_flatten(comp0)
-    scales = [jnp.maximum(jnp.max(jnp.abs(x)), 1e-300) if x.ndim else jnp.asarray(1.0, x.dtype)
-              for x in leaves0]
     train = [x.ndim > 0 for x in leaves0]
+    N = comp0.N
+
+    def first(x, tr):
+        return x[:1] if (tr and time_invariant) else x
+
+    base = [first(x, tr) for x, tr in zip(leaves0, train, strict=True)]
+    scales = [jnp.maximum(jnp.max(jnp.abs(x)), 1e-300) if x.ndim else jnp.asarray(1.0, x.dtype) for x in base]
 
     def unpack(theta):
-        return jax.tree_util.tree_unflatten(
-            treedef, [t * s if tr else x for t, s, tr, x in zip(theta, scales, train, leaves0, strict=True)])
+        out = []
+        for t, sc, tr, x in zip(theta, scales, train, leaves0, strict=True):
+            if not tr:
+                out.append(x)
+                continue
+            v = t * sc
+            out.append(jnp.broadcast_to(v, (N,) + v.shape[1:]) if time_invariant else v)
+        return jax.tree_util.tree_unflatten(treedef, out)
 
-    theta = [x / s if tr else x for x, s, tr in zip(leaves0, scales, train, strict=True)]
+    theta = [x / sc if tr else x for x, sc, tr in zip(base, scales, train, strict=True)]
+    wts = [w for _, _, w in models]
 
     def obj(th):
-        return cost(unpack(th)) / j0
+        return sum(w * j / j_0 for w, j, j_0 in zip(wts, costs(unpack(th)), j0, strict=True))
 
     vg = jax.jit(jax.value_and_grad(obj))
+    objf = jax.jit(obj)
     opt = optax.adam(learning_rate)
     state = opt.init(theta)
-    best, best_j, hist = theta, 1.0, []
+    best, best_j, hist = theta, float(sum(wts)), []
     lr_scale = 1.0
     for _ in range(int(steps)):
         j, g = vg(theta)
         g = [jnp.where(tr, gi, 0.0) for gi, tr in zip(g, train, strict=True)]
         upd, new_state = opt.update(g, state, theta)
         cand = [t + lr_scale * u for t, u in zip(theta, upd, strict=True)]
-        jc = float(obj(cand))
+        jc = float(objf(cand))
         if np.isfinite(jc) and jc <= float(j) * (1 + 1e-3):
             theta, state = cand, new_state
             if jc < best_j:
@@ -254,9 +279,11 @@ def design_dynamic(fs: FastSystem, comp0: Compensator, Q, R, *, steps: int = 200
             lr_scale *= 0.5
         hist.append(min(jc, float(j)) if np.isfinite(jc) else float(j))
     res = unpack(best)
-    rho = float(jnp.max(jnp.abs(jnp.linalg.eigvals(closed_loop_periodic(fs, delay_compensator(res, delay))[1]))))
-    if not rho < rho_max:  # pragma: no cover - the accepted iterates are all stable
-        raise ValueError(f"design_dynamic: result not stable (rho={rho})")
+    for k, e, _ in models:
+        mono = closed_loop_periodic(fs, scale_compensator(delay_compensator(res, delay + e), k))[1]
+        rho = float(jnp.max(jnp.abs(jnp.linalg.eigvals(mono))))
+        if not rho < rho_max:  # pragma: no cover - the accepted iterates are all stable
+            raise ValueError(f"design_dynamic: result not stable at scale {k}, extra delay {e} (rho={rho})")
     return res, np.asarray(hist)
 
 

@@ -27,10 +27,11 @@ from .studies import (
     plot_pareto,
     plot_robust_pareto,
     plot_sweep,
+    plot_synthesis_pareto,
     plot_waterfall,
 )
 
 __all__ = ["STYLE", "style", "figure", "save", "plot_geometry", "plot_modes", "plot_frf", "plot_time_histories",
            "plot_psd", "plot_history", "plot_waterfall", "plot_campbell", "plot_sweep",
            "plot_montecarlo_histograms", "plot_pareto", "plot_robust_pareto", "plot_geometry_pair", "plot_controller_pareto",
-           "plot_controller_frf"]
+           "plot_synthesis_pareto", "plot_controller_frf"]

@@ -11,7 +11,7 @@ from ..rwa import SENSORS, TYPES, harmonic_table
 from .base import figure, plot_geometry, style
 
 __all__ = ["plot_waterfall", "plot_campbell", "plot_sweep", "plot_montecarlo_histograms", "plot_pareto",
-           "plot_geometry_pair", "plot_controller_pareto", "plot_controller_frf"]
+           "plot_geometry_pair", "plot_controller_pareto", "plot_controller_frf", "plot_synthesis_pareto"]
 
 
 def plot_waterfall(sw_open: dict, sw_closed: dict | None, mode_freqs, *, group=SENSORS, f_max=None,
@@ -262,4 +262,47 @@ def plot_controller_frf(freqs_hz, h_open, h_closed: dict):
             ax.set_xlabel("frequency (Hz)")
             ax.set_title(lab)
         axs[0].legend(fontsize=7)
+    return fig
+
+
+def plot_synthesis_pareto(candidates, rows, sweeps, bound, voltage_limit: float = 50.0):
+    """The synthesis on the evaluation plant (``jaxplat run controllers``): worst-axis base-force
+    attenuation against the gain margin (left) and against the 3-sigma voltage (right), for the
+    robust H2 family, the textbook LQG, PPF and the other rows, with the full-state LQR bound."""
+    bpts = sorted((b["voltage_3sigma_v"], b["base_force_attenuation_db"]) for b in bound.values())
+    with style():
+        fig = figure((11.0, 4.2))
+        ax1, ax2 = fig.subplots(1, 2)
+        fam = [c for c in candidates if "base_force_attenuation_db" in c["evaluation"]]
+        ax1.plot([c["gain_margin"] for c in fam], [c["evaluation"]["base_force_attenuation_db"] for c in fam],
+                 "o", color="#2166ac", label="robust H2 family")
+        ax2.scatter([c["evaluation"]["voltage_3sigma_v"] for c in fam],
+                    [c["evaluation"]["base_force_attenuation_db"] for c in fam], c=[c["gain_margin"] for c in fam],
+                    cmap="viridis", vmin=1.0, vmax=2.0, marker="o", label="robust H2 family (colour: gain margin)")
+        for name, r in rows.items():
+            m = r["evaluation_plant"]
+            if "base_force_attenuation_db" not in m:
+                continue
+            ax1.plot([m.get("gain_margin", 0.0)], [m["base_force_attenuation_db"]], "s", ms=5, label=name)
+        for name, pts in sweeps.items():
+            if not name.startswith("PPF"):
+                continue
+            xy = sorted((p["evaluation_plant"]["voltage_3sigma_v"], p["evaluation_plant"]["base_force_attenuation_db"])
+                        for p in pts if "voltage_3sigma_v" in p["evaluation_plant"])
+            if xy:
+                ax2.plot(*zip(*xy, strict=True), "s-", color="#b35806", label=f"{name} sweep")
+        for v, b in bpts:
+            ax1.axhline(b, color="k", ls=":", lw=0.8)
+            ax1.text(1.02, b, f" LQR bound {v:.3g} V", fontsize=6, va="bottom")
+        if bpts:
+            ax2.plot(*zip(*bpts, strict=True), "k^--", label="full-state LQR bound")
+        ax1.set_xlabel("gain margin g (stable on [1/g, g], all channels)")
+        ax1.set_ylabel("base-force attenuation, worst axis (dB)")
+        ax1.set_xlim(-0.05, 2.3)
+        ax1.legend(fontsize=6)
+        ax2.axvline(voltage_limit, color="#b2182b", ls=":", lw=0.8)
+        ax2.set_xscale("log")
+        ax2.set_xlabel("worst actuator 3-sigma voltage (V)")
+        ax2.set_title("Evaluation plant")
+        ax2.legend(fontsize=6)
     return fig

@@ -52,11 +52,13 @@ from ...control.loop import (
     plant_eval_arrays,
     sample_fast,
 )
+from ...control.synthesis import MARGIN_SCALES, gain_margin_of, margins
 from ...plant.disturbance import band_limit_filter
 from ...plant.statespace import reduced_plant
 from .. import config as cfgmod
 from .common import paper_controller, problem_from_config, write_json
 from .fields import FIELDS as _ALL_FIELDS
+from .synthesis import TARGET_BASE_DB, TARGET_RWA_DB, TEXTBOOK_LQG, synthesis_rows, synthesis_score
 
 __all__ = ["FIELDS", "run"]
 
@@ -162,14 +164,43 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         except ValueError as exc:  # the start was not stabilising on the design model
             log.warning("controllers: H2 refinement skipped: %s", exc)
 
-    ranked = sorted(rows, key=lambda r: -_score(r["evaluation_plant"], v_lim)
-                    if np.isfinite(_score(r["evaluation_plant"], v_lim)) else np.inf)
-    top = ranked[0]["structure"]
+    synth = None
+    if get("controllers.synthesis"):
+        # model-based rows, designed and judged on the evaluation plant (docs/synthesis.md)
+        synth = synthesis_rows(fs["evaluation_plant"], op["evaluation_plant"], ev_eval, W, prob.f_max, N, delay,
+                               v_lim, int(get("controllers.reduced_order")), log=log.info)
+        for name, m in synth["rows"].items():
+            c = synth["compensators"][name]
+            pt = dict(gain=1.0, design_model=assess(fs["design_model"], delay_compensator(c, lag["design_model"]),
+                                                    op["design_model"], v_lim), evaluation_plant=m)
+            sweeps[name] = [pt]
+            rows.append(dict(structure=name, **pt))
+            best[name] = c
+        log.info("controllers: synthesis done (%.1f s)", synth["timing_s"]["total"])
+    # margins of every row at the gain scales of the synthesis (all channels at once) and
+    # with one extra fast step of delay
+    for r in rows:
+        m = r["evaluation_plant"]
+        if "margins" not in m:
+            m["margins"] = margins(fs["evaluation_plant"], best[r["structure"]], delay, scales=MARGIN_SCALES)
+            m["gain_margin"] = gain_margin_of(m["margins"]["scales"], m["margins"]["spectral_radius"])
+            m["meets_synthesis_target"] = bool(synthesis_score(m, v_lim) >= 0)
+
+    def rank(r):
+        m = r["evaluation_plant"]
+        a, b = synthesis_score(m, v_lim), _score(m, v_lim)
+        return (-a if np.isfinite(a) else np.inf, -b if np.isfinite(b) else np.inf)
+
+    top = sorted(rows, key=rank)[0]["structure"]
     (out / "controllers").mkdir(exist_ok=True)
+    # every file holds the compensator as it runs: the computation delay inside (Dc = 0)
     for name, comp in best.items():
         io.save_npz(out / "controllers" / f"{_slug(name)}.npz",
-                    **controller_arrays(comp, K if name.startswith("POF") else None))
-    io.save_npz(out / "controller.npz", **controller_arrays(best[top], K if top.startswith("POF") else None))
+                    **controller_arrays(delay_compensator(comp, delay), K if name.startswith("POF") else None),
+                    delay_steps_inside=delay)
+    io.save_npz(out / "controller.npz", **controller_arrays(delay_compensator(best[top], delay),
+                                                             K if top.startswith("POF") else None),
+                delay_steps_inside=delay)
     arrs = plant_eval_arrays_of(ev_eval, prob)
     io.save_npz(out / "plant_eval.npz", **arrs)
     io.write_text(out / "table.md", _table(rows) + "\n")
@@ -179,18 +210,32 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         modal_zeta=float(get("controllers.modal_zeta")), n_states_evaluation_plant=int(ev_eval.plant.A.shape[0]),
         voltage_limit_v=v_lim, rows=rows, sweeps=sweeps, best_structure=top,
         target_met=bool(any(r["evaluation_plant"]["meets_target"] for r in rows)),
+        synthesis_target=dict(base_force_db=TARGET_BASE_DB, rwa_db=TARGET_RWA_DB, voltage_limit_v=v_lim,
+                              gain_scales=list(MARGIN_SCALES), extra_delay_steps=1),
+        synthesis_target_met=bool(any(r["evaluation_plant"].get("meets_synthesis_target") for r in rows)),
         notes=("attenuation = 20 log10(open / closed) RMS over the fast instants, worst axis for RWA translation "
                "and base force; unstable loops have no attenuation"),
     )
     if get("output.plots"):
         dpi = int(get("output.dpi"))
         plot.save(plot.plot_controller_pareto(sweeps, v_lim), out / "pareto.png", dpi)
+        if synth is not None:
+            plot.save(plot.plot_synthesis_pareto(synth["robust_candidates"], {r["structure"]: r for r in rows}, sweeps,
+                                                 synth["lqr_bound"], v_lim), out / "synthesis.png", dpi)
         fsw = sample_fast(ev_eval, tau, N, W, shaped=False)
         freqs = np.logspace(0, np.log10(0.45 / float(fsw.delta)), 400)
         h_open = np.abs(np.asarray(loop_frf(fsw, dvf_compensator(0.0, tau, N), freqs)))
         closed = {n: np.abs(np.asarray(loop_frf(fsw, delay_compensator(best[n], delay), freqs)))
                   for n in best if not n.startswith("POF")}
         plot.save(plot.plot_controller_frf(freqs, h_open, closed), out / "frf.png", dpi)
+    if synth is not None:
+        summary["lqr_bound"] = synth["lqr_bound"]
+        summary["synthesis"] = dict(robust_candidates=synth["robust_candidates"], robust_best=synth["robust_best"],
+                                    reduction=synth["reduction"], reduced_tried=synth["reduced_tried"],
+                                    timing_s=synth["timing_s"], textbook_lqg=TEXTBOOK_LQG)
+        lb = synth["lqr_bound"]["at_voltage_limit"]
+        log.info("controllers: full-state LQR bound at %.3g V: base force %.2f dB, RWA %.2f dB (the physical limit)",
+                 lb["voltage_3sigma_v"], lb["base_force_attenuation_db"], lb["rwa_attenuation_db"])
     summary["wall_time_s"] = time.perf_counter() - t_start
     write_json(out / "summary.json", summary, indent=1)
     return summary
@@ -206,14 +251,15 @@ def _table(rows) -> str:
         return f"{m[k]:.1f}" if k in m else "unstable"
 
     lines = ["| structure | gain | plant | sensors 1-4 / 5-8 (dB, worst) | RWA (dB) | base (dB) | 3 sigma V | rho "
-             "| rho at 2x | target |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| rho at 2x | gain margin | target |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         for k, label in (("design_model", "design model"), ("evaluation_plant", "evaluation plant")):
             m = r[k]
             s = m.get("sensor_attenuation_db")
             sens = f"{min(s[:4]):.1f} / {min(s[4:]):.1f}" if s else "unstable"
             tgt = ("yes" if m["meets_target"] else "no") if k == "evaluation_plant" else "-"
+            gm = f"{m['gain_margin']:.2f}x" if "gain_margin" in m else "-"
             lines.append(f"| {r['structure']} | {r['gain']:.3g} | {label} | {sens} | {f(m, 'rwa_attenuation_db')} "
                          f"| {f(m, 'base_force_attenuation_db')} | {f(m, 'voltage_3sigma_v')} "
-                         f"| {m['spectral_radius']:.6f} | {m['spectral_radius_2x']:.6f} | {tgt} |")
+                         f"| {m['spectral_radius']:.6f} | {m['spectral_radius_2x']:.6f} | {gm} | {tgt} |")
     return "\n".join(lines)

@@ -94,6 +94,9 @@ OPTIMIZE: dict[str, Field] = {
 
 MONTECARLO: dict[str, Field] = {
     "montecarlo.samples": Field("int", 256, lo=1, hi=10_000_000, doc="number of samples (CLI: --samples N)"),
+    "montecarlo.from_run": Field("str", "", doc="a finished 'jaxplat run controllers' directory: its design and "
+                                               "controller.npz, on its evaluation plant with every mode "
+                                               "(CLI: --from RUN; empty: the paper's POF)"),
     "montecarlo.chunk": Field("int", 64, lo=1, hi=65536, doc="samples per device per chunk (memory bound)"),
     "montecarlo.batch_size": Field("int", 1, lo=1, hi=65536, doc="lax.map batch size per device (strategy map)"),
     "montecarlo.strategy": Field("choice", "vmap", choices=STRATEGIES,
@@ -157,6 +160,10 @@ CONTROLLERS: dict[str, Field] = {
                                    doc="anti-aliasing filter cut-off"),
     "controllers.delay_steps": Field("int", 1, lo=0, hi=64, doc="computation delay in fast steps (1 = one Delta)"),
     "controllers.h2_steps": Field("int", 40, lo=0, hi=100_000, doc="gradient steps of the H2-refined compensator"),
+    "controllers.synthesis": Field("bool", True, doc="model-based rows (LQG, robust H2 and its reduced order) and "
+                                                     "the full-state LQR bound (docs/synthesis.md)"),
+    "controllers.reduced_order": Field("int", 40, lo=1, hi=10_000,
+                                       doc="order of the reduced robust H2 compensator (balanced truncation)"),
     "controllers.sensor": Field("choice", "current", choices=("current", "charge"),
                                 doc="sensor amplifier: current (the paper's rate signal) or charge (strain signal)"),
     "controllers.charge_gain": Field("float", 1.0e6, lo=0.0, lo_open=True, unit="V/C",

@@ -34,7 +34,7 @@ from .. import config as cfgmod
 from .common import paper_controller, problem_from_config, write_json
 from .fields import FIELDS as _ALL_FIELDS
 
-__all__ = ["FIELDS", "run", "settings_from_config", "scatter_from_config"]
+__all__ = ["FIELDS", "run", "settings_from_config", "scatter_from_config", "load_run_controller"]
 
 #: The ``[montecarlo]`` keys (with their defaults).
 FIELDS = _ALL_FIELDS["montecarlo"]
@@ -73,6 +73,8 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
 
 def _run(cfg, out, quiet, s, wd, t_start):
     get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    if s["montecarlo.from_run"]:
+        return _run_from(cfg, out, quiet, s, wd, t_start)
     if s["montecarlo.plant"] == "evaluation" and s["montecarlo.controller"] != "fixed":
         raise cfgmod.ConfigError("montecarlo.plant = 'evaluation' needs montecarlo.controller = 'fixed' "
                                  "(set montecarlo.plant=design for a per-sample re-design)")
@@ -162,6 +164,114 @@ def _run(cfg, out, quiet, s, wd, t_start):
     io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
     if get("output.plots"):
         figs = plot.plot_montecarlo_histograms(samples, stats, float(min(ev["attenuation_db"])))
+        for stem, fig in figs.items():
+            plot.save(fig, out / f"{stem}.png", int(get("output.dpi")))
+    write_json(out / "summary.json", summary, indent=1)
+    return summary
+
+
+def load_run_controller(run_dir) -> dict:
+    """A finished ``jaxplat run controllers`` directory: its configuration, design and controller.
+
+    Returns:
+        dict ``cfg`` (the run's resolved configuration), ``design`` (with its layout and the
+        evaluation's modal damping), ``comp`` (``controller.npz`` as it runs: the delay
+        inside), ``delay_inside`` (fast steps), ``settings`` (the evaluation plant's
+        ``modal_zeta``, ``aa_order``, ``aa_cut_hz``, ``delay_steps``, ``sensor``, ``charge_gain``).
+
+    Raises:
+        ConfigError: not such a directory, another kind of run, or an unreadable controller.
+    """
+    import jax.numpy as jnp
+
+    from ...control.compensator import Compensator
+
+    rd = Path(run_dir)
+    where = f"montecarlo.from_run = {str(run_dir)!r}"
+    for name in ("config.json", "controller.npz"):
+        if not (rd / name).is_file():
+            raise cfgmod.ConfigError(f"{where}: no {name} there (expected a finished 'jaxplat run controllers' "
+                                     "directory)")
+    run_cfg = cfgmod.load_config(str(rd / "config.json"))
+    kind = cfgmod.get(run_cfg, "experiment.kind")
+    if kind != "controllers":
+        raise cfgmod.ConfigError(f"{where}: a {kind!r} run; --from takes a 'controllers' run")
+    rget = lambda k: cfgmod.get(run_cfg, k)  # noqa: E731
+    try:
+        with np.load(rd / "controller.npz", allow_pickle=False) as z:
+            arrs = {k: np.asarray(z[k]) for k in ("Ac", "Bc", "Cc", "Dc", "tau")}
+            inside = int(z["delay_steps_inside"]) if "delay_steps_inside" in z.files else 0
+    except (OSError, ValueError, KeyError) as exc:
+        raise cfgmod.ConfigError(f"{where}: controller.npz unreadable ({exc})") from None
+    comp = Compensator(Ac=jnp.asarray(arrs["Ac"]), Bc=jnp.asarray(arrs["Bc"]), Cc=jnp.asarray(arrs["Cc"]),
+                       Dc=jnp.asarray(arrs["Dc"]), tau=jnp.asarray(float(arrs["tau"])))
+    if not all(np.all(np.isfinite(a)) for a in arrs.values()):
+        raise cfgmod.ConfigError(f"{where}: controller.npz holds non-finite values")
+    d = cfgmod.design_from_config(run_cfg)
+    d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, layout=rget("controllers.layout")))
+    settings = dict(modal_zeta=float(rget("controllers.modal_zeta")), aa_order=int(rget("controllers.aa_order")),
+                    aa_cut_hz=float(rget("controllers.aa_cut_hz")), delay_steps=int(rget("controllers.delay_steps")),
+                    sensor=rget("controllers.sensor"), charge_gain=float(rget("controllers.charge_gain")))
+    return dict(cfg=run_cfg, design=realistic_design(d, settings["modal_zeta"]), comp=comp, delay_inside=inside,
+                settings=settings)
+
+
+def _run_from(cfg, out, quiet, s, wd, t_start):
+    """``--from RUN``: the run's design and controller over scatter, on its evaluation plant with every mode."""
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    src = load_run_controller(s["montecarlo.from_run"])
+    st = src["settings"]
+    _, prob = problem_from_config(src["cfg"], src["design"])  # the run's sampling and disturbance
+    comp = src["comp"]
+    N = int(comp.Ac.shape[0])
+    loop = realistic_loop(src["design"], tau=float(comp.tau), N=N, W=prob.W, f_max_hz=np.inf,
+                          aa_order=st["aa_order"], aa_cut_hz=st["aa_cut_hz"],
+                          delay_steps=max(st["delay_steps"] - src["delay_inside"], 0), f_band=float(prob.f_max),
+                          sensor=st["sensor"], charge_gain=st["charge_gain"])
+    nom = {k: np.asarray(v) for k, v in evaluate_realistic(src["design"], comp, loop).items()
+           if k not in ("z_rms_open", "z_rms_closed")}
+    nominal_eval = {k: v.tolist() if v.dtype == bool or np.all(np.isfinite(v)) else None for k, v in nom.items()}
+    log.info("montecarlo --from %s: %d-state controller, %d modes, nominal spectral radius %.6g",
+             s["montecarlo.from_run"], int(comp.Ac.shape[1]), loop.n_all, nominal_eval["spectral_radius"])
+    study = MonteCarloStudy(nominal=src["design"], K=comp, tau=float(comp.tau), W=prob.W, filt=prob.filt,
+                            scatter=scatter_from_config(cfg), seed=int(get("experiment.seed")), plant="evaluation",
+                            loop=loop)
+    n = int(s["montecarlo.samples"])
+    samples, stats, timing = run_study(
+        study, n, chunk=int(s["montecarlo.chunk"]), strategy=s["montecarlo.strategy"],
+        batch_size=int(s["montecarlo.batch_size"]), progress=bool(s["montecarlo.progress"]) and not quiet,
+        watchdog=wd)
+    rs = stats["realistic"]
+    log.info("montecarlo --from: %d samples, stable %.4f at 1x, %.4f at 2x; base force p5/p50/p95 %s dB",
+             n, rs["stable_fraction"], rs["stable_2x_fraction"], rs["base_attenuation_db_quantiles"])
+    summary = dict(
+        samples=n, devices=stats["devices"], from_run=str(s["montecarlo.from_run"]),
+        controller=dict(n_states=int(comp.Ac.shape[1]), delay_steps_inside=src["delay_inside"], N=N,
+                        tau=float(comp.tau)),
+        attenuation_db_quantiles=stats["attenuation_db_quantiles"], stable_fraction=stats["stable_fraction"],
+        counts=dict(stable=stats["samples"] - stats["n_unstable"] - stats["n_invalid"],
+                    unstable=stats["n_unstable"], invalid=stats["n_invalid"]),
+        batching=dict(strategy=timing["strategy"], batch_size=timing["batch_size"], chunk=timing["chunk"],
+                      devices=timing["devices"], **fallback_record(timing)),
+        throughput_samples_per_s=stats["throughput_samples_per_s"], statistics=stats, realistic=rs,
+        nominal=dict(evaluation_plant=nominal_eval, tau=float(comp.tau), N=N),
+        settings={k: (v if not isinstance(v, float) else float(v)) for k, v in s.items()},
+        scatter=dataclasses.asdict(study.scatter), seed=int(get("experiment.seed")),
+        timing=dict(compile_s=timing["compile_s"], run_s=timing["run_s"], per_sample_s=timing["run_s"] / n),
+        plant=PLANTS["evaluation"][0],
+        evaluation_plant=dict(n_modes_exact=loop.n_modes, n_modes=loop.n_all, squarings=loop.squarings,
+                              modal_zeta=st["modal_zeta"], aa_order=loop.aa_order, aa_cut_hz=loop.aa_cut_hz,
+                              delay_steps=st["delay_steps"], sensor=st["sensor"]),
+        notes=("Plant: evaluation_plant with every mode of each sample (the run's modal damping, AA filter, sensor and "
+               "delay). Attenuation = 20 log10(open/closed) RMS of the sample's own open loop (sensors: worst sensor; "
+               "RWA translation and base force: worst axis); stable_2x: the controller's output doubled; quantiles "
+               "over stable samples."),
+    )
+    summary["wall_time_s"] = time.perf_counter() - t_start
+    io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
+    if get("output.plots"):
+        figs = plot.plot_montecarlo_histograms(samples, stats, float(np.nan_to_num(nominal_eval["min_attenuation_db"]
+                                                                                    or 0.0)))
         for stem, fig in figs.items():
             plot.save(fig, out / f"{stem}.png", int(get("output.dpi")))
     write_json(out / "summary.json", summary, indent=1)

@@ -1,0 +1,101 @@
+"""End to end (slow): ``jaxplat run controllers`` with the synthesis rows, its exported controller
+re-read and re-analysed, and ``jaxplat run montecarlo --from`` that run."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxplat.app import config as cfgmod
+from jaxplat.app.studies import controllers as ctl_study
+from jaxplat.app.studies import montecarlo as mc_study
+from jaxplat.control.compensator import Compensator, scale_compensator
+from jaxplat.control.loop import loop_response
+
+jax.config.update("jax_enable_x64", True)
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def ctl_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ctl")
+    cfg = cfgmod.apply_overrides(cfgmod.load_config("controllers"), ["output.plots=false", "controllers.h2_steps=0"])
+    summary = ctl_study.run(cfg, out, quiet=True)
+    (out / "config.json").write_text(json.dumps(cfgmod.resolved_config(cfg)))  # what jaxplat run writes
+    return out, summary
+
+
+def test_rows_bound_and_strict_json(ctl_run):
+    out, summary = ctl_run
+    names = [r["structure"] for r in summary["rows"]]
+    for want in ("LQG", "robust H2", "robust H2 (40 states)"):
+        assert want in names
+    json.loads((out / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
+    lb = summary["lqr_bound"]["at_voltage_limit"]
+    assert lb["voltage_3sigma_v"] == pytest.approx(summary["voltage_limit_v"], rel=0.01)
+    rows = {r["structure"]: r["evaluation_plant"] for r in summary["rows"]}
+    # no causal controller beats the full-state bound at its own voltage
+    for name in ("LQG", "robust H2"):
+        m = rows[name]
+        if "base_force_attenuation_db" in m and m["voltage_3sigma_v"] <= summary["voltage_limit_v"]:
+            assert m["base_force_attenuation_db"] <= lb["base_force_attenuation_db"] + 1e-6
+    # the textbook LQG has no margin; the robust design is stable on [0.5, 2] and with an extra delay
+    assert rows["LQG"]["gain_margin"] < 2.0
+    assert rows["robust H2"]["margins"]["stable_all"]
+    assert rows["robust H2"]["base_force_attenuation_db"] > rows["PPF 200 Hz"]["base_force_attenuation_db"]
+    red = [r for r in summary["synthesis"]["reduction"] if "base_force_attenuation_db" in r]
+    assert {r["order"] for r in red} >= {30, 40}
+
+
+def test_exported_controller_reanalysed(ctl_run):
+    """controller.npz, re-read: Dc = 0 (the delay inside) and the same statistics as the summary's row."""
+    out, summary = ctl_run
+    with np.load(out / "controller.npz") as z:
+        comp = Compensator(Ac=jnp.asarray(z["Ac"]), Bc=jnp.asarray(z["Bc"]), Cc=jnp.asarray(z["Cc"]),
+                           Dc=jnp.asarray(z["Dc"]), tau=jnp.asarray(float(z["tau"])))
+        assert int(z["delay_steps_inside"]) == summary["delay_steps"]
+    assert np.all(np.asarray(comp.Dc) == 0)
+    top = {r["structure"]: r for r in summary["rows"]}[summary["best_structure"]]["evaluation_plant"]
+    # rebuild the evaluation plant as the study does and analyse the file's compensator on it
+    from jaxplat.app.studies.common import problem_from_config
+    from jaxplat.control.loop import sample_fast
+    from jaxplat.plant.evalplant import evaluation_plant
+    from jaxplat.plant.statespace import reduced_plant
+    from jaxplat.realistic import realistic_design
+
+    cfg = cfgmod.load_config(str(out / "config.json"))
+    d = cfgmod.design_from_config(cfg)
+    d = realistic_design(d, 0.005, layout=cfgmod.get(cfg, "controllers.layout"))
+    _, prob = problem_from_config(cfg, d)
+    ev = evaluation_plant(d, aa_order=2, aa_cut_hz=2000.0, full=reduced_plant(d, f_max_hz=np.inf))
+    fs = sample_fast(ev, prob.tau, prob.N, prob.W)
+    op = loop_response(fs, scale_compensator(comp, 0.0))
+    r = loop_response(fs, comp)
+    att = 20 * np.log10(np.asarray(op.z_rms) / np.asarray(r.z_rms))
+    assert att[11:14].min() == pytest.approx(top["base_force_attenuation_db"], abs=1e-6)
+    assert float(np.max(r.u_peak)) == pytest.approx(top["voltage_3sigma_v"], rel=1e-6)
+
+
+def test_montecarlo_from_run(ctl_run, tmp_path):
+    out, summary = ctl_run
+    cfg = cfgmod.apply_overrides(cfgmod.load_config("montecarlo"),
+                                 ["output.plots=false", "montecarlo.samples=8", "montecarlo.progress=false",
+                                  "montecarlo.from_run=" + json.dumps(str(out))])
+    s = mc_study.run(cfg, tmp_path, quiet=True)
+    rs = s["realistic"]
+    assert s["from_run"] == str(out)
+    assert rs["samples"] == 8
+    assert rs["stable_fraction"] == 1.0 and rs["stable_2x_fraction"] == 1.0
+    assert rs["base_attenuation_db_quantiles"] is not None
+    nom = s["nominal"]["evaluation_plant"]
+    top = {r["structure"]: r for r in summary["rows"]}[summary["best_structure"]]["evaluation_plant"]
+    # the nominal platform with every mode is the run's own evaluation plant
+    assert nom["base_attenuation_db_min"] == pytest.approx(top["base_force_attenuation_db"], abs=0.05)
+
+
+def test_from_run_refuses_bad_directories(tmp_path):
+    with pytest.raises(cfgmod.ConfigError, match="config.json"):
+        mc_study.load_run_controller(tmp_path)
