@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .control.compensator import Compensator, delay_compensator, scale_compensator
+from .control.controllers import dvf_compensator
 from .control.loop import (
     FastSystem,
     LoopResult,
@@ -130,7 +131,10 @@ def realistic_response(design, comp: Compensator, loop: RealisticLoop, with_open
     c = delay_compensator(comp, loop.delay_steps)
     closed = loop_response(fs, c)
     d1, d2 = _decays(fs, c, loop)
-    op = loop_response(fs, scale_compensator(c, 0.0)) if with_open else None
+    # the open loop is the plant alone (a stateless zero gain): with the compensator's
+    # output merely scaled to 0, an unstable compensator (the robust LQGs have a few
+    # unstable poles) would make the reference loop "unstable" though no signal couples
+    op = loop_response(fs, dvf_compensator(0.0, loop.tau, loop.N, m=fs.Gamma.shape[1])) if with_open else None
     return RealisticResponse(full=full, ev=ev, fs=fs, comp=c, closed=closed, open=op, decay=d1, decay_2x=d2)
 
 

@@ -231,3 +231,22 @@ def test_lqr_bound_small_plant(small):
     # the gain of lqr_gain_response is SciPy's CARE gain on the shaped plant
     z, u, z0 = lqr_gain_response(ev, W, 100.0, b["r"])
     assert np.all(np.asarray(z) < np.asarray(z0) + 1e-12)
+
+
+def test_montecarlo_from_refuses_bad_directories(tmp_path):
+    import json
+
+    from jaxplat.app import config as cfgmod
+    from jaxplat.app.studies.montecarlo import load_run_controller
+
+    with pytest.raises(cfgmod.ConfigError, match="config.json"):
+        load_run_controller(tmp_path)
+    # a run of another kind
+    (tmp_path / "config.json").write_text(json.dumps({"experiment": {"kind": "paper"}}))
+    (tmp_path / "controller.npz").write_bytes(b"")
+    with pytest.raises(cfgmod.ConfigError, match="'paper' run"):
+        load_run_controller(tmp_path)
+    # a controllers run whose controller.npz is not an npz
+    (tmp_path / "config.json").write_text(json.dumps({"experiment": {"kind": "controllers"}}))
+    with pytest.raises(cfgmod.ConfigError, match="unreadable"):
+        load_run_controller(tmp_path)

@@ -94,8 +94,3 @@ def test_montecarlo_from_run(ctl_run, tmp_path):
     top = {r["structure"]: r for r in summary["rows"]}[summary["best_structure"]]["evaluation_plant"]
     # the nominal platform with every mode is the run's own evaluation plant
     assert nom["base_attenuation_db_min"] == pytest.approx(top["base_force_attenuation_db"], abs=0.05)
-
-
-def test_from_run_refuses_bad_directories(tmp_path):
-    with pytest.raises(cfgmod.ConfigError, match="config.json"):
-        mc_study.load_run_controller(tmp_path)

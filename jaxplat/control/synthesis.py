@@ -48,7 +48,7 @@ from .riccati import care, care_gain, dare, dare_gain
 
 __all__ = ["H2Weights", "balanced", "lqg_compensator", "margins", "lqr_gain_response", "lqr_bound",
            "balanced_truncation", "rolloff_filter", "z_weights", "tune_robust", "gain_margin_of",
-           "MARGIN_SCALES", "ROBUST_FAMILY"]
+           "MARGIN_SCALES", "ROBUST_FAMILY", "DECAY_RATE_MIN"]
 
 
 @jax.tree_util.register_dataclass
@@ -241,7 +241,8 @@ def margins(fs, comp: Compensator, delay: int = 1, scales=(0.5, 0.71, 1.0, 1.41,
 
     Returns:
         dict ``scales`` (list), ``spectral_radius`` (per scale), ``spectral_radius_extra_delay``,
-        ``extra_delay_steps``, ``stable_all`` (every one below 1).
+        ``extra_delay_steps``, ``stable_all`` (every one below 1) and ``decay_rate_min`` (1/s,
+        ``-ln(max radius) / tau`` over every loop checked; None unless ``stable_all``).
     """
     from .compensator import delay_compensator, scale_compensator
     from .loop import balanced_monodromy, closed_loop_periodic
@@ -263,10 +264,13 @@ def margins(fs, comp: Compensator, delay: int = 1, scales=(0.5, 0.71, 1.0, 1.41,
             break
     rx = float("nan") if failed else rho(delay_compensator(comp, delay + int(extra_delay)))
     ok = (not failed) and all(r < 1.0 for r in radii) and rx < 1.0
+    # the slowest decay over every loop checked, 1/s (the robustness floor of tune_robust)
+    worst = max([r for r in radii if np.isfinite(r)] + ([rx] if np.isfinite(rx) else []))
+    decay = float(-np.log(worst) / float(comp.tau)) if ok else None
     # JSON has no inf/nan: None for a radius that overflowed or was not computed
     clean = [r if np.isfinite(r) else None for r in radii]
     return dict(scales=scales, spectral_radius=clean, spectral_radius_extra_delay=rx if np.isfinite(rx) else None,
-                extra_delay_steps=int(extra_delay), stable_all=bool(ok))
+                extra_delay_steps=int(extra_delay), stable_all=bool(ok), decay_rate_min=decay)
 
 
 # ----------------------------------------------------------------------------- LQR bound
@@ -485,13 +489,20 @@ def gain_margin_of(scales, radii) -> float:
 #: recovery at the actuators (input noise), a design sensor noise and a roll-off in the
 #: compensator.  Measured on the paper geometry: the textbook LQG (no roll-off, 10 % noise)
 #: is unstable at 0.5x, 2x and with one extra step of delay at every voltage weight.
-ROBUST_FAMILY = dict(r=(3e-4, 1e-3, 3e-3, 1e-2), noise=(3.0,), input_noise=(3.0,), rolloff_hz=(250.0,))
+ROBUST_FAMILY = dict(r=(3e-4, 1e-3, 3e-3, 5e-3, 1e-2), noise=(3.0,), input_noise=(3.0,), rolloff_hz=(250.0,))
+
+#: Slowest closed-loop decay rate, 1/s, required at every gain scale of [0.5, 2] and with the
+#: extra delay (the robust study's ``robust.decay_rate_2x_min``).  Measured: the robust LQG with
+#: r = 3e-3 was stable at 2x on the nominal platform with 0.61 1/s, and on 15 of 32 scattered
+#: platforms only; the floor keeps such near-critical designs out.
+DECAY_RATE_MIN = 1.5
 
 
 def tune_robust(fs, z_open, y_open, N: int, delay: int, v_limit: float, *, family=None, base=1.0, rwa=1.0,
-                evaluate=None, log=None) -> dict:
+                evaluate=None, log=None, decay_min: float = DECAY_RATE_MIN) -> dict:
     """Robust H2 tuning: the best LQG of ``family`` that is stable at every gain scale of
-    ``[0.5, 2]`` (:data:`MARGIN_SCALES`) and with one extra fast step of delay, within ``v_limit``.
+    ``[0.5, 2]`` (:data:`MARGIN_SCALES`) and with one extra fast step of delay, every loop
+    decaying at ``decay_min`` 1/s or faster, within ``v_limit``.
 
     Every candidate (the grid of ``family``, a dict of tuples over the :class:`H2Weights`
     fields) is designed (:func:`lqg_compensator`), checked (:func:`margins`) and judged by
@@ -519,7 +530,7 @@ def tune_robust(fs, z_open, y_open, N: int, delay: int, v_limit: float, *, famil
         mg = margins(fs, comp, delay, scales=MARGIN_SCALES, early_exit=True) if ok else None
         ev = evaluate(comp) if ok else {}
         gm = gain_margin_of(mg["scales"], mg["spectral_radius"]) if mg else 0.0
-        robust = bool(mg and mg["stable_all"] and gm >= 2.0)
+        robust = bool(mg and mg["stable_all"] and gm >= 2.0 and mg["decay_rate_min"] >= decay_min)
         fits = ev.get("voltage_3sigma_v", np.inf) <= v_limit
         score = (min(ev["base_force_attenuation_db"] - 15.0, ev["rwa_attenuation_db"] - 6.0)
                  if ("base_force_attenuation_db" in ev and robust and fits) else None)

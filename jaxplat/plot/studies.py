@@ -3,6 +3,7 @@ histograms, the Pareto front and before/after geometry."""
 
 from __future__ import annotations
 
+import matplotlib.ticker as mticker
 import numpy as np
 from matplotlib import colors
 
@@ -284,6 +285,9 @@ def plot_synthesis_pareto(candidates, rows, sweeps, bound, voltage_limit: float 
             if "base_force_attenuation_db" not in m:
                 continue
             ax1.plot([m.get("gain_margin", 0.0)], [m["base_force_attenuation_db"]], "s", ms=5, label=name)
+            if name in ("LQG", "robust H2") or name.startswith("robust H2 ("):
+                ax2.plot([m["voltage_3sigma_v"]], [m["base_force_attenuation_db"]], "s", ms=6, mfc="none",
+                         label=f"{name} (margin {m.get('gain_margin', 0.0):.2g}x)")
         for name, pts in sweeps.items():
             if not name.startswith("PPF"):
                 continue
@@ -302,6 +306,8 @@ def plot_synthesis_pareto(candidates, rows, sweeps, bound, voltage_limit: float 
         ax1.legend(fontsize=6)
         ax2.axvline(voltage_limit, color="#b2182b", ls=":", lw=0.8)
         ax2.set_xscale("log")
+        ax2.xaxis.set_major_formatter(mticker.ScalarFormatter())
+        ax2.xaxis.set_minor_formatter(mticker.NullFormatter())
         ax2.set_xlabel("worst actuator 3-sigma voltage (V)")
         ax2.set_title("Evaluation plant")
         ax2.legend(fontsize=6)

@@ -186,10 +186,15 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
             m["gain_margin"] = gain_margin_of(m["margins"]["scales"], m["margins"]["spectral_radius"])
             m["meets_synthesis_target"] = bool(synthesis_score(m, v_lim) >= 0)
 
+    # the best row: robust on [0.5, 2] with the extra delay (synthesis_score), preferring what a
+    # flight computer runs (at most controllers.reduced_order states), then the old target's score
+    n_max = int(get("controllers.reduced_order"))
+
     def rank(r):
         m = r["evaluation_plant"]
         a, b = synthesis_score(m, v_lim), _score(m, v_lim)
-        return (-a if np.isfinite(a) else np.inf, -b if np.isfinite(b) else np.inf)
+        big = best[r["structure"]].n_states > n_max
+        return (not np.isfinite(a), big, -a if np.isfinite(a) else 0.0, -b if np.isfinite(b) else np.inf)
 
     top = sorted(rows, key=rank)[0]["structure"]
     (out / "controllers").mkdir(exist_ok=True)

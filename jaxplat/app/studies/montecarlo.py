@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -201,8 +202,8 @@ def load_run_controller(run_dir) -> dict:
         with np.load(rd / "controller.npz", allow_pickle=False) as z:
             arrs = {k: np.asarray(z[k]) for k in ("Ac", "Bc", "Cc", "Dc", "tau")}
             inside = int(z["delay_steps_inside"]) if "delay_steps_inside" in z.files else 0
-    except (OSError, ValueError, KeyError) as exc:
-        raise cfgmod.ConfigError(f"{where}: controller.npz unreadable ({exc})") from None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        raise cfgmod.ConfigError(f"{where}: controller.npz unreadable ({type(exc).__name__}: {exc})") from None
     comp = Compensator(Ac=jnp.asarray(arrs["Ac"]), Bc=jnp.asarray(arrs["Bc"]), Cc=jnp.asarray(arrs["Cc"]),
                        Dc=jnp.asarray(arrs["Dc"]), tau=jnp.asarray(float(arrs["tau"])))
     if not all(np.all(np.isfinite(a)) for a in arrs.values()):

@@ -17,6 +17,7 @@ from ...control.compensator import delay_compensator
 from ...control.controllers import assess
 from ...control.loop import loop_response
 from ...control.synthesis import (
+    DECAY_RATE_MIN,
     MARGIN_SCALES,
     H2Weights,
     balanced_truncation,
@@ -42,9 +43,11 @@ TARGET_BASE_DB, TARGET_RWA_DB = 15.0, 6.0
 
 def synthesis_score(m: dict, v_limit: float) -> float:
     """``min(base - 15, rwa - 6)`` dB for a loop stable at every checked gain scale in ``[0.5, 2]``
-    and with the extra delay, within the voltage limit; ``-inf`` otherwise."""
+    and with the extra delay, each decaying at ``DECAY_RATE_MIN`` 1/s or faster, within the
+    voltage limit; ``-inf`` otherwise."""
     mg = m.get("margins")
-    if not (mg and mg["stable_all"] and m.get("voltage_3sigma_v", np.inf) <= v_limit):
+    if not (mg and mg["stable_all"] and (mg.get("decay_rate_min") or 0.0) >= DECAY_RATE_MIN
+            and m.get("voltage_3sigma_v", np.inf) <= v_limit):
         return -np.inf
     return min(m["base_force_attenuation_db"] - TARGET_BASE_DB, m["rwa_attenuation_db"] - TARGET_RWA_DB)
 
@@ -107,12 +110,14 @@ def synthesis_rows(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: fl
             tried.append(dict(candidate=i, error=str(exc)))
             continue
         m = _judge(fs_e, red, op_e, delay, v_lim)
-        tried.append(dict(candidate=i, robust=bool(m["margins"]["stable_all"]), gain_margin=m["gain_margin"]))
+        ok = bool(np.isfinite(synthesis_score(m, np.inf)))
+        tried.append(dict(candidate=i, robust=ok, gain_margin=m["gain_margin"],
+                          decay_rate_min=m["margins"]["decay_rate_min"]))
         name = f"robust H2 ({k_red} states)"
-        if name not in rows or m["margins"]["stable_all"]:
+        if name not in rows or ok:
             rows[name], comps[name] = m, red
             rows[name]["weights"] = cands[i]["weights"]
-        if m["margins"]["stable_all"]:
+        if ok:
             break
     # attenuation per order of the full-order robust design
     reduction = []
