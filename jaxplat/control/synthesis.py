@@ -129,7 +129,7 @@ def rolloff_filter(f_hz, zeta, delta, m: int):
     return jnp.kron(eye, ad), jnp.kron(eye, bd), jnp.kron(eye, jnp.asarray([[1.0, 0.0]], dt))
 
 
-def lqg_compensator(fs, w: H2Weights, z_open, y_open, N: int, delay: int = 1, order: int | None = None) -> Compensator:
+def lqg_compensator(fs, w: H2Weights, z_open, y_open, N: int, delay: int = 1) -> Compensator:
     """Fast-rate LQG compensator of the sampled plant with ``delay`` steps of computation delay.
 
     Args:
@@ -139,13 +139,6 @@ def lqg_compensator(fs, w: H2Weights, z_open, y_open, N: int, delay: int = 1, or
             of the filtered sensor signal (noise model).
         N: fast steps per output period (static; the compensator is time-invariant, ``N`` copies).
         delay: computation delay in fast steps (static), modelled in the design.
-        order: compensator order (static; None: full, ``n + m delay`` plus ``2 m`` with a
-            roll-off).  Reduced by LQG-balanced truncation (Jonckheere and Silverman): the
-            estimator's state space is balanced so that the filter and control Riccati
-            solutions ``S`` and ``P`` are equal and diagonal, and the states with the
-            smallest LQG characteristic values are dropped.  Unlike balanced truncation of
-            the compensator, this works for unstable compensators (the robust LQGs have a
-            few unstable poles); the roll-off states are kept.
 
     Returns:
         The undelayed time-invariant :class:`~jaxplat.compensator.Compensator` (order
@@ -187,14 +180,6 @@ def lqg_compensator(fs, w: H2Weights, z_open, y_open, N: int, delay: int = 1, or
     il = jnp.eye(na, dtype=dt) - L @ ca
     af = a - b @ F
     Ac, Bc, Cc, Dc = af @ il, af @ L, -F @ il, -F @ L
-    if order is not None:
-        nf = 0 if rolloff is None else 2 * m
-        ke = int(order) - nf
-        if not 1 <= ke <= na:
-            raise ValueError(f"order must be in {nf + 1}..{na + nf}, got {order}")
-        T, Ti = _lqg_balance(S, P, ke)
-        Ac, Bc, Cc = Ti @ Ac @ T, Ti @ Bc, Cc @ T
-        na = ke
     if rolloff is not None:
         # the low-pass is part of the compensator: v -> filter -> u (it commutes with the
         # delay register that delay_compensator puts after it: both act channel by channel)
@@ -211,23 +196,6 @@ def lqg_compensator(fs, w: H2Weights, z_open, y_open, N: int, delay: int = 1, or
 
     tau = fs.delta * N
     return Compensator(Ac=rep(Ac), Bc=rep(Bc), Cc=rep(Cc), Dc=rep(Dc), tau=tau)
-
-
-def _lqg_balance(S, P, k: int):
-    """``(T (na, k), Ti (k, na))``: the first ``k`` LQG-balanced coordinates of ``(S, P)``.
-
-    ``S = Ls Ls^T``, ``P = Lp Lp^T`` (symmetric eigendecompositions), ``Lp^T Ls = U Sigma V^T``,
-    ``T = Ls V Sigma^-1/2``, ``Ti = Sigma^-1/2 U^T Lp^T``; then ``Ti S Ti^T = T^T P T = Sigma``.
-    """
-
-    def factor(g):
-        wv, vv = jnp.linalg.eigh(0.5 * (g + g.T))
-        return vv * jnp.sqrt(jnp.maximum(wv, 0.0))[None, :]
-
-    ls, lp = factor(S), factor(P)
-    u, sig, vt = jnp.linalg.svd(lp.T @ ls)
-    sk = jnp.where(sig[:k] > 0, sig[:k], 1.0) ** -0.5
-    return ls @ vt[:k].T * sk[None, :], (sk[:, None] * u[:, :k].T) @ lp.T
 
 
 def margins(fs, comp: Compensator, delay: int = 1, scales=(0.5, 0.71, 1.0, 1.41, 2.0), extra_delay: int = 1,
