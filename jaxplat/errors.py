@@ -1,14 +1,22 @@
-"""Typed errors raised at jaxplat's boundaries.
+"""Every exception class of jaxplat, in one module.
 
-Both are :class:`ValueError` subclasses, so ``except ValueError`` keeps working.  The
-CLI maps exactly these (and ``OSError`` on the user's files) to one line and exit
-status 2; any other exception is an internal error (exit 1, ``--debug`` for the
-traceback).
+The boundary errors (:class:`ConfigError`, :class:`DesignError`, :class:`SamplingError`,
+:class:`NonFiniteError`, :class:`UserError`) are what the CLI maps to one line and exit
+status 2 (with ``OSError`` on the user's files); any other exception is an internal error
+(exit 1, ``--debug`` for the traceback).  The ``ValueError`` subclasses keep
+``except ValueError`` working.
+
+The others are raised by the library for a programming error of its caller
+(:class:`LyapunovInputError`, :class:`XlaRuntimeError`) or are control flow of the
+command line (:class:`Terminated`).  The modules that raise them re-export them
+(``jaxplat.kernels.linalg.LyapunovInputError``, ``jaxplat.runtime.xla.XlaRuntimeError``,
+``jaxplat.control.loop.SamplingError``, ``jaxplat.app.cli.UserError``).
 """
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "DesignError", "SamplingError", "NonFiniteError"]
+__all__ = ["ConfigError", "DesignError", "SamplingError", "NonFiniteError", "UserError", "LyapunovInputError",
+           "XlaRuntimeError", "Terminated"]
 
 
 class ConfigError(ValueError):
@@ -24,8 +32,12 @@ class DesignError(ValueError):
 
 
 class SamplingError(ConfigError):
-    """An output-sampling choice (``tau``, ``N``) that cannot work for the plant
-    (pathological sampling, ``N`` below the controllability index, ...)."""
+    """A sampling that cannot work for the plant: an output-sampling choice (``tau``, ``N``)
+    that is pathological or below the controllability index, or a fast-rate discretisation
+    that came out non-finite (:func:`jaxplat.control.sampling.sample_fast`).
+
+    A configuration error: the sampling comes from ``[controller]`` (exit status 2).
+    """
 
 
 class NonFiniteError(ValueError):
@@ -34,3 +46,20 @@ class NonFiniteError(ValueError):
     Raised instead of writing ``NaN``, ``Infinity`` or a silent ``null``; the message
     names the first offending entries (e.g. ``summary.attenuation_db[0] = nan``).
     """
+
+
+class UserError(Exception):
+    """An error that is the user's to fix outside the configuration (an unknown export
+    format, a multi-process run that cannot join): reported as one line, exit status 2."""
+
+
+class LyapunovInputError(ValueError):
+    """A Lyapunov solver was given arrays of the wrong shape."""
+
+
+class XlaRuntimeError(ValueError):
+    """A runtime setting was given a bad value."""
+
+
+class Terminated(BaseException):
+    """Raised in the main thread by the SIGTERM handler that :func:`jaxplat.app.cli.main` installs."""

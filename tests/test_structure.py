@@ -227,6 +227,28 @@ def test_built_in_experiments_are_package_data():
         ("paper", "optimize", "montecarlo", "rwa", "controllers", "robust"))
 
 
+def _is_exception_class(node) -> bool:
+    names = {b.id if isinstance(b, ast.Name) else getattr(b, "attr", "") for b in node.bases}
+    return any(n.endswith(("Error", "Exception")) or n in ("BaseException", "Terminated") for n in names)
+
+
+def test_every_exception_class_is_defined_in_errors():
+    import jaxplat.control.loop
+    import jaxplat.errors as errors
+    import jaxplat.kernels.linalg
+    import jaxplat.runtime.xla
+
+    where = {n: [c.name for c in ast.parse(p.read_text()).body if isinstance(c, ast.ClassDef)
+                 and _is_exception_class(c)] for n, p in _modules().items()}
+    assert {n: c for n, c in where.items() if c and n != "jaxplat.errors"} == {}
+    assert set(where["jaxplat.errors"]) == set(errors.__all__)
+    # the one SamplingError, a ConfigError (exit status 2), re-exported where it is raised
+    assert jaxplat.control.loop.SamplingError is errors.SamplingError
+    assert issubclass(errors.SamplingError, errors.ConfigError)
+    assert jaxplat.kernels.linalg.LyapunovInputError is errors.LyapunovInputError
+    assert jaxplat.runtime.xla.XlaRuntimeError is errors.XlaRuntimeError
+
+
 def test_no_module_over_about_600_lines():
     long = {n: len(p.read_text().splitlines()) for n, p in _modules().items()}
     assert all(v <= 650 for v in long.values()), {n: v for n, v in long.items() if v > 650}

@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import ConfigError, DesignError, NonFiniteError
+from ..errors import ConfigError, DesignError, NonFiniteError, Terminated, UserError
 from .config import (
     apply_overrides,
     design_from_config,
@@ -43,14 +43,6 @@ from .rundir import RunDirectory
 __all__ = ["main", "build_parser", "UserError"]
 
 log = logging.getLogger("jaxplat")
-
-
-class UserError(Exception):
-    """An error that is the user's to fix: reported as one line, exit status 2."""
-
-
-class Terminated(BaseException):
-    """Raised in the main thread by the SIGTERM handler that :func:`main` installs."""
 
 
 def io_strict(obj, name):

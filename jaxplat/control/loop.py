@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import SamplingError
 from ..kernels.linalg import dlyap, expm_small
 from ..plant.disturbance import band_limit_filter, shaped_plant
 from ..plant.evalplant import (
@@ -86,10 +87,6 @@ __all__ = [
     "loop_frf",
     "Z_NAMES",
 ]
-
-
-class SamplingError(ValueError):
-    """The fast-rate discretisation of a plant failed (non-finite or inaccurate)."""
 
 
 # ----------------------------------------------------------------------------- sampling

@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
+from ..errors import LyapunovInputError
+
 __all__ = ["expm_small", "sym_eigh", "generalized_eigh", "generalized_eigh_lowest", "dlyap", "clyap", "spectral_radius",
            "DEGENERACY_RTOL", "LyapunovInputError"]
 
@@ -173,10 +175,6 @@ def _gen_eigh_lowest_jvp(primals, tangents):
     dlam = jnp.diagonal(g) - lam * jnp.diagonal(h)
     dphi = phi @ coef
     return (lam, phi), (dlam, dphi)
-
-
-class LyapunovInputError(ValueError):
-    """A Lyapunov solver was given arrays of the wrong shape."""
 
 
 def _max_doublings(dtype):

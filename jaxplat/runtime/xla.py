@@ -28,6 +28,8 @@ import dataclasses
 import os
 import warnings
 
+from ..errors import XlaRuntimeError
+
 __all__ = ["configure", "intra_op_threads", "deadlock_possible", "RuntimeStatus", "XlaRuntimeError", "POOL_ENV",
            "POOL_THREAD_NAME", "FAN_OUT_JAXLIB"]
 
@@ -39,10 +41,6 @@ POOL_THREAD_NAME = "tf_XLAEigen"
 #: and block (0.10.0 introduced ``ParallelBatchMap`` in ``lapack_kernels.cc``; 0.11.1's
 #: open-source builds no longer fan out).
 FAN_OUT_JAXLIB = ((0, 10, 0), (0, 11, 1))
-
-
-class XlaRuntimeError(ValueError):
-    """A runtime setting was given a bad value."""
 
 
 @dataclasses.dataclass(frozen=True)
