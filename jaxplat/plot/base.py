@@ -176,19 +176,18 @@ def plot_geometry(design, ax=None, *, labels: bool = True, title: str | None = N
 
 def _hermite_polylines(g, u, scale, n_pts=9):
     """Deformed element polylines (mm) from nodal displacements u (n_nodes, 6), cubic Hermite."""
+    from ..structure.frame import hermite
+
     s = np.linspace(0.0, 1.0, n_pts)
-    n1 = 1 - 3 * s**2 + 2 * s**3
-    n2 = s - 2 * s**2 + s**3
-    n3 = 3 * s**2 - 2 * s**3
-    n4 = -(s**2) + s**3
     lines = []
     for e, (i, j) in enumerate(g["conn"]):
         R, L = g["R"][e], g["L"][e]
+        n1, n2, n3, n4 = np.asarray(hermite(s * L, L)[0])  # n2, n4 carry the factor L
         ti, tj = R @ u[i, :3], R @ u[j, :3]
         ri, rj = R @ u[i, 3:], R @ u[j, 3:]
         ul = (1 - s) * ti[0] + s * tj[0]
-        vl = n1 * ti[1] + n2 * L * ri[2] + n3 * tj[1] + n4 * L * rj[2]
-        wl = n1 * ti[2] - n2 * L * ri[1] + n3 * tj[2] - n4 * L * rj[1]
+        vl = n1 * ti[1] + n2 * ri[2] + n3 * tj[1] + n4 * rj[2]
+        wl = n1 * ti[2] - n2 * ri[1] + n3 * tj[2] - n4 * rj[1]
         disp = np.stack([ul, vl, wl], axis=1) @ R  # local -> global (rows of R are local axes)
         base = g["xyz"][i][None] + s[:, None] * (g["xyz"][j] - g["xyz"][i])[None]
         lines.append((base + scale * disp) * _MM)

@@ -269,12 +269,23 @@ def section_properties(design: Design):
 
 
 # --------------------------------------------------------------------------- element
-def _hermite(x, L):
+def hermite(x, L):
+    """The cubic Hermite shape functions of a beam element of length ``L`` at ``x`` (m from node i).
+
+    Order ``(v_i, theta_i, v_j, theta_j)``: ``v = N @ [v_i, theta_i, v_j, theta_j]``.  The
+    one implementation of the element's bending shapes (element matrices, the piezo
+    slopes, the plotted deformed shapes).
+
+    Returns:
+        ``(N, dN, d2N)``: values, slopes (1/m) and curvatures (1/m^2), each ``(4,) + x.shape``.
+    """
     xi = x / L
     n = jnp.stack([1 - 3 * xi**2 + 2 * xi**3, L * (xi - 2 * xi**2 + xi**3),
                    3 * xi**2 - 2 * xi**3, L * (-(xi**2) + xi**3)])
+    d1 = jnp.stack([(-6 * xi + 6 * xi**2) / L, 1 - 4 * xi + 3 * xi**2, (6 * xi - 6 * xi**2) / L,
+                    -2 * xi + 3 * xi**2])
     d2 = jnp.stack([(-6 + 12 * xi) / L**2, (-4 + 6 * xi) / L, (6 - 12 * xi) / L**2, (-2 + 6 * xi) / L])
-    return n, d2
+    return n, d1, d2
 
 
 def _segment_integrals(L, x0, x1):
@@ -282,7 +293,7 @@ def _segment_integrals(L, x0, x1):
     half = 0.5 * (x1 - x0)
     xs = x0 + half * (jnp.asarray(_GAUSS_X, dtype=L.dtype) + 1.0)
     ws = half * jnp.asarray(_GAUSS_W, dtype=L.dtype)
-    n, d2 = jax.vmap(_hermite, in_axes=(0, None))(xs, L)  # (4 pts, 4)
+    n, _, d2 = jax.vmap(hermite, in_axes=(0, None))(xs, L)  # (4 pts, 4)
     nn = jnp.einsum("g,gi,gj->ij", ws, n, n)
     bb = jnp.einsum("g,gi,gj->ij", ws, d2, d2)
     lin = jnp.stack([1 - xs / L, xs / L], axis=1)
@@ -460,8 +471,7 @@ def patch_end_vectors(L, base, patch, a, b):
     else:
         xi = x / L
         n = jnp.stack([1 - xi, xi], axis=1)
-        npsi = jnp.stack([(-6 * xi + 6 * xi**2) / L, 1 - 4 * xi + 3 * xi**2,
-                          (6 * xi - 6 * xi**2) / L, -2 * xi + 3 * xi**2], axis=1)  # Hermite slopes
+        npsi = hermite(x, L)[1].T  # (2, 4) Hermite slopes at a, b
     du = jnp.zeros(12, dtype=L.dtype).at[_U].set(n[1] - n[0])
     dpsi = jnp.zeros(12, dtype=L.dtype).at[_W].set((npsi[1] - npsi[0]) * jnp.asarray(_WSIGN, dtype=L.dtype))
     return du, dpsi
