@@ -46,6 +46,7 @@ __all__ = [
     "Design",
     "paper_design",
     "validate_design",
+    "static_field",
     "N_FOLDED",
     "N_ELEMENTS",
     "N_NODES",
@@ -76,7 +77,12 @@ LINKED_NODES = (2, 3, 4, 5)
 BEAM_THEORIES = ("euler_bernoulli", "timoshenko")
 
 
-def _static(default):
+def static_field(default=None):
+    """A dataclass field that is static metadata of a registered PyTree (hashable, never traced).
+
+    The one helper of the package for it (``jax.tree_util.register_dataclass`` reads
+    ``metadata["static"]``).
+    """
     return field(default=default, metadata=dict(static=True))
 
 
@@ -182,8 +188,8 @@ class PiezoLayout:
     extent: jax.Array
     gc: jax.Array
     split: jax.Array = 0.5
-    beams: tuple = _static(PIEZO_BEAMS)
-    layout: str = _static("opposite_face")
+    beams: tuple = static_field(PIEZO_BEAMS)
+    layout: str = static_field("opposite_face")
 
 
 @_dc
@@ -216,7 +222,7 @@ class Damping:
     stiffness_coef: jax.Array
     mass_coef: jax.Array
     modal_zeta: jax.Array = 0.005
-    model: str = _static("rayleigh")
+    model: str = static_field("rayleigh")
 
 
 @_dc
@@ -244,8 +250,8 @@ class Design:
     piezo: PiezoLayout
     rwa: RWA
     damping: Damping
-    n_sub: int = _static(1)
-    beam_theory: str = _static("timoshenko")
+    n_sub: int = static_field(1)
+    beam_theory: str = static_field("timoshenko")
 
     def replace(self, **kw) -> Design:
         return replace(self, **kw)

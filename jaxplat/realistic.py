@@ -35,7 +35,7 @@ from .control.loop import (
     sample_fast,
     squarings_for,
 )
-from .design import Design
+from .design import Design, static_field
 from .kernels.numerics import decay_rates
 from .plant.evalplant import CHARGE_GAIN, EvalPlant, charge_ratio, evaluation_plant_from_model
 from .plant.statespace import ReducedModel, projected_plant
@@ -46,9 +46,6 @@ from .structure.modal import cluster_safe_count
 __all__ = ["RealisticLoop", "RealisticResponse", "realistic_loop", "realistic_response", "realistic_margins",
            "realistic_design", "n_dof"]
 
-
-def _static(default=None):
-    return dataclasses.field(default=default, metadata=dict(static=True))
 
 
 def n_dof(n_sub: int = 1) -> int:
@@ -83,18 +80,18 @@ class RealisticLoop:
     """
 
     W: jax.Array
-    tau: float = _static(1e-4)
-    N: int = _static(4)
-    n_all: int = _static(102)
-    n_modes: int = _static(102)
-    squarings: int = _static(8)
-    aa_order: int = _static(2)
-    aa_cut_hz: float = _static(2000.0)
-    delay_steps: int = _static(1)
-    f_band: float = _static(1000.0)
-    gain_margin: float = _static(2.0)
-    sensor: str = _static("current")
-    charge_gain: float = _static(CHARGE_GAIN)
+    tau: float = static_field(1e-4)
+    N: int = static_field(4)
+    n_all: int = static_field(102)
+    n_modes: int = static_field(102)
+    squarings: int = static_field(8)
+    aa_order: int = static_field(2)
+    aa_cut_hz: float = static_field(2000.0)
+    delay_steps: int = static_field(1)
+    f_band: float = static_field(1000.0)
+    gain_margin: float = static_field(2.0)
+    sensor: str = static_field("current")
+    charge_gain: float = static_field(CHARGE_GAIN)
 
 
 class RealisticResponse(NamedTuple):

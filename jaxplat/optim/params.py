@@ -20,15 +20,13 @@ from ..design import (
     PIEZO_BEAMS,
     VERTICAL_BEAMS,
     Design,
+    static_field,
     validate_design,
 )
 from ..errors import DesignError
 
 __all__ = ["Bounds", "Params", "default_bounds", "to_design", "gains_of", "init_params"]
 
-
-def _static(default=None):
-    return dataclasses.field(default=default, metadata=dict(static=True))
 
 
 @jax.tree_util.register_dataclass
@@ -40,16 +38,16 @@ class Bounds:
     patch covers (so ``start + extent <= 1`` holds by construction).
     """
 
-    width: tuple = _static((0.012, 0.040))
-    thickness: tuple = _static((0.002, 0.010))
-    vertical_length: tuple = _static((0.003, 0.030))
-    horizontal_length: tuple = _static((0.025, 0.070))
-    radius: tuple = _static((0.030, 0.080))
-    fold_angle: tuple = _static((1.0, 2.6))
-    piezo_thickness: tuple = _static((0.1e-3, 2.0e-3))
-    piezo_start: tuple = _static((0.0, 0.5))
-    piezo_extent: tuple = _static((0.2, 1.0))
-    split: tuple = _static((0.1, 0.9))
+    width: tuple = static_field((0.012, 0.040))
+    thickness: tuple = static_field((0.002, 0.010))
+    vertical_length: tuple = static_field((0.003, 0.030))
+    horizontal_length: tuple = static_field((0.025, 0.070))
+    radius: tuple = static_field((0.030, 0.080))
+    fold_angle: tuple = static_field((1.0, 2.6))
+    piezo_thickness: tuple = static_field((0.1e-3, 2.0e-3))
+    piezo_start: tuple = static_field((0.0, 0.5))
+    piezo_extent: tuple = static_field((0.2, 1.0))
+    split: tuple = static_field((0.1, 0.9))
 
 
 def default_bounds() -> Bounds:
@@ -102,9 +100,9 @@ class Params:
     gains: jax.Array
     gain_scale: jax.Array = 1.0
     split: jax.Array | None = None
-    mode: str = _static("symmetric")
-    bounds: Bounds = _static(Bounds())
-    frozen: bool = _static(False)
+    mode: str = static_field("symmetric")
+    bounds: Bounds = static_field(Bounds())
+    frozen: bool = static_field(False)
 
     def replace(self, **kw) -> Params:
         return dataclasses.replace(self, **kw)

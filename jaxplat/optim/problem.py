@@ -24,7 +24,7 @@ import numpy as np
 
 from ..control.pof import closed_loop
 from ..control.sampling import resolve_sampling, sample
-from ..design import Design, paper_design
+from ..design import Design, paper_design, static_field
 from ..kernels.numerics import decay_rates, ks_max, soft_min
 from ..plant.disturbance import ShapingFilter, band_limit_filter, white_noise_intensity
 from ..plant.statespace import reduced_plant
@@ -80,9 +80,6 @@ class Limits:
         return dataclasses.replace(self, **kw)
 
 
-def _static(default=None):
-    return dataclasses.field(default=default, metadata=dict(static=True))
-
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -123,14 +120,14 @@ class Problem:
     ref: dict = dataclasses.field(default_factory=dict)
     mass_paper: jax.Array = 0.0
     load: jax.Array = 0.0
-    tau: float = _static(1e-4)
-    N: int = _static(4)
-    n_modes: int = _static(14)
-    stab_orders: tuple = _static((6, 10, 14, 18))
-    objective: str = _static("rwa")
-    ks: float = _static(100.0)
-    f_soft: float = _static(0.5)
-    decay_soft: float = _static(0.5)
+    tau: float = static_field(1e-4)
+    N: int = static_field(4)
+    n_modes: int = static_field(14)
+    stab_orders: tuple = static_field((6, 10, 14, 18))
+    objective: str = static_field("rwa")
+    ks: float = static_field(100.0)
+    f_soft: float = static_field(0.5)
+    decay_soft: float = static_field(0.5)
 
 
 def design_part(design: Design, prob: Problem, limits: Limits):

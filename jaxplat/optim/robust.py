@@ -44,7 +44,7 @@ import numpy as np
 
 from ..control.compensator import Compensator
 from ..control.controllers import ppf_compensator
-from ..design import Design, paper_design
+from ..design import Design, paper_design, static_field
 from ..kernels.numerics import ks_max, soft_min
 from ..plant.scatter import Scatter, sample_design
 from ..realistic import (
@@ -82,9 +82,6 @@ ROBUST_CONSTRAINTS = (
 #: (the best structure on the paper geometry, docs/realistic_loop.md).
 PPF_REF = (1.0e4, 200.0, 0.7)
 
-
-def _static(default=None):
-    return dataclasses.field(default=default, metadata=dict(static=True))
 
 
 @jax.tree_util.register_dataclass
@@ -135,28 +132,28 @@ class RobustProblem:
     ref: dict
     load: jax.Array
     key: jax.Array
-    tau: float = _static(1e-4)
-    N: int = _static(4)
-    squarings: int = _static(8)
-    squarings_full: int = _static(10)
-    n_all: int = _static(102)
-    n_modes: int = _static(38)
-    aa_order: int = _static(2)
-    aa_cut_hz: float = _static(2000.0)
-    delay_steps: int = _static(1)
-    f_band: float = _static(1000.0)
-    samples: int = _static(16)
-    risk: str = _static("cvar")
-    alpha: float = _static(0.9)
-    objective: str = _static("base")
-    scatter: Scatter = _static(Scatter())
-    groups: tuple = _static((0, 0, 0, 0, 1, 1, 1, 1))
-    gain_margin: float = _static(2.0)
-    full_plant_guard: bool = _static(False)
-    f_leak_hz: float = _static(1.0)
-    ks: float = _static(100.0)
-    f_soft: float = _static(0.5)
-    decay_soft: float = _static(0.2)
+    tau: float = static_field(1e-4)
+    N: int = static_field(4)
+    squarings: int = static_field(8)
+    squarings_full: int = static_field(10)
+    n_all: int = static_field(102)
+    n_modes: int = static_field(38)
+    aa_order: int = static_field(2)
+    aa_cut_hz: float = static_field(2000.0)
+    delay_steps: int = static_field(1)
+    f_band: float = static_field(1000.0)
+    samples: int = static_field(16)
+    risk: str = static_field("cvar")
+    alpha: float = static_field(0.9)
+    objective: str = static_field("base")
+    scatter: Scatter = static_field(Scatter())
+    groups: tuple = static_field((0, 0, 0, 0, 1, 1, 1, 1))
+    gain_margin: float = static_field(2.0)
+    full_plant_guard: bool = static_field(False)
+    f_leak_hz: float = static_field(1.0)
+    ks: float = static_field(100.0)
+    f_soft: float = static_field(0.5)
+    decay_soft: float = static_field(0.2)
 
     constraint_names = ROBUST_CONSTRAINTS
 
