@@ -47,7 +47,7 @@ from .control.pof import design_pof
 from .control.response import attenuation_db, simulate_pof, steady_state_covariance
 from .control.sampling import sample
 from .design import Design
-from .plant.disturbance import band_limited_white_noise, shaped_plant
+from .plant.disturbance import band_limited_white_noise, shaped_output, shaped_plant
 from .plant.scatter import Scatter, sample_design, sample_key
 from .plant.statespace import projected_plant
 from .realistic import RealisticLoop, realistic_response
@@ -95,8 +95,7 @@ def evaluate_design(design: Design, K, tau, W, n_modes: int = 6, eigensolver: st
     red = projected_plant(design, n_modes, eigensolver)
     plant, omega, Cz = red.plant, red.omega, red.Cz_rwa
     if filt is not None:  # band-limited disturbance: state [x, x_f], as paper.PaperProblem.shaped
-        plant = shaped_plant(plant, filt)
-        Cz = jnp.concatenate([Cz, jnp.zeros((Cz.shape[0], filt.Af.shape[0]), dtype=Cz.dtype)], axis=1)
+        plant, Cz = shaped_plant(plant, filt), shaped_output(Cz, filt)
     if controller == "redesign":
         sys_ = sample(plant, tau, K.shape[0])
         Nn = K.shape[0]

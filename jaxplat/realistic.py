@@ -35,9 +35,15 @@ from .control.loop import (
     sample_fast,
     squarings_for,
 )
-from .design import Design, static_field
+from .design import static_field
 from .kernels.numerics import decay_rates
-from .plant.evalplant import CHARGE_GAIN, EvalPlant, charge_ratio, evaluation_plant_from_model
+from .plant.evalplant import (  # noqa: F401 - realistic_design re-exported (public since 0.1)
+    CHARGE_GAIN,
+    EvalPlant,
+    charge_ratio,
+    evaluation_plant_from_model,
+    realistic_design,
+)
 from .plant.statespace import ReducedModel, projected_plant
 from .structure.constraints import constraint_map
 from .structure.frame import mesh
@@ -51,16 +57,6 @@ __all__ = ["RealisticLoop", "RealisticResponse", "realistic_loop", "realistic_re
 def n_dof(n_sub: int = 1) -> int:
     """Number of constrained DOF (= modes) of the FE model: 6 per free node + the RWA's 6."""
     return int(constraint_map(mesh(n_sub)).n_dof)
-
-
-def realistic_design(design: Design, modal_zeta: float = 0.005, layout: str | None = None) -> Design:
-    """``design`` with modal damping ``modal_zeta`` (and, if given, the transducer layout)."""
-    dt = design.damping.modal_zeta.dtype
-    d = dataclasses.replace(design, damping=dataclasses.replace(design.damping, model="modal",
-                                                                modal_zeta=jnp.asarray(modal_zeta, dtype=dt)))
-    if layout is not None:
-        d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, layout=layout))
-    return d
 
 
 @jax.tree_util.register_dataclass

@@ -45,7 +45,7 @@ import numpy as np
 
 from ..errors import SamplingError
 from ..kernels.linalg import dlyap, expm_small
-from ..plant.disturbance import band_limit_filter, shaped_plant
+from ..plant.disturbance import band_limit_filter, shaped_output, shaped_plant
 from ..plant.evalplant import (
     CHARGE_GAIN,
     SENSORS,
@@ -56,6 +56,7 @@ from ..plant.evalplant import (
     evaluation_plant,
     evaluation_plant_from_model,
     plant_eval_arrays,
+    realistic_design,
     static_correction,
 )
 from ..plant.statespace import reduced_plant
@@ -244,10 +245,8 @@ def sample_fast(ev: EvalPlant, tau, N: int, W, *, f_band: float = 1000.0, shaped
     scale = ev.scale
     if shaped:
         filt = band_limit_filter(f_band, q=pl.E.shape[1])
-        pl = shaped_plant(pl, filt)
-        nf = filt.Af.shape[0]
-        Cz = jnp.concatenate([Cz, ev.Dzw @ jnp.asarray(filt.Cf, dtype=dtype)], axis=1)
-        scale = jnp.concatenate([scale, jnp.ones(nf, dtype=dtype)])
+        pl, Cz = shaped_plant(pl, filt), shaped_output(Cz, filt, ev.Dzw)
+        scale = jnp.concatenate([scale, jnp.ones(filt.Af.shape[0], dtype=dtype)])
     dt = jnp.asarray(tau, dtype=dtype) / N
     if k is None:
         if isinstance(pl.A, jax.core.Tracer) or isinstance(dt, jax.core.Tracer):
@@ -434,6 +433,5 @@ def realistic_evaluation_plant(design, *, modal_zeta: float = REALISTIC["modal_z
                                aa_cut_hz: float = REALISTIC["aa_cut_hz"]) -> EvalPlant:
     """:func:`evaluation_plant` of ``design`` with every mode and modal damping ``modal_zeta``
     (the design's own damping model is replaced), and the AA filter (concrete design)."""
-    d = dataclasses.replace(design, damping=dataclasses.replace(
-        design.damping, model="modal", modal_zeta=jnp.asarray(modal_zeta, dtype=design.damping.modal_zeta.dtype)))
+    d = realistic_design(design, modal_zeta)
     return evaluation_plant(d, aa_order=aa_order, aa_cut_hz=aa_cut_hz, full=reduced_plant(d, f_max_hz=np.inf))

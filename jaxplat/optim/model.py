@@ -17,7 +17,7 @@ import numpy as np
 
 from ..control.response import steady_state_covariance
 from ..design import PIEZO_BEAMS, Design
-from ..plant.disturbance import ShapingFilter, shaped_plant
+from ..plant.disturbance import ShapingFilter, shaped_output, shaped_plant
 from ..plant.statespace import Plant, ReducedModel, projected_plant
 from ..structure.constraints import constraint_map
 from ..structure.frame import element_data, element_matrices, mesh, transform
@@ -52,8 +52,7 @@ def shaped_covariance(plant: Plant, K, tau, W, Cz, filt: ShapingFilter | None):
     fast step (flat far beyond the band).
     """
     if filt is not None:
-        plant = shaped_plant(plant, filt)
-        Cz = jnp.concatenate([Cz, jnp.zeros((Cz.shape[0], filt.Af.shape[0]), dtype=Cz.dtype)], axis=1)
+        plant, Cz = shaped_plant(plant, filt), shaped_output(Cz, filt)
     return steady_state_covariance(plant, K, tau, W, Cz)
 
 

@@ -401,4 +401,14 @@ def shaped_plant(plant, filt: ShapingFilter):
     return Plant(A=A, B=B, C=C, E=E)
 
 
-__all__ += ["ShapingFilter", "band_limit_filter", "shaped_plant"]
+def shaped_output(Cz, filt: ShapingFilter, Dzw=None):
+    """Performance rows ``Cz`` (r, n) of a plant extended to the state ``[x, x_f]`` of
+    :func:`shaped_plant`: ``[Cz, Dzw Cf]`` (r, n + nf), zeros for the filter states when
+    ``Dzw`` (r, q), the feed-through of the disturbance into ``z``, is None."""
+    dt = Cz.dtype
+    Cf = jnp.asarray(filt.Cf, dtype=dt)
+    extra = jnp.zeros((Cz.shape[0], Cf.shape[1]), dtype=dt) if Dzw is None else Dzw @ Cf
+    return jnp.concatenate([Cz, extra], axis=1)
+
+
+__all__ += ["ShapingFilter", "band_limit_filter", "shaped_plant", "shaped_output"]

@@ -21,7 +21,19 @@ from .statespace import Plant, ReducedModel, modal_plant, reduced_plant
 __all__ = ["Z_NAMES", "SENSORS", "CHARGE_GAIN", "EvalPlant", "aa_filter", "static_correction",
            "residual_feedthrough", "rate_correction_applies", "charge_ratio", "charge_rows",
            "evaluation_plant_from_model",
-           "evaluation_plant", "plant_eval_arrays"]
+           "evaluation_plant", "plant_eval_arrays", "realistic_design"]
+
+def realistic_design(design, modal_zeta: float = 0.005, layout: str | None = None):
+    """``design`` with modal damping ``modal_zeta`` (its own damping model replaced) and, if
+    given, the transducer layout: the damping of every realistic evaluation (the one place
+    the swap is made)."""
+    dt = design.damping.modal_zeta.dtype
+    d = dataclasses.replace(design, damping=dataclasses.replace(design.damping, model="modal",
+                                                                modal_zeta=jnp.asarray(modal_zeta, dtype=dt)))
+    if layout is not None:
+        d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, layout=layout))
+    return d
+
 
 #: Sensor signal conditioners: the paper's current (transimpedance) amplifier, or a charge amplifier.
 SENSORS = ("current", "charge")
