@@ -103,26 +103,9 @@ def config_env(config: str, device: str = "cpu") -> dict:
 
 def openblas_threads() -> dict:
     """``{library: threads}`` of every OpenBLAS mapped into this process (Linux; read-only)."""
-    import ctypes
+    from jaxplat.runtime.process import blas_thread_counts
 
-    out = {}
-    try:
-        with open("/proc/self/maps") as f:
-            paths = sorted({ln.split()[-1] for ln in f if "/" in ln and "openblas" in ln.rsplit("/", 1)[-1].lower()})
-    except OSError:
-        return out
-    for path in paths:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for sym in ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads",
-                    "openblas_get_num_threads64_", "openblas_get_num_threads"):
-            fn = getattr(lib, sym, None)
-            if fn is not None:
-                out[os.path.basename(path)] = int(fn())
-                break
-    return out
+    return blas_thread_counts()
 
 
 def verify_threads(config: str) -> dict:

@@ -326,3 +326,14 @@ def test_vmap_falls_back_to_map_where_the_pool_has_several_threads():
     else:
         assert res[2]["strategy"] == "vmap"
     assert res[1]["err"] < 1e-12 and res[2]["err"] < 1e-12
+
+
+def test_blas_threads_pins_and_restores_every_loaded_openblas():
+    import numpy as np  # noqa: F401 - NumPy's OpenBLAS is loaded
+
+    before = runtime.blas_thread_counts()
+    if not before:
+        pytest.skip("no OpenBLAS found in /proc/self/maps (not Linux, or another BLAS)")
+    with runtime.blas_threads(2):
+        assert set(runtime.blas_thread_counts().values()) == {2}
+    assert runtime.blas_thread_counts() == before

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import importlib
 
-_PROCESS = ("set_blas_threads", "blas_threads", "Progress", "Watchdog", "exit_on_hang")
+_PROCESS = ("set_blas_threads", "blas_threads", "blas_thread_counts", "Progress", "Watchdog", "exit_on_hang")
 
 __all__ = list(_PROCESS)
 

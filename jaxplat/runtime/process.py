@@ -27,7 +27,7 @@ import sys
 import threading
 import time
 
-__all__ = ["set_blas_threads", "blas_threads", "Progress", "Watchdog", "exit_on_hang"]
+__all__ = ["set_blas_threads", "blas_threads", "blas_thread_counts", "Progress", "Watchdog", "exit_on_hang"]
 
 _EXIT_ON_HANG = contextvars.ContextVar("jaxplat_exit_on_hang", default=False)
 
@@ -94,6 +94,17 @@ def set_blas_threads(n: int = 1) -> list:
         if sym is not None:
             done.append(f"{os.path.basename(path)}:{sym}")
     return done
+
+
+def blas_thread_counts() -> dict:
+    """``{library file name: threads}`` of every OpenBLAS loaded in this process (Linux;
+    read-only; elsewhere ``{}``)."""
+    out = {}
+    for path, lib in _openblas_libraries():
+        sym, count = _call_first(lib, _BLAS_GETTERS)
+        if sym is not None:
+            out[os.path.basename(path)] = int(count)
+    return out
 
 
 @contextlib.contextmanager
