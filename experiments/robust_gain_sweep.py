@@ -23,6 +23,7 @@ jax.config.update("jax_enable_x64", True)
 
 from jaxplat.app.studies.robust import load_run  # noqa: E402
 from jaxplat.optim.robust import controller_of, loop_of  # noqa: E402
+from jaxplat.plant.evalplant import z_slices  # noqa: E402
 from jaxplat.realistic import realistic_response  # noqa: E402
 
 FACTORS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
@@ -36,7 +37,7 @@ def main(run: str):
     def at(th):
         rr = realistic_response(d, controller_of(th, prob), loop_of(prob))
         z = rr.closed.z_rms
-        att = 20 * jnp.log10(prob.ref["base"] / z[p + 3:p + 6])
+        att = 20 * jnp.log10(prob.ref["base"] / z[z_slices(p).base])
         return jnp.min(att), jnp.min(rr.decay), rr.closed.stable, jnp.max(rr.closed.u_peak)
 
     print("factor  base force re paper (dB)  min decay (1/s)  stable  3-sigma V")

@@ -48,6 +48,7 @@ from .control.response import attenuation_db, simulate_pof, steady_state_covaria
 from .control.sampling import sample
 from .design import Design
 from .plant.disturbance import band_limited_white_noise, shaped_output, shaped_plant
+from .plant.evalplant import z_slices
 from .plant.scatter import Scatter, sample_design, sample_key
 from .plant.statespace import projected_plant
 from .realistic import RealisticLoop, realistic_response
@@ -159,13 +160,14 @@ def evaluate_realistic(design: Design, K, loop: RealisticLoop) -> dict:
     rho2 = jnp.exp(-jnp.min(rr.decay_2x) * loop.tau)
     valid = (jnp.all(jnp.isfinite(omega)) & jnp.all(omega > 0) & jnp.all(jnp.isfinite(op.z_rms))
              & op.stable & jnp.isfinite(cl.spectral_radius))
+    zs = z_slices(p)
     return dict(
-        attenuation_db=att[:p],
-        min_attenuation_db=jnp.min(att[:p]),
-        rwa_attenuation_db=att[p:p + 3],
-        rwa_attenuation_db_min=jnp.min(att[p:p + 3]),
-        base_attenuation_db=att[p + 3:p + 6],
-        base_attenuation_db_min=jnp.min(att[p + 3:p + 6]),
+        attenuation_db=att[zs.sensors],
+        min_attenuation_db=jnp.min(att[zs.sensors]),
+        rwa_attenuation_db=att[zs.rwa],
+        rwa_attenuation_db_min=jnp.min(att[zs.rwa]),
+        base_attenuation_db=att[zs.base],
+        base_attenuation_db_min=jnp.min(att[zs.base]),
         stable=cl.stable & valid,
         stable_2x=(rho2 < 1.0) & cl.stable & valid,
         valid=valid,

@@ -312,3 +312,16 @@ def test_aa_filter_and_export_arrays(paper_full):
                                                                     np.asarray(ev.plant.B))))
     np.testing.assert_allclose(_dc(ev.plant.A, ev.plant.B, ev.plant.C, np.zeros((8, 8))), 0.0, atol=1e-12 * h100)
     np.testing.assert_allclose(_dc(ev.plant.A, ev.plant.B, ev.Cz[:8], np.zeros((8, 8))), 0.0, atol=1e-12 * h100)
+
+
+def test_z_slices_match_the_names_of_the_performance_outputs():
+    from jaxplat.plant.evalplant import Z_NAMES, z_reference, z_slices
+
+    p = 8
+    names = tuple(f"sensor_{i + 1}" for i in range(p)) + Z_NAMES
+    zs = z_slices(p)
+    assert names[zs.sensors] == names[:p]
+    assert names[zs.rwa] == ("rwa_x", "rwa_y", "rwa_z")
+    assert names[zs.base] == ("base_fx", "base_fy", "base_fz")
+    ref = z_reference(np.arange(p + 6.0), p)
+    assert np.array_equal(np.concatenate([ref["sensors"], ref["rwa"], ref["base"]]), np.arange(p + 6.0))

@@ -46,6 +46,7 @@ from ..control.compensator import Compensator
 from ..control.controllers import ppf_compensator
 from ..design import Design, paper_design, static_field
 from ..kernels.numerics import ks_max, soft_min
+from ..plant.evalplant import z_reference, z_slices
 from ..plant.scatter import Scatter, sample_design
 from ..realistic import (
     RealisticLoop,
@@ -207,10 +208,8 @@ def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLi
     full, ev, res = rr.full, rr.ev, rr.closed
     p = ev.plant.C.shape[0]
     z = res.z_rms
-    if prob.objective == "base":
-        ratio = z[p + 3:p + 6] / prob.ref["base"]
-    elif prob.objective == "rwa":
-        ratio = z[p:p + 3] / prob.ref["rwa"]
+    if prob.objective in ("base", "rwa"):
+        ratio = z[getattr(z_slices(p), prob.objective)] / prob.ref[prob.objective]
     else:
         raise ValueError(f"objective must be 'base' or 'rwa', got {prob.objective!r}")
     J = jnp.mean(ratio**2)
@@ -355,7 +354,7 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str = "b
     rr = realistic_response(paper, controller_of(ppf_theta(n_groups=max(prob.groups) + 1, dtype=dt), prob),
                             loop_of(prob), with_open=True)
     z, p = rr.open.z_rms, rr.ev.plant.C.shape[0]
-    prob = dataclasses.replace(prob, ref=dict(sensors=z[:p], rwa=z[p:p + 3], base=z[p + 3:p + 6]))
+    prob = dataclasses.replace(prob, ref=z_reference(z, p))
     mass = float(platform_mass(paper))
     limits = RobustLimits(voltage=a(voltage_limit), field=a(field_limit), deflection=a(deflection_limit),
                           stress=a(allowable_stress), pzt_stress=a(pzt_stress_limit), mass=a(mass_ratio * mass),

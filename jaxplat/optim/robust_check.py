@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control.loop import evaluation_plant_from_model, squarings_for
+from ..plant.evalplant import z_slices
 from ..plant.scatter import sample_design, sample_key
 from ..plant.statespace import projected_plant
 from ..runtime.batching import run_batched
@@ -126,11 +127,12 @@ def statistics(samples: dict, limits: RobustLimits, ref: dict, p: int = 8, qs=(5
     def q(x):
         return {f"p{k}": float(np.percentile(x, k)) for k in qs}
 
+    zs_ = z_slices(p)
     out["quantiles"] = dict(
-        base_force_attenuation_db_own=q(own[:, p + 3:p + 6].min(1)),
-        base_force_attenuation_db_re_paper=q(rep[:, p + 3:p + 6].min(1)),
-        rwa_attenuation_db_own=q(own[:, p:p + 3].min(1)), rwa_attenuation_db_re_paper=q(rep[:, p:p + 3].min(1)),
-        sensor_attenuation_db_own=q(own[:, :p].min(1)),
+        base_force_attenuation_db_own=q(own[:, zs_.base].min(1)),
+        base_force_attenuation_db_re_paper=q(rep[:, zs_.base].min(1)),
+        rwa_attenuation_db_own=q(own[:, zs_.rwa].min(1)), rwa_attenuation_db_re_paper=q(rep[:, zs_.rwa].min(1)),
+        sensor_attenuation_db_own=q(own[:, zs_.sensors].min(1)),
         voltage_3sigma_v=q(np.asarray(samples["actuator_voltage_3sigma"])[stable]),
         spectral_radius=q(np.asarray(samples["spectral_radius"])[stable]),
         spectral_radius_2x=q(np.asarray(samples["spectral_radius_2x"])[stable]))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +19,7 @@ import numpy as np
 from .disturbance import band_limit_filter
 from .statespace import Plant, ReducedModel, modal_plant, reduced_plant
 
-__all__ = ["Z_NAMES", "SENSORS", "CHARGE_GAIN", "EvalPlant", "aa_filter", "static_correction",
+__all__ = ["Z_NAMES", "ZSlices", "z_slices", "z_reference", "SENSORS", "CHARGE_GAIN", "EvalPlant", "aa_filter", "static_correction",
            "residual_feedthrough", "rate_correction_applies", "charge_ratio", "charge_rows",
            "evaluation_plant_from_model",
            "evaluation_plant", "plant_eval_arrays", "realistic_design"]
@@ -46,6 +47,24 @@ CHARGE_GAIN = 1.0e6
 
 #: Names of the performance outputs after the p sensor rows.
 Z_NAMES = ("rwa_x", "rwa_y", "rwa_z", "base_fx", "base_fy", "base_fz")
+
+
+class ZSlices(NamedTuple):
+    """The row groups of the performance output ``z`` (p sensors, then :data:`Z_NAMES`)."""
+
+    sensors: slice  #: the p unfiltered sensor voltages, V
+    rwa: slice      #: RWA translation x, y, z, m
+    base: slice     #: force into the base x, y, z, N
+
+
+def z_slices(p: int) -> ZSlices:
+    """The :class:`ZSlices` of a ``z`` with ``p`` sensor rows (the one place the offsets are)."""
+    return ZSlices(sensors=slice(0, p), rwa=slice(p, p + 3), base=slice(p + 3, p + 6))
+
+
+def z_reference(z, p: int) -> dict:
+    """``{"sensors", "rwa", "base"}`` parts of one ``z`` vector (e.g. an open-loop RMS reference)."""
+    return {k: z[s] for k, s in z_slices(p)._asdict().items()}
 
 
 # ----------------------------------------------------------------------------- the plant

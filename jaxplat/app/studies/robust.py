@@ -47,6 +47,7 @@ from ...optim.robust import (
 )
 from ...optim.robust_check import constraint_table, gradient_check, statistics, validate
 from ...plant.disturbance import band_limit_filter
+from ...plant.evalplant import z_slices
 from ...plant.scatter import Scatter
 from ...plant.statespace import reduced_plant
 from ...realistic import realistic_design
@@ -130,11 +131,12 @@ def _nominal(params, prob, limits, full: bool):
                voltage_3sigma_v=float(s["actuator_voltage_3sigma"][0]),
                constraints=constraint_table(s, limits))
     if stable:
-        out.update(attenuation_db=own[:p].tolist(), rwa_attenuation_db=float(own[p:p + 3].min()),
-                   base_force_attenuation_db=float(own[p + 3:p + 6].min()),
-                   rwa_attenuation_db_re_paper=float(rep[p:p + 3].min()),
-                   base_force_attenuation_db_re_paper=float(rep[p + 3:p + 6].min()),
-                   base_force_attenuation_db_axes=own[p + 3:p + 6].tolist())
+        zs = z_slices(p)
+        out.update(attenuation_db=own[zs.sensors].tolist(), rwa_attenuation_db=float(own[zs.rwa].min()),
+                   base_force_attenuation_db=float(own[zs.base].min()),
+                   rwa_attenuation_db_re_paper=float(rep[zs.rwa].min()),
+                   base_force_attenuation_db_re_paper=float(rep[zs.base].min()),
+                   base_force_attenuation_db_axes=own[zs.base].tolist())
     return out
 
 
