@@ -109,3 +109,22 @@ def test_plant_is_differentiable():
     g = jax.jit(jax.grad(f))(d)
     leaves = jax.tree_util.tree_leaves(g)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
+
+
+def test_element_data_is_built_once_per_plant(monkeypatch):
+    import jaxplat.structure.constraints as constraints
+    import jaxplat.structure.frame as frame
+    import jaxplat.structure.piezo as piezo
+    from jaxplat.plant.statespace import projected_plant
+
+    calls = []
+
+    def counted(*a, **k):
+        calls.append(1)
+        return frame.element_data(*a, **k)
+
+    monkeypatch.setattr(constraints, "element_data", counted)
+    monkeypatch.setattr(piezo, "element_data", counted)
+    red = projected_plant(paper_design(), 6)
+    assert len(calls) == 1
+    assert np.all(np.isfinite(np.asarray(red.plant.B)))

@@ -20,7 +20,7 @@ from ..kernels.linalg import generalized_eigh_lowest
 from ..kernels.subspace import subspace_eigh
 from ..structure.constraints import fe_model
 from ..structure.modal import cluster_safe_count, eigenvalues
-from ..structure.piezo import actuator_matrix, sensor_matrix
+from ..structure.piezo import piezo_maps
 
 __all__ = ["Plant"]
 
@@ -221,8 +221,7 @@ def projected_plant(design, n_modes: int, eigensolver: str = "full", groups=None
         V = combine_pairs(V, groups)
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
-    h = actuator_matrix(design, T, moment_arm)
-    P = sensor_matrix(design, T, moment_arm)
+    h, P = piezo_maps(design, T, moment_arm, fe.data)  # the element data fe_model built
     node1 = cmap.master_dofs
     Bf = jnp.zeros((cmap.n_dof, 3), dtype=V.dtype).at[node1[:3], np.arange(3)].set(1.0)
     r = V.shape[1]

@@ -66,9 +66,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..design import PIEZO_LAYOUTS as LAYOUTS
-from .frame import element_data, patch_end_vectors, transform
+from .frame import element_data, mesh, patch_end_vectors, transform
 
-__all__ = ["actuator_matrix", "sensor_matrix", "piezo_vectors", "element_piezo_vectors", "LAYOUTS"]
+__all__ = ["actuator_matrix", "sensor_matrix", "piezo_maps", "piezo_vectors", "element_piezo_vectors", "LAYOUTS"]
 
 def element_piezo_vectors(L, a, b):
     """Local 12-vectors ``(du, dw)`` with ``du . q = u(b) - u(a)`` and ``dw . q = w'(b) - w'(a)``.
@@ -82,8 +82,11 @@ def element_piezo_vectors(L, a, b):
     return patch_end_vectors(L, None, None, a, b)
 
 
-def piezo_vectors(design, moment_arm: str = "centroid"):
+def piezo_vectors(design, moment_arm: str = "centroid", data: dict | None = None):
     """Unit generalised vectors of every pair on the unconstrained DOF.
+
+    ``data``: the design's :func:`jaxplat.structure.frame.element_data` when the caller has
+    it already (e.g. ``FEModel.data``; built here otherwise), so a plant builds it once.
 
     Returns:
         ``(act, sen)``, both (n_full, n_pairs):
@@ -92,8 +95,8 @@ def piezo_vectors(design, moment_arm: str = "centroid"):
     """
     if moment_arm not in ("centroid", "paper"):
         raise ValueError(f"moment_arm must be 'centroid' or 'paper', got {moment_arm!r}")
-    data = element_data(design)
-    msh = data["mesh"]
+    data = element_data(design) if data is None else data
+    msh = data["mesh"] if "mesh" in data else mesh(design.n_sub)
     pz = design.pzt
     beams = tuple(design.piezo.beams)
     pair_of_beam = {bm: i for i, bm in enumerate(beams)}
@@ -143,22 +146,28 @@ def piezo_vectors(design, moment_arm: str = "centroid"):
     return act, sen
 
 
-def actuator_matrix(design, T, moment_arm: str = "centroid"):
+def piezo_maps(design, T, moment_arm: str = "centroid", data: dict | None = None):
+    """``(h, P)``: :func:`actuator_matrix` and :func:`sensor_matrix` from one
+    :func:`piezo_vectors` (``data`` as there)."""
+    act, sen = piezo_vectors(design, moment_arm, data)
+    return T.T @ act, design.piezo.gc * (T.T @ sen)
+
+
+def actuator_matrix(design, T, moment_arm: str = "centroid", data: dict | None = None):
     """Actuator influence h on the constrained DOF (n_red, n_pairs), N/V (Eq. 37, 45).
 
     Args:
         design: the platform.
         T: (n_full, n_red) constraint transformation from :func:`jaxplat.structure.constraints.constrain`.
+        data: as in :func:`piezo_vectors`.
     """
-    act, _ = piezo_vectors(design, moment_arm)
-    return T.T @ act
+    return piezo_maps(design, T, moment_arm, data)[0]
 
 
-def sensor_matrix(design, T, moment_arm: str = "centroid"):
+def sensor_matrix(design, T, moment_arm: str = "centroid", data: dict | None = None):
     """Sensor map P on the constrained DOF (n_red, n_pairs) (Eq. 29, 47).
 
     Sensor i's voltage is ``y_i = G_c * P[:, i] . q_dot`` (V) with q the constrained DOF.
     The signal-conditioning gain G_c is ``design.piezo.gc`` (V per A).
     """
-    _, sen = piezo_vectors(design, moment_arm)
-    return design.piezo.gc * (T.T @ sen)
+    return piezo_maps(design, T, moment_arm, data)[1]
