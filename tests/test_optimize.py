@@ -296,3 +296,21 @@ def test_run_optimize_end_to_end(tmp_path):
     assert s["objective_final"] <= s["objective_initial"]
     assert {"value", "limit", "satisfied"} <= set(s2["constraints"]["actuator_voltage_3sigma"])
     io.load_design(tmp_path / "design.json")
+
+
+def test_both_problems_implement_the_declared_protocol_and_others_are_refused():
+    from jaxplat.optim.problem import OptimisationProblem, Problem
+    from jaxplat.optim.robust import RobustProblem
+    from jaxplat.optim.solver import check_problem, optimize
+
+    for cls in (Problem, RobustProblem):
+        assert callable(cls.evaluate_params) and callable(cls.at_step) and isinstance(cls.constraint_names, tuple)
+    prob = Problem(base=paper_design(), paper=paper_design(), W=jnp.eye(3))
+    assert isinstance(prob, OptimisationProblem) and check_problem(prob) is prob and prob.at_step(3) is prob
+
+    class NotAProblem:
+        base = paper_design()
+
+    with pytest.raises(TypeError, match="NotAProblem is no optimisation problem: it lacks constraint_names, "
+                                        "evaluate_params, at_step"):
+        optimize(NotAProblem(), None, None)

@@ -25,8 +25,7 @@ from ..design import (
 )
 from ..errors import DesignError
 
-__all__ = ["Bounds", "Params", "default_bounds", "to_design", "gains_of", "init_params"]
-
+__all__ = ["Bounds", "Params", "default_bounds", "to_design", "design_of", "gains_of", "init_params"]
 
 
 @jax.tree_util.register_dataclass
@@ -185,6 +184,17 @@ def to_design(params: Params, base_design: Design) -> Design:
     if params.split is not None:  # structural (None or a leaf), not a traced value
         pz = dataclasses.replace(pz, split=_box(params.split, b.split).astype(dt))
     return dataclasses.replace(base_design, geometry=geo, sections=sec, piezo=pz)
+
+
+
+def design_of(params: Params, base_design: Design) -> Design:
+    """:func:`to_design`, with the design leaves' gradient stopped when ``params.frozen``
+    (a gains-only optimisation): what every problem's ``evaluate_params`` evaluates."""
+    design = to_design(params, base_design)
+    if params.frozen:
+        # stop_gradient: gains-only optimisation, the design leaves must get no update
+        design = jax.lax.stop_gradient(design)
+    return design
 
 
 def gains_of(params: Params):

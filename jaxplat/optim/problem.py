@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +29,7 @@ from ..design import Design, paper_design, static_field
 from ..kernels.numerics import decay_rates, ks_max, soft_min
 from ..plant.disturbance import ShapingFilter, band_limit_filter, white_noise_intensity
 from ..plant.statespace import reduced_plant
+from ..structure.clearance import beam_clearance
 from .model import (
     STANDARD_GRAVITY,
     DesignModel,
@@ -37,8 +39,9 @@ from .model import (
     static_response,
     truncate,
 )
+from .params import Params, design_of, gains_of
 
-__all__ = ["CONSTRAINT_NAMES", "Limits", "Problem", "design_part", "control_part", "evaluate", "evaluate_jit",
+__all__ = ["CONSTRAINT_NAMES", "Limits", "OptimisationProblem", "Problem", "design_constraints", "design_part", "control_part", "evaluate", "evaluate_jit",
            "constraint_report", "exact_values", "paper_sampling", "make_problem", "decay_rates"]
 
 #: Constraint order in every vector ``g`` (``g <= 0`` is feasible; each normalised by its limit).
@@ -56,7 +59,11 @@ CONSTRAINT_NAMES = (
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Limits:
-    """Constraint levels (traced leaves, so the optimisation can be batched over them).
+    """Constraint levels of both problems (traced leaves, so an optimisation can be batched over them).
+
+    The nominal :class:`Problem` uses the first seven; the robust problem
+    (:class:`jaxplat.optim.robust.RobustProblem`) all ten.  A level that is None is no
+    constraint of the problem (:func:`design_constraints` leaves it out).
 
     Attributes:
         voltage: 3-sigma actuator voltage limit, V.
@@ -66,6 +73,9 @@ class Limits:
         mass: platform mass limit, kg.
         f1_min: minimum first natural frequency, Hz.
         decay_min: minimum closed-loop decay rate sigma (1/s): ``rho(A_cl) <= exp(-sigma tau)``.
+        pzt_stress: PZT layer stress at launch, Pa (robust problem).
+        clearance: beam-to-beam clearance, m (robust problem).
+        decay_2x_min: decay rate at ``gain_margin`` x the gains, 1/s (robust problem).
     """
 
     voltage: jax.Array
@@ -75,10 +85,36 @@ class Limits:
     mass: jax.Array
     f1_min: jax.Array
     decay_min: jax.Array
+    pzt_stress: jax.Array | None = None
+    clearance: jax.Array | None = None
+    decay_2x_min: jax.Array | None = None
 
     def replace(self, **kw) -> Limits:
         return dataclasses.replace(self, **kw)
 
+
+
+@runtime_checkable
+class OptimisationProblem(Protocol):
+    """What the solver (:mod:`jaxplat.optim.solver`) needs of a problem.
+
+    :class:`Problem` (nominal) and :class:`jaxplat.optim.robust.RobustProblem` implement it.
+
+    Attributes:
+        base: the design that supplies the leaves that are not design variables.
+        constraint_names: names of the entries of ``g``, in order.
+    """
+
+    base: Design
+    constraint_names: tuple
+
+    def evaluate_params(self, params: Params, limits: Limits) -> tuple:
+        """``(J, g, aux)``: objective, normalised constraints (``<= 0`` feasible), raw values."""
+        ...
+
+    def at_step(self, count) -> OptimisationProblem:
+        """The problem that optimiser step ``count`` sees (a stochastic problem draws fresh samples)."""
+        ...
 
 
 @jax.tree_util.register_dataclass
@@ -129,28 +165,64 @@ class Problem:
     f_soft: float = static_field(0.5)
     decay_soft: float = static_field(0.5)
 
+    constraint_names = CONSTRAINT_NAMES
+
+    def evaluate_params(self, params: Params, limits: Limits):
+        """``(J, g, aux)`` of :func:`evaluate` at the design and gains of ``params``."""
+        return evaluate(design_of(params, self.base), gains_of(params), self, limits)
+
+    def at_step(self, count) -> Problem:
+        """The same problem at every step (deterministic)."""
+        return self
+
+
+def design_constraints(design: Design, load, model, limits: Limits, *, ks: float, f_soft: float):
+    """The design-only constraints of both problems: launch load, mass, first frequency, clearance.
+
+    The one implementation for :class:`Problem` and :class:`jaxplat.optim.robust.RobustProblem`.
+
+    Args:
+        design: the platform.  load: quasi-static launch force on the RWA, N.
+        model: its :class:`~jaxplat.optim.model.DesignModel` or
+            :class:`~jaxplat.plant.statespace.ReducedModel` (``fe``, ``omega2``).
+        limits: :class:`Limits`; ``pzt_stress`` / ``clearance`` None leave those out.
+        ks: KS sharpness of the maxima over elements and load cases.
+        f_soft: softness (Hz) of the soft minimum over the lowest 6 frequencies.
+
+    Returns:
+        ``(g, aux)``: ``g`` maps constraint names (``static_deflection``, ``beam_stress``,
+        ``pzt_layer_stress``, ``platform_mass``, ``first_frequency``, ``beam_clearance``)
+        to normalised values (``<= 0`` feasible); ``aux`` the raw values (SI): ``deflection``,
+        ``displacement``, ``stress``, ``pzt_stress``, ``mass``, ``f_hz``, ``f1_soft``, ``clearance``.
+    """
+    st = static_response(design, load, model)
+    mass = platform_mass(design, model.fe.data)
+    f_hz = jnp.sqrt(jnp.maximum(model.omega2[:6], 0.0)) / (2 * jnp.pi)
+    f1 = soft_min(f_hz, f_soft)
+    g = dict(static_deflection=ks_max(st["deflection"] / limits.deflection, ks) - 1.0,
+             beam_stress=ks_max(st["stress"] / limits.stress, ks) - 1.0)
+    if limits.pzt_stress is not None:
+        g["pzt_layer_stress"] = ks_max(st["pzt_stress"] / limits.pzt_stress, ks) - 1.0
+    g.update(platform_mass=mass / limits.mass - 1.0, first_frequency=1.0 - f1 / limits.f1_min)
+    aux = dict(deflection=st["deflection"], displacement=st["displacement"], stress=st["stress"],
+               pzt_stress=st["pzt_stress"], mass=mass, f_hz=f_hz, f1_soft=f1)
+    if limits.clearance is not None:
+        aux["clearance"] = beam_clearance(design)
+        g["beam_clearance"] = 1.0 - aux["clearance"] / limits.clearance
+    return g, aux
+
 
 def design_part(design: Design, prob: Problem, limits: Limits):
-    """The design-only part of :func:`evaluate`: model, static response, mass, first frequency.
+    """The design-only part of :func:`evaluate`: model and :func:`design_constraints`.
 
     Returns:
         ``(model, g_design, aux)`` with ``g_design`` the normalised
         ``static_deflection, beam_stress, platform_mass, first_frequency`` constraints.
     """
     model = design_model(design, max(prob.n_modes, *prob.stab_orders))
-    ks = prob.ks
-    st = static_response(design, prob.load, model)
-    g_d = ks_max(st["deflection"] / limits.deflection, ks) - 1.0
-    g_s = ks_max(st["stress"] / limits.stress, ks) - 1.0
-    mass = platform_mass(design, model.fe.data)
-    g_m = mass / limits.mass - 1.0
-    w2 = model.omega2[:6]
-    f_hz = jnp.sqrt(jnp.maximum(w2, 0.0)) / (2 * jnp.pi)
-    f1 = soft_min(f_hz, prob.f_soft)
-    g_f = 1.0 - f1 / limits.f1_min
-    aux = dict(deflection=st["deflection"], displacement=st["displacement"], stress=st["stress"],
-               pzt_stress=st["pzt_stress"], mass=mass, f_hz=f_hz, f1_soft=f1)
-    return model, jnp.stack([g_d, g_s, g_m, g_f]), aux
+    g, aux = design_constraints(design, prob.load, model, limits, ks=prob.ks, f_soft=prob.f_soft)
+    names = ("static_deflection", "beam_stress", "platform_mass", "first_frequency")
+    return model, jnp.stack([g[k] for k in names]), aux
 
 
 def control_part(model: DesignModel, design: Design, K, prob: Problem, limits: Limits):

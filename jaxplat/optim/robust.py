@@ -56,9 +56,9 @@ from ..realistic import (
     realistic_margins,
     realistic_response,
 )
-from ..structure.clearance import beam_clearance
-from .model import STANDARD_GRAVITY, platform_mass, static_response
-from .params import Params, to_design
+from .model import STANDARD_GRAVITY, platform_mass
+from .params import Params, design_of
+from .problem import Limits, design_constraints
 
 __all__ = ["ROBUST_CONSTRAINTS", "RobustLimits", "RobustProblem", "make_robust_problem", "ppf_theta",
            "controller_of", "sample_evaluate", "robust_evaluate", "full_plant_margins", "cvar", "realistic_design", "n_dof"]
@@ -85,32 +85,9 @@ PPF_REF = (1.0e4, 200.0, 0.7)
 
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class RobustLimits:
-    """Constraint levels of the robust problem (traced leaves: Pareto batches over them).
-
-    Attributes:
-        voltage: 3-sigma actuator voltage, V.  field: PZT field, V/m.
-        deflection: RWA deflection under the launch load, m.  stress: aluminium von Mises, Pa.
-        pzt_stress: PZT layer stress at launch, Pa.  mass: platform mass, kg.
-        f1_min: first natural frequency, Hz.  clearance: beam-to-beam clearance, m.
-        decay_min: closed-loop decay rate, 1/s.  decay_2x_min: the same at ``gain_margin`` x gains.
-    """
-
-    voltage: jax.Array
-    field: jax.Array
-    deflection: jax.Array
-    stress: jax.Array
-    pzt_stress: jax.Array
-    mass: jax.Array
-    f1_min: jax.Array
-    clearance: jax.Array
-    decay_min: jax.Array
-    decay_2x_min: jax.Array
-
-    def replace(self, **kw) -> RobustLimits:
-        return dataclasses.replace(self, **kw)
+#: The constraint levels of the robust problem: :class:`jaxplat.optim.problem.Limits` with
+#: every level set (the name is kept for the robust problem's signatures).
+RobustLimits = Limits
 
 
 @jax.tree_util.register_dataclass
@@ -218,27 +195,15 @@ def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLi
     ks = prob.ks
     hp = design.piezo.thickness
     v3 = res.u_peak
-    st = static_response(design, prob.load, full)
-    mass = platform_mass(design, full.fe.data)
-    f_hz = jnp.sqrt(jnp.maximum(full.omega2[:6], 0.0)) / (2 * jnp.pi)
-    f1 = soft_min(f_hz, prob.f_soft)
-    clr = beam_clearance(design)
-    g = jnp.stack([
-        ks_max(v3 / limits.voltage, ks) - 1.0,
-        ks_max(v3 / hp / limits.field, ks) - 1.0,
-        ks_max(st["deflection"] / limits.deflection, ks) - 1.0,
-        ks_max(st["stress"] / limits.stress, ks) - 1.0,
-        ks_max(st["pzt_stress"] / limits.pzt_stress, ks) - 1.0,
-        mass / limits.mass - 1.0,
-        1.0 - f1 / limits.f1_min,
-        1.0 - clr / limits.clearance,
-        1.0 - sig1 / limits.decay_min,
-        1.0 - sig2 / limits.decay_2x_min,
-    ])
+    gd, ad = design_constraints(design, prob.load, full, limits, ks=ks, f_soft=prob.f_soft)
+    gc = dict(actuator_voltage_3sigma=ks_max(v3 / limits.voltage, ks) - 1.0,
+              pzt_field=ks_max(v3 / hp / limits.field, ks) - 1.0,
+              decay_rate=1.0 - sig1 / limits.decay_min, decay_rate_2x=1.0 - sig2 / limits.decay_2x_min)
+    g = jnp.stack([{**gd, **gc}[k] for k in ROBUST_CONSTRAINTS[:10]])
     d1, d2 = jnp.min(dr1), jnp.min(dr2)
-    aux = dict(z_rms=z, u_peak=v3, field=v3 / hp, deflection=st["deflection"], stress=jnp.max(st["stress"]),
-               pzt_stress=jnp.max(st["pzt_stress"]), mass=mass, f_hz=f_hz, clearance=clr, decay=d1,
-               decay_2x=d2, spectral_radius=res.spectral_radius, stable=res.stable,
+    aux = dict(z_rms=z, u_peak=v3, field=v3 / hp, deflection=ad["deflection"], stress=jnp.max(ad["stress"]),
+               pzt_stress=jnp.max(ad["pzt_stress"]), mass=ad["mass"], f_hz=ad["f_hz"], clearance=ad["clearance"],
+               decay=d1, decay_2x=d2, spectral_radius=res.spectral_radius, stable=res.stable,
                spectral_radius_2x=jnp.exp(-d2 * prob.tau))
     if with_open:
         aux["open_z_rms"] = rr.open.z_rms
@@ -266,10 +231,7 @@ def robust_evaluate(params: Params, prob: RobustProblem, limits: RobustLimits):
         ``(J, g (10,), aux)`` with ``aux`` holding per-sample arrays (leading axis S),
         ``J_samples`` and ``g_samples``.
     """
-    design = to_design(params, prob.base)
-    if params.frozen:
-        # stop_gradient: controller-only optimisation, the design leaves get no update
-        design = jax.lax.stop_gradient(design)
+    design = design_of(params, prob.base)
     keys = jax.random.split(prob.key, prob.samples)
 
     def one(k):

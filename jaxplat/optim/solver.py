@@ -40,44 +40,38 @@ from ..design import Design
 from ..kernels.numerics import accept_or_backtrack, tree_all_finite, tree_select
 from ..runtime.process import Progress
 from .params import Params, gains_of, to_design
-from .problem import CONSTRAINT_NAMES, Limits, Problem, evaluate
+from .problem import CONSTRAINT_NAMES, Limits, OptimisationProblem
 
-__all__ = ["OptResult", "merit", "evaluate_params", "constraint_names", "make_step", "adam_chain", "optimize", "run_al", "pareto", "stack_limits", "ADAM_B2", "CLIP_NORM"]
+__all__ = ["OptResult", "merit", "check_problem", "evaluate_params", "constraint_names", "make_step", "adam_chain", "optimize", "run_al", "pareto", "stack_limits", "ADAM_B2", "CLIP_NORM"]
 
 ADAM_B2 = 0.99
 CLIP_NORM = 10.0
 
 
-def constraint_names(prob) -> tuple:
+def check_problem(prob) -> OptimisationProblem:
+    """``prob`` if it implements :class:`~jaxplat.optim.problem.OptimisationProblem`, else TypeError."""
+    if not isinstance(prob, OptimisationProblem):
+        missing = [k for k in ("base", "constraint_names", "evaluate_params", "at_step") if not hasattr(prob, k)]
+        raise TypeError(f"{type(prob).__name__} is no optimisation problem: it lacks {', '.join(missing)} "
+                        "(jaxplat.optim.problem.OptimisationProblem)")
+    return prob
+
+
+def constraint_names(prob: OptimisationProblem) -> tuple:
     """The constraint names of a problem, in the order of its ``g`` vector."""
-    return getattr(prob, "constraint_names", CONSTRAINT_NAMES)
+    return prob.constraint_names
 
 
-def evaluate_params(params: Params, prob, limits):
-    """``(J, g, aux)`` of the parameters on either problem: :func:`~jaxplat.optim.problem.evaluate`
-    (nominal :class:`~jaxplat.optim.problem.Problem`) or the problem's own ``evaluate_params``
-    (e.g. :class:`~jaxplat.optim.robust.RobustProblem`)."""
-    own = getattr(prob, "evaluate_params", None)
-    if own is not None:
-        return own(params, limits)
-    design = to_design(params, prob.base)
-    if params.frozen:
-        # stop_gradient: gains-only optimisation, the design leaves must get no update
-        design = jax.lax.stop_gradient(design)
-    return evaluate(design, gains_of(params), prob, limits)
+def evaluate_params(params: Params, prob: OptimisationProblem, limits):
+    """``(J, g, aux)`` of the parameters on the problem (its ``evaluate_params``)."""
+    return prob.evaluate_params(params, limits)
 
 
 #: :func:`evaluate_params` jit-compiled (reporting outside the loop).
 _evaluate_params_jit = jax.jit(evaluate_params)
 
 
-def _at_step(prob, count):
-    """The problem seen by step ``count``: a stochastic problem draws new samples per step."""
-    own = getattr(prob, "at_step", None)
-    return prob if own is None else own(count)
-
-
-def merit(params: Params, lam, mu, prob: Problem, limits: Limits):
+def merit(params: Params, lam, mu, prob: OptimisationProblem, limits: Limits):
     """``(merit, (J, g, aux))`` of the augmented Lagrangian (``inf`` where ``J`` is not finite)."""
     J, g, aux = evaluate_params(params, prob, limits)
     ok = jnp.isfinite(J) & (J > 0)
@@ -87,13 +81,13 @@ def merit(params: Params, lam, mu, prob: Problem, limits: Limits):
     return val, (J, g, aux)
 
 
-def make_step(prob: Problem, sched, gain_lr: float = 1.0, b1=0.9, b2=ADAM_B2, clip=CLIP_NORM):
+def make_step(prob: OptimisationProblem, sched, gain_lr: float = 1.0, b1=0.9, b2=ADAM_B2, clip=CLIP_NORM):
     """One Adam step on the merit with rejection of non-finite (unstable) points (module docstring)."""
     adam = adam_chain(b1, b2, clip)
 
     def step(carry, lam, mu, limits):
         params, safe, opt_state, count, scale = carry
-        prob_k = _at_step(prob, count)
+        prob_k = prob.at_step(count)
         (val, (J, g, _aux)), grad = jax.value_and_grad(merit, has_aux=True)(params, lam, mu, prob_k, limits)
         finite = jnp.isfinite(val) & tree_all_finite(grad)
         upd, new_state = adam.update(grad, opt_state, params)
@@ -212,7 +206,7 @@ class OptResult:
     continued: dict | None = None
 
 
-def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240, outer: int = 6,
+def optimize(prob: OptimisationProblem, limits: Limits, params0: Params, *, steps: int = 240, outer: int = 6,
              learning_rate: float = 0.05, gain_lr: float = 1.0, lbfgs_steps: int = 0, mu0: float = 10.0,
              mu_max: float = 1e4, quiet: bool = False, stop_tol_db: float | None = None,
              min_outer: int = 2, lam0=None, continue_fraction: float = 0.0) -> OptResult:
@@ -236,6 +230,7 @@ def optimize(prob: Problem, limits: Limits, params0: Params, *, steps: int = 240
         :class:`OptResult`.
     """
     t0 = time.perf_counter()
+    check_problem(prob)
     n_inner = max(steps // outer, 1) if steps > 0 else 0
     total = n_inner * outer
     step = make_step(prob, _schedule(learning_rate, total), gain_lr)
@@ -347,7 +342,7 @@ def _lbfgs_polish(prob, limits, params, lam, mu, n, bar, hist, it0):
     return best
 
 
-def run_al(prob: Problem, params0: Params, limits: Limits, *, steps: int = 60, outer: int = 3,
+def run_al(prob: OptimisationProblem, params0: Params, limits: Limits, *, steps: int = 60, outer: int = 3,
            learning_rate: float = 0.03, gain_lr: float = 3.0, mu0: float = 10.0, mu_max: float = 1e4,
            lam0=None):
     """The same algorithm as :func:`optimize` (no progress bar, no L-BFGS) as one pure JAX function.
@@ -357,6 +352,7 @@ def run_al(prob: Problem, params0: Params, limits: Limits, *, steps: int = 60, o
     Returns:
         ``(params, J, g)`` of the selected iterate (module docstring).
     """
+    check_problem(prob)
     n_inner = max(steps // outer, 1)
     step = make_step(prob, _schedule(learning_rate, n_inner * outer), gain_lr)
     dt = prob.base.geometry.radius.dtype
@@ -381,7 +377,8 @@ def stack_limits(limits: Limits, field: str, values, scale_field: bool = False) 
     capped by ``field * h_p`` (0.3 kV/mm x 2 mm = 60 V at the thickest layer allowed).
     """
     n = len(values)
-    d = {f.name: jnp.broadcast_to(getattr(limits, f.name), (n,)) for f in dataclasses.fields(limits)}
+    d = {f.name: None if getattr(limits, f.name) is None else jnp.broadcast_to(getattr(limits, f.name), (n,))
+         for f in dataclasses.fields(limits)}
     v = jnp.asarray(np.asarray(values, dtype=np.float64), dtype=limits.voltage.dtype)
     d[field] = v
     if scale_field:
@@ -394,7 +391,7 @@ def stack_limits(limits: Limits, field: str, values, scale_field: bool = False) 
 PARETO_BATCHING = ("vmap", "lax_map", "loop")
 
 
-def pareto(prob: Problem, params0: Params, limits: Limits, field: str, values, *, steps: int = 60,
+def pareto(prob: OptimisationProblem, params0: Params, limits: Limits, field: str, values, *, steps: int = 60,
            outer: int = 3, learning_rate: float = 0.03, gain_lr: float = 3.0, lam0=None, mu0: float = 10.0,
            batch: str = "loop", quiet: bool = True, scale_field: bool = False):
     """Optimise at each level ``values`` of one constraint (``Limits`` field ``field``).
