@@ -32,17 +32,17 @@ from jaxplat.plant.statespace import projected_plant  # noqa: E402
 
 def main(run: str, n: int):
     prob, _, d0, theta = load_run(run)
-    comp = delay_compensator(controller_of(theta, prob), prob.delay_steps)
+    comp = delay_compensator(controller_of(theta, prob), prob.loop.delay_steps)
 
     @jax.jit
     def mono_of(d):
-        full = projected_plant(d, prob.n_all, form="projected")
-        ev = evaluation_plant_from_model(full, prob.n_all, prob.aa_order, prob.aa_cut_hz)
-        fs = sample_fast(ev, prob.tau, prob.N, prob.W, f_band=prob.f_band, k=prob.squarings_full, noise="none")
-        m = balanced_monodromy(fs, closed_loop_periodic(fs, scale_compensator(comp, prob.gain_margin))[1])
+        full = projected_plant(d, prob.loop.n_all, form="projected")
+        ev = evaluation_plant_from_model(full, prob.loop.n_all, prob.loop.aa_order, prob.loop.aa_cut_hz)
+        fs = sample_fast(ev, prob.loop.tau, prob.loop.N, prob.loop.W, f_band=prob.loop.f_band, k=prob.squarings_full, noise="none")
+        m = balanced_monodromy(fs, closed_loop_periodic(fs, scale_compensator(comp, prob.loop.gain_margin))[1])
         return m, jnp.sqrt(full.omega2) / (2 * np.pi)
 
-    r = prob.n_all
+    r = prob.loop.n_all
     for i in range(-1, n):
         d = d0 if i < 0 else sample_design(d0, sample_key(1_000_003, i), prob.scatter)
         m, f = (np.asarray(x) for x in mono_of(d))
@@ -53,7 +53,7 @@ def main(run: str, n: int):
             tot = np.sum(np.abs(v) ** 2)
             e = np.abs(v[:r]) ** 2 + np.abs(v[r:2 * r]) ** 2
             top = int(np.argmax(e))
-            print(f"  |lambda| = {abs(lam[j]):.5f}, angle {np.angle(lam[j]) / 2 / np.pi / prob.tau:8.1f} Hz, "
+            print(f"  |lambda| = {abs(lam[j]):.5f}, angle {np.angle(lam[j]) / 2 / np.pi / prob.loop.tau:8.1f} Hz, "
                   f"mode {top} ({f[top]:.0f} Hz, share {e[top] / tot:.2f}), rest {np.sum(np.abs(v[2 * r:]) ** 2) / tot:.2f}",
                   flush=True)
 

@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 from jaxplat.app.studies.robust import load_run  # noqa: E402
-from jaxplat.optim.robust import controller_of, loop_of  # noqa: E402
+from jaxplat.optim.robust import controller_of  # noqa: E402
 from jaxplat.plant.evalplant import z_slices  # noqa: E402
 from jaxplat.realistic import realistic_response  # noqa: E402
 
@@ -35,7 +35,7 @@ def main(run: str):
 
     @jax.jit
     def at(th):
-        rr = realistic_response(d, controller_of(th, prob), loop_of(prob))
+        rr = realistic_response(d, controller_of(th, prob), prob.loop)
         z = rr.closed.z_rms
         att = 20 * jnp.log10(prob.ref["base"] / z[z_slices(p).base])
         return jnp.min(att), jnp.min(rr.decay), rr.closed.stable, jnp.max(rr.closed.u_peak)

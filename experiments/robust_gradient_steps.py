@@ -21,18 +21,19 @@ import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+from jaxplat.app.studies.robust import robust_problem_from_config  # noqa: E402
 from jaxplat.design import paper_design  # noqa: E402
 from jaxplat.optim import init_params  # noqa: E402
 from jaxplat.optim.problem import paper_sampling  # noqa: E402
-from jaxplat.optim.robust import make_robust_problem, ppf_theta, robust_evaluate  # noqa: E402
+from jaxplat.optim.robust import ppf_theta, robust_evaluate  # noqa: E402
 from jaxplat.plant.scatter import Scatter  # noqa: E402
 
 
 def main():
     d = paper_design()
     tau, N, W = paper_sampling(d)
-    prob, lim = make_robust_problem(d, tau=tau, N=N, W=W, samples=1, scatter=Scatter().scaled(0.0),
-                                    f_obj_hz=8000.0)
+    prob, lim = robust_problem_from_config({"experiment": {"kind": "robust"}}, base=d, tau=tau, N=N, W=W,
+                                           samples=1, scatter=Scatter().scaled(0.0), f_obj_hz=8000.0)
     params = init_params(prob.base, ppf_theta(dtype=jnp.float64), split=True, gain_scale=1.0)
 
     def F(th):

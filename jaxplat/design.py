@@ -77,8 +77,9 @@ LINKED_NODES = (2, 3, 4, 5)
 BEAM_THEORIES = ("euler_bernoulli", "timoshenko")
 
 
-def static_field(default=None):
-    """A dataclass field that is static metadata of a registered PyTree (hashable, never traced).
+def static_field(default=dataclasses.MISSING):
+    """A dataclass field that is static metadata of a registered PyTree (hashable, never traced;
+    required when no ``default`` is given).
 
     The one helper of the package for it (``jax.tree_util.register_dataclass`` reads
     ``metadata["static"]``).

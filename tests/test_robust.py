@@ -19,14 +19,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from jaxplat.app.studies.robust import robust_problem_from_config
 from jaxplat.control.loop import delay_compensator, evaluation_plant, loop_response, sample_fast
 from jaxplat.design import paper_design
 from jaxplat.optim import init_params, to_design
-from jaxplat.optim.problem import paper_sampling
 from jaxplat.optim.robust import (
     controller_of,
     cvar,
-    make_robust_problem,
     ppf_theta,
     robust_evaluate,
 )
@@ -34,13 +33,14 @@ from jaxplat.plant.scatter import Scatter
 from jaxplat.plant.statespace import reduced_plant
 from jaxplat.structure.clearance import beam_clearance, clearance_points
 
+#: Every default of ``jaxplat run robust`` (the schema's).
+ROBUST_DEFAULTS = {"experiment": {"kind": "robust"}}
+
 
 @pytest.fixture(scope="module")
 def nominal():
-    d = paper_design()
-    tau, N, W = paper_sampling(d)
-    prob, lim = make_robust_problem(d, tau=tau, N=N, W=W, samples=1, risk="cvar",
-                                    scatter=Scatter().scaled(0.0), f_obj_hz=8000.0)
+    prob, lim = robust_problem_from_config(ROBUST_DEFAULTS, base=paper_design(), samples=1, risk="cvar",
+                                           scatter=Scatter().scaled(0.0), f_obj_hz=8000.0)
     params = init_params(prob.base, ppf_theta(dtype=jnp.float64), split=True, gain_scale=1.0)
     return prob, lim, params
 
@@ -51,10 +51,11 @@ def test_one_sample_without_scatter_is_the_nominal_objective(nominal):
     J, g, aux = jax.jit(robust_evaluate)(params, prob, lim)
     # the same loop through the other builders: modal-form plant, concrete squarings
     d = to_design(params, prob.base)  # the start sits 0.1 % of each box inside (init_params)
-    ev = evaluation_plant(d, n_modes=prob.n_modes, aa_order=prob.aa_order, aa_cut_hz=prob.aa_cut_hz,
+    lp = prob.loop
+    ev = evaluation_plant(d, n_modes=lp.n_modes, aa_order=lp.aa_order, aa_cut_hz=lp.aa_cut_hz,
                           full=reduced_plant(d, f_max_hz=np.inf))
-    fs = sample_fast(ev, prob.tau, prob.N, prob.W, f_band=prob.f_band)
-    res = loop_response(fs, delay_compensator(controller_of(params.gains, prob), prob.delay_steps))
+    fs = sample_fast(ev, lp.tau, lp.N, lp.W, f_band=lp.f_band)
+    res = loop_response(fs, delay_compensator(controller_of(params.gains, prob), lp.delay_steps))
     z = np.asarray(res.z_rms)
     J_ref = np.mean((z[11:14] / np.asarray(prob.ref["base"])) ** 2)
     assert bool(res.stable)
@@ -151,10 +152,12 @@ def test_validation_statistics_identical_on_1_and_4_devices(tmp_path):
         from jaxplat.design import paper_design
         from jaxplat.optim import init_params, to_design
         from jaxplat.optim.problem import paper_sampling
-        from jaxplat.optim.robust import make_robust_problem, ppf_theta
+        from jaxplat.app.studies.robust import robust_problem_from_config
+        from jaxplat.optim.robust import ppf_theta
         from jaxplat.optim.robust_check import validate, statistics
         d = paper_design(); tau, N, W = paper_sampling(d)
-        prob, lim = make_robust_problem(d, tau=tau, N=N, W=W, samples=2, f_obj_hz=5000.0)
+        prob, lim = robust_problem_from_config({"experiment": {"kind": "robust"}}, base=d, samples=2,
+                                               f_obj_hz=5000.0)
         p = init_params(prob.base, ppf_theta(), split=True, gain_scale=1.0)
         s, t = validate(p, prob, lim, 8, chunk=2)
         print(json.dumps(dict(devices=t["devices"], strategy=t["strategy"], z=np.asarray(s["z_rms"]).tolist(),
@@ -216,3 +219,36 @@ def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path)
     np.testing.assert_allclose(f, c["f_hz"], rtol=1e-12)
     np.testing.assert_allclose(z, c["zeta"], rtol=1e-12)
     assert float(np.asarray(d2.piezo.split)) == pytest.approx(s["split_final"], rel=1e-12)
+
+
+def test_one_mapping_from_the_configuration_covers_every_setting_of_the_problem():
+    import inspect
+
+    from jaxplat.app.config import schema_for
+    from jaxplat.app.studies.robust import PROBLEM_KEYS
+    from jaxplat.optim.robust import make_robust_problem
+
+    sig = inspect.signature(make_robust_problem).parameters
+    required = {k for k, p in sig.items() if p.kind is p.KEYWORD_ONLY and p.default is p.empty}
+    derived = {"tau", "N", "W", "scatter", "groups"}
+    # every setting without a library default comes from the configuration, once
+    assert required == set(PROBLEM_KEYS) | derived
+    assert not set(PROBLEM_KEYS) & derived
+    schema = schema_for("robust")
+    assert all(key in schema for key in PROBLEM_KEYS.values()), [k for k in PROBLEM_KEYS.values() if k not in schema]
+    # the problem holds the realistic loop, not a copy of its settings
+    from jaxplat.optim.robust import RobustProblem
+    from jaxplat.realistic import RealisticLoop
+
+    names = {f.name for f in dataclasses.fields(RobustProblem)}
+    assert "loop" in names and not names & {f.name for f in dataclasses.fields(RealisticLoop)}
+
+
+@pytest.mark.slow  # ~2 min: the reference open loop of the problem
+def test_the_robust_problem_can_use_the_charge_sensor():
+    cfg = {"experiment": {"kind": "robust"}, "robust": {"sensor": "charge"}}
+    prob, lim = robust_problem_from_config(cfg, base=paper_design(), samples=1, scatter=Scatter().scaled(0.0))
+    assert prob.loop.sensor == "charge"
+    params = init_params(prob.base, ppf_theta(dtype=jnp.float64), split=True, gain_scale=1.0)
+    J, g, aux = jax.jit(robust_evaluate)(params, prob, lim)
+    assert np.isfinite(float(J)) and np.all(np.isfinite(np.asarray(g)))

@@ -29,9 +29,10 @@ design 2x-stable on the objective's plant is not on the plant with every mode.
 The samples are drawn from ``fold_in(key, step)`` (:meth:`RobustProblem.at_step`), so
 each optimiser step sees fresh platforms.  With ``scatter`` all zero and ``S = 1`` the
 objective is the nominal objective on the same plant (tested).  The realistic plant of
-the objective keeps the modes below ``f_obj_hz`` (default 16 kHz, above the fast-rate
-Nyquist frequency of 15.7 kHz) exactly and the rest through their static correction; the
-final design is also judged on the plant with every mode (jaxplat.app.studies.robust).
+the objective keeps the modes below ``f_obj_hz`` (``robust.f_obj_hz``, default 8 kHz; the
+fast-rate Nyquist frequency of the paper run's sampling is 15.7 kHz) exactly and the rest
+through their static correction; the final design is also judged on the plant with every
+mode (jaxplat.app.studies.robust).
 """
 
 from __future__ import annotations
@@ -95,39 +96,36 @@ RobustLimits = Limits
 class RobustProblem:
     """The fixed data of the robust problem, a PyTree (module docstring).
 
-    Leaves: ``base`` (materials, RWA, damping, layout of every design), ``W`` (3, 3)
-    disturbance intensity (N^2 s), ``ref`` (dict of the paper design's open-loop RMS on
-    the objective's plant: ``sensors`` (8,), ``rwa`` (3,), ``base`` (3,)), ``load`` (N),
-    ``key`` (PRNG key of the samples).  Static: sampling (``tau``, ``N``,
-    ``squarings``), the plant (``n_all`` modes computed, ``n_modes`` kept exactly,
-    ``aa_order``, ``aa_cut_hz``, ``delay_steps``, ``f_band``), the statistics
-    (``samples`` S, ``risk`` "mean" | "cvar", ``alpha``), ``objective`` "base" | "rwa",
-    the scatter, the PPF channel groups, the smoothing constants.
+    The objective's plant and its sampling are one :class:`~jaxplat.realistic.RealisticLoop`
+    (``loop``: ``W`` (3, 3) disturbance intensity, N^2 s, its leaf; ``tau``, ``N``,
+    ``squarings``, ``n_all`` modes computed, ``n_modes`` kept exactly, the AA filter,
+    ``delay_steps``, ``f_band``, ``gain_margin``, the sensor amplifier), the same
+    settings the Monte Carlo study evaluates with.
+
+    Leaves: ``base`` (materials, RWA, damping, layout of every design), ``ref`` (dict of
+    the paper design's open-loop RMS on the objective's plant: ``sensors`` (8,), ``rwa``
+    (3,), ``base`` (3,)), ``load`` (N), ``key`` (PRNG key of the samples), ``loop.W``.
+    Static: ``squarings_full`` (the plant with every mode, the spill-over guard), the
+    statistics (``samples`` S, ``risk`` "mean" | "cvar", ``alpha``), ``objective``
+    "base" | "rwa", the scatter, the PPF channel groups, ``full_plant_guard``, and the
+    smoothing constants (library constants, no configuration key).  Built by
+    :func:`make_robust_problem`; the settings' defaults are the configuration schema's
+    (``jaxplat.app.studies.robust.robust_problem_from_config``).
     """
 
     base: Design
-    W: jax.Array
     ref: dict
     load: jax.Array
     key: jax.Array
-    tau: float = static_field(1e-4)
-    N: int = static_field(4)
-    squarings: int = static_field(8)
-    squarings_full: int = static_field(10)
-    n_all: int = static_field(102)
-    n_modes: int = static_field(38)
-    aa_order: int = static_field(2)
-    aa_cut_hz: float = static_field(2000.0)
-    delay_steps: int = static_field(1)
-    f_band: float = static_field(1000.0)
-    samples: int = static_field(16)
-    risk: str = static_field("cvar")
-    alpha: float = static_field(0.9)
-    objective: str = static_field("base")
-    scatter: Scatter = static_field(Scatter())
-    groups: tuple = static_field((0, 0, 0, 0, 1, 1, 1, 1))
-    gain_margin: float = static_field(2.0)
-    full_plant_guard: bool = static_field(False)
+    loop: RealisticLoop
+    squarings_full: int = static_field()
+    samples: int = static_field()
+    risk: str = static_field()
+    alpha: float = static_field()
+    objective: str = static_field()
+    scatter: Scatter = static_field()
+    groups: tuple = static_field()
+    full_plant_guard: bool = static_field()
     f_leak_hz: float = static_field(1.0)
     ks: float = static_field(100.0)
     f_soft: float = static_field(0.5)
@@ -163,16 +161,10 @@ def ppf_values(theta, groups):
 def controller_of(theta, prob: RobustProblem) -> Compensator:
     """The undelayed PPF bank of ``theta`` (:func:`jaxplat.control.controllers.ppf_compensator`)."""
     g, f, z = ppf_values(theta, prob.groups)
-    return ppf_compensator(g, f, z, prob.tau, prob.N, f_leak_hz=prob.f_leak_hz)
+    return ppf_compensator(g, f, z, prob.loop.tau, prob.loop.N, f_leak_hz=prob.f_leak_hz)
 
 
 # ----------------------------------------------------------------------------- one platform
-def loop_of(prob: RobustProblem) -> RealisticLoop:
-    """The :class:`~jaxplat.realistic.RealisticLoop` settings of the problem's plant."""
-    return RealisticLoop(W=prob.W, tau=prob.tau, N=prob.N, n_all=prob.n_all, n_modes=prob.n_modes,
-                         squarings=prob.squarings, aa_order=prob.aa_order, aa_cut_hz=prob.aa_cut_hz,
-                         delay_steps=prob.delay_steps, f_band=prob.f_band, gain_margin=prob.gain_margin)
-
 
 def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLimits, with_open: bool = False):
     """Objective term, normalised constraints and raw values of one platform (pure, vmappable).
@@ -181,7 +173,7 @@ def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLi
         ``(J_i, g_i (10,), aux)``; ``J_i = inf`` when the loop is not stable.  With
         ``with_open`` the open-loop RMS of the same plant is in ``aux["open_z_rms"]``.
     """
-    rr = realistic_response(design, controller_of(theta, prob), loop_of(prob), with_open=with_open)
+    rr = realistic_response(design, controller_of(theta, prob), prob.loop, with_open=with_open)
     full, ev, res = rr.full, rr.ev, rr.closed
     p = ev.plant.C.shape[0]
     z = res.z_rms
@@ -204,7 +196,7 @@ def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLi
     aux = dict(z_rms=z, u_peak=v3, field=v3 / hp, deflection=ad["deflection"], stress=jnp.max(ad["stress"]),
                pzt_stress=jnp.max(ad["pzt_stress"]), mass=ad["mass"], f_hz=ad["f_hz"], clearance=ad["clearance"],
                decay=d1, decay_2x=d2, spectral_radius=res.spectral_radius, stable=res.stable,
-               spectral_radius_2x=jnp.exp(-d2 * prob.tau))
+               spectral_radius_2x=jnp.exp(-d2 * prob.loop.tau))
     if with_open:
         aux["open_z_rms"] = rr.open.z_rms
     return J, g, aux
@@ -263,32 +255,34 @@ def full_plant_margins(design: Design, theta, prob: RobustProblem):
     Returns:
         ``(soft-min decay at 1x, soft-min at 2x, exact minima (2,))``.
     """
-    lp = dataclasses.replace(loop_of(prob), n_modes=prob.n_all, squarings=prob.squarings_full)
+    lp = dataclasses.replace(prob.loop, n_modes=prob.loop.n_all, squarings=prob.squarings_full)
     d1, d2 = realistic_margins(design, controller_of(theta, prob), lp)
     return soft_min(d1, prob.decay_soft), soft_min(d2, prob.decay_soft), jnp.stack([jnp.min(d1), jnp.min(d2)])
 
 
 # ----------------------------------------------------------------------------- set-up
-def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str = "bimorph_differential",
-                        modal_zeta: float = 0.005, f_obj_hz: float = 8000.0, aa_order: int = 2,
-                        aa_cut_hz: float = 2000.0, delay_steps: int = 1, f_band: float = 1000.0,
-                        samples: int = 16, risk: str = "cvar", alpha: float = 0.9, objective: str = "base",
-                        scatter: Scatter | None = None, seed: int = 0, groups=(0, 0, 0, 0, 1, 1, 1, 1),
-                        gain_margin: float = 2.0, full_plant_guard: bool = False, load_factor: float = 20.0,
-                        voltage_limit: float = 50.0,
-                        field_limit: float = 0.3e6, deflection_limit: float = 1.0e-3,
-                        allowable_stress: float = 276e6, pzt_stress_limit: float = 50e6, mass_ratio: float = 1.10,
-                        f1_min: float = 40.0, clearance_min: float = 2e-3, decay_rate_min: float = 0.5,
-                        decay_rate_2x_min: float = 1.5) -> tuple[RobustProblem, RobustLimits]:
+def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, modal_zeta: float, f_obj_hz: float,
+                        aa_order: int, aa_cut_hz: float, delay_steps: int, f_band: float, sensor: str,
+                        charge_gain: float, samples: int, risk: str, alpha: float, objective: str,
+                        scatter: Scatter, seed: int, groups, full_plant_guard: bool, load_factor: float,
+                        voltage_limit: float, field_limit: float, deflection_limit: float, allowable_stress: float,
+                        pzt_stress_limit: float, mass_ratio: float, f1_min: float, clearance_min: float,
+                        decay_rate_min: float, decay_rate_2x_min: float,
+                        gain_margin: float = 2.0) -> tuple[RobustProblem, RobustLimits]:
     """Build the :class:`RobustProblem` and its :class:`RobustLimits` (concrete set-up).
 
+    Every setting is a required keyword: their defaults live once, in the configuration
+    schema (``[robust]``), and ``jaxplat.app.studies.robust.robust_problem_from_config``
+    is the one mapping from a configuration (``**overrides`` for a variation).
+
     ``base`` supplies the non-design leaves; its damping becomes modal (``modal_zeta``)
-    and its layout ``layout``.  The objective's plant keeps the modes below ``f_obj_hz``
-    of the paper design (rounded up to whole clusters), the squarings are chosen on the
-    paper design's plant with two to spare (scatter and shape changes move the highest
-    mode), and the reference RMS is the paper design's open loop on that plant, with
-    the same layout, damping and loop.  Limits in SI units; ``mass_ratio`` multiplies
-    the paper design's platform mass.
+    and its layout ``layout``.  The objective's plant (:func:`jaxplat.realistic.realistic_loop`)
+    keeps the modes below ``f_obj_hz`` of the paper design (rounded up to whole clusters),
+    the squarings are chosen on the paper design's plant with two to spare (scatter and
+    shape changes move the highest mode), the sensor amplifier is ``sensor``
+    ("current" | "charge", ``charge_gain`` V/C), and the reference RMS is the paper
+    design's open loop on that plant, with the same layout, damping and loop.  Limits in
+    SI units; ``mass_ratio`` multiplies the paper design's platform mass.
     """
     if risk not in ("mean", "cvar"):
         raise ValueError(f"risk must be 'mean' or 'cvar', got {risk!r}")
@@ -299,24 +293,21 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str = "b
     base = realistic_design(base, modal_zeta, layout)
     dt = base.geometry.radius.dtype
     paper = realistic_design(paper_design(base.n_sub, dtype=dt, beam_theory=base.beam_theory), modal_zeta, layout)
-    lp = realistic_loop(paper, tau=tau, N=N, W=W, f_max_hz=f_obj_hz, aa_order=aa_order, aa_cut_hz=aa_cut_hz,
-                        delay_steps=delay_steps, f_band=f_band, gain_margin=gain_margin)
+    plant = dict(tau=tau, N=N, W=jnp.asarray(W, dtype=dt), aa_order=aa_order, aa_cut_hz=aa_cut_hz,
+                 delay_steps=delay_steps, f_band=f_band, gain_margin=gain_margin, sensor=sensor,
+                 charge_gain=charge_gain)
+    loop = realistic_loop(paper, f_max_hz=f_obj_hz, **plant)
     a = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
     load = float(np.asarray(base.rwa.mass)) * float(load_factor) * STANDARD_GRAVITY
-    prob = RobustProblem(base=base, W=jnp.asarray(W, dtype=dt), ref={}, load=a(load),
-                         key=jax.random.PRNGKey(int(seed)), tau=float(tau), N=int(N), squarings=lp.squarings,
-                         squarings_full=realistic_loop(paper, tau=tau, N=N, W=W, f_max_hz=np.inf, aa_order=aa_order,
-                                                       aa_cut_hz=aa_cut_hz, delay_steps=delay_steps).squarings,
-                         n_all=lp.n_all, n_modes=lp.n_modes, aa_order=int(aa_order), aa_cut_hz=float(aa_cut_hz),
-                         delay_steps=int(delay_steps), f_band=float(f_band), samples=int(samples), risk=str(risk),
-                         alpha=float(alpha), objective=str(objective), scatter=scatter or Scatter(),
-                         groups=tuple(int(x) for x in groups), gain_margin=float(gain_margin),
+    prob = RobustProblem(base=base, ref={}, load=a(load), key=jax.random.PRNGKey(int(seed)), loop=loop,
+                         squarings_full=realistic_loop(paper, f_max_hz=np.inf, **plant).squarings,
+                         samples=int(samples), risk=str(risk), alpha=float(alpha), objective=str(objective),
+                         scatter=scatter, groups=tuple(int(x) for x in groups),
                          full_plant_guard=bool(full_plant_guard))
     # the paper design's open loop on the same plant (the PPF bank at zero gain)
     rr = realistic_response(paper, controller_of(ppf_theta(n_groups=max(prob.groups) + 1, dtype=dt), prob),
-                            loop_of(prob), with_open=True)
-    z, p = rr.open.z_rms, rr.ev.plant.C.shape[0]
-    prob = dataclasses.replace(prob, ref=z_reference(z, p))
+                            loop, with_open=True)
+    prob = dataclasses.replace(prob, ref=z_reference(rr.open.z_rms, rr.ev.plant.C.shape[0]))
     mass = float(platform_mass(paper))
     limits = RobustLimits(voltage=a(voltage_limit), field=a(field_limit), deflection=a(deflection_limit),
                           stress=a(allowable_stress), pzt_stress=a(pzt_stress_limit), mass=a(mass_ratio * mass),

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control.loop import evaluation_plant_from_model, squarings_for
-from ..plant.evalplant import z_slices
+from ..plant.evalplant import charge_ratio, z_slices
 from ..plant.scatter import sample_design, sample_key
 from ..plant.statespace import projected_plant
 from ..runtime.batching import run_batched
@@ -47,10 +47,12 @@ LIMIT_FIELDS = dict(actuator_voltage_3sigma=("voltage", False), pzt_field=("fiel
 
 def full_plant_problem(prob: RobustProblem, design) -> RobustProblem:
     """``prob`` on the plant with every mode (no static correction), squarings for ``design``."""
-    full = projected_plant(design, prob.n_all, form="projected")
-    ev = evaluation_plant_from_model(full, prob.n_all, prob.aa_order, prob.aa_cut_hz)
-    k = squarings_for(ev.plant.A, ev.scale, prob.tau / prob.N) + 2
-    return dataclasses.replace(prob, n_modes=prob.n_all, squarings=int(k))
+    lp = prob.loop
+    full = projected_plant(design, lp.n_all, form="projected")
+    ratio = charge_ratio(design, lp.charge_gain) if lp.sensor == "charge" else None
+    ev = evaluation_plant_from_model(full, lp.n_all, lp.aa_order, lp.aa_cut_hz, sensor=lp.sensor, ratio=ratio)
+    k = squarings_for(ev.plant.A, ev.scale, lp.tau / lp.N) + 2
+    return dataclasses.replace(prob, loop=dataclasses.replace(lp, n_modes=lp.n_all, squarings=int(k)))
 
 
 def _exact(aux) -> dict:
@@ -89,7 +91,7 @@ def validate(params: Params, prob: RobustProblem, limits: RobustLimits, n: int, 
                               progress=progress, label="validate",
                               args=(params, pr, limits, jnp.asarray(seed, dtype=jnp.uint32)))
     out = {k: np.asarray(v) for k, v in out.items()}
-    out["n_states"] = np.asarray(2 * pr.n_modes)
+    out["n_states"] = np.asarray(2 * pr.loop.n_modes)
     return out, timing
 
 

@@ -65,11 +65,32 @@ FIELDS = _ALL_FIELDS["robust"]
 log = logging.getLogger("jaxplat")
 
 
-def robust_problem_from_config(cfg: dict, base=None):
+#: The one mapping from a configuration to :func:`jaxplat.optim.robust.make_robust_problem`:
+#: its keyword argument -> the configuration key it is read from (the defaults are the
+#: schema's, :data:`jaxplat.app.studies.fields.ROBUST`).  The sampling (``tau``, ``N``,
+#: ``W``), the PPF ``groups`` and the ``scatter`` are derived from keys (below).
+PROBLEM_KEYS = {
+    "layout": "robust.layout", "modal_zeta": "robust.modal_zeta", "f_obj_hz": "robust.f_obj_hz",
+    "aa_order": "robust.aa_order", "aa_cut_hz": "robust.aa_cut_hz", "delay_steps": "robust.delay_steps",
+    "f_band": "disturbance.f_max", "sensor": "robust.sensor", "charge_gain": "robust.charge_gain",
+    "samples": "robust.samples", "risk": "robust.risk", "alpha": "robust.alpha", "objective": "robust.objective",
+    "seed": "experiment.seed", "full_plant_guard": "robust.full_plant_guard", "load_factor": "robust.load_factor",
+    "voltage_limit": "controller.voltage_limit", "field_limit": "robust.field_limit",
+    "deflection_limit": "robust.deflection_limit", "allowable_stress": "robust.allowable_stress",
+    "pzt_stress_limit": "robust.pzt_stress_limit", "mass_ratio": "robust.mass_ratio", "f1_min": "robust.f1_min",
+    "clearance_min": "robust.clearance_min", "decay_rate_min": "robust.decay_rate_min",
+    "decay_rate_2x_min": "robust.decay_rate_2x_min",
+}
+
+
+def robust_problem_from_config(cfg: dict, base=None, **overrides):
     """:func:`jaxplat.optim.robust.make_robust_problem` with every setting read from a configuration.
 
-    The sampling (tau, N) and the disturbance are the paper run's (``[controller]``,
-    ``[disturbance]``); the scatter is ``[montecarlo.scatter]`` scaled by ``montecarlo.scale``.
+    The keys are :data:`PROBLEM_KEYS`; the sampling (tau, N) and the disturbance are the
+    paper run's (``[controller]``, ``[disturbance]``); the scatter is
+    ``[montecarlo.scatter]`` scaled by ``montecarlo.scale``.  ``overrides``: keyword
+    arguments of ``make_robust_problem`` that replace what the configuration gives (e.g.
+    ``samples=1`` in a test); ``cfg = {"experiment": {"kind": "robust"}}`` is every default.
     """
     get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
     base = base if base is not None else cfgmod.design_from_config(cfg)
@@ -77,19 +98,10 @@ def robust_problem_from_config(cfg: dict, base=None):
     tau, N, W = paper_sampling(paper, tau=get("controller.tau"), N=get("controller.N"),
                                n_modes=get("controller.n_modes"), samples_per_period=get("controller.samples_per_period"),
                                rms=get("disturbance.rms"), f_max=get("disturbance.f_max"))
-    groups = (0, 0, 0, 0, 1, 1, 1, 1) if get("robust.groups") == "pairs" else tuple(range(8))
-    r = lambda k: float(get(f"robust.{k}"))  # noqa: E731
-    return make_robust_problem(
-        base, tau=tau, N=N, W=W, layout=get("robust.layout"), modal_zeta=r("modal_zeta"), f_obj_hz=r("f_obj_hz"),
-        aa_order=int(get("robust.aa_order")), aa_cut_hz=r("aa_cut_hz"), delay_steps=int(get("robust.delay_steps")),
-        f_band=float(get("disturbance.f_max")), samples=int(get("robust.samples")), risk=get("robust.risk"),
-        alpha=r("alpha"), objective=get("robust.objective"), scatter=scatter_from_config(cfg),
-        seed=int(get("experiment.seed")), groups=groups, load_factor=r("load_factor"),
-        voltage_limit=float(get("controller.voltage_limit")), field_limit=r("field_limit"),
-        deflection_limit=r("deflection_limit"), allowable_stress=r("allowable_stress"),
-        pzt_stress_limit=r("pzt_stress_limit"), mass_ratio=r("mass_ratio"), f1_min=r("f1_min"),
-        clearance_min=r("clearance_min"), decay_rate_min=r("decay_rate_min"),
-        decay_rate_2x_min=r("decay_rate_2x_min"), full_plant_guard=bool(get("robust.full_plant_guard")))
+    kw = {arg: get(key) for arg, key in PROBLEM_KEYS.items()}
+    kw.update(tau=tau, N=N, W=W, scatter=scatter_from_config(cfg),
+              groups=(0, 0, 0, 0, 1, 1, 1, 1) if get("robust.groups") == "pairs" else tuple(range(8)))
+    return make_robust_problem(base, **{**kw, **overrides})
 
 
 def load_run(run_dir):
@@ -149,7 +161,7 @@ def _objective_on(params, prob, limits, n, seed):
 
 def _ppf_report(theta, prob) -> dict:
     g, f, z = (np.asarray(x).tolist() for x in ppf_values(jnp.asarray(theta), prob.groups))
-    return dict(gain=g, f_hz=f, zeta=z, f_leak_hz=prob.f_leak_hz, delay_steps=prob.delay_steps)
+    return dict(gain=g, f_hz=f, zeta=z, f_leak_hz=prob.f_leak_hz, delay_steps=prob.loop.delay_steps)
 
 
 def _pareto(prob, limits, res, field, levels, get, scale=1.0):
@@ -189,7 +201,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     params0 = init_params(prob.base, theta0, mode=get("robust.mode"), split=True, gain_scale=1.0)
     timings["setup_s"] = time.perf_counter() - t_start
     log.info("robust: %d samples/step (%s), objective plant %d modes + static correction, tau = %.4g s, N = %d",
-             prob.samples, prob.risk, prob.n_modes, prob.tau, prob.N)
+             prob.samples, prob.risk, prob.loop.n_modes, prob.loop.tau, prob.loop.N)
 
     t0 = time.perf_counter()
     start = dict(objective_plant=_nominal(params0, prob, limits, False), full_plant=_nominal(params0, prob, limits, True))
@@ -226,7 +238,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     samples, timing = validate(res.params, prob, limits, n_val, chunk=int(get("robust.chunk")),
                                progress=not bar_quiet)
     mc = statistics(samples, limits, prob.ref)
-    mc.update(plant=f"objective plant ({prob.n_modes} modes exactly, the rest statically)",
+    mc.update(plant=f"objective plant ({prob.loop.n_modes} modes exactly, the rest statically)",
               batching=dict(strategy=timing["strategy"], chunk=timing["chunk"], devices=timing["devices"],
                             **fallback_record(timing)),
               run_s=timing["run_s"], constraints=constraint_table(samples, limits))
@@ -235,7 +247,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     if n_full > 0:
         sf, _ = validate(res.params, prob, limits, n_full, full=True, chunk=int(get("robust.chunk")))
         mc_full = statistics(sf, limits, prob.ref)
-        mc_full["plant"] = f"every mode ({prob.n_all})"
+        mc_full["plant"] = f"every mode ({prob.loop.n_all})"
     timings["validation_s"] = time.perf_counter() - t0
 
     grad = None
@@ -259,15 +271,16 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
 
     # files
     d_eval = res.design
-    ev = evaluation_plant(d_eval, aa_order=prob.aa_order, aa_cut_hz=prob.aa_cut_hz,
+    ev = evaluation_plant(d_eval, aa_order=prob.loop.aa_order, aa_cut_hz=prob.loop.aa_cut_hz,
+                          sensor=prob.loop.sensor, charge_gain=prob.loop.charge_gain,
                           full=reduced_plant(d_eval, f_max_hz=np.inf))
     comp = controller_of(res.params.gains, prob)
     io.save_design(res.design, out / "design.json")
     io.export_json(res.design, out / "model.json")
-    io.save_npz(out / "plant_eval.npz", **plant_eval_arrays(ev, np.asarray(prob.W),
-                                                            band_limit_filter(prob.f_band, q=prob.W.shape[0])))
-    io.save_npz(out / "controller.npz", **controller_arrays(comp), delay_steps=np.asarray(prob.delay_steps),
-                N=np.asarray(prob.N))
+    io.save_npz(out / "plant_eval.npz", **plant_eval_arrays(ev, np.asarray(prob.loop.W),
+                                                            band_limit_filter(prob.loop.f_band, q=prob.loop.W.shape[0])))
+    io.save_npz(out / "controller.npz", **controller_arrays(comp), delay_steps=np.asarray(prob.loop.delay_steps),
+                N=np.asarray(prob.loop.N))
     io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
     io.write_text(out / "history.json", json.dumps(res.history))
     if get("output.plots"):
@@ -278,11 +291,11 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
              **{f"g: {k}": res.history[k] for k in ROBUST_CONSTRAINTS}}
         plot.save(plot.plot_history(h, title=f"Robust optimisation ({prob.risk}, S = {prob.samples})"),
                   out / "history.png", dpi)
-        fsw = sample_fast(ev, prob.tau, prob.N, prob.W, shaped=False)
+        fsw = sample_fast(ev, prob.loop.tau, prob.loop.N, prob.loop.W, shaped=False)
         freqs = np.logspace(0, np.log10(0.45 / float(fsw.delta)), 200)
-        zero = scale_compensator(delay_compensator(comp, prob.delay_steps), 0.0)
+        zero = scale_compensator(delay_compensator(comp, prob.loop.delay_steps), 0.0)
         h_open = np.abs(np.asarray(loop_frf(fsw, zero, freqs)))
-        closed = {"optimised PPF": np.abs(np.asarray(loop_frf(fsw, delay_compensator(comp, prob.delay_steps), freqs)))}
+        closed = {"optimised PPF": np.abs(np.asarray(loop_frf(fsw, delay_compensator(comp, prob.loop.delay_steps), freqs)))}
         plot.save(plot.plot_controller_frf(freqs, h_open, closed), out / "frf.png", dpi)
         plot.save(plot.plot_geometry_pair(res.design0, res.design), out / "geometry_before_after.png", dpi)
         if pareto_res:
@@ -307,7 +320,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         objective_name=prob.objective, risk=prob.risk, alpha=prob.alpha, samples_per_step=prob.samples,
         objective_definition=(f"{prob.risk} over the samples of mean over the axes of (closed-loop RMS / the paper "
                               "design's nominal open-loop RMS)^2, realistic plant (modal damping, AA filter, "
-                              f"{prob.delay_steps}-step delay, {prob.n_modes} modes + static correction)"),
+                              f"{prob.loop.delay_steps}-step delay, {prob.loop.n_modes} modes + static correction)"),
         objective_initial=float(j_ini), objective_final=float(j_fin),
         attenuation_db_initial=start["objective_plant"].get("attenuation_db"),
         attenuation_db_final=final["objective_plant"].get("attenuation_db"),
@@ -320,9 +333,9 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         controller_final=_ppf_report(res.params.gains, prob),
         split_initial=float(np.asarray(prob.base.piezo.split)), split_final=float(np.asarray(res.design.piezo.split)),
         multipliers={k: float(v) for k, v in zip(ROBUST_CONSTRAINTS, res.lam, strict=True)}, penalty=res.mu,
-        layout=prob.base.piezo.layout, tau=prob.tau, N=prob.N, n_modes_objective_plant=prob.n_modes,
+        layout=prob.base.piezo.layout, tau=prob.loop.tau, N=prob.loop.N, n_modes_objective_plant=prob.loop.n_modes,
         full_plant_guard=prob.full_plant_guard,
-        n_modes_all=prob.n_all, squarings=prob.squarings, constraints_worst_sample=cons, timings=timings)
+        n_modes_all=prob.loop.n_all, squarings=prob.loop.squarings, constraints_worst_sample=cons, timings=timings)
     summary["wall_time_s"] = time.perf_counter() - t_start
     write_json(out / "summary.json", summary, undefined={"pareto": "unstable points"})
     return summary
