@@ -314,3 +314,14 @@ def test_both_problems_implement_the_declared_protocol_and_others_are_refused():
     with pytest.raises(TypeError, match="NotAProblem is no optimisation problem: it lacks constraint_names, "
                                         "evaluate_params, at_step"):
         optimize(NotAProblem(), None, None)
+
+
+def test_one_mapping_from_the_configuration_covers_every_setting_of_the_nominal_problem():
+    import inspect
+
+    from jaxplat.app.config import schema_for
+    from jaxplat.app.studies.optimize import PROBLEM_KEYS
+
+    sig = inspect.signature(opt.make_problem).parameters
+    assert {k for k, p in sig.items() if p.kind is p.KEYWORD_ONLY and p.default is p.empty} == set(PROBLEM_KEYS)
+    assert all(key in schema_for("optimize") for key in PROBLEM_KEYS.values())

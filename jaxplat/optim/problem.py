@@ -358,13 +358,16 @@ def paper_sampling(paper: Design, *, tau="auto", N="auto", n_modes: int = 6, sam
     return tau, N, jnp.asarray(W, dtype=dt)
 
 
-def make_problem(base: Design, *, objective: str = "base", n_modes: int = 14, stability_modes: int = 18,
-                 tau="auto", N="auto", sampling_modes: int = 6, samples_per_period: float = 40.0,
-                 rms: float = 1.0, f_max: float = 1000.0, load_factor: float = 20.0, voltage_limit: float = 50.0,
-                 field_limit: float = 0.3e6, deflection_limit: float = 1.0e-3, allowable_stress: float = 276e6,
-                 mass_ratio: float = 1.10, f1_min: float = 40.0, decay_rate_min: float = 5.0,
-                 ) -> tuple[Problem, Limits]:
-    """Build the :class:`Problem` and the :class:`Limits` (defaults: ``jaxplat run optimize``'s).
+def make_problem(base: Design, *, objective: str, n_modes: int, stability_modes: int, tau, N, sampling_modes: int,
+                 samples_per_period: float, rms: float, f_max: float, load_factor: float, voltage_limit: float,
+                 field_limit: float, deflection_limit: float, allowable_stress: float, mass_ratio: float,
+                 f1_min: float, decay_rate_min: float) -> tuple[Problem, Limits]:
+    """Build the :class:`Problem` and the :class:`Limits`.
+
+    Every setting is a required keyword: the defaults live once, in the configuration
+    schema (``[optimize]``, ``[controller]``, ``[disturbance]``), and
+    ``jaxplat.app.studies.optimize.problem_from_config`` is the one mapping from a
+    configuration (``**overrides`` for a variation).
 
     The sampling is fixed to the paper run's (``tau`` "auto" -> 0.127 ms, ``N`` 4: the rule
     of :func:`jaxplat.control.sampling.resolve_sampling` on the paper design's ``sampling_modes``

@@ -55,19 +55,25 @@ FIELDS = _ALL_FIELDS["optimize"]
 log = logging.getLogger("jaxplat")
 
 
-def problem_from_config(cfg: dict, base: Design | None = None):
-    """:func:`jaxplat.optim.make_problem` with every setting read from a configuration."""
-    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+#: The one mapping from a configuration to :func:`jaxplat.optim.make_problem`: its keyword
+#: argument -> the configuration key it is read from (the defaults are the schema's).
+PROBLEM_KEYS = {
+    "objective": "optimize.objective", "n_modes": "optimize.n_modes", "stability_modes": "optimize.stability_modes",
+    "tau": "controller.tau", "N": "controller.N", "sampling_modes": "controller.n_modes",
+    "samples_per_period": "controller.samples_per_period", "rms": "disturbance.rms", "f_max": "disturbance.f_max",
+    "load_factor": "optimize.load_factor", "voltage_limit": "controller.voltage_limit",
+    "field_limit": "optimize.field_limit", "deflection_limit": "optimize.deflection_limit",
+    "allowable_stress": "optimize.allowable_stress", "mass_ratio": "optimize.mass_ratio",
+    "f1_min": "optimize.f1_min", "decay_rate_min": "optimize.decay_rate_min",
+}
+
+
+def problem_from_config(cfg: dict, base: Design | None = None, **overrides):
+    """:func:`jaxplat.optim.make_problem` with every setting read from a configuration
+    (:data:`PROBLEM_KEYS`); ``overrides`` replace what the configuration gives."""
     base = base if base is not None else cfgmod.design_from_config(cfg)
-    return make_problem(
-        base, objective=get("optimize.objective"), n_modes=get("optimize.n_modes"),
-        stability_modes=get("optimize.stability_modes"), tau=get("controller.tau"), N=get("controller.N"),
-        sampling_modes=get("controller.n_modes"), samples_per_period=get("controller.samples_per_period"),
-        rms=get("disturbance.rms"), f_max=get("disturbance.f_max"), load_factor=get("optimize.load_factor"),
-        voltage_limit=get("controller.voltage_limit"), field_limit=get("optimize.field_limit"),
-        deflection_limit=get("optimize.deflection_limit"), allowable_stress=get("optimize.allowable_stress"),
-        mass_ratio=get("optimize.mass_ratio"), f1_min=get("optimize.f1_min"),
-        decay_rate_min=get("optimize.decay_rate_min"))
+    kw = {arg: cfgmod.get(cfg, key) for arg, key in PROBLEM_KEYS.items()}
+    return make_problem(base, **{**kw, **overrides})
 
 
 def _tolist(x):
