@@ -171,7 +171,8 @@ class Problem:
         import jax.numpy as jnp
 
         from jaxplat.control.pof import dvf_gains
-        from jaxplat.control.sampling import choose_tau_N, sample
+        from jaxplat.control.sampling import sample
+        from jaxplat.control.sampling_rule import choose_tau_N
         from jaxplat.design import paper_design
         from jaxplat.plant.statespace import reduced_plant
 

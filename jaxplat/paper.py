@@ -16,7 +16,8 @@ import numpy as np
 
 from .control.pof import closed_loop, design_pof
 from .control.response import attenuation_db, simulate_pof, steady_state_covariance
-from .control.sampling import resolve_sampling, sample
+from .control.sampling import sample
+from .control.sampling_rule import resolve_sampling
 from .design import Design
 from .kernels.linalg import spectral_radius
 from .plant.disturbance import (

@@ -56,7 +56,8 @@ def paper_dvf_problem(beam_theory: str = "timoshenko"):
     import jax.numpy as jnp
 
     from jaxplat.control.pof import dvf_gains
-    from jaxplat.control.sampling import choose_tau_N, sample
+    from jaxplat.control.sampling import sample
+    from jaxplat.control.sampling_rule import choose_tau_N
     from jaxplat.design import paper_design
     from jaxplat.plant.statespace import reduced_plant
 

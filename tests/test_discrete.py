@@ -11,14 +11,16 @@ from conftest import assert_trees_allclose
 
 from jaxplat.control.sampling import (
     SampledSystem,
-    check_sampling,
-    choose_tau_N,
-    controllability_index,
     lifted_matrices,
-    pathological_sampling,
     sample,
     zoh,
     zoh_noise_covariance,
+)
+from jaxplat.control.sampling_rule import (
+    check_sampling,
+    choose_tau_N,
+    controllability_index,
+    pathological_sampling,
 )
 from jaxplat.plant.statespace import Plant
 

@@ -199,6 +199,8 @@ from jaxplat.runtime import Progress, set_blas_threads
 same["jaxplat.runtime names"] = Progress is sys.modules["jaxplat.runtime.process"].Progress
 from jaxplat.cli import main
 same["jaxplat.cli:main"] = main is sys.modules["jaxplat.app.cli"].main
+from jaxplat.discrete import check_sampling, sample  # the rule has its own module now
+same["jaxplat.discrete names"] = check_sampling is sys.modules["jaxplat.control.sampling_rule"].check_sampling
 out["same"] = same
 print(json.dumps(out))
 """

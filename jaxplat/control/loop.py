@@ -36,15 +36,13 @@ number of squarings are static and are chosen from concrete values by the builde
 from __future__ import annotations
 
 import dataclasses
-import functools
-import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..errors import SamplingError
-from ..kernels.linalg import dlyap, expm_small
+from ..kernels.linalg import dlyap
 from ..plant.disturbance import band_limit_filter, shaped_output, shaped_plant
 from ..plant.evalplant import (
     CHARGE_GAIN,
@@ -61,6 +59,7 @@ from ..plant.evalplant import (
 )
 from ..plant.statespace import reduced_plant
 from .compensator import Compensator, delay_compensator, scale_compensator
+from .sampling import FastSystem, balanced_monodromy, fast_rate_args, fast_system, squarings_for
 
 __all__ = [
     "SamplingError",
@@ -90,128 +89,6 @@ __all__ = [
 ]
 
 
-# ----------------------------------------------------------------------------- sampling
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class FastSystem:
-    """The shaped evaluation plant sampled at ``Delta``.
-
-    State ``[x (plant), x_d (disturbance filter)]``.
-
-    Attributes:
-        Phi: (n, n) ``e^{A Delta}``;  Gamma: (n, m) ZOH input matrix.
-        Qd: (n, n) covariance of the disturbance increment over one step.
-        C: (p, n) sensor rows (AA-filtered if the plant has the filter).
-        Cz: (r, n) performance rows incl. ``Dzw`` acting on the filter's output.
-        Dzu: (r, m) feed-through of ``u`` into ``z``.
-        delta: () fast step, s.
-        Gamma_w: (n, q) ZOH input matrix of the (held) input that drives ``E``: the
-            white noise into the shaping filter when shaped, else the forces.
-        Dzw: (r, q) feed-through of that input into ``z`` (zero when shaped).
-    """
-
-    Phi: jax.Array
-    Gamma: jax.Array
-    Qd: jax.Array
-    C: jax.Array
-    Cz: jax.Array
-    Dzu: jax.Array
-    delta: jax.Array
-    Gamma_w: jax.Array
-    Dzw: jax.Array
-    scale: jax.Array | None = None
-
-
-def balanced_monodromy(fs: FastSystem, mono):
-    """``S^-1 M S`` with ``S = diag(fs.scale, 1 ...)``: the monodromy matrix in the balanced
-    coordinates of the sampling (modal rates scaled by omega), same eigenvalues.
-
-    In physical coordinates the entries of ``M`` span ~16 orders of magnitude with every
-    mode retained, and a nonsymmetric eigensolver's cost and accuracy suffer; balanced,
-    they are O(omega Delta).  ``fs.scale = None``: ``mono`` unchanged.
-    """
-    if fs.scale is None:
-        return mono
-    s = jnp.concatenate([fs.scale, jnp.ones(mono.shape[0] - fs.scale.shape[0], dtype=mono.dtype)])
-    return mono * s[None, :] / s[:, None]
-
-
-def squarings_for(A, scale, dt, target: float = 0.25) -> int:
-    """Number of squarings so that ``||S^-1 A S dt / 2^k|| <= target`` in the 1- and inf-norms (concrete)."""
-    s = np.asarray(scale, dtype=float)
-    a = np.asarray(A, dtype=float) * s[None, :] / s[:, None]
-    # both the 1- and the inf-norm: the Van Loan block holds A^T as well as A
-    nrm = max(float(np.max(np.sum(np.abs(a), axis=0))), float(np.max(np.sum(np.abs(a), axis=1)))) * float(dt)
-    return max(0, int(math.ceil(math.log2(max(nrm, 1e-300) / target))))
-
-
-@functools.partial(jax.jit, static_argnames=("k", "noise"))
-def _sample_core(A, B, E, W, scale, dt, k, noise):
-    # Balanced coordinates x = S xt (S = diag(scale)): the modal blocks become
-    # [[0, w], [-w, -2 zeta w]], whose norm is w instead of w^2 (1e13 -> 4e6 1/s).
-    n = A.shape[0]
-    s = scale
-    At = A * s[None, :] / s[:, None]
-    Bt = B / s[:, None]
-    Et = E / s[:, None]
-    h = dt / 2.0**k
-    m = B.shape[1]
-    # expm_small needs ||At h||_1 <= 0.25 (squarings_for); a static k that is too small
-    # for this plant (a traced design stiffer than the one k was chosen for) gives NaN,
-    # never a silently inaccurate exponential (sample_fast raises on concrete input)
-    ok = jnp.maximum(jnp.max(jnp.sum(jnp.abs(At), axis=0)), jnp.max(jnp.sum(jnp.abs(At), axis=1))) * h <= 0.5
-    blk = jnp.zeros((n + m, n + m), dtype=A.dtype).at[:n, :n].set(At).at[:n, n:].set(Bt)
-    ex = expm_small(blk * h)
-    phi, gam = ex[:n, :n], ex[:n, n:]
-    if noise == "continuous":
-        # Van Loan at the small step h: expm([[-A, EWE^T], [0, A^T]] h) = [[., F12], [0, F22]],
-        # Q(h) = F22^T F12.  It cannot be taken at dt directly: -A's stiff modes overflow.
-        qc = Et @ W @ Et.T
-        vl = jnp.zeros((2 * n, 2 * n), dtype=A.dtype).at[:n, :n].set(-At).at[:n, n:].set(qc)
-        vl = vl.at[n:, n:].set(At.T)
-        ev = expm_small(vl * h)
-        qd = ev[n:, n:].T @ ev[:n, n:]
-    else:
-        qd = jnp.zeros((n, n), dtype=A.dtype)
-
-    def body(c, _):
-        p_, g_, q_ = c
-        # e^{2hA} = (e^{hA})^2; Gamma(2h) = Phi(h) Gamma(h) + Gamma(h);
-        # Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T (the two halves are independent)
-        q_n = q_ + p_ @ q_ @ p_.T if noise == "continuous" else q_  # static branch
-        return (p_ @ p_, p_ @ g_ + g_, q_n), None
-
-    (phi, gam, qd), _ = jax.lax.scan(body, (phi, gam, qd), None, length=k)
-    _, gw = _held_gamma(At, Et, dt, k)
-    if noise == "held":
-        # white noise of intensity W held over each step: covariance W / dt per step
-        qd = gw @ (W / dt) @ gw.T
-    qd = 0.5 * (qd + qd.T)
-    nan = jnp.asarray(jnp.nan, dtype=A.dtype)
-    phi, gam, qd, gw = (jnp.where(ok, x, nan) for x in (phi, gam, qd, gw))
-    phi = phi * s[:, None] / s[None, :]
-    gam = gam * s[:, None]
-    gw = gw * s[:, None]
-    qd = qd * s[:, None] * s[None, :]
-    return phi, gam, qd, gw
-
-
-def _held_gamma(At, Et, dt, k):
-    n, q = Et.shape
-    blk = jnp.zeros((n + q, n + q), dtype=At.dtype).at[:n, :n].set(At).at[:n, n:].set(Et)
-    ex = expm_small(blk * dt / 2.0**k)
-    phi, g = ex[:n, :n], ex[:n, n:]
-
-    def body(c, _):
-        p_, g_ = c
-        return (p_ @ p_, p_ @ g_ + g_), None
-
-    (phi, g), _ = jax.lax.scan(body, (phi, g), None, length=k)
-    return phi, g
-
-
 def sample_fast(ev: EvalPlant, tau, N: int, W, *, f_band: float = 1000.0, shaped: bool = True,
                 noise: str = "continuous", k: int | None = None) -> FastSystem:
     """Sample the evaluation plant at ``Delta = tau / N`` (exact ZOH, exact noise).
@@ -232,20 +109,14 @@ def sample_fast(ev: EvalPlant, tau, N: int, W, *, f_band: float = 1000.0, shaped
     Raises:
         SamplingError: if the result is not finite (concrete inputs only).
     """
-    if noise not in ("continuous", "held", "none"):
-        raise ValueError(f"noise must be 'continuous', 'held' or 'none', got {noise!r}")
-    N = int(N)
-    if N < 1:
-        raise ValueError(f"N must be a positive integer, got {N}")
+    N = fast_rate_args(N, noise)
     pl = ev.plant
     dtype = pl.A.dtype
-    W = jnp.asarray(W, dtype=dtype)
-    W = W * jnp.eye(pl.E.shape[1], dtype=dtype) if W.ndim == 0 else W
-    Cz = ev.Cz
-    scale = ev.scale
+    Cz, Dzw, scale = ev.Cz, ev.Dzw, ev.scale
     if shaped:
         filt = band_limit_filter(f_band, q=pl.E.shape[1])
         pl, Cz = shaped_plant(pl, filt), shaped_output(Cz, filt, ev.Dzw)
+        Dzw = jnp.zeros_like(ev.Dzw)  # the disturbance enters through the filter's states
         scale = jnp.concatenate([scale, jnp.ones(filt.Af.shape[0], dtype=dtype)])
     dt = jnp.asarray(tau, dtype=dtype) / N
     if k is None:
@@ -253,14 +124,13 @@ def sample_fast(ev: EvalPlant, tau, N: int, W, *, f_band: float = 1000.0, shaped
             k = 40
         else:
             k = squarings_for(pl.A, scale, dt)
-    phi, gam, qd, gw = _sample_core(pl.A, pl.B, pl.E, W, scale, dt, int(k), noise)
-    if not isinstance(phi, jax.core.Tracer):
-        bad = [nm for nm, x in (("Phi", phi), ("Gamma", gam), ("Qd", qd)) if not np.all(np.isfinite(np.asarray(x)))]
+    fs = fast_system(pl, tau, N, W, Cz=Cz, Dzu=ev.Dzu, Dzw=Dzw, scale=scale, noise=noise, k=int(k))
+    if not isinstance(fs.Phi, jax.core.Tracer):
+        bad = [nm for nm, x in (("Phi", fs.Phi), ("Gamma", fs.Gamma), ("Qd", fs.Qd))
+               if not np.all(np.isfinite(np.asarray(x)))]
         if bad:
             raise SamplingError(f"sample_fast: non-finite {bad} at Delta={float(dt):.6g} s with k={k} squarings")
-    dzw = jnp.zeros_like(ev.Dzw) if shaped else ev.Dzw
-    return FastSystem(Phi=phi, Gamma=gam, Qd=qd, C=pl.C, Cz=Cz, Dzu=ev.Dzu, delta=dt, Gamma_w=gw, Dzw=dzw,
-                      scale=scale)
+    return fs
 
 
 @jax.jit

@@ -458,13 +458,13 @@ def design_pof(
         plant = system
         C = plant.C if C is None else C
         if tau is None or N is None:
-            from jaxplat.control.sampling import choose_tau_N
+            from jaxplat.control.sampling_rule import choose_tau_N
 
             tau_c, n_c = choose_tau_N(plant)
             tau = tau_c if tau is None else tau
             N = n_c if N is None else N
         if check and not isinstance(plant.A, jax.core.Tracer):
-            from jaxplat.control.sampling import check_sampling
+            from jaxplat.control.sampling_rule import check_sampling
 
             check_sampling(plant, tau, N)
         sys = sample(plant, tau, N)

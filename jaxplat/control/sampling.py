@@ -18,9 +18,17 @@ Functions:
 
 * :func:`zoh` -- ``(Phi, Gamma)`` by the block exponential (checked against SciPy's cont2discrete).
 * :func:`zoh_noise_covariance` -- Van Loan's exact covariance of integrated white noise.
-* :func:`sample` -> :class:`SampledSystem` -- everything POF needs (jit/vmap friendly).
-* :func:`controllability_index`, :func:`pathological_sampling`, :func:`check_sampling`,
-  :func:`choose_tau_N` -- concrete (NumPy) checks and the sampling rule.
+* :func:`fast_system` -> :class:`FastSystem` -- **the one fast-rate sampling** of the
+  package: the Delta system with its disturbance (held, or exact continuous white noise)
+  and its performance rows, which every closed loop is evaluated on (the paper's POF
+  through :func:`jaxplat.control.response.steady_state_covariance`, every compensator of
+  the realistic loop through :func:`jaxplat.control.loop.sample_fast`).
+* :func:`sample` -> :class:`SampledSystem` -- the Delta system lifted over tau:
+  everything the POF design needs (jit/vmap friendly).
+
+The sampling rule (controllability index, pathological sampling, the choice of
+``(tau, N)``) is :mod:`jaxplat.control.sampling_rule`; its names are also importable
+from here.
 
 The JAX functions are pure and work under ``jit``, ``grad`` and ``vmap``; they follow
 the dtype of their inputs (enable float64 for the platform's numbers:
@@ -31,30 +39,40 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib
 import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from jaxplat.errors import SamplingError
-from jaxplat.plant.statespace import Plant
+from ..kernels.linalg import expm_small
+from ..plant.statespace import Plant
 
 __all__ = [
-    "resolve_sampling",
     "zoh",
     "zoh_noise_covariance",
+    "FastSystem",
+    "fast_system",
+    "intensity_matrix",
+    "squarings_for",
+    "balanced_monodromy",
     "SampledSystem",
     "sample",
     "lifted_matrices",
-    "controllability_index",
-    "SamplingReport",
-    "pathological_sampling",
-    "check_sampling",
-    "choose_tau_N",
 ]
+
+#: The sampling rule's names, importable from here as before it had its own module
+#: (:mod:`jaxplat.control.sampling_rule`; loaded on first use).
+_RULE = ("controllability_index", "SamplingReport", "pathological_sampling", "check_sampling", "choose_tau_N",
+         "resolve_sampling")
+
+
+def __getattr__(name):
+    if name in _RULE:
+        return getattr(importlib.import_module(f"{__package__}.sampling_rule"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ----------------------------------------------------------------------------- ZOH
@@ -125,6 +143,211 @@ def zoh_noise_covariance(A, E, W, dt):
     phi = ex[n:, n:].T
     qd = phi @ ex[:n, n:]
     return 0.5 * (qd + qd.T)
+
+
+# ----------------------------------------------------------------------------- the fast rate
+
+
+def intensity_matrix(W, q: int, dtype):
+    """A white-noise intensity as a (q, q) matrix: scalar (the same for every input),
+    (q,) diagonal or (q, q)."""
+    w = jnp.asarray(W, dtype=dtype)
+    if w.ndim == 0:
+        return w * jnp.eye(q, dtype=dtype)
+    if w.ndim == 1:
+        return jnp.diag(w)
+    return w
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FastSystem:
+    """The shaped evaluation plant sampled at ``Delta``.
+
+    State ``[x (plant), x_d (disturbance filter)]``.
+
+    Attributes:
+        Phi: (n, n) ``e^{A Delta}``;  Gamma: (n, m) ZOH input matrix.
+        Qd: (n, n) covariance of the disturbance increment over one step.
+        C: (p, n) sensor rows (AA-filtered if the plant has the filter).
+        Cz: (r, n) performance rows incl. ``Dzw`` acting on the filter's output.
+        Dzu: (r, m) feed-through of ``u`` into ``z``.
+        delta: () fast step, s.
+        Gamma_w: (n, q) ZOH input matrix of the (held) input that drives ``E``: the
+            white noise into the shaping filter when shaped, else the forces.
+        Dzw: (r, q) feed-through of that input into ``z`` (zero when shaped).
+    """
+
+    Phi: jax.Array
+    Gamma: jax.Array
+    Qd: jax.Array
+    C: jax.Array
+    Cz: jax.Array
+    Dzu: jax.Array
+    delta: jax.Array
+    Gamma_w: jax.Array
+    Dzw: jax.Array
+    scale: jax.Array | None = None
+
+
+def balanced_monodromy(fs: FastSystem, mono):
+    """``S^-1 M S`` with ``S = diag(fs.scale, 1 ...)``: the monodromy matrix in the balanced
+    coordinates of the sampling (modal rates scaled by omega), same eigenvalues.
+
+    In physical coordinates the entries of ``M`` span ~16 orders of magnitude with every
+    mode retained, and a nonsymmetric eigensolver's cost and accuracy suffer; balanced,
+    they are O(omega Delta).  ``fs.scale = None``: ``mono`` unchanged.
+    """
+    if fs.scale is None:
+        return mono
+    s = jnp.concatenate([fs.scale, jnp.ones(mono.shape[0] - fs.scale.shape[0], dtype=mono.dtype)])
+    return mono * s[None, :] / s[:, None]
+
+
+def squarings_for(A, scale, dt, target: float = 0.25) -> int:
+    """Number of squarings so that ``||S^-1 A S dt / 2^k|| <= target`` in the 1- and inf-norms (concrete)."""
+    s = np.asarray(scale, dtype=float)
+    a = np.asarray(A, dtype=float) * s[None, :] / s[:, None]
+    # both the 1- and the inf-norm: the Van Loan block holds A^T as well as A
+    nrm = max(float(np.max(np.sum(np.abs(a), axis=0))), float(np.max(np.sum(np.abs(a), axis=1)))) * float(dt)
+    return max(0, int(math.ceil(math.log2(max(nrm, 1e-300) / target))))
+
+
+@functools.partial(jax.jit, static_argnames=("k", "noise"))
+def _sample_core(A, B, E, W, scale, dt, k, noise):
+    # Balanced coordinates x = S xt (S = diag(scale)): the modal blocks become
+    # [[0, w], [-w, -2 zeta w]], whose norm is w instead of w^2 (1e13 -> 4e6 1/s).
+    n = A.shape[0]
+    s = scale
+    At = A * s[None, :] / s[:, None]
+    Bt = B / s[:, None]
+    Et = E / s[:, None]
+    h = dt / 2.0**k
+    m = B.shape[1]
+    # expm_small needs ||At h||_1 <= 0.25 (squarings_for); a static k that is too small
+    # for this plant (a traced design stiffer than the one k was chosen for) gives NaN,
+    # never a silently inaccurate exponential (sample_fast raises on concrete input)
+    ok = jnp.maximum(jnp.max(jnp.sum(jnp.abs(At), axis=0)), jnp.max(jnp.sum(jnp.abs(At), axis=1))) * h <= 0.5
+    blk = jnp.zeros((n + m, n + m), dtype=A.dtype).at[:n, :n].set(At).at[:n, n:].set(Bt)
+    ex = expm_small(blk * h)
+    phi, gam = ex[:n, :n], ex[:n, n:]
+    if noise == "continuous":
+        # Van Loan at the small step h: expm([[-A, EWE^T], [0, A^T]] h) = [[., F12], [0, F22]],
+        # Q(h) = F22^T F12.  It cannot be taken at dt directly: -A's stiff modes overflow.
+        qc = Et @ W @ Et.T
+        vl = jnp.zeros((2 * n, 2 * n), dtype=A.dtype).at[:n, :n].set(-At).at[:n, n:].set(qc)
+        vl = vl.at[n:, n:].set(At.T)
+        ev = expm_small(vl * h)
+        qd = ev[n:, n:].T @ ev[:n, n:]
+    else:
+        qd = jnp.zeros((n, n), dtype=A.dtype)
+
+    def body(c, _):
+        p_, g_, q_ = c
+        # e^{2hA} = (e^{hA})^2; Gamma(2h) = Phi(h) Gamma(h) + Gamma(h);
+        # Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T (the two halves are independent)
+        q_n = q_ + p_ @ q_ @ p_.T if noise == "continuous" else q_  # static branch
+        return (p_ @ p_, p_ @ g_ + g_, q_n), None
+
+    (phi, gam, qd), _ = jax.lax.scan(body, (phi, gam, qd), None, length=k)
+    _, gw = _held_gamma(At, Et, dt, k)
+    if noise == "held":
+        # white noise of intensity W held over each step: covariance W / dt per step
+        qd = gw @ (W / dt) @ gw.T
+    qd = 0.5 * (qd + qd.T)
+    nan = jnp.asarray(jnp.nan, dtype=A.dtype)
+    phi, gam, qd, gw = (jnp.where(ok, x, nan) for x in (phi, gam, qd, gw))
+    phi = phi * s[:, None] / s[None, :]
+    gam = gam * s[:, None]
+    gw = gw * s[:, None]
+    qd = qd * s[:, None] * s[None, :]
+    return phi, gam, qd, gw
+
+
+def _held_gamma(At, Et, dt, k):
+    n, q = Et.shape
+    blk = jnp.zeros((n + q, n + q), dtype=At.dtype).at[:n, :n].set(At).at[:n, n:].set(Et)
+    ex = expm_small(blk * dt / 2.0**k)
+    phi, g = ex[:n, :n], ex[:n, n:]
+
+    def body(c, _):
+        p_, g_ = c
+        return (p_ @ p_, p_ @ g_ + g_), None
+
+    (phi, g), _ = jax.lax.scan(body, (phi, g), None, length=k)
+    return phi, g
+
+
+@functools.partial(jax.jit, static_argnames=("noise",))
+def _sample_pade(A, B, E, W, dt, noise):
+    # the plant's own scale: jax.scipy.linalg.expm picks its squarings at run time
+    # (traced designs), fine while ||A dt|| is moderate (the reduced plants of the paper path)
+    phi, gam = zoh(A, B, dt)
+    _, gw = zoh(A, E, dt)
+    if noise == "held":
+        qd = gw @ (W / dt) @ gw.T
+        qd = 0.5 * (qd + qd.T)
+    elif noise == "continuous":
+        qd = zoh_noise_covariance(A, E, W, dt)
+    else:
+        qd = jnp.zeros_like(phi)
+    return phi, gam, qd, gw
+
+
+def fast_rate_args(N, noise: str) -> int:
+    """``int(N)`` after checking ``N >= 1`` and the noise model (ValueError otherwise)."""
+    if noise not in ("continuous", "held", "none"):
+        raise ValueError(f"noise must be 'continuous', 'held' or 'none', got {noise!r}")
+    N = int(N)
+    if N < 1:
+        raise ValueError(f"N must be a positive integer, got {N}")
+    return N
+
+
+def fast_system(plant: Plant, tau, N: int, W, *, Cz=None, Dzu=None, Dzw=None, scale=None,
+                noise: str = "held", k: int | None = None) -> FastSystem:
+    """The one fast-rate sampling: ``plant`` at ``Delta = tau / N`` with exact ZOH and exact noise.
+
+    ``x_{j+1} = Phi x_j + Gamma u_j + n_j`` with ``u`` held over each step and ``n_j`` the
+    disturbance's contribution over the step (covariance ``Qd``).
+
+    Args:
+        plant: continuous :class:`~jaxplat.plant.statespace.Plant` (``A, B, C, E``).
+        tau: output period, s; N: sub-steps per period (static).
+        W: two-sided intensity of the white noise into ``E``, N^2 s: scalar, (q,) or (q, q).
+        Cz: (r, n) performance rows (default: none, r = 0); Dzu: (r, m) feed-through of
+            ``u`` (default 0); Dzw: (r, q) of the disturbance input (default 0).
+        scale: (n,) balancing of the states (``x = S xt``; modal rates scaled by omega),
+            used with ``k``; default ones.
+        noise: ``"held"`` (one sample per step, held: covariance ``W / Delta``, the paper's
+            model), ``"continuous"`` (exact covariance of continuous white noise) or
+            ``"none"`` (``Qd = 0``: the dynamics only, e.g. for stability margins).
+        k: the exponential.  None: :func:`zoh` (``jax.scipy.linalg.expm``, its own scaling
+            at run time: moderately stiff plants, traced designs).  An int: the degree-12
+            Taylor polynomial in balanced coordinates and ``k`` static squarings
+            (:func:`squarings_for`), accurate where ``||A Delta|| ~ 1e8`` (every mode of
+            the FE model); a ``k`` too small for a traced plant gives NaN, never a
+            silently inaccurate result.
+
+    Returns:
+        :class:`FastSystem`.
+    """
+    N = fast_rate_args(N, noise)
+    dtype = plant.A.dtype
+    n, m, q = plant.A.shape[0], plant.B.shape[1], plant.E.shape[1]
+    W = intensity_matrix(W, q, dtype)
+    dt = jnp.asarray(tau, dtype=dtype) / N
+    if k is None:
+        phi, gam, qd, gw = _sample_pade(plant.A, plant.B, plant.E, W, dt, noise)
+    else:
+        s = jnp.ones(n, dtype=dtype) if scale is None else scale
+        phi, gam, qd, gw = _sample_core(plant.A, plant.B, plant.E, W, s, dt, int(k), noise)
+    Cz = jnp.zeros((0, n), dtype=dtype) if Cz is None else jnp.asarray(Cz, dtype=dtype)
+    r = Cz.shape[0]
+    Dzu = jnp.zeros((r, m), dtype=dtype) if Dzu is None else jnp.asarray(Dzu, dtype=dtype)
+    Dzw = jnp.zeros((r, q), dtype=dtype) if Dzw is None else jnp.asarray(Dzw, dtype=dtype)
+    return FastSystem(Phi=phi, Gamma=gam, Qd=qd, C=plant.C, Cz=Cz, Dzu=Dzu, delta=dt, Gamma_w=gw, Dzw=Dzw,
+                      scale=scale)
 
 
 # ----------------------------------------------------------------------------- lifting
@@ -240,261 +463,3 @@ def _sample(plant, tau, N):
         delta=delta,
         N=N,
     )
-
-
-# ----------------------------------------------------------------------------- checks
-
-
-def _rank(mat, rtol):
-    s = np.linalg.svd(mat, compute_uv=False)
-    if s.size == 0 or s[0] == 0.0:
-        return 0
-    return int(np.sum(s > rtol * s[0]))
-
-
-def controllability_index(Phi, Gamma, rtol: float = 1e-10, *, scale_states: bool = True):
-    """Controllability index of the pair ``(Phi, Gamma)`` (concrete NumPy computation).
-
-    The smallest ``nu`` with ``rank [Gamma, Phi Gamma, ..., Phi^{nu-1} Gamma] = n``.
-
-    Ranks are numerical: singular values below ``rtol`` times the largest count as
-    zero.  With ``scale_states`` (default) each state row of the Krylov matrix is first
-    divided by its largest entry over ``n`` blocks, so that states in very different
-    units (modal displacements ~1e-9 next to rates ~1e-6) do not hide each other;
-    rank is invariant to that diagonal similarity in exact arithmetic.
-
-    Args:
-        Phi: (n, n) state matrix.
-        Gamma: (n, m) input matrix.
-        rtol: relative singular-value tolerance.
-        scale_states: equilibrate the state rows before the rank tests.
-
-    Returns:
-        ``nu`` (int), ``1 <= nu <= n``.
-
-    Raises:
-        ValueError: if the pair is (numerically) uncontrollable, i.e. the rank stays
-            below ``n`` after ``n`` blocks.
-    """
-    phi = np.asarray(Phi, dtype=float)
-    gam = np.asarray(Gamma, dtype=float)
-    n = phi.shape[0]
-    blocks = [gam]
-    for _ in range(n - 1):
-        blocks.append(phi @ blocks[-1])
-    krylov = np.concatenate(blocks, axis=1)
-    if scale_states:
-        row = np.max(np.abs(krylov), axis=1)
-        row = np.where(row > 0, row, 1.0)
-        krylov = krylov / row[:, None]
-    m = gam.shape[1]
-    for nu in range(1, n + 1):
-        if _rank(krylov[:, : nu * m], rtol) == n:
-            return nu
-    raise SamplingError(
-        f"(Phi, Gamma) is not controllable: rank of the controllability matrix is "
-        f"{_rank(krylov, rtol)} < n={n} (rtol={rtol})"
-    )
-
-
-class SamplingReport(NamedTuple):
-    """Result of :func:`pathological_sampling`.
-
-    Attributes:
-        pathological: True if some pair of distinct eigenvalues maps onto (nearly)
-            the same sampled eigenvalue.
-        pairs: tuple of ``(i, j, k)`` index pairs (into ``eigvals``) and the integer
-            ``k`` with ``Im(lambda_i - lambda_j) ~= 2 pi k / tau``.
-        eigvals: (n,) continuous eigenvalues, 1/s.
-        margin: smallest relative distance between sampled eigenvalues of distinct
-            continuous eigenvalues (``inf`` when none); ``pathological`` is
-            ``margin <= rtol``.
-    """
-
-    pathological: bool
-    pairs: tuple
-    eigvals: np.ndarray
-    margin: float
-
-
-def pathological_sampling(A, tau, rtol: float = 1e-6) -> SamplingReport:
-    """Check for pathological sampling of ``A`` at period ``tau`` (concrete NumPy).
-
-    Sampling is pathological (Kalman, Ho and Narendra) when two distinct eigenvalues
-    ``lambda_i != lambda_j`` with equal real parts satisfy
-    ``Im(lambda_i - lambda_j) = 2 pi k / tau`` for a non-zero integer ``k``: then
-    ``e^{lambda_i tau} = e^{lambda_j tau}`` and the sampled system can lose
-    controllability/observability.  Tested directly on the sampled eigenvalues:
-    a pair is flagged when ``|e^{lambda_i tau} - e^{lambda_j tau}| <=
-    rtol * max |e^{lambda tau}|`` although ``|lambda_i - lambda_j| > rtol * max|lambda|``
-    (this contains the equal-real-part condition, with tolerance).  For lightly
-    damped modes ``lambda = -zeta w +- i w_d`` the conjugate pair is pathological at
-    ``tau = k pi / w_d`` (multiples of half a period).  Sampling faster than the
-    Nyquist rate of the fastest mode, ``tau < pi / max|Im lambda|``, can never be
-    pathological, because then ``|Im(lambda_i - lambda_j)| tau < 2 pi``.
-
-    Args:
-        A: (n, n) continuous state matrix, 1/s.
-        tau: sampling period, s.
-        rtol: relative tolerance.
-
-    Returns:
-        :class:`SamplingReport`.
-    """
-    lam = np.linalg.eigvals(np.asarray(A, dtype=float))
-    tau = float(tau)
-    z = np.exp(lam * tau)
-    zscale = max(float(np.max(np.abs(z))), np.finfo(float).tiny)
-    lscale = max(float(np.max(np.abs(lam))), np.finfo(float).tiny)
-    pairs = []
-    margin = math.inf
-    for i in range(lam.size):
-        for j in range(i + 1, lam.size):
-            if abs(lam[i] - lam[j]) <= rtol * lscale:
-                continue  # a repeated eigenvalue, not a sampling artefact
-            d = abs(z[i] - z[j]) / zscale
-            margin = min(margin, d)
-            if d <= rtol:
-                k = int(round((lam[i].imag - lam[j].imag) * tau / (2 * np.pi)))
-                pairs.append((i, j, k))
-    return SamplingReport(bool(pairs), tuple(pairs), lam, margin)
-
-
-def _required_index(plant, tau, N, rank_rtol):
-    """(max, index of (Phi, Gamma), index of (Phi_tau, Gamma)) at Delta = tau / N."""
-    sys = sample(plant, tau, N)
-    gam = np.asarray(sys.Gamma)
-    nu_delta = controllability_index(np.asarray(sys.Phi), gam, rank_rtol)
-    nu_tau = controllability_index(np.asarray(sys.Phi_tau), gam, rank_rtol)
-    return max(nu_delta, nu_tau), nu_delta, nu_tau
-
-
-def check_sampling(plant: Plant, tau, N: int, *, rtol: float = 1e-6, rank_rtol: float = 1e-10):
-    """Validate ``(tau, N)`` for periodic output feedback; raise ``ValueError`` if bad.
-
-    Checks (paper Sec. 5.1; Werner & Furuta, periodic output feedback):
-
-    1. ``tau > 0`` and ``N >= 1`` an integer.
-    2. ``tau`` is not pathological for ``A`` (:func:`pathological_sampling`); this also
-       covers ``Delta = tau / N`` (a pathological ``Delta`` is pathological for ``tau``).
-    3. ``N >= nu``, the controllability index.  The paper asks for N at least the
-       index of ``(Phi_tau, Gamma)``; the lifted matrix
-       ``Gamma_lift = [Phi^{N-1} Gamma ... Gamma]`` has full row rank exactly when
-       ``N`` is at least the index of ``(Phi, Gamma)``.  Both are required (they
-       coincide for non-pathological sampling of a generic plant).
-
-    Args:
-        plant: continuous plant.
-        tau: output-sampling period, s (concrete).
-        N: sub-intervals per tau.
-        rtol: tolerance of the pathological-sampling test.
-        rank_rtol: singular-value tolerance of the controllability-index test.
-
-    Returns:
-        ``nu``, the controllability index required (int).
-
-    Raises:
-        ValueError: naming ``tau`` or ``N`` and the offending value.
-    """
-    tau = float(tau)
-    if not (tau > 0.0 and math.isfinite(tau)):
-        raise SamplingError(f"tau must be a positive finite period, got tau={tau!r}")
-    if int(N) != N or N < 1:
-        raise SamplingError(f"N must be a positive integer, got N={N!r}")
-    N = int(N)
-    rep = pathological_sampling(plant.A, tau, rtol)
-    if rep.pathological:
-        i, j, k = rep.pairs[0]
-        raise SamplingError(
-            f"tau={tau:.6g} s is pathological: eigenvalues {rep.eigvals[i]:.6g} and "
-            f"{rep.eigvals[j]:.6g} differ by 2*pi*{k}/tau in their imaginary parts, so "
-            f"the tau system loses controllability/observability; choose another tau"
-        )
-    nu, nu_delta, nu_tau = _required_index(plant, tau, N, rank_rtol)
-    if N < nu:
-        raise SamplingError(
-            f"N={N} is below the controllability index nu={nu} of the sampled plant "
-            f"(tau={tau:.6g} s; index of (Phi, Gamma) = {nu_delta}, of (Phi_tau, Gamma) = "
-            f"{nu_tau}); the lifted input matrix cannot have full row rank: use N >= {nu}"
-        )
-    return nu
-
-
-def choose_tau_N(
-    plant: Plant,
-    *,
-    samples_per_period: float = 10.0,
-    n_min: int = 4,
-    omega_max: float | None = None,
-    rank_rtol: float = 1e-10,
-):
-    """Choose the output-sampling period ``tau`` and the number of sub-intervals ``N``.
-
-    Rule:
-
-    * ``tau = 2 pi / (samples_per_period * omega_max)``, where ``omega_max`` is the
-      largest damped frequency ``max |Im lambda(A)|`` of the retained modes (rad/s),
-      i.e. the fastest retained mode is seen by ``samples_per_period`` (default 10)
-      output samples per period.  Any value above 2 is beyond the Nyquist rate of
-      every retained mode, which also makes the sampling non-pathological
-      (``|Im(lambda_i - lambda_j)| tau <= 2 omega_max tau < 2 pi``); 10 leaves room for
-      the phase lag of the hold and keeps ``||A Delta||`` small for ``expm``.
-    * ``N = max(nu, n_min)`` with ``nu`` the controllability index of the sampled plant
-      (:func:`check_sampling`) and ``n_min`` (default 4) a floor that gives the design
-      some gain freedom beyond the bare minimum; ``nu`` is re-evaluated at the final
-      ``Delta = tau / N``.
-
-    Args:
-        plant: continuous plant (concrete arrays).
-        samples_per_period: output samples per period of the fastest retained mode (> 2).
-        n_min: smallest N returned.
-        omega_max: override the fastest frequency, rad/s.
-        rank_rtol: rank tolerance of the controllability test.
-
-    Returns:
-        ``(tau, N)``: period in seconds (float) and sub-interval count (int).
-
-    Raises:
-        ValueError: if ``samples_per_period <= 2``, the plant has no oscillatory or
-            real dynamics to set a time scale, or it is uncontrollable.
-    """
-    if samples_per_period <= 2.0:
-        raise SamplingError(
-            f"samples_per_period={samples_per_period} must exceed 2 (Nyquist of the fastest mode)"
-        )
-    lam = np.linalg.eigvals(np.asarray(plant.A, dtype=float))
-    if omega_max is None:
-        omega_max = float(np.max(np.abs(lam.imag)))
-        if omega_max == 0.0:
-            omega_max = float(np.max(np.abs(lam)))
-    if not omega_max > 0.0:
-        raise SamplingError("cannot set a time scale: A has only zero eigenvalues; pass omega_max")
-    tau = 2.0 * np.pi / (samples_per_period * omega_max)
-    N = max(int(n_min), 1)
-    for _ in range(plant.A.shape[0] + 1):
-        nu = _required_index(plant, tau, N, rank_rtol)[0]
-        if N >= nu:
-            check_sampling(plant, tau, N, rank_rtol=rank_rtol)
-            return float(tau), int(N)
-        N = nu
-    raise SamplingError(f"could not find N for tau={tau:.6g} s")  # pragma: no cover
-
-
-def resolve_sampling(plant: Plant, tau="auto", N="auto", samples_per_period: float = 40.0):
-    """The paper run's sampling rule: ``(tau, N)`` with ``"auto"`` entries resolved.
-
-    ``"auto"`` uses :func:`choose_tau_N` on ``plant`` (the 6-mode design model) with
-    ``samples_per_period`` (default 40: the output Nyquist frequency, 3.9 kHz for the
-    paper design, lies above every mode of the 2 kHz spillover plant); the result is
-    checked with :func:`check_sampling`.  The one sampling rule of the package (the
-    paper run, the optimiser and the Monte Carlo use it).
-
-    Returns:
-        ``(tau, N)``: seconds (float) and sub-intervals (int).
-    """
-    if tau == "auto" or N == "auto":
-        t_auto, n_auto = choose_tau_N(plant, samples_per_period=samples_per_period)
-        tau = t_auto if tau == "auto" else float(tau)
-        N = n_auto if N == "auto" else int(N)
-    check_sampling(plant, tau, N)
-    return float(tau), int(N)

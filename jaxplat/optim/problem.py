@@ -24,7 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control.pof import closed_loop
-from ..control.sampling import resolve_sampling, sample
+from ..control.sampling import sample
+from ..control.sampling_rule import resolve_sampling
 from ..design import Design, paper_design, static_field
 from ..kernels.numerics import decay_rates, ks_max, soft_min
 from ..plant.disturbance import ShapingFilter, band_limit_filter, white_noise_intensity
