@@ -373,3 +373,52 @@ def test_psd_integrates_to_variance():
     np.testing.assert_allclose(np.sum(p, axis=0) * df, var, rtol=2e-2)
     # one-sided level 2 var dt for white noise
     np.testing.assert_allclose(np.median(p, axis=0), 2 * var * dt, rtol=5e-2)
+
+
+# ----------------------------------------------------------------------------- the oracle
+def _shaped_paper(paper_dvf):
+    from jaxplat.plant.disturbance import band_limit_filter, shaped_output, shaped_plant
+
+    red = paper_dvf["red"]
+    filt = band_limit_filter(1000.0, q=3)
+    return shaped_plant(red.plant, filt), shaped_output(jnp.concatenate([red.Cz_rwa[:3], red.Cz_base]), filt)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1.0, 3.0])  # open loop, the DVF start, 3x the gains
+def test_covariance_on_the_one_loop_stack_matches_the_lifted_oracle(paper_dvf, scale):
+    """The paper's POF through pof_compensator -> fast_system -> periodic_covariance against
+    the lifted-plant derivation it replaced (tests/pof_oracle.py), on the paper's shaped plant."""
+    from pof_oracle import steady_state_covariance_lifted
+
+    plant, cz = _shaped_paper(paper_dvf)
+    K = scale * paper_dvf["K"]
+    dz = 1e-3 * jnp.ones((cz.shape[0], 8))
+    W = white_noise_intensity(1.0, 1000.0)
+    new = steady_state_covariance(plant, K, paper_dvf["tau"], W, cz, dz)
+    old = steady_state_covariance_lifted(plant, K, paper_dvf["tau"], W, cz, dz)
+    assert bool(new.stable) and bool(old.stable)
+    for name in ("sensor_rms", "sensor_peak", "actuator_peak", "output_rms", "output_peak", "sensor_cov",
+                 "output_cov", "state_cov"):
+        a, b = np.asarray(getattr(new, name)), np.asarray(getattr(old, name))
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.max(np.abs(b)), err_msg=name)
+    if scale > 0:
+        np.testing.assert_allclose(np.asarray(new.actuator_rms_per_sub), np.asarray(old.actuator_rms_per_sub),
+                                   rtol=1e-9)
+    np.testing.assert_allclose(float(new.spectral_radius), float(old.spectral_radius), rtol=1e-10)
+
+
+def test_covariance_gradient_on_the_one_loop_stack_matches_the_lifted_oracle(paper_dvf):
+    from pof_oracle import steady_state_covariance_lifted
+
+    plant, cz = _shaped_paper(paper_dvf)
+    W = white_noise_intensity(1.0, 1000.0)
+
+    def f(fn):
+        return lambda K, A: jnp.sum(fn(Plant(A=A, B=plant.B, C=plant.C, E=plant.E), K, paper_dvf["tau"], W,
+                                       cz).output_rms ** 2)
+
+    args = (paper_dvf["K"], plant.A)
+    g_new = jax.grad(f(steady_state_covariance), argnums=(0, 1))(*args)
+    g_old = jax.grad(f(steady_state_covariance_lifted), argnums=(0, 1))(*args)
+    for a, b in zip(g_new, g_old, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-7, atol=1e-9 * np.max(np.abs(np.asarray(b))))

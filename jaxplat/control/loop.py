@@ -80,6 +80,8 @@ __all__ = [
     "closed_loop_periodic",
     "balanced_monodromy",
     "LoopResult",
+    "periodic_covariance",
+    "output_rows",
     "loop_response",
     "plant_eval_arrays",
     "realistic_evaluation_plant",
@@ -225,6 +227,28 @@ def periodic_covariance(fs: FastSystem, comp: Compensator):
     return xs, rho, stable
 
 
+def output_rows(fs: FastSystem, comp: Compensator):
+    """The sensor, actuator and performance outputs of the periodic loop as rows on ``xi = [x; xc]``.
+
+    Returns:
+        ``(gy (p, nt), gu (N, m, nt), gz (N, r, nt))``: ``y = gy xi``, and at fast step
+        ``l`` ``u_l = gu[l] xi_l = [Dc_l C, Cc_l] xi_l``,
+        ``z_l = gz[l] xi_l = [Cz + Dzu Dc_l C, Dzu Cc_l] xi_l``.
+    """
+    n = fs.Phi.shape[0]
+    nt = n + comp.n_states
+    dtype = fs.Phi.dtype
+    zc = jnp.concatenate([fs.Cz, jnp.zeros((fs.Cz.shape[0], nt - n), dtype=dtype)], axis=1)
+
+    def rows(cc, dc):
+        u = jnp.concatenate([dc @ fs.C, cc], axis=1)
+        return u, zc + fs.Dzu @ u
+
+    gu, gz = jax.vmap(rows)(comp.Cc, comp.Dc)
+    gy = jnp.concatenate([fs.C, jnp.zeros((fs.C.shape[0], nt - n), dtype=dtype)], axis=1)
+    return gy, gu, gz
+
+
 @jax.jit
 def loop_response(fs: FastSystem, comp: Compensator) -> LoopResult:
     """Stationary covariance response of the periodic loop (fast-instant statistics).
@@ -236,18 +260,8 @@ def loop_response(fs: FastSystem, comp: Compensator) -> LoopResult:
     RMS is the mean of the N sub-instant variances, peaks ``3 max_l sigma``.
     """
     xs, rho, stable = periodic_covariance(fs, comp)
-    n = fs.Phi.shape[0]
-    nt = xs.shape[1]
     dtype = xs.dtype
-
-    zc = jnp.concatenate([fs.Cz, jnp.zeros((fs.Cz.shape[0], nt - n), dtype=dtype)], axis=1)
-
-    def rows(cc, dc):
-        u = jnp.concatenate([dc @ fs.C, cc], axis=1)
-        return u, zc + fs.Dzu @ u
-
-    gu, gz = jax.vmap(rows)(comp.Cc, comp.Dc)
-    gy = jnp.concatenate([fs.C, jnp.zeros((fs.C.shape[0], nt - n), dtype=dtype)], axis=1)
+    gy, gu, gz = output_rows(fs, comp)
     var_u = jnp.einsum("lri,lij,lrj->lr", gu, xs, gu)
     var_z = jnp.einsum("lri,lij,lrj->lr", gz, xs, gz)
     var_y = jnp.einsum("ri,lij,rj->lr", gy, xs, gy)

@@ -47,9 +47,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplat.control.sampling import zoh
-from jaxplat.kernels.linalg import clyap, dlyap, spectral_radius
-from jaxplat.plant.statespace import Plant
+from ..kernels.linalg import clyap, dlyap
+from ..plant.statespace import Plant
+from .controllers import pof_compensator
+from .loop import output_rows, periodic_covariance
+from .sampling import fast_system
 
 __all__ = [
     "SimResult",
@@ -71,20 +73,10 @@ __all__ = [
 # ---------------------------------------------------------------------------
 
 
-def _fast_system(plant: Plant, dt):
-    """``Phi, Gamma_u, Gamma_w`` of the plant sampled at ``dt`` (one expm)."""
-    m = plant.B.shape[1]
-    phi, g = zoh(plant.A, jnp.concatenate([plant.B, plant.E], axis=1), dt)
-    return phi, g[:, :m], g[:, m:]
-
-
-def _intensity_matrix(w, q, dtype):
-    w = jnp.asarray(w, dtype=dtype)
-    if w.ndim == 0:
-        return w * jnp.eye(q, dtype=dtype)
-    if w.ndim == 1:
-        return jnp.diag(w)
-    return w
+def _fast_system(plant: Plant, tau, N: int):
+    """``Phi, Gamma_u, Gamma_w`` of the plant at ``Delta = tau / N`` (the one fast-rate sampling)."""
+    fs = fast_system(plant, tau, N, 0.0, noise="none")
+    return fs.Phi, fs.Gamma, fs.Gamma_w
 
 
 def _lift_maps(phi, gu, c, k):
@@ -164,7 +156,7 @@ def simulate_pof(plant: Plant, K, tau, w, x0=None, store_states: bool = True) ->
         raise ValueError(f"w must have shape (n_periods * N, q) with N = {n_sub}; got {w.shape}")
     n_periods = w.shape[0] // n_sub
     dt = tau / n_sub
-    phi, gu, gw = _fast_system(plant, dt)
+    phi, gu, gw = _fast_system(plant, tau, n_sub)
     c = plant.C
     dtype = phi.dtype
     x0 = jnp.zeros(phi.shape[0], dtype=dtype) if x0 is None else jnp.asarray(x0, dtype=dtype)
@@ -246,26 +238,28 @@ def _sqrt_pos(v):
 def steady_state_covariance(plant: Plant, K, tau, W, Cz=None, Dz=None) -> CovarianceResult:
     """Exact stationary covariance of the POF loop under held white noise.
 
-    Same model as :func:`simulate_pof`.  With ``Phi, Gamma, Gamma_w`` the plant
-    sampled at ``Delta = tau / N``, ``M_l`` as in the module docstring and the
-    noise accumulated since ``k tau``
+    Same model as :func:`simulate_pof`, evaluated on the package's one sampled-loop
+    stack: the POF gains as the periodic compensator
+    :func:`~jaxplat.control.controllers.pof_compensator` (a register holds ``y(k tau)``),
+    the plant at ``Delta = tau / N`` by the one fast-rate sampling
+    (:func:`~jaxplat.control.sampling.fast_system`, held noise: covariance ``W / Delta``
+    per step) and the one periodic covariance
+    (:func:`~jaxplat.control.loop.periodic_covariance`): with ``xi = [x; s]`` and the
+    per-step closed loop ``A_l``, ``Xi_0 = dlyap(M, Q_tau)`` for the monodromy ``M`` and
+    the noise ``Q_tau`` accumulated over one period, ``Xi_{l+1} = A_l Xi_l A_l^T + Qd``.
+    Then at sub-instant ``l`` (``P_l`` the plant block of ``Xi_l``)
 
-        S_0 = 0,   S_{l+1} = Phi S_l Phi^T + Gamma_w (W / Delta) Gamma_w^T,
+        cov(y_l) = C P_l C^T,  u_l = [Dc_l C, Cc_l] xi_l = K_l y(k tau),
+        z_l = Cz x_l + Dz u_l.
 
-    the period map is ``x_{k+1} = A_cl x_k + noise`` with ``A_cl = M_N``
-    (Eq. 54) and noise covariance ``Q_tau = S_N = sum_l Phi^{N-1-l} Gamma_w
-    (W/Delta) Gamma_w^T Phi^{N-1-l, T}``.  Then
-
-        X_0 = dlyap(A_cl, Q_tau)                   (A X A^T - X + Q = 0)
-        P_l = M_l X_0 M_l^T + S_l                  state at k tau + l Delta
-        cov(y_l) = C P_l C^T,  cov(u_l) = K_l C X_0 C^T K_l^T,
-        z_l = Cz x_l + Dz u_l = (Cz M_l + Dz K_l C) x_k + Cz n_l.
+    (Equivalently, with ``M_l`` the state maps of the lifted system, Eq. 54,
+    ``P_l = M_l X_0 M_l^T + S_l``: tests/pof_oracle.py, the independent check.)
 
     RMS values are over the fast instants (time average of the N sub-instant
     variances); peaks are ``3 sigma`` at the worst sub-instant (a Gaussian
     ~99.7 % bound, not a maximum).
 
-    Stability: if ``A_cl`` has spectral radius >= 1 there is no stationary
+    Stability: if the period map has spectral radius >= 1 there is no stationary
     regime.  Then ``stable`` is False and all second-moment outputs are ``+inf``;
     the Lyapunov solve is fed a harmless matrix in that branch so neither the
     values nor their gradients (zero there) contain NaN.  The stability test is
@@ -289,66 +283,30 @@ def steady_state_covariance(plant: Plant, K, tau, W, Cz=None, Dz=None) -> Covari
         ``W``, ``Cz``, ``Dz`` (through :func:`~jaxplat.kernels.linalg.dlyap`'s adjoint).
     """
     K = jnp.asarray(K)
-    n_sub = K.shape[0]
-    dt = tau / n_sub
-    phi, gu, gw = _fast_system(plant, dt)
-    dtype = phi.dtype
-    c = plant.C
-    n = phi.shape[0]
-    wmat = _intensity_matrix(W, gw.shape[1], dtype)
-    qd = gw @ (wmat / dt) @ gw.T
-    qd = 0.5 * (qd + qd.T)
+    fs = fast_system(plant, tau, K.shape[0], W, Cz=Cz, Dzu=Dz, noise="held")
+    comp = pof_compensator(K, tau)
+    xs, rho, stable = periodic_covariance(fs, comp)
+    gy, gu, gz = output_rows(fs, comp)
+    n = plant.A.shape[0]
 
-    ms = _lift_maps(phi, gu, c, K)  # (N+1, n, n)
-    a_cl = ms[-1]
-
-    def noise_step(s, _):
-        return phi @ s @ phi.T + qd, s
-
-    q_tau, ss = jax.lax.scan(noise_step, jnp.zeros((n, n), dtype=dtype), None, length=n_sub)
-    q_tau = 0.5 * (q_tau + q_tau.T)
-
-    # stop_gradient: rho only selects the stable branch below; eigvals' derivative is
-    # undefined where eigenvalue moduli tie (conjugate pairs always do), so it must not
-    # enter the gradient.  CovarianceResult.spectral_radius is therefore not differentiable.
-    rho = spectral_radius(jax.lax.stop_gradient(a_cl))
-    stable = rho < 1.0
-    a_safe = jnp.where(stable, a_cl, jnp.zeros_like(a_cl))
-    x0 = dlyap(a_safe, q_tau)
-    x0 = 0.5 * (x0 + x0.T)
-
-    ml = ms[:-1]  # (N, n, n)
-    p_l = jnp.einsum("lij,jk,lmk->lim", ml, x0, ml) + ss
-    y_l = jnp.einsum("pi,lij,qj->lpq", c, p_l, c)
-    kc = jnp.einsum("lmp,pn->lmn", K, c)  # K_l C
-    u_l = jnp.einsum("lmi,ij,lkj->lmk", kc, x0, kc)
-
-    def stats(cov_l):
+    def stats(g, per_instant=True):
+        cov_l = jnp.einsum("lri,lij,lsj->lrs", g, xs, g) if per_instant else jnp.einsum("ri,lij,sj->lrs", g, xs, g)
         var_l = jnp.diagonal(cov_l, axis1=1, axis2=2)  # (N, r)
         cov = jnp.mean(cov_l, axis=0)
-        rms = _sqrt_pos(jnp.diagonal(cov))
-        peak = 3.0 * _sqrt_pos(jnp.max(var_l, axis=0))
-        return cov, rms, peak, _sqrt_pos(var_l)
+        return cov, _sqrt_pos(jnp.diagonal(cov)), 3.0 * _sqrt_pos(jnp.max(var_l, axis=0)), _sqrt_pos(var_l)
 
-    y_cov, y_rms, y_peak, _ = stats(y_l)
-    _, u_rms, u_peak, u_rms_l = stats(u_l)
-
+    y_cov, y_rms, y_peak, _ = stats(gy, per_instant=False)
+    _, u_rms, u_peak, u_rms_l = stats(gu)
     z_cov = z_rms = z_peak = None
     if Cz is not None:
-        cz = jnp.asarray(Cz, dtype=dtype)
-        g = jnp.einsum("ri,lij->lrj", cz, ml)
-        if Dz is not None:
-            g = g + jnp.einsum("rm,lmn->lrn", jnp.asarray(Dz, dtype=dtype), kc)
-        z_l = jnp.einsum("lri,ij,lsj->lrs", g, x0, g) + jnp.einsum("ri,lij,sj->lrs", cz, ss, cz)
-        z_cov, z_rms, z_peak, _ = stats(z_l)
-
-    inf = jnp.asarray(jnp.inf, dtype=dtype)
+        z_cov, z_rms, z_peak, _ = stats(gz)
+    inf = jnp.asarray(jnp.inf, dtype=xs.dtype)
 
     def guard(v):
         return None if v is None else jnp.where(stable, v, inf)
 
     return CovarianceResult(
-        state_cov=guard(p_l),
+        state_cov=guard(xs[:, :n, :n]),
         sensor_cov=guard(y_cov),
         sensor_rms=guard(y_rms),
         sensor_peak=guard(y_peak),
@@ -513,7 +471,7 @@ def pof_frf(plant: Plant, K, tau, freqs_hz, Cz=None, Dz=None):
     K = jnp.asarray(K)
     n_sub = K.shape[0]
     dt = tau / n_sub
-    phi, gu, gw = _fast_system(plant, dt)
+    phi, gu, gw = _fast_system(plant, tau, n_sub)
     c = plant.C
     n, q = gw.shape
     ms = _lift_maps(phi, gu, c, K)

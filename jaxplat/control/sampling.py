@@ -447,8 +447,8 @@ def _sample(plant, tau, N):
     dtype = jnp.result_type(A, plant.B, plant.E)
     tau = jnp.asarray(tau, dtype=dtype)
     delta = tau / N
-    phi, gamma = zoh(A, plant.B, delta)
-    _, gamma_w = zoh(A, plant.E, delta)
+    fs = fast_system(plant, tau, N, 0.0, noise="none")  # the one fast-rate sampling
+    phi, gamma, gamma_w = fs.Phi, fs.Gamma, fs.Gamma_w
     phi_tau, gamma_tau, gamma_lift = lifted_matrices(phi, gamma, N)
     _, _, gamma_w_lift = lifted_matrices(phi, gamma_w, N)
     return SampledSystem(
