@@ -69,6 +69,9 @@ nav:
   - Robust joint optimisation: robust.md
   - Batching and vmap: batching.md
   - Performance: performance.md
+  - Results:
+      - Robust joint optimisation: results/robust.md
+      - Performance: results/performance.md
   - Theory:
       - Frame elements and assembly: theory/frame.md
       - Constraints: theory/constraints.md

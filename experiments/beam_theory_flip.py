@@ -21,18 +21,17 @@ import sys  # noqa: E402
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from jaxplat.pipeline import full_order_problem, paper_problem  # noqa: E402
 
 from jaxplat.control.response import attenuation_db, steady_state_covariance  # noqa: E402
 from jaxplat.design import paper_design  # noqa: E402
+from jaxplat.paper import full_order_problem, paper_problem  # noqa: E402
+from jaxplat.plant.disturbance import shaped_output  # noqa: E402
 
 
 def evaluate(prob, K):
     red = prob.reduced
     plant = prob.shaped()
-    nf = plant.A.shape[0] - red.plant.A.shape[0]
-    cz = jnp.concatenate([red.Cz_rwa[:3], red.Cz_base], axis=0)
-    cz = jnp.concatenate([cz, jnp.zeros((cz.shape[0], nf), dtype=cz.dtype)], axis=1)
+    cz = shaped_output(jnp.concatenate([red.Cz_rwa[:3], red.Cz_base], axis=0), prob.filt)
     op = steady_state_covariance(plant, jnp.zeros_like(K), prob.tau, prob.W, cz)
     cl = steady_state_covariance(plant, K, prob.tau, prob.W, cz)
     att_z = np.asarray(attenuation_db(op.output_rms, cl.output_rms))
