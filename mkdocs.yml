@@ -97,6 +97,7 @@ nav:
           - jaxplat.runtime.xla: api/runtime/xla.md
           - jaxplat.runtime.batching: api/runtime/batching.md
           - jaxplat.runtime.distributed: api/runtime/distributed.md
+          - jaxplat.runtime.provenance: api/runtime/provenance.md
       - structure:
           - jaxplat.structure.frame: api/structure/frame.md
           - jaxplat.structure.constraints: api/structure/constraints.md
@@ -110,6 +111,7 @@ nav:
           - jaxplat.plant.scatter: api/plant/scatter.md
       - control:
           - jaxplat.control.sampling: api/control/sampling.md
+          - jaxplat.control.sampling_rule: api/control/sampling_rule.md
           - jaxplat.control.compensator: api/control/compensator.md
           - jaxplat.control.controllers: api/control/controllers.md
           - jaxplat.control.pof: api/control/pof.md
@@ -125,6 +127,8 @@ nav:
       - jaxplat.io: api/io.md
       - jaxplat.plot: api/plot.md
       - app:
+          - jaxplat.app.cli: api/app/cli.md
           - jaxplat.app.config: api/app/config.md
           - jaxplat.app.schema: api/app/schema.md
+          - jaxplat.app.rundir: api/app/rundir.md
           - jaxplat.app.studies: api/app/studies.md

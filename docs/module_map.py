@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ast
 import sys
+import textwrap
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,10 +89,12 @@ def init_block() -> str:
     """The layer block of ``jaxplat/__init__.py``'s docstring."""
     mods = modules()
     lines = [INIT_MARKER, ""]
+    pad = " " * 16
     for title, what, entries in layers():
         names = [f"{e}/ ({', '.join(_children(e, mods))})" if _children(e, mods) else e for e in entries]
-        lines.append(f"    {title:<11} {'; '.join(names)}")
-        lines.append(f"    {'':<11} -- {what}")
+        lines += textwrap.wrap("; ".join(names), 96, initial_indent=f"    {title:<12}", subsequent_indent=pad,
+                               break_on_hyphens=False)
+        lines += textwrap.wrap(what, 96, initial_indent=pad + "-- ", subsequent_indent=pad + "   ")
     return "\n".join(lines) + "\n"
 
 

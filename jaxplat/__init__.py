@@ -1,20 +1,36 @@
 """jaxplat: differentiable design optimisation of piezoelectric micro-vibration control platforms.
 
-The package in layers, each importing only the layers above it in this list
-(``tests/test_structure.py`` checks it; docs/index.md has the full module map)::
+The package in layers (``LAYERS``): a module imports only its own layer and the layers
+before it (``tests/test_structure.py`` checks it; docs/index.md has the module map).
 
-    errors, design   every exception; the Design PyTree, paper_design()   (Tables 1-2)
-    kernels/         linalg, subspace, numerics: eigh, dlyap, smooth max
-    runtime/         process, xla, batching, distributed, provenance
-    structure/       frame, constraints, modal, piezo, clearance           (Eq. 1-38)
-    plant/           statespace, evalplant, disturbance, scatter           (Eq. 39-47)
-    control/         sampling, compensator, controllers, pof, lqr, loop, response  (Eq. 48-55)
-    paper, realistic, montecarlo, rwa   the analyses
-    optim/           joint shape / layout / gain optimisation, the robust problem
-    io/, plot/       files and figures
-    app/             cli, config, schema, rundir, studies/, experiments/*.toml
+The layers, lowest first (docs/module_map.py writes this block)::
 
-The core (everything above ``io``) imports none of ``io``, ``plot`` or ``app``.  Names
+    foundation  errors; kernels/ (linalg, numerics, subspace); runtime/ (batching, distributed,
+                process, provenance, xla)
+                -- every exception; numerical kernels; process and execution runtime
+    design      design
+                -- the Design PyTree and the paper's design (Tables 1-2)
+    structure   structure/ (clearance, constraints, frame, modal, piezo)
+                -- the finite-element structure: beams, constraints, modes, piezo maps (Eq.
+                   1-38)
+    plant       plant/ (disturbance, evalplant, scatter, statespace)
+                -- plants of a structure: state space, evaluation plant, disturbances, scatter
+                   (Eq. 39-47)
+    control     control/ (compensator, controllers, loop, lqr, pof, response, sampling,
+                sampling_rule)
+                -- sampling, compensators, controllers and the closed loop (Eq. 48-55)
+    analyses    paper; realistic; montecarlo; rwa
+                -- the paper's problem, the realistic loop, Monte Carlo, wheel sweeps
+    optim       optim/ (baseline, gradcheck, model, params, problem, robust, robust_check,
+                solver)
+                -- joint optimisation of shape, layout and controller (nominal and robust)
+    files       io/ (apdl, arrays, atomic, design_json, files, model_json, opensees); plot/
+                (base, studies)
+                -- file formats and figures (outside the numerical core)
+    app         app/ (cli, config, rundir, schema, studies); __main__
+                -- the command line, configurations, run directories and studies
+
+The numerical core (every layer before ``io``) imports none of ``io``, ``plot`` or ``app``.  Names
 below are imported on first use, so ``import jaxplat`` is cheap.
 
 Module paths from before the layered packages (``jaxplat.loop``, ``jaxplat.frame``,
@@ -35,6 +51,25 @@ import importlib.util
 import sys
 
 __version__ = "0.1.0"
+
+#: The layers of the package, lowest first: ``(name, what, packages and modules)``.  A
+#: module imports only modules of its own layer or of a layer before it
+#: (tests/test_structure.py); docs/module_map.py renders the module map from this table.
+LAYERS = (
+    ("foundation", "every exception; numerical kernels; process and execution runtime",
+     ("errors", "kernels", "runtime")),
+    ("design", "the Design PyTree and the paper's design (Tables 1-2)", ("design",)),
+    ("structure", "the finite-element structure: beams, constraints, modes, piezo maps (Eq. 1-38)",
+     ("structure",)),
+    ("plant", "plants of a structure: state space, evaluation plant, disturbances, scatter (Eq. 39-47)",
+     ("plant",)),
+    ("control", "sampling, compensators, controllers and the closed loop (Eq. 48-55)", ("control",)),
+    ("analyses", "the paper's problem, the realistic loop, Monte Carlo, wheel sweeps",
+     ("paper", "realistic", "montecarlo", "rwa")),
+    ("optim", "joint optimisation of shape, layout and controller (nominal and robust)", ("optim",)),
+    ("files", "file formats and figures (outside the numerical core)", ("io", "plot")),
+    ("app", "the command line, configurations, run directories and studies", ("app", "__main__")),
+)
 
 _EXPORTS = {
     "design": ("PIEZO_BEAMS", "PZT", "RWA", "Aluminium", "Damping", "Design", "Geometry", "PiezoLayout",
@@ -99,7 +134,7 @@ LEGACY_MODULES = {
 def _current_name(fullname: str) -> str | None:
     """Where the legacy module ``fullname`` lives now, or None if it is no legacy path."""
     parts = fullname.split(".")
-    prefix = ".".join(parts[:2])  # "jaxplat.x"; a path below it keeps its tail
+    prefix = ".".join(parts[:2])  # the legacy module; a path below it keeps its tail
     if prefix not in LEGACY_MODULES:
         return None
     return ".".join([LEGACY_MODULES[prefix]] + parts[2:])

@@ -34,7 +34,7 @@ class DesignError(ValueError):
 class SamplingError(ConfigError):
     """A sampling that cannot work for the plant: an output-sampling choice (``tau``, ``N``)
     that is pathological or below the controllability index, or a fast-rate discretisation
-    that came out non-finite (:func:`jaxplat.control.sampling.sample_fast`).
+    that came out non-finite (:func:`jaxplat.control.loop.sample_fast`).
 
     A configuration error: the sampling comes from ``[controller]`` (exit status 2).
     """

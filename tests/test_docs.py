@@ -13,6 +13,8 @@ sys.path.insert(0, str(ROOT / "docs"))
 import module_map  # noqa: E402
 
 PAGES = sorted((ROOT / "docs").rglob("*.md")) + [ROOT / "README.md"]
+#: Where the library cites itself: docstrings and comments, the built-in experiments.
+SOURCES = sorted((ROOT / "jaxplat").rglob("*.py")) + sorted((ROOT / "jaxplat").rglob("*.toml"))
 
 
 def test_the_module_map_is_generated_and_current():
@@ -44,10 +46,15 @@ def test_every_module_has_an_api_page_in_the_nav():
         assert f"api/{page.relative_to(ROOT / 'docs' / 'api').as_posix()}" in nav, page
 
 
+#: A placeholder in a name or path (``jaxplat/app/experiments/NAME.toml``, ``studies.KIND``).
+PLACEHOLDER = re.compile(r"(?:^|[./])(?:NAME|FILE|KIND)(?:[./]|$)")
+
+
 def _dotted_names():
-    for p in PAGES:
+    for p in PAGES + SOURCES:
         for m in re.finditer(r"\bjaxplat(?:\.[A-Za-z_]\w*)+", p.read_text()):
-            yield p, m.group(0).rstrip(".")
+            if not PLACEHOLDER.search(m.group(0)):
+                yield p, m.group(0).rstrip(".")
 
 
 def _resolve(name: str):
@@ -73,7 +80,7 @@ def _resolve(name: str):
     return name in jaxplat.LEGACY_MODULES
 
 
-def test_every_dotted_name_in_the_docs_resolves():
+def test_every_dotted_name_in_the_docs_and_the_sources_resolves():
     missing = sorted({f"{p.relative_to(ROOT)}: {n}" for p, n in _dotted_names() if not _resolve(n)})
     assert not missing, missing
 
@@ -84,7 +91,7 @@ def test_every_path_in_the_docs_exists_and_no_line_number_citations():
         text = p.read_text()
         for m in re.finditer(r"\b(jaxplat|tests|benchmarks|experiments|docs)/[\w./*-]*\w", text):
             path = m.group(0)
-            if "NAME" in path or "*" in path or path.startswith("docs/api/") and path.endswith("/"):
+            if PLACEHOLDER.search(path) or "*" in path:
                 continue
             if not (ROOT / path).exists():
                 bad.append(f"{p.relative_to(ROOT)}: {path}")

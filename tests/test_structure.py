@@ -9,24 +9,16 @@ from pathlib import Path
 
 import pytest
 
+import jaxplat
+
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "jaxplat"
 #: Layers on top of the numerical core: the core imports none of them.
 TOP = ("jaxplat.app", "jaxplat.io", "jaxplat.plot", "jaxplat.__main__")
 
-#: The layers, lowest first: a module imports only modules of its own layer or a lower one
-#: (jaxplat/__init__.py and docs/index.md describe the same order).
-LAYERS = (
-    ("jaxplat.errors", "jaxplat.kernels", "jaxplat.runtime"),
-    ("jaxplat.design",),
-    ("jaxplat.structure",),
-    ("jaxplat.plant",),
-    ("jaxplat.control",),
-    ("jaxplat.paper", "jaxplat.realistic", "jaxplat.montecarlo", "jaxplat.rwa"),
-    ("jaxplat.optim",),
-    ("jaxplat.io", "jaxplat.plot"),
-    ("jaxplat.app", "jaxplat.__main__"),
-)
+#: The layers, lowest first (jaxplat.LAYERS, the one table: docs/module_map.py renders it):
+#: a module imports only modules of its own layer or a lower one.
+LAYERS = tuple(tuple(f"jaxplat.{e}" for e in entries) for _name, _what, entries in jaxplat.LAYERS)
 #: At most this many modules directly in jaxplat/ (the rest live in the layer packages).
 MAX_ROOT_MODULES = 15
 

@@ -445,7 +445,7 @@ def design_pof(
             Plant and warn when no stabilising gain was found.
         K_init: optional (N, m, p) starting gains instead of the least-squares start
             (e.g. a reduced-model design scaled into the stable region of a
-            higher-order plant, :func:`jaxplat.pipeline.spillover_aware_design`).
+            higher-order plant, :func:`jaxplat.paper.spillover_aware_design`).
 
     Returns:
         :class:`POFResult`.  If no gain with ``rho < rho_max`` was found,
