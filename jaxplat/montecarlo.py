@@ -48,7 +48,8 @@ from .control.pof import design_pof
 from .control.response import attenuation_db, simulate_pof, steady_state_covariance
 from .control.sampling import sample
 from .design import Design
-from .plant.disturbance import band_limited_white_noise, shaped_plant
+from .plant.disturbance import band_limited_white_noise, shaped_output, shaped_plant
+from .plant.evalplant import z_slices
 from .plant.scatter import Scatter, sample_design, sample_key
 from .plant.statespace import projected_plant
 from .realistic import RealisticLoop, realistic_response
@@ -96,8 +97,7 @@ def evaluate_design(design: Design, K, tau, W, n_modes: int = 6, eigensolver: st
     red = projected_plant(design, n_modes, eigensolver)
     plant, omega, Cz = red.plant, red.omega, red.Cz_rwa
     if filt is not None:  # band-limited disturbance: state [x, x_f], as paper.PaperProblem.shaped
-        plant = shaped_plant(plant, filt)
-        Cz = jnp.concatenate([Cz, jnp.zeros((Cz.shape[0], filt.Af.shape[0]), dtype=Cz.dtype)], axis=1)
+        plant, Cz = shaped_plant(plant, filt), shaped_output(Cz, filt)
     if controller == "redesign":
         sys_ = sample(plant, tau, K.shape[0])
         Nn = K.shape[0]
@@ -163,13 +163,14 @@ def evaluate_realistic(design: Design, K, loop: RealisticLoop) -> dict:
     rho2 = jnp.exp(-jnp.min(rr.decay_2x) * loop.tau)
     valid = (jnp.all(jnp.isfinite(omega)) & jnp.all(omega > 0) & jnp.all(jnp.isfinite(op.z_rms))
              & op.stable & jnp.isfinite(cl.spectral_radius))
+    zs = z_slices(p)
     return dict(
-        attenuation_db=att[:p],
-        min_attenuation_db=jnp.min(att[:p]),
-        rwa_attenuation_db=att[p:p + 3],
-        rwa_attenuation_db_min=jnp.min(att[p:p + 3]),
-        base_attenuation_db=att[p + 3:p + 6],
-        base_attenuation_db_min=jnp.min(att[p + 3:p + 6]),
+        attenuation_db=att[zs.sensors],
+        min_attenuation_db=jnp.min(att[zs.sensors]),
+        rwa_attenuation_db=att[zs.rwa],
+        rwa_attenuation_db_min=jnp.min(att[zs.rwa]),
+        base_attenuation_db=att[zs.base],
+        base_attenuation_db_min=jnp.min(att[zs.base]),
         stable=cl.stable & valid,
         stable_2x=(rho2 < 1.0) & cl.stable & valid,
         valid=valid,

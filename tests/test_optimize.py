@@ -296,3 +296,32 @@ def test_run_optimize_end_to_end(tmp_path):
     assert s["objective_final"] <= s["objective_initial"]
     assert {"value", "limit", "satisfied"} <= set(s2["constraints"]["actuator_voltage_3sigma"])
     io.load_design(tmp_path / "design.json")
+
+
+def test_both_problems_implement_the_declared_protocol_and_others_are_refused():
+    from jaxplat.optim.problem import OptimisationProblem, Problem
+    from jaxplat.optim.robust import RobustProblem
+    from jaxplat.optim.solver import check_problem, optimize
+
+    for cls in (Problem, RobustProblem):
+        assert callable(cls.evaluate_params) and callable(cls.at_step) and isinstance(cls.constraint_names, tuple)
+    prob = Problem(base=paper_design(), paper=paper_design(), W=jnp.eye(3))
+    assert isinstance(prob, OptimisationProblem) and check_problem(prob) is prob and prob.at_step(3) is prob
+
+    class NotAProblem:
+        base = paper_design()
+
+    with pytest.raises(TypeError, match="NotAProblem is no optimisation problem: it lacks constraint_names, "
+                                        "evaluate_params, at_step"):
+        optimize(NotAProblem(), None, None)
+
+
+def test_one_mapping_from_the_configuration_covers_every_setting_of_the_nominal_problem():
+    import inspect
+
+    from jaxplat.app.config import schema_for
+    from jaxplat.app.studies.optimize import PROBLEM_KEYS
+
+    sig = inspect.signature(opt.make_problem).parameters
+    assert {k for k, p in sig.items() if p.kind is p.KEYWORD_ONLY and p.default is p.empty} == set(PROBLEM_KEYS)
+    assert all(key in schema_for("optimize") for key in PROBLEM_KEYS.values())

@@ -9,24 +9,16 @@ from pathlib import Path
 
 import pytest
 
+import jaxplat
+
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "jaxplat"
 #: Layers on top of the numerical core: the core imports none of them.
 TOP = ("jaxplat.app", "jaxplat.io", "jaxplat.plot", "jaxplat.__main__")
 
-#: The layers, lowest first: a module imports only modules of its own layer or a lower one
-#: (jaxplat/__init__.py and docs/index.md describe the same order).
-LAYERS = (
-    ("jaxplat.errors", "jaxplat.kernels", "jaxplat.runtime"),
-    ("jaxplat.design",),
-    ("jaxplat.structure",),
-    ("jaxplat.plant",),
-    ("jaxplat.control",),
-    ("jaxplat.paper", "jaxplat.realistic", "jaxplat.montecarlo", "jaxplat.rwa"),
-    ("jaxplat.optim",),
-    ("jaxplat.io", "jaxplat.plot"),
-    ("jaxplat.app", "jaxplat.__main__"),
-)
+#: The layers, lowest first (jaxplat.LAYERS, the one table: docs/module_map.py renders it):
+#: a module imports only modules of its own layer or a lower one.
+LAYERS = tuple(tuple(f"jaxplat.{e}" for e in entries) for _name, _what, entries in jaxplat.LAYERS)
 #: At most this many modules directly in jaxplat/ (the rest live in the layer packages).
 MAX_ROOT_MODULES = 15
 
@@ -199,6 +191,8 @@ from jaxplat.runtime import Progress, set_blas_threads
 same["jaxplat.runtime names"] = Progress is sys.modules["jaxplat.runtime.process"].Progress
 from jaxplat.cli import main
 same["jaxplat.cli:main"] = main is sys.modules["jaxplat.app.cli"].main
+from jaxplat.discrete import check_sampling, sample  # the rule has its own module now
+same["jaxplat.discrete names"] = check_sampling is sys.modules["jaxplat.control.sampling_rule"].check_sampling
 out["same"] = same
 print(json.dumps(out))
 """
@@ -225,6 +219,28 @@ def test_built_in_experiments_are_package_data():
     assert data["tool"]["setuptools"]["package-data"] == {"jaxplat.app": ["experiments/*.toml"]}
     assert sorted(p.stem for p in (PKG / "app" / "experiments").glob("*.toml")) == sorted(
         ("paper", "optimize", "montecarlo", "rwa", "controllers", "robust"))
+
+
+def _is_exception_class(node) -> bool:
+    names = {b.id if isinstance(b, ast.Name) else getattr(b, "attr", "") for b in node.bases}
+    return any(n.endswith(("Error", "Exception")) or n in ("BaseException", "Terminated") for n in names)
+
+
+def test_every_exception_class_is_defined_in_errors():
+    import jaxplat.control.loop
+    import jaxplat.errors as errors
+    import jaxplat.kernels.linalg
+    import jaxplat.runtime.xla
+
+    where = {n: [c.name for c in ast.parse(p.read_text()).body if isinstance(c, ast.ClassDef)
+                 and _is_exception_class(c)] for n, p in _modules().items()}
+    assert {n: c for n, c in where.items() if c and n != "jaxplat.errors"} == {}
+    assert set(where["jaxplat.errors"]) == set(errors.__all__)
+    # the one SamplingError, a ConfigError (exit status 2), re-exported where it is raised
+    assert jaxplat.control.loop.SamplingError is errors.SamplingError
+    assert issubclass(errors.SamplingError, errors.ConfigError)
+    assert jaxplat.kernels.linalg.LyapunovInputError is errors.LyapunovInputError
+    assert jaxplat.runtime.xla.XlaRuntimeError is errors.XlaRuntimeError
 
 
 def test_no_module_over_about_600_lines():

@@ -25,13 +25,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..errors import RiccatiInputError
 from ..kernels.linalg import clyap, dlyap
 
 __all__ = ["dare", "care", "dare_gain", "care_gain", "RiccatiInputError"]
-
-
-class RiccatiInputError(ValueError):
-    """A Riccati solver was given arrays of inconsistent shapes."""
 
 
 def _sym(x):

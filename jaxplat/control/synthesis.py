@@ -1,5 +1,6 @@
-"""Model-based MIMO synthesis on the realistic plant: the full-state LQR bound, fast-rate LQG with the
-computation delay, its robust tuning, and balanced truncation.
+"""Model-based MIMO synthesis: the full-state LQR bound, fast-rate LQG, robust tuning, balanced truncation.
+
+On the realistic plant, with the computation delay designed in.
 
 docs/synthesis.md has the method and the measured results.  Conventions:
 

@@ -20,15 +20,12 @@ from ..design import (
     PIEZO_BEAMS,
     VERTICAL_BEAMS,
     Design,
+    static_field,
     validate_design,
 )
 from ..errors import DesignError
 
-__all__ = ["Bounds", "Params", "default_bounds", "to_design", "gains_of", "init_params"]
-
-
-def _static(default=None):
-    return dataclasses.field(default=default, metadata=dict(static=True))
+__all__ = ["Bounds", "Params", "default_bounds", "to_design", "design_of", "gains_of", "init_params"]
 
 
 @jax.tree_util.register_dataclass
@@ -40,16 +37,16 @@ class Bounds:
     patch covers (so ``start + extent <= 1`` holds by construction).
     """
 
-    width: tuple = _static((0.012, 0.040))
-    thickness: tuple = _static((0.002, 0.010))
-    vertical_length: tuple = _static((0.003, 0.030))
-    horizontal_length: tuple = _static((0.025, 0.070))
-    radius: tuple = _static((0.030, 0.080))
-    fold_angle: tuple = _static((1.0, 2.6))
-    piezo_thickness: tuple = _static((0.1e-3, 2.0e-3))
-    piezo_start: tuple = _static((0.0, 0.5))
-    piezo_extent: tuple = _static((0.2, 1.0))
-    split: tuple = _static((0.1, 0.9))
+    width: tuple = static_field((0.012, 0.040))
+    thickness: tuple = static_field((0.002, 0.010))
+    vertical_length: tuple = static_field((0.003, 0.030))
+    horizontal_length: tuple = static_field((0.025, 0.070))
+    radius: tuple = static_field((0.030, 0.080))
+    fold_angle: tuple = static_field((1.0, 2.6))
+    piezo_thickness: tuple = static_field((0.1e-3, 2.0e-3))
+    piezo_start: tuple = static_field((0.0, 0.5))
+    piezo_extent: tuple = static_field((0.2, 1.0))
+    split: tuple = static_field((0.1, 0.9))
 
 
 def default_bounds() -> Bounds:
@@ -102,9 +99,9 @@ class Params:
     gains: jax.Array
     gain_scale: jax.Array = 1.0
     split: jax.Array | None = None
-    mode: str = _static("symmetric")
-    bounds: Bounds = _static(Bounds())
-    frozen: bool = _static(False)
+    mode: str = static_field("symmetric")
+    bounds: Bounds = static_field(Bounds())
+    frozen: bool = static_field(False)
 
     def replace(self, **kw) -> Params:
         return dataclasses.replace(self, **kw)
@@ -187,6 +184,17 @@ def to_design(params: Params, base_design: Design) -> Design:
     if params.split is not None:  # structural (None or a leaf), not a traced value
         pz = dataclasses.replace(pz, split=_box(params.split, b.split).astype(dt))
     return dataclasses.replace(base_design, geometry=geo, sections=sec, piezo=pz)
+
+
+
+def design_of(params: Params, base_design: Design) -> Design:
+    """:func:`to_design`, with the design leaves' gradient stopped when ``params.frozen``
+    (a gains-only optimisation): what every problem's ``evaluate_params`` evaluates."""
+    design = to_design(params, base_design)
+    if params.frozen:
+        # stop_gradient: gains-only optimisation, the design leaves must get no update
+        design = jax.lax.stop_gradient(design)
+    return design
 
 
 def gains_of(params: Params):

@@ -17,17 +17,20 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..control.pof import closed_loop
-from ..control.sampling import resolve_sampling, sample
-from ..design import Design, paper_design
+from ..control.sampling import sample
+from ..control.sampling_rule import resolve_sampling
+from ..design import Design, paper_design, static_field
 from ..kernels.numerics import decay_rates, ks_max, soft_min
 from ..plant.disturbance import ShapingFilter, band_limit_filter, white_noise_intensity
 from ..plant.statespace import reduced_plant
+from ..structure.clearance import beam_clearance
 from .model import (
     STANDARD_GRAVITY,
     DesignModel,
@@ -37,8 +40,9 @@ from .model import (
     static_response,
     truncate,
 )
+from .params import Params, design_of, gains_of
 
-__all__ = ["CONSTRAINT_NAMES", "Limits", "Problem", "design_part", "control_part", "evaluate", "evaluate_jit",
+__all__ = ["CONSTRAINT_NAMES", "Limits", "OptimisationProblem", "Problem", "design_constraints", "design_part", "control_part", "evaluate", "evaluate_jit",
            "constraint_report", "exact_values", "paper_sampling", "make_problem", "decay_rates"]
 
 #: Constraint order in every vector ``g`` (``g <= 0`` is feasible; each normalised by its limit).
@@ -56,7 +60,11 @@ CONSTRAINT_NAMES = (
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Limits:
-    """Constraint levels (traced leaves, so the optimisation can be batched over them).
+    """Constraint levels of both problems (traced leaves, so an optimisation can be batched over them).
+
+    The nominal :class:`Problem` uses the first seven; the robust problem
+    (:class:`jaxplat.optim.robust.RobustProblem`) all ten.  A level that is None is no
+    constraint of the problem (:func:`design_constraints` leaves it out).
 
     Attributes:
         voltage: 3-sigma actuator voltage limit, V.
@@ -66,6 +74,9 @@ class Limits:
         mass: platform mass limit, kg.
         f1_min: minimum first natural frequency, Hz.
         decay_min: minimum closed-loop decay rate sigma (1/s): ``rho(A_cl) <= exp(-sigma tau)``.
+        pzt_stress: PZT layer stress at launch, Pa (robust problem).
+        clearance: beam-to-beam clearance, m (robust problem).
+        decay_2x_min: decay rate at ``gain_margin`` x the gains, 1/s (robust problem).
     """
 
     voltage: jax.Array
@@ -75,13 +86,36 @@ class Limits:
     mass: jax.Array
     f1_min: jax.Array
     decay_min: jax.Array
+    pzt_stress: jax.Array | None = None
+    clearance: jax.Array | None = None
+    decay_2x_min: jax.Array | None = None
 
     def replace(self, **kw) -> Limits:
         return dataclasses.replace(self, **kw)
 
 
-def _static(default=None):
-    return dataclasses.field(default=default, metadata=dict(static=True))
+
+@runtime_checkable
+class OptimisationProblem(Protocol):
+    """What the solver (:mod:`jaxplat.optim.solver`) needs of a problem.
+
+    :class:`Problem` (nominal) and :class:`jaxplat.optim.robust.RobustProblem` implement it.
+
+    Attributes:
+        base: the design that supplies the leaves that are not design variables.
+        constraint_names: names of the entries of ``g``, in order.
+    """
+
+    base: Design
+    constraint_names: tuple
+
+    def evaluate_params(self, params: Params, limits: Limits) -> tuple:
+        """``(J, g, aux)``: objective, normalised constraints (``<= 0`` feasible), raw values."""
+        ...
+
+    def at_step(self, count) -> OptimisationProblem:
+        """The problem that optimiser step ``count`` sees (a stochastic problem draws fresh samples)."""
+        ...
 
 
 @jax.tree_util.register_dataclass
@@ -123,37 +157,73 @@ class Problem:
     ref: dict = dataclasses.field(default_factory=dict)
     mass_paper: jax.Array = 0.0
     load: jax.Array = 0.0
-    tau: float = _static(1e-4)
-    N: int = _static(4)
-    n_modes: int = _static(14)
-    stab_orders: tuple = _static((6, 10, 14, 18))
-    objective: str = _static("rwa")
-    ks: float = _static(100.0)
-    f_soft: float = _static(0.5)
-    decay_soft: float = _static(0.5)
+    tau: float = static_field(1e-4)
+    N: int = static_field(4)
+    n_modes: int = static_field(14)
+    stab_orders: tuple = static_field((6, 10, 14, 18))
+    objective: str = static_field("rwa")
+    ks: float = static_field(100.0)
+    f_soft: float = static_field(0.5)
+    decay_soft: float = static_field(0.5)
+
+    constraint_names = CONSTRAINT_NAMES
+
+    def evaluate_params(self, params: Params, limits: Limits):
+        """``(J, g, aux)`` of :func:`evaluate` at the design and gains of ``params``."""
+        return evaluate(design_of(params, self.base), gains_of(params), self, limits)
+
+    def at_step(self, count) -> Problem:
+        """The same problem at every step (deterministic)."""
+        return self
+
+
+def design_constraints(design: Design, load, model, limits: Limits, *, ks: float, f_soft: float):
+    """The design-only constraints of both problems: launch load, mass, first frequency, clearance.
+
+    The one implementation for :class:`Problem` and :class:`jaxplat.optim.robust.RobustProblem`.
+
+    Args:
+        design: the platform.  load: quasi-static launch force on the RWA, N.
+        model: its :class:`~jaxplat.optim.model.DesignModel` or
+            :class:`~jaxplat.plant.statespace.ReducedModel` (``fe``, ``omega2``).
+        limits: :class:`Limits`; ``pzt_stress`` / ``clearance`` None leave those out.
+        ks: KS sharpness of the maxima over elements and load cases.
+        f_soft: softness (Hz) of the soft minimum over the lowest 6 frequencies.
+
+    Returns:
+        ``(g, aux)``: ``g`` maps constraint names (``static_deflection``, ``beam_stress``,
+        ``pzt_layer_stress``, ``platform_mass``, ``first_frequency``, ``beam_clearance``)
+        to normalised values (``<= 0`` feasible); ``aux`` the raw values (SI): ``deflection``,
+        ``displacement``, ``stress``, ``pzt_stress``, ``mass``, ``f_hz``, ``f1_soft``, ``clearance``.
+    """
+    st = static_response(design, load, model)
+    mass = platform_mass(design, model.fe.data)
+    f_hz = jnp.sqrt(jnp.maximum(model.omega2[:6], 0.0)) / (2 * jnp.pi)
+    f1 = soft_min(f_hz, f_soft)
+    g = dict(static_deflection=ks_max(st["deflection"] / limits.deflection, ks) - 1.0,
+             beam_stress=ks_max(st["stress"] / limits.stress, ks) - 1.0)
+    if limits.pzt_stress is not None:
+        g["pzt_layer_stress"] = ks_max(st["pzt_stress"] / limits.pzt_stress, ks) - 1.0
+    g.update(platform_mass=mass / limits.mass - 1.0, first_frequency=1.0 - f1 / limits.f1_min)
+    aux = dict(deflection=st["deflection"], displacement=st["displacement"], stress=st["stress"],
+               pzt_stress=st["pzt_stress"], mass=mass, f_hz=f_hz, f1_soft=f1)
+    if limits.clearance is not None:
+        aux["clearance"] = beam_clearance(design)
+        g["beam_clearance"] = 1.0 - aux["clearance"] / limits.clearance
+    return g, aux
 
 
 def design_part(design: Design, prob: Problem, limits: Limits):
-    """The design-only part of :func:`evaluate`: model, static response, mass, first frequency.
+    """The design-only part of :func:`evaluate`: model and :func:`design_constraints`.
 
     Returns:
         ``(model, g_design, aux)`` with ``g_design`` the normalised
         ``static_deflection, beam_stress, platform_mass, first_frequency`` constraints.
     """
     model = design_model(design, max(prob.n_modes, *prob.stab_orders))
-    ks = prob.ks
-    st = static_response(design, prob.load, model)
-    g_d = ks_max(st["deflection"] / limits.deflection, ks) - 1.0
-    g_s = ks_max(st["stress"] / limits.stress, ks) - 1.0
-    mass = platform_mass(design, model.fe.data)
-    g_m = mass / limits.mass - 1.0
-    w2 = model.omega2[:6]
-    f_hz = jnp.sqrt(jnp.maximum(w2, 0.0)) / (2 * jnp.pi)
-    f1 = soft_min(f_hz, prob.f_soft)
-    g_f = 1.0 - f1 / limits.f1_min
-    aux = dict(deflection=st["deflection"], displacement=st["displacement"], stress=st["stress"],
-               pzt_stress=st["pzt_stress"], mass=mass, f_hz=f_hz, f1_soft=f1)
-    return model, jnp.stack([g_d, g_s, g_m, g_f]), aux
+    g, aux = design_constraints(design, prob.load, model, limits, ks=prob.ks, f_soft=prob.f_soft)
+    names = ("static_deflection", "beam_stress", "platform_mass", "first_frequency")
+    return model, jnp.stack([g[k] for k in names]), aux
 
 
 def control_part(model: DesignModel, design: Design, K, prob: Problem, limits: Limits):
@@ -289,13 +359,16 @@ def paper_sampling(paper: Design, *, tau="auto", N="auto", n_modes: int = 6, sam
     return tau, N, jnp.asarray(W, dtype=dt)
 
 
-def make_problem(base: Design, *, objective: str = "base", n_modes: int = 14, stability_modes: int = 18,
-                 tau="auto", N="auto", sampling_modes: int = 6, samples_per_period: float = 40.0,
-                 rms: float = 1.0, f_max: float = 1000.0, load_factor: float = 20.0, voltage_limit: float = 50.0,
-                 field_limit: float = 0.3e6, deflection_limit: float = 1.0e-3, allowable_stress: float = 276e6,
-                 mass_ratio: float = 1.10, f1_min: float = 40.0, decay_rate_min: float = 5.0,
-                 ) -> tuple[Problem, Limits]:
-    """Build the :class:`Problem` and the :class:`Limits` (defaults: ``jaxplat run optimize``'s).
+def make_problem(base: Design, *, objective: str, n_modes: int, stability_modes: int, tau, N, sampling_modes: int,
+                 samples_per_period: float, rms: float, f_max: float, load_factor: float, voltage_limit: float,
+                 field_limit: float, deflection_limit: float, allowable_stress: float, mass_ratio: float,
+                 f1_min: float, decay_rate_min: float) -> tuple[Problem, Limits]:
+    """Build the :class:`Problem` and the :class:`Limits`.
+
+    Every setting is a required keyword: the defaults live once, in the configuration
+    schema (``[optimize]``, ``[controller]``, ``[disturbance]``), and
+    ``jaxplat.app.studies.optimize.problem_from_config`` is the one mapping from a
+    configuration (``**overrides`` for a variation).
 
     The sampling is fixed to the paper run's (``tau`` "auto" -> 0.127 ms, ``N`` 4: the rule
     of :func:`jaxplat.control.sampling.resolve_sampling` on the paper design's ``sampling_modes``
