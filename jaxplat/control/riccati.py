@@ -17,7 +17,7 @@ has the measured accuracy on the evaluation plant.
 Conditioning.  The doubling converges in any coordinates, but the evaluation plant in
 physical coordinates spans 16 orders of magnitude; solve it in the balanced modal
 coordinates of the sampling (``x = S x~``, :attr:`jaxplat.loop.FastSystem.scale`), as
-:mod:`jaxplat.synthesis` does.
+:mod:`jaxplat.control.synthesis` does.
 """
 
 from __future__ import annotations

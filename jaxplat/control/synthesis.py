@@ -18,7 +18,7 @@ docs/synthesis.md has the method and the measured results.  Conventions:
 * **LQG** (:func:`lqg_compensator`).  The plant is augmented with ``delay`` fast steps of
   computation delay (a shift register of the commanded voltages, known to the
   design), then an LQR gain ``F`` and a current-estimator Kalman gain ``L`` of the
-  augmented system (:func:`jaxplat.riccati.dare`):
+  augmented system (:func:`jaxplat.control.riccati.dare`):
   ``x^_{j|j} = x^_j + L (y_j - C x^_j)``, ``v_j = -F x^_{j|j}``, ``x^_{j+1} = (A - B F) x^_{j|j}``.
   The result is the *undelayed* :class:`~jaxplat.compensator.Compensator` (``Dc = -F L``);
   :func:`jaxplat.compensator.delay_compensator` puts the delay in front of its output,
