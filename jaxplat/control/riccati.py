@@ -107,12 +107,16 @@ def _dare_solve(A, B, Q, R, S):
     a, q = _no_cross(A, B, Q / c, R / c, S / c)
     g = B @ jnp.linalg.solve(R / c, B.T)
     h, ok = _doubling(a, g, q)
-    # one Newton (Hewer) step from the doubling's solution: P = A_c^T P A_c + Q_K at its gain
-    # K (a Stein equation, the same doubling as dlyap) removes the doubling's accumulated
-    # rounding (relative residual 1e-9 -> 1e-15 on badly scaled random systems, tests)
-    k = dare_gain(a, B, R / c, jnp.zeros_like(B), h)
+    # one Newton (Hewer) step from the doubling's solution, in correction form: with K the
+    # gain of P and A_c = A - B K, the step P + E solves E = A_c^T E A_c + Res(P) (a Stein
+    # equation, dlyap's doubling).  It removes the doubling's accumulated rounding (relative
+    # residual 1e-9 -> 1e-15 on badly scaled random systems, tests); solving for the small
+    # correction keeps more digits than solving for P itself
+    rn = R / c
+    k = dare_gain(a, B, rn, jnp.zeros_like(B), h)
     ac = a - B @ k
-    h = _sym(dlyap(ac.T, q + k.T @ (R / c) @ k))
+    res = a.T @ h @ a - h - a.T @ h @ B @ k + q
+    h = h + _sym(dlyap(ac.T, _sym(res)))
     return jnp.where(ok, h * c, jnp.nan)
 
 
@@ -203,10 +207,13 @@ def _care_solve(A, B, Q, R, S, shift):
     g0 = 2 * gam * jnp.linalg.solve(wg.T, agi_g.T).T  # A_g^-1 G W_g^-1
     h0 = 2 * gam * jnp.linalg.solve(wg, jnp.linalg.solve(ag.T, h.T).T)  # W_g^-1 H A_g^-1
     x, ok = _doubling(a0, g0, h0)
-    # one Newton (Kleinman) step: A_c^T X + X A_c + Q_K = 0 at the doubling's gain (see _dare_solve)
+    # one Newton (Kleinman) step in correction form (see _dare_solve): A_c^T E + E A_c + Res(X) = 0.
+    # Measured on the evaluation plant (232 states): relative residual 6.7e-10 after the doubling
+    # and a Newton step for X itself (more such steps do not improve it), 3.3e-11 with the correction
     k = care_gain(B, R / c, jnp.zeros_like(B), x)
     ac = a - B @ k
-    x = _sym(clyap(ac.T, h + k.T @ (R / c) @ k))
+    res = a.T @ x + x @ a - x @ g @ x + h
+    x = x + _sym(clyap(ac.T, _sym(res)))
     return jnp.where(ok, x * c, jnp.nan)
 
 
