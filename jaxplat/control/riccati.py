@@ -190,12 +190,14 @@ def _care_solve(A, B, Q, R, S, shift):
     # A^T X + X A - X G X + H = 0 into the doubling's (A_0, G_0, H_0):
     #   A_g = A - gamma I,  W_g = A_g^T + H A_g^-1 G,  V_g = A_g + G A_g^-T H,
     #   A_0 = I + 2 gamma V_g^-1,  G_0 = 2 gamma A_g^-1 G W_g^-1,  H_0 = 2 gamma W_g^-1 H A_g^-1.
-    # gamma: the geometric mean of A's eigenvalue moduli (as jaxplat.linalg.clyap), so that a
-    # spectrum spread over decades maps as far inside the unit circle as one shift allows.
+    # gamma: about the geometric mean of A's eigenvalue moduli (as jaxplat.linalg.clyap), so that
+    # a spectrum spread over decades maps as far inside the unit circle as one shift allows.
     if shift is None:
-        # stop_gradient: the shift only conditions the transform, X does not depend on it
+        # stop_gradient: the shift only conditions the transform, X does not depend on it.
+        # 1.3 x the geometric mean, not the mean itself: A - gamma I must be nonsingular, and
+        # with n = 1 a positive A would sit exactly on the mean (measured: NaN for A = 1.2)
         _, logdet = jnp.linalg.slogdet(jax.lax.stop_gradient(a))
-        gam = jnp.exp(logdet / n)
+        gam = 1.3 * jnp.exp(logdet / n)
         gam = jnp.where(jnp.isfinite(gam) & (gam > 0), gam, 1.0)
     else:
         gam = jnp.asarray(shift, a.dtype)
@@ -254,7 +256,7 @@ def care(A, B, Q, R, S=None, *, shift=None):
 
     Args:
         A, B, Q, R, S: as :func:`dare`.
-        shift: Cayley shift ``gamma > 0`` (default: ``|det A'|^(1/n)`` of the cross-term-free
+        shift: Cayley shift ``gamma > 0`` (default: ``1.3 |det A'|^(1/n)`` of the cross-term-free
             ``A' = A - B R^-1 S^T``; pass one explicitly when ``A'`` is singular).
 
     Returns:
