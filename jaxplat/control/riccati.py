@@ -211,7 +211,7 @@ def _care_solve(A, B, Q, R, S, shift):
     x, ok = _doubling(a0, g0, h0)
     # one Newton (Kleinman) step in correction form (see _dare_solve): A_c^T E + E A_c + Res(X) = 0.
     # Measured on the evaluation plant (232 states): relative residual 6.7e-10 after the doubling
-    # and a Newton step for X itself (more such steps do not improve it), 3.3e-11 with the correction
+    # and a Newton step for X itself (more such steps do not improve it), 5e-11 with the correction
     k = care_gain(B, R / c, jnp.zeros_like(B), x)
     ac = a - B @ k
     res = a.T @ x + x @ a - x @ g @ x + h
