@@ -1,38 +1,127 @@
 """Atomic file writes: a temporary file beside the target, then ``os.replace``.
 
 The one implementation of "never leave a truncated file in place of a good one",
-used by every writer of the package (:mod:`jaxplat.io`, the CLI's run directories).
-Kept free of heavy imports so the CLI can use it before JAX loads.
+used by every writer of the package (:mod:`jaxplat.io`, :mod:`jaxplat.plot`, the
+CLI's run directories).  Kept free of heavy imports so the CLI can use it before JAX
+loads.  What it does with the target:
+
+* a regular file (or nothing) is replaced atomically; a symbolic link is written
+  *through* (the file it points to is replaced, the link stays a link), like a shell's
+  ``>`` does;
+* a target that is not a regular file (``/dev/stdout``, a FIFO, a character device)
+  cannot be replaced atomically: the bytes are written into it, as ``>`` would;
+* a directory is refused (``IsADirectoryError`` naming the target);
+* a new file gets the mode ``0666 & ~umask`` (the user's umask, as ``open`` would
+  give it), a replaced file keeps its mode;
+* an error names the target, never the temporary file.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import shutil
+import stat
 import tempfile
 from pathlib import Path
 
-__all__ = ["replace_atomically", "write_bytes", "write_text"]
+__all__ = ["replace_atomically", "write_bytes", "write_text", "current_umask", "short_name"]
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it (Linux: ``/proc/self/status``)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)  # elsewhere: the classic read-by-setting (briefly process-wide)
+    os.umask(mask)
+    return mask
+
+
+def short_name(name: str, limit: int = 64) -> str:
+    """``name`` cut to at most ``limit`` UTF-8 bytes (for temporary names beside it)."""
+    raw = name.encode("utf-8", "surrogateescape")
+    if len(raw) <= limit:
+        return name
+    return raw[:limit].decode("utf-8", "ignore")
+
+
+def _renamed(e: OSError, path: Path) -> OSError:
+    """``e`` with the user's ``path`` as its file name (the same OSError subclass)."""
+    return OSError(e.errno, e.strerror or str(e), str(path)) if e.errno else OSError(f"{path}: {e}")
+
+
+def _target(path: Path):
+    """``(kind, real path, stat or None)``: kind ``"replace"`` or ``"stream"`` (module docstring)."""
+    try:
+        st = os.stat(path)  # follows symbolic links
+    except FileNotFoundError:
+        st = None
+    if st is not None and stat.S_ISDIR(st.st_mode):
+        raise IsADirectoryError(errno.EISDIR, "Is a directory", str(path))
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        return "stream", path, st
+    # a link (or a link in a parent): write beside the file it names, so the link survives
+    real = Path(os.path.realpath(path)) if (path.is_symlink() or st is not None) else path
+    return "replace", real, st
 
 
 @contextlib.contextmanager
 def replace_atomically(path):
-    """Yield a temporary path beside ``path``; on success it replaces ``path`` atomically.
+    """Yield a temporary path; on success its content replaces ``path`` (module docstring).
 
     On an exception the temporary file is removed and ``path`` is left as it was.
     """
     path = Path(path)
-    if str(path.parent) and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
     try:
+        kind, real, st = _target(path)
+    except OSError as e:
+        raise _renamed(e, path) from None
+    if kind == "stream":
+        yield from _stream(path)
+        return
+    try:
+        if str(real.parent) and not real.parent.exists():
+            real.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{short_name(real.name)}.", suffix=".tmp", dir=real.parent or None)
+    except OSError as e:
+        raise _renamed(e, path) from None
+    try:
+        mode = stat.S_IMODE(st.st_mode) if st is not None else 0o666 & ~current_umask()
+        os.fchmod(fd, mode)
+        os.close(fd)
+        fd = None
         yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
+        os.replace(tmp, real)
+    except BaseException as e:
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(fd)
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.filename in (None, tmp):
+            raise _renamed(e, path) from None
         raise
+
+
+def _stream(path: Path):
+    """Generator body of :func:`replace_atomically` for a target that is not a regular file."""
+    tmpdir = tempfile.mkdtemp(prefix="jaxplat-out-")
+    tmp = Path(tmpdir) / "data"
+    try:
+        yield tmp
+        try:
+            with open(tmp, "rb") as src, open(path, "wb") as dst:
+                shutil.copyfileobj(src, dst)
+        except OSError as e:
+            raise _renamed(e, path) from None
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
 
 
 def write_bytes(path, data: bytes) -> Path:

@@ -4,16 +4,19 @@
 
     jaxplat modal  [--n-sub N] [--n-modes K] [--json] [--config FILE] [--set KEY=VALUE ...]
     jaxplat export json|opensees|apdl|statespace --out FILE [--n-sub N] [--config FILE] [--set ...]
-    jaxplat plot   modes|geometry|frf --out DIR [--n-sub N] [--config FILE] [--set ...]
-    jaxplat run    NAME|FILE.toml --out DIR [--set KEY=VALUE ...] [--quiet]
-                   [--coordinator HOST:PORT --num-processes N --process-id I] [--local-devices K]
+    jaxplat plot   modes|geometry|frf --out DIR [--overwrite] [--n-sub N] [--config FILE] [--set ...]
+    jaxplat run    NAME|FILE.toml --out DIR [--overwrite] [--set KEY=VALUE ...] [--quiet]
+                   [--coordinator HOST:PORT --num-processes N --process-id I [--join-timeout S]]
+                   [--local-devices K]
     jaxplat config [NAME|FILE.toml] [--set ...]      (print the resolved configuration)
 
 Every user error (bad configuration or design: :class:`~jaxplat.errors.ConfigError`,
 :class:`~jaxplat.errors.DesignError`; a file that cannot be read or written) prints
 one line ``jaxplat: error: ...`` on stderr and exits with status 2.  Anything else is
 an internal error: one line ``jaxplat: internal error: ...`` and status 1
-(``--debug`` prints the traceback).  ``-q/--quiet`` silences progress messages,
+(``--debug`` prints the traceback).  SIGINT, SIGTERM and SIGHUP end a command with
+status 130, 143 and 129; ``jaxplat run`` first records the run as ``interrupted`` in
+``run.json`` (:mod:`jaxplat.interrupts`, :mod:`jaxplat.rundir`).  ``-q/--quiet`` silences progress messages,
 ``-v/--verbose`` enables debug logging (logger ``"jaxplat"``).  The command line runs
 in float64 (``jax_enable_x64`` is switched on in :func:`main`; the library itself
 never does) and ends a batched run that hangs (:func:`jaxplat.runtime.exit_on_hang`).
@@ -24,10 +27,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
 
+from . import interrupts
 from .config import (
     apply_overrides,
     design_from_config,
@@ -38,6 +43,7 @@ from .config import (
     validate_config,
 )
 from .errors import ConfigError, DesignError, NonFiniteError
+from .interrupts import Interrupted
 from .rundir import RunDirectory
 
 __all__ = ["main", "build_parser", "UserError"]
@@ -49,8 +55,8 @@ class UserError(Exception):
     """An error that is the user's to fix: reported as one line, exit status 2."""
 
 
-class Terminated(BaseException):
-    """Raised in the main thread by the SIGTERM handler that :func:`main` installs."""
+#: Old name of :class:`jaxplat.interrupts.Interrupted` (raised by SIGINT, SIGTERM, SIGHUP).
+Terminated = Interrupted
 
 
 def io_strict(obj, name):
@@ -201,22 +207,33 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _plot_names(what: str) -> list:
+    return {"geometry": ["geometry.png"], "modes": ["geometry.png", "modes.png"], "frf": ["frf.png"]}[what]
+
+
 def cmd_plot(args) -> int:
     import numpy as np
 
     from . import plot
 
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {args.out}: exists and is not a directory")
+    names = _plot_names(args.what)
+    taken = [n for n in names if os.path.lexists(out / n)]
+    if taken and not args.overwrite:
+        raise UserError(f"--out {args.out}: {', '.join(taken)} already there; pass --overwrite to replace "
+                        f"{'it' if len(taken) == 1 else 'them'}")
     _use_agg()
     cfg = _config_from_args(args)
     design = _design(cfg)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     dpi = _int_arg("--dpi", args.dpi, 10, 1200) if args.dpi is not None else int(get(cfg, "output.dpi"))
-    written = []
+    figs = []  # every figure is drawn (and every option checked) before the first file is written
     if args.what in ("geometry", "modes"):
-        written.append(plot.save(plot.plot_geometry(design), out / "geometry.png", dpi))
+        figs.append(("geometry.png", lambda: plot.plot_geometry(design)))
     if args.what == "modes":
-        written.append(plot.save(plot.plot_modes(design, n=args.n_modes), out / "modes.png", dpi))
+        m = _modes(design, args.n_modes)  # checks --n-modes
+        figs.append(("modes.png", lambda: plot.plot_modes(design, n=args.n_modes, modes=m)))
     if args.what == "frf":
         from .response import frf
 
@@ -224,12 +241,14 @@ def cmd_plot(args) -> int:
         f_max = float(get(cfg, "disturbance.f_max"))
         freqs = np.geomspace(max(1.0, f_max / 1000.0), f_max, 1500)
         h = np.asarray(frf(plant, freqs, inputs="w"))
-        fig = plot.plot_frf(freqs, h, labels=[f"sensor {i + 1}" for i in range(h.shape[1])],
-                            input_labels=["w_x", "w_y", "w_z"][: h.shape[2]] if h.shape[2] <= 3 else None,
-                            title="Open-loop disturbance-to-sensor FRF", ylabel="|H| (dB re 1 V/N)")
-        written.append(plot.save(fig, out / "frf.png", dpi))
-    for p in written:
-        log.info("wrote %s", p)
+        figs.append(("frf.png", lambda: plot.plot_frf(
+            freqs, h, labels=[f"sensor {i + 1}" for i in range(h.shape[1])],
+            input_labels=["w_x", "w_y", "w_z"][: h.shape[2]] if h.shape[2] <= 3 else None,
+            title="Open-loop disturbance-to-sensor FRF", ylabel="|H| (dB re 1 V/N)")))
+    drawn = [(name, make()) for name, make in figs]
+    out.mkdir(parents=True, exist_ok=True)
+    for name, fig in drawn:
+        log.info("wrote %s", plot.save(fig, out / name, dpi))
     return 0
 
 
@@ -243,12 +262,6 @@ def cmd_config(args) -> int:
         return 0
     print(json.dumps(resolved_config(cfg), indent=1))
     return 0
-
-
-def _write_json(path: Path, obj) -> None:
-    from .io import write_text
-
-    write_text(path, json.dumps(obj, indent=1, default=str) + "\n")
 
 
 def cmd_run(args) -> int:
@@ -268,52 +281,80 @@ def cmd_run(args) -> int:
         return _run_as_helper(runner, cfg, args, group)
     _use_agg()
     resolved = resolved_config(cfg)
-    rd = RunDirectory(args.out, overwrite=bool(getattr(args, "overwrite", False)))
-    out = rd.stage
-    rd.write_json("config.json", resolved)
-    meta = run_metadata()
     run = {
         "experiment": {"kind": kind, "name": get(resolved, "experiment.name"), "source": str(args.experiment),
                        "overrides": overrides},
         "seeds": {"experiment": get(resolved, "experiment.seed"), "disturbance": get(resolved, "disturbance.seed")},
         "status": "running",
         "output": str(Path(args.out)),
-        **meta,
+        **run_metadata(),
     }
     if group is not None:
         import jax
 
         run["processes"] = dict(count=group.num_processes, devices=len(jax.devices()), coordinator=group.coordinator)
-    rd.write_json("run.json", run)
-    log.info("running %s experiment %r -> %s", kind, run["experiment"]["name"], args.out)
-    t0 = time.perf_counter()
+    rd = None
     status, result = "failed", None
+    t0 = time.perf_counter()
     try:
-        result = runner(resolved, out, quiet=bool(args.quiet))
+        with interrupts.deferred():  # a signal waits until run.json exists, then ends the run
+            rd = RunDirectory(args.out, overwrite=bool(getattr(args, "overwrite", False)))
+            rd.write_json("config.json", resolved)
+            rd.write_json("run.json", run)
+        log.info("running %s experiment %r -> %s", kind, run["experiment"]["name"], args.out)
+        result = runner(resolved, rd.stage, quiet=bool(args.quiet))
         status = "ok"
-    except (KeyboardInterrupt, Terminated) as e:
+    except Interrupted as e:
         status = "interrupted"
-        run["reason"] = "SIGTERM" if isinstance(e, Terminated) else "SIGINT (Ctrl-C)"
+        run["reason"] = e.reason
         raise
     except BaseException as e:
+        if rd is not None and isinstance(e, OSError):  # name the file as the user will find it
+            e.filename = rd.where(e.filename) if e.filename else e.filename
+            e.filename2 = rd.where(e.filename2) if e.filename2 else e.filename2
         run["reason"] = f"{type(e).__name__}: {_one_line(e)}"
         raise
     finally:
-        run["status"] = status
-        run["wall_time_s"] = round(time.perf_counter() - t0, 3)
-        run["finished"] = run_metadata()["timestamp"]
-        run["files"] = sorted(p.name for p in out.iterdir() if p.name != "run.json") + ["run.json"]
-        if status == "ok" and isinstance(result, dict):
-            try:
-                run["result"] = json.loads(json.dumps(io_strict(result, name="result")))
-            except (TypeError, ValueError):
-                pass
-        rd.write_json("run.json", run)
-        where = rd.commit(status)
-        if status != "ok":
-            log.info("run %s; its run.json is in %s", status, where)
+        if rd is not None:
+            with interrupts.deferred(raise_after=False):  # nothing interrupts the writing of run.json
+                _finish_run(rd, run, status, result, t0)
     log.info("done in %.1f s", run["wall_time_s"])
     return 0
+
+
+def _finish_run(rd: RunDirectory, run: dict, status: str, result, t0: float) -> None:
+    """Write the final ``run.json`` and move the run into ``--out`` (:meth:`RunDirectory.commit`).
+
+    A commit that cannot be done after a failed or interrupted run is logged (the
+    run's own error is what the user sees); after a successful one it is the error.
+    """
+    run["status"] = status
+    run["wall_time_s"] = round(time.perf_counter() - t0, 3)
+    run["finished"] = run_metadata()["timestamp"]
+    try:
+        names, sums = rd.manifest()
+    except OSError:
+        names, sums = sorted(p.name for p in rd.stage.iterdir()), {}
+    run["files"] = [n for n in names if n != "run.json"] + ["run.json"]
+    run["checksums"] = sums
+    if status == "ok" and isinstance(result, dict):
+        try:
+            run["result"] = json.loads(json.dumps(io_strict(result, name="result"), allow_nan=False))
+        except (TypeError, ValueError):
+            pass
+    try:
+        rd.write_json("run.json", run)
+        where = rd.commit(status)
+    except (OSError, ConfigError) as e:
+        if status == "ok":
+            if isinstance(e, OSError):
+                raise ConfigError(f"--out {rd.target}: cannot move the finished run into place: "
+                                  f"{_one_line(e)}; it is in {rd.where(rd.stage)}/{rd.stage.name}") from None
+            raise
+        log.error("%s", _one_line(e))
+        return
+    if status != "ok":
+        log.info("run %s; its run.json is in %s", status, where)
 
 
 _PROCESS_OPTIONS = ("coordinator", "num_processes", "process_id", "local_devices")
@@ -322,22 +363,45 @@ _PROCESS_OPTIONS = ("coordinator", "num_processes", "process_id", "local_devices
 def _join_processes(args):
     """Join a multi-process run (``--coordinator``, ...) before any JAX computation.
 
+    The options are checked first (the coordinator's address, that it resolves, that
+    process 0 can listen on its port); the join then waits at most ``--join-timeout``
+    seconds (a watcher thread ends the process with one line and status 2 past that,
+    or at once on a signal: XLA's own timeout aborts the process with a C++ stack).
+
     Returns ``(group, given)``: the :class:`~jaxplat.distributed.ProcessGroup` (or None)
     and the process options given.
     """
     from . import distributed
 
     opts = {k: getattr(args, k, None) for k in _PROCESS_OPTIONS}
-    group = distributed.process_group(**opts, prefix="--")
+    timeout = getattr(args, "join_timeout", None)
+    group = distributed.process_group(**opts, prefix="--", **({} if timeout is None else {"timeout_s": timeout}))
     given = [f"--{k.replace('_', '-')}" for k, v in opts.items() if v is not None]
+    if timeout is not None and group is None:
+        raise ConfigError("--join-timeout: only with --coordinator, --num-processes and --process-id")
     if not given:
         return None, given
+    if group is not None:
+        distributed.check_coordinator(group)
+    where = f"--coordinator {group.coordinator}: " if group is not None else "--local-devices: "
     try:
-        distributed.join(group, local_devices=None if opts["local_devices"] is None else int(opts["local_devices"]))
-    except Exception as e:  # coordinator unreachable, partners missing past the timeout, JAX already started
-        where = f"--coordinator {group.coordinator}: " if group is not None else "--local-devices: "
+        interrupts.bounded_call(lambda: distributed.join(group, local_devices=None if opts["local_devices"] is None
+                                          else int(opts["local_devices"])),
+                 None if group is None else group.timeout_s,
+                 f"{where}could not join the run: not every process joined within --join-timeout "
+                 f"{group.timeout_s if group is not None else 0} s")
+    except Exception as e:  # coordinator unreachable, JAX already started
         raise UserError(f"{where}could not join the run: {type(e).__name__}: {_one_line(e)}") from e
     return group, given
+
+
+def _say(text: str) -> None:
+    """Write to stderr, ignoring a closed terminal (SIGHUP) or pipe."""
+    try:
+        sys.stderr.write(text)
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
 
 
 def _run_as_helper(runner, cfg, args, group) -> int:
@@ -398,6 +462,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", required=True, metavar="DIR", help="output directory")
     pl.add_argument("--n-modes", type=int, default=6, metavar="K", help="modes to plot (default 6)")
     pl.add_argument("--dpi", type=int, default=None, help="resolution (default: output.dpi)")
+    pl.add_argument("--overwrite", action="store_true", help="replace figures already in --out")
     pl.set_defaults(func=cmd_plot)
 
     from .schema import KINDS
@@ -419,6 +484,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="this process, 0..N-1; process 0 writes --out, the others write nothing")
     dist.add_argument("--local-devices", metavar="K", default=None,
                       help="CPU devices of this process (jax_num_cpu_devices; also without --coordinator)")
+    dist.add_argument("--join-timeout", metavar="SECONDS", default=None,
+                      help="how long to wait for every process to join (default 300); past it, one line and "
+                           "exit 2")
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser("config", parents=[common], help="print the resolved configuration (or the schema)")
@@ -429,30 +497,47 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _install_sigterm() -> None:
-    """SIGTERM raises :class:`Terminated` in the main thread, so ``run.json`` records it."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def handler(signum, frame):
-        raise Terminated()
-
-    try:
-        return signal.signal(signal.SIGTERM, handler)
-    except (ValueError, OSError):  # pragma: no cover - not the main interpreter
-        return None
+#: What :func:`main` says on stderr when a signal ended the command.
+_SIGNAL_LINES = {"SIGINT (Ctrl-C)": "interrupted", "SIGTERM": "terminated (SIGTERM)", "SIGHUP": "hung up (SIGHUP)"}
 
 
 def main(argv=None) -> int:
-    """Entry point of the ``jaxplat`` console script; returns the exit status."""
+    """Entry point of the ``jaxplat`` console script; returns the exit status.
+
+    Called without ``argv`` (the console script, ``python -m jaxplat``), a command that a
+    signal ended leaves with ``os._exit(128 + signal)`` once ``run.json`` is final,
+    without the interpreter's teardown (:mod:`jaxplat.interrupts`); called with ``argv``
+    (tests, scripts) it returns that status.
+    """
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:  # --help, --version, usage errors: answered without importing JAX
         return int(e.code) if isinstance(e.code, int) else (0 if e.code is None else 2)
+    with interrupts.signals_end_the_run():
+        try:
+            code = _main(args)
+        except (Interrupted, KeyboardInterrupt) as e:  # a signal while an error was being reported
+            code = _interrupted(e)
+        if argv is None and interrupts.received() is not None and code in (129, 130, 143):
+            for stream in (sys.stdout, sys.stderr):
+                try:
+                    stream.flush()
+                except (OSError, ValueError):
+                    pass
+            os._exit(code)
+    return code
+
+
+def _interrupted(e: BaseException) -> int:
+    if isinstance(e, Interrupted):
+        _say(f"jaxplat: {_SIGNAL_LINES.get(e.reason, e.reason)}\n")
+        return e.exit_status
+    _say("jaxplat: interrupted\n")
+    return 130
+
+
+def _main(args) -> int:
     import jax
 
     from . import xla_runtime
@@ -463,34 +548,24 @@ def main(argv=None) -> int:
     _setup_logging(args)
     from .runtime import exit_on_hang
 
-    previous = _install_sigterm()
     try:
         with exit_on_hang():
             return int(args.func(args) or 0)
     except (ConfigError, DesignError, NonFiniteError, UserError, OSError) as e:
         if getattr(args, "verbose", 0) or getattr(args, "debug", False):
             log.debug("traceback", exc_info=True)
-        sys.stderr.write(f"jaxplat: error: {_one_line(e)}\n")
+        _say(f"jaxplat: error: {_one_line(e)}\n")
         return 2
-    except KeyboardInterrupt:
-        sys.stderr.write("jaxplat: interrupted\n")
-        return 130
-    except Terminated:
-        sys.stderr.write("jaxplat: terminated (SIGTERM)\n")
-        return 143
+    except (Interrupted, KeyboardInterrupt) as e:
+        return _interrupted(e)
     except Exception as e:  # an internal error: one line, status 1 (traceback with --debug)
         if getattr(args, "debug", False):
             import traceback
 
             traceback.print_exc()
-        sys.stderr.write(f"jaxplat: internal error: {type(e).__name__}: {_one_line(e)} "
-                         "(please report it; --debug shows the traceback)\n")
+        _say(f"jaxplat: internal error: {type(e).__name__}: {_one_line(e)} "
+             "(please report it; --debug shows the traceback)\n")
         return 1
-    finally:
-        if previous is not None:
-            import signal
-
-            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -18,10 +18,19 @@ commands for a cluster.
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
+import re
+import socket
+import threading
 
 from .errors import ConfigError
 
-__all__ = ["ProcessGroup", "process_group", "join", "same_on_every_process", "is_writer"]
+__all__ = ["ProcessGroup", "process_group", "check_coordinator", "join", "same_on_every_process", "is_writer"]
+
+#: Most CPU devices of one process, per CPU core of the machine (``--local-devices``): more
+#: only multiply XLA's threads and programs (512 devices on 2 cores: 13 s for one pmap).
+DEVICES_PER_CORE = 16
+_LABEL = re.compile(r"^(?!-)[A-Za-z0-9-]{1,63}(?<!-)$")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,7 +43,8 @@ class ProcessGroup:
         num_processes: processes in the run.
         process_id: this process, ``0 .. num_processes - 1``.
         local_devices: CPU devices of this process (``None``: leave JAX's default).
-        timeout_s: how long to wait for every process to join.
+        timeout_s: how long to wait for every process to join, s (``jaxplat run
+            --join-timeout``; default 300).
     """
 
     host: str
@@ -51,6 +61,8 @@ class ProcessGroup:
 
 
 def _name(prefix: str, param: str) -> str:
+    if prefix == "--" and param == "timeout_s":
+        return "--join-timeout"
     return f"--{param.replace('_', '-')}" if prefix == "--" else f"{prefix}{param}"
 
 
@@ -63,6 +75,31 @@ def _int(prefix: str, param: str, value, lo: int, hi: int) -> int:
     if not ok or not lo <= v <= hi:
         raise ConfigError(f"{_name(prefix, param)} {value!r}: must be an integer in {lo}..{hi}")
     return v
+
+
+def max_local_devices() -> int:
+    """The most CPU devices one process may ask for: :data:`DEVICES_PER_CORE` per core (at least 16)."""
+    import os
+
+    return max(16, DEVICES_PER_CORE * (os.cpu_count() or 1))
+
+
+def _host(prefix: str, coordinator, host: str) -> str:
+    """``host`` if it is an IP address or a valid DNS name (RFC 1123), else a ConfigError."""
+    opt = _name(prefix, "coordinator")
+    try:
+        ipaddress.ip_address(host)
+        return host
+    except ValueError:
+        pass
+    if ":" in host:
+        raise ConfigError(f"{opt} {coordinator!r}: {host!r} is neither a host name nor an IP address (an IPv6 "
+                          "address goes in brackets: [addr]:PORT)")
+    name = host[:-1] if host.endswith(".") else host
+    if not name or len(name) > 253 or not all(_LABEL.match(p) for p in name.split(".")):
+        raise ConfigError(f"{opt} {coordinator!r}: {host!r} is not a valid host name (letters, digits, '-' "
+                          "and '.')")
+    return host
 
 
 def process_group(coordinator=None, num_processes=None, process_id=None, local_devices=None, *,
@@ -87,9 +124,10 @@ def process_group(coordinator=None, num_processes=None, process_id=None, local_d
     """
     given = {k: v for k, v in dict(coordinator=coordinator, num_processes=num_processes,
                                    process_id=process_id).items() if v is not None}
+    ld_max = max_local_devices()
     if not given:
         if local_devices is not None:
-            _int(prefix, "local_devices", local_devices, 1, 4096)
+            _int(prefix, "local_devices", local_devices, 1, ld_max)
         return None
     missing = [_name(prefix, k) for k in ("coordinator", "num_processes", "process_id") if k not in given]
     if missing:
@@ -97,9 +135,14 @@ def process_group(coordinator=None, num_processes=None, process_id=None, local_d
         raise ConfigError(f"{have} given without {' and '.join(missing)}: a multi-process run needs all three")
     text = str(coordinator).strip()
     host, sep, port_s = text.rpartition(":")
-    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    bracketed = host.startswith("[") and host.endswith("]")
+    host = host[1:-1] if bracketed else host
     if not sep or not host:
         raise ConfigError(f"{_name(prefix, 'coordinator')} {coordinator!r}: must be HOST:PORT")
+    host = _host(prefix, coordinator, host)
+    if bracketed and ":" not in host:
+        raise ConfigError(f"{_name(prefix, 'coordinator')} {coordinator!r}: brackets are only for IPv6 "
+                          "addresses")
     try:
         port = int(port_s)
     except ValueError:
@@ -112,9 +155,46 @@ def process_group(coordinator=None, num_processes=None, process_id=None, local_d
     if i >= n:
         raise ConfigError(f"{_name(prefix, 'process_id')} {process_id!r}: must be below "
                           f"{_name(prefix, 'num_processes')} ({n})")
-    ld = None if local_devices is None else _int(prefix, "local_devices", local_devices, 1, 4096)
+    ld = None if local_devices is None else _int(prefix, "local_devices", local_devices, 1, ld_max)
     t = _int(prefix, "timeout_s", timeout_s, 1, 86400)
     return ProcessGroup(host, port, n, i, ld, t)
+
+
+def check_coordinator(group: ProcessGroup, resolve_timeout_s: float = 10.0) -> None:
+    """Check, before joining, that ``group``'s coordinator can work: its host name resolves
+    (within ``resolve_timeout_s``), and on process 0 (which runs the coordinator) that its
+    port can be listened on.
+
+    Raises:
+        ConfigError: naming ``--coordinator`` and the reason.
+    """
+    opt = f"--coordinator {group.coordinator}"
+    found: list = []
+
+    def resolve():
+        try:
+            found.append(socket.getaddrinfo(group.host, group.port, type=socket.SOCK_STREAM))
+        except (OSError, UnicodeError) as e:
+            found.append(e)
+
+    t = threading.Thread(target=resolve, name="jaxplat-resolve", daemon=True)
+    t.start()
+    t.join(resolve_timeout_s)
+    if not found:
+        raise ConfigError(f"{opt}: the host name did not resolve within {resolve_timeout_s:g} s")
+    if isinstance(found[0], Exception):
+        e = found[0]
+        raise ConfigError(f"{opt}: the host name does not resolve: {getattr(e, 'strerror', None) or e}")
+    if group.process_id != 0:
+        return
+    family = socket.AF_INET6 if ":" in group.host else socket.AF_INET
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind(("::" if family == socket.AF_INET6 else "", group.port))
+    except OSError as e:
+        raise ConfigError(f"{opt}: process 0 runs the coordinator and cannot listen on port {group.port}: "
+                          f"{e.strerror or e}") from None
 
 
 def join(group: ProcessGroup | None, local_devices: int | None = None) -> None:

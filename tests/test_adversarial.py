@@ -220,7 +220,7 @@ sys.exit(main(["run", "paper", "--out", sys.argv[1], "-q"]))
     env = dict(os.environ, PYTHONPATH=str(root), JAX_PLATFORMS="cpu", JAXPLAT_NO_GIT="1")
     p = subprocess.Popen([sys.executable, str(script), str(out)], env=env, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
-    while time.time() - t0 < 90 and not any(tmp_path.glob(".r.partial-*/started")):
+    while time.time() - t0 < 90 and not any(tmp_path.glob("r/.jaxplat-partial-*/started")):
         time.sleep(0.2)
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)

@@ -120,8 +120,8 @@ def test_run_dispatches_and_records(capsys, tmp_path, monkeypatch):
     assert rc == 0, err
     assert err == ""
     (cfg, out_dir, quiet), = calls
-    # the study writes into a hidden staging sibling, moved into --out when it finishes
-    assert quiet is True and out_dir.parent == out.parent and out_dir.name.startswith(".run1.partial-")
+    # the study writes into a hidden staging directory inside --out, moved into place when it finishes
+    assert quiet is True and out_dir.parent == out and out_dir.name.startswith(".jaxplat-partial-")
     assert (out / "result.txt").read_text() == "ok" and not out_dir.exists()
     assert cfg["disturbance"]["seed"] == 7 and cfg["controller"]["Q"] == 1e12
     saved = json.loads((out / "config.json").read_text())

@@ -1,0 +1,186 @@
+"""SIGINT, SIGTERM and SIGHUP end a command-line run cleanly (entered by the CLI only).
+
+Inside :func:`signals_end_the_run` each of the three signals raises
+:class:`Interrupted` in the main thread, so that ``jaxplat run`` can record the run as
+``interrupted`` in ``run.json`` and exit with ``128 + signal`` (130, 143, 129).  A
+signal that the process inherited as *ignored* (``nohup`` ignores SIGHUP, a background
+job of a non-interactive shell ignores SIGINT) stays ignored.
+
+* Only the first signal is raised; later ones are recorded and ignored (a second
+  Ctrl-C cannot interrupt the writing of ``run.json``).
+* Inside :func:`deferred` a signal is only recorded; it is raised when the outermost
+  :func:`deferred` block ends (or at the next :func:`check`), never inside it.
+* Python runs signal handlers in the main thread between bytecodes: while the main
+  thread is inside one long XLA call the signal takes effect when that call returns.
+
+After an interrupted run the console script leaves with ``os._exit`` once
+``run.json`` is final (:func:`jaxplat.cli.main`): ending the interpreter normally while
+XLA's threads may still be running work that the interrupted main thread dispatched
+crashes the process in its teardown (exit 139, measured: 7 of 9 tries of
+``jaxplat run paper`` interrupted 1-17 s after its start).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import signal
+import sys
+import threading
+import time
+
+__all__ = ["Interrupted", "signals_end_the_run", "deferred", "check", "received", "bounded_call", "SIGNALS",
+           "reason"]
+
+#: The signals that end a run, with the ``reason`` that ``run.json`` records.
+SIGNALS = {signal.SIGINT: "SIGINT (Ctrl-C)", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
+
+
+class Interrupted(BaseException):
+    """Raised in the main thread by a signal of :data:`SIGNALS` (a ``BaseException``, like
+    ``KeyboardInterrupt``, so that ``except Exception`` does not swallow it)."""
+
+    def __init__(self, signum: int):
+        super().__init__(reason(signum))
+        self.signum = int(signum)
+
+    @property
+    def exit_status(self) -> int:
+        """``128 + signal``: 130 (SIGINT), 143 (SIGTERM), 129 (SIGHUP)."""
+        return 128 + self.signum
+
+    @property
+    def reason(self) -> str:
+        return reason(self.signum)
+
+
+def reason(signum: int) -> str:
+    """What ``run.json`` records for signal ``signum``."""
+    try:
+        return SIGNALS.get(signum) or signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
+class _State:
+    depth = 0  # nesting of deferred()
+    pending = None  # the first signal received
+    raised = False  # Interrupted was raised once already
+
+
+_state = _State()
+
+
+def _handler(signum, frame):  # noqa: ARG001 - signal API
+    if _state.pending is None:
+        _state.pending = signum
+    if _state.depth or _state.raised:
+        return
+    _state.raised = True
+    raise Interrupted(signum)
+
+
+def check() -> None:
+    """Raise the recorded signal now (outside :func:`deferred`; at most once)."""
+    if _state.pending is not None and not _state.depth and not _state.raised:
+        _state.raised = True
+        raise Interrupted(_state.pending)
+
+
+@contextlib.contextmanager
+def deferred(raise_after: bool = True):
+    """Hold the signals for the duration of the block (module docstring).
+
+    ``raise_after=False``: a signal received inside is only recorded (the caller is
+    already ending the run).
+    """
+    _state.depth += 1
+    try:
+        yield
+    finally:
+        _state.depth -= 1
+    if raise_after:
+        check()
+
+
+@contextlib.contextmanager
+def signals_end_the_run():
+    """Install the handlers of :data:`SIGNALS` for the block; restore the previous ones after.
+
+    Does nothing outside the main thread (``signal.signal`` works only there).
+    """
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in SIGNALS:
+            try:
+                old = signal.getsignal(sig)
+                if old is signal.SIG_IGN:
+                    continue
+                signal.signal(sig, _handler)
+                previous[sig] = old
+            except (ValueError, OSError):  # pragma: no cover - not the main interpreter
+                continue
+    _state.depth, _state.pending, _state.raised = 0, None, False
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            with contextlib.suppress(ValueError, OSError, TypeError):
+                signal.signal(sig, old if old is not None else signal.SIG_DFL)
+        _state.depth, _state.pending, _state.raised = 0, None, False
+
+
+def received() -> int | None:
+    """The first signal received inside :func:`signals_end_the_run` (``None``: none)."""
+    return _state.pending
+
+
+def bounded_call(fn, timeout_s, message: str):
+    """``fn()`` in the main thread; past ``timeout_s`` (or on a signal) a watcher thread writes
+    one line and ends the process (status 2, or 128 + signal): ``fn`` is a C++ call that
+    Python cannot interrupt, and that ends in an abort of its own."""
+    if timeout_s is None:
+        return fn()
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    try:
+        old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except ValueError:  # not the main thread: no signal wake-up, only the timeout
+        old_fd = None
+    done = threading.Event()
+
+    def watch():
+        deadline = time.monotonic() + float(timeout_s)
+        while not done.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                _say(f"jaxplat: error: {message}\n")
+                os._exit(2)
+            ready, _, _ = select.select([r], [], [], min(left, 0.5))
+            if ready and not done.is_set():
+                data = os.read(r, 16)
+                sigs = [b for b in data if b in SIGNALS]
+                if sigs:
+                    _say(f"jaxplat: {reason(sigs[0])} while joining the run; nothing was written\n")
+                    os._exit(128 + sigs[0])
+
+    t = threading.Thread(target=watch, name="jaxplat-join-watch", daemon=True)
+    t.start()
+    try:
+        return fn()
+    finally:
+        done.set()
+        if old_fd is not None:
+            signal.set_wakeup_fd(old_fd)
+        t.join(timeout=2.0)
+        os.close(r)
+        os.close(w)
+
+
+def _say(text: str) -> None:
+    try:
+        sys.stderr.write(text)
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
