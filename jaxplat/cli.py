@@ -167,7 +167,7 @@ def cmd_modal(args) -> int:
             "paper_ansys_hz": list(PAPER_TABLE3_ANSYS),
             "paper_equation_hz": list(PAPER_TABLE3_EQUATION),
         }
-        print(json.dumps(out))
+        print(json.dumps(out, allow_nan=False))
         return 0
     print(f"Modal analysis: {m.cmap.n_dof} DOF (n_sub = {design.n_sub}); paper: Table 3")
     head = f"{'mode':>4}  {'kind':<10}  {'paper kind':<10}  {'ANSYS':>8}  {'paper eq.':>9}  {'jaxplat':>10}  {'rel. err.':>10}"
@@ -260,7 +260,7 @@ def cmd_config(args) -> int:
 
         print(schema_table(kind_of(cfg) if args.experiment else None))
         return 0
-    print(json.dumps(resolved_config(cfg), indent=1))
+    print(json.dumps(resolved_config(cfg), indent=1, allow_nan=False))
     return 0
 
 
@@ -340,8 +340,11 @@ def _finish_run(rd: RunDirectory, run: dict, status: str, result, t0: float) -> 
     if status == "ok" and isinstance(result, dict):
         try:
             run["result"] = json.loads(json.dumps(io_strict(result, name="result"), allow_nan=False))
-        except (TypeError, ValueError):
-            pass
+        except (TypeError, ValueError):  # undefined entries: the summary as written (nulls and reasons)
+            try:
+                run["result"] = json.loads((rd.stage / "summary.json").read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                pass
     try:
         rd.write_json("run.json", run)
         where = rd.commit(status)

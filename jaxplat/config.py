@@ -54,6 +54,7 @@ import dataclasses
 import difflib
 import json
 import re
+import stat
 from importlib import resources
 from pathlib import Path
 
@@ -263,26 +264,22 @@ def load_config(name_or_path) -> dict:
         cfg = parse_config(_builtin_text(stem), source)
     else:
         source = spec
-        if not path.exists():
-            builtins = ", ".join(BUILTIN_EXPERIMENTS)
-            raise ConfigError(f"{spec}: no such file (and not a built-in experiment: {builtins})")
-        if path.is_dir():
-            raise ConfigError(f"{spec}: is a directory, expected a TOML file")
-        try:
-            raw = path.read_bytes()
-        except OSError as e:
-            raise ConfigError(f"{spec}: cannot read: {e.strerror or e}") from None
+        raw = _read_config_file(path, spec)
         try:
             text = raw.decode("utf-8")
         except UnicodeDecodeError:
             raise ConfigError(f"{spec}: not a valid TOML file: not UTF-8 text") from None
         if path.suffix == ".json":
             try:
-                cfg = json.loads(text)
+                cfg = json.loads(text, object_pairs_hook=_json_object(spec), parse_constant=_json_constant(spec))
             except json.JSONDecodeError as e:
                 raise ConfigError(f"{spec}: not a valid JSON file: {e}") from None
             except RecursionError:
                 raise ConfigError(f"{spec}: not a valid configuration: nested too deeply") from None
+            except ConfigError:
+                raise
+            except ValueError as e:  # e.g. an integer of 5000 digits
+                raise ConfigError(f"{spec}: not a valid configuration: {str(e).split(';')[0]}") from None
             validate_config(cfg, source)
         else:
             cfg = parse_config(text, source)
@@ -290,6 +287,62 @@ def load_config(name_or_path) -> dict:
     if isinstance(cfg["experiment"], dict):
         cfg["experiment"].setdefault("name", stem)
     return cfg
+
+
+#: Largest configuration file read (a TOML or JSON configuration is a few kB).
+MAX_CONFIG_BYTES = 16 << 20
+
+
+def _read_config_file(path: Path, spec: str) -> bytes:
+    """The bytes of a configuration file: a regular file of at most :data:`MAX_CONFIG_BYTES`
+    (a device, a FIFO or a socket would never end, or never start)."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        builtins = ", ".join(BUILTIN_EXPERIMENTS)
+        raise ConfigError(f"{spec}: no such file (and not a built-in experiment: {builtins})") from None
+    except OSError as e:
+        raise ConfigError(f"{spec}: cannot read: {e.strerror or e}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ConfigError(f"{spec}: is a directory, expected a TOML file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
+                or stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise ConfigError(f"{spec}: is {kind}, expected a TOML file (a regular file)")
+    if st.st_size > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{spec}: {st.st_size} bytes is too large for a configuration file (at most "
+                          f"{MAX_CONFIG_BYTES >> 20} MiB)")
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+    except OSError as e:
+        raise ConfigError(f"{spec}: cannot read: {e.strerror or e}") from None
+    if len(raw) > MAX_CONFIG_BYTES:  # grew while being read
+        raise ConfigError(f"{spec}: too large for a configuration file (at most {MAX_CONFIG_BYTES >> 20} MiB)")
+    return raw
+
+
+def _json_object(spec: str):
+    """``object_pairs_hook`` refusing duplicate keys (TOML refuses them; JSON would keep the last)."""
+
+    def hook(pairs):
+        out = {}
+        for k, v in pairs:
+            if k in out:
+                raise ConfigError(f"{spec}: not a valid configuration: key {k!r} is given twice in one object")
+            out[k] = v
+        return out
+
+    return hook
+
+
+def _json_constant(spec: str):
+    """``parse_constant`` refusing ``NaN``, ``Infinity`` and ``-Infinity`` (not JSON)."""
+
+    def refuse(name):
+        raise ConfigError(f"{spec}: not a valid JSON file: {name} is not a JSON value")
+
+    return refuse
 
 
 _KEY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*(\.[A-Za-z_][A-Za-z0-9_\-]*)*$")
@@ -488,6 +541,13 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
         i = int(np.argmin(np.where(np.isfinite(L), L, -1.0)))
         raise ConfigError(f"{source}: design.geometry: element {i + 1} has length {L[i]:.3g} m (at least 1e-5 m "
                           "needed): the geometry collapses (check radius, fold_angle and the segment lengths)")
+    from .clearance import hard_clearance
+
+    clr = hard_clearance(design, xyz)
+    if not clr > 0:
+        raise ConfigError(f"{source}: design.geometry / design.sections: neighbouring folded beams overlap (beam "
+                          f"clearance {clr * 1e3:.3g} mm; jaxplat.clearance): check radius, fold_angle, the "
+                          "horizontal lengths and the section sizes")
     return design
 
 

@@ -403,6 +403,13 @@ def check_sampling(plant: Plant, tau, N: int, *, rtol: float = 1e-6, rank_rtol: 
         raise SamplingError(f"N must be a positive integer, got N={N!r}")
     N = int(N)
     rep = pathological_sampling(plant.A, tau, rtol)
+    if rep.pathological and rep.pairs[0][2] == 0:  # no aliasing: e^{lambda tau} equal to rounding
+        i, j, _ = rep.pairs[0]
+        raise SamplingError(
+            f"tau={tau:.6g} s is too short for this plant: the sampled eigenvalues exp(lambda tau) of "
+            f"{rep.eigvals[i]:.6g} and {rep.eigvals[j]:.6g} are equal to rounding (max |lambda| tau = "
+            f"{float(np.max(np.abs(rep.eigvals))) * tau:.3g}); choose a longer tau"
+        )
     if rep.pathological:
         i, j, k = rep.pairs[0]
         raise SamplingError(

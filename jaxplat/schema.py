@@ -142,15 +142,16 @@ BASE: dict[str, Field] = {
     "design.damping.modal_zeta": Field("array", None, shape=(), lo=0.0, hi=1.0, lo_open=True, hi_open=True,
                                        doc="modal damping ratio of every mode (model = modal)"),
     # -- controller
-    "controller.tau": Field("float", "auto", lo=0.0, lo_open=True, auto=True, unit="s",
-                            doc="output sampling period tau"),
+    "controller.tau": Field("float", "auto", lo=1e-9, auto=True, unit="s",
+                            doc="output sampling period tau (>= 1 ns: shorter periods leave exp(A tau) within "
+                                "1e-5 of I for this structure and the sampled-data algebra loses its digits)"),
     "controller.N": Field("int", "auto", lo=1, hi=64, auto=True, doc="sub-intervals per tau (>= controllability index)"),
     "controller.Q": Field("float", 1e12, lo=0.0, lo_open=True, doc="state weight: Q = value * I (paper: 1e12)"),
     "controller.R": Field("float", 0.5, lo=0.0, lo_open=True, doc="input weight: R = value * I (paper: 0.5)"),
     "controller.steps": Field("int", 300, lo=0, hi=1_000_000, doc="gradient steps of the POF design"),
     "controller.learning_rate": Field("float", 0.02, lo=0.0, lo_open=True, doc="learning rate of the POF design"),
     "controller.n_modes": Field("int", 6, lo=1, hi=200, doc="retained modes of the reduced plant"),
-    "controller.samples_per_period": Field("float", 40.0, lo=2.0, lo_open=True,
+    "controller.samples_per_period": Field("float", 40.0, lo=2.0, lo_open=True, hi=1e4,
                                            doc='tau = "auto": output samples per period of the fastest retained mode'),
     "controller.voltage_limit": Field("float", 50.0, lo=0.0, lo_open=True, unit="V",
                                       doc="actuator voltage limit (paper: 50 V)"),
@@ -194,12 +195,23 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def _check_range(fld: Field, x: float) -> str | None:
+def _check_range(fld: Field, x) -> str | None:
+    # x may be a Python int of any size: int/float comparisons are exact, never overflow
     if fld.lo is not None and (x < fld.lo or (fld.lo_open and x == fld.lo)):
         return f"must be {fld.range_text()}"
     if fld.hi is not None and (x > fld.hi or (fld.hi_open and x == fld.hi)):
         return f"must be {fld.range_text()}"
     return None
+
+
+def _too_large(x) -> bool:
+    """An integer that no float64 can hold (``float(x)`` would raise OverflowError)."""
+    if isinstance(x, int) and not isinstance(x, bool):
+        try:
+            float(x)
+        except OverflowError:
+            return True
+    return False
 
 
 def _numeric_leaves(v):
@@ -230,6 +242,8 @@ def as_array(fld: Field, key: str, value, source) -> np.ndarray:
     for x in _numeric_leaves(value):
         if not _is_number(x):
             raise bad_value(source, key, value, f"expected {fld.describe()}, found {type(x).__name__} {format_value(x)}")
+        if _too_large(x):
+            raise bad_value(source, key, value, "an integer too large for a float (at most about 1.8e308)")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except ValueError:
@@ -283,11 +297,13 @@ def check_value(fld: Field, key: str, value, source):
     elif kind == "float":
         if not _is_number(value):
             raise bad_value(source, key, value, f"expected {fld.describe()}")
+        if _too_large(value):
+            raise bad_value(source, key, value, "an integer too large for a float (at most about 1.8e308)")
         if not math.isfinite(value):
             raise bad_value(source, key, value, "must be finite (no nan or inf)")
     else:  # pragma: no cover - schema error
         raise ValueError(f"schema: unknown field kind {kind!r} for {key}")
-    msg = _check_range(fld, float(value))
+    msg = _check_range(fld, value)
     if msg:
         raise bad_value(source, key, value, msg)
     return value

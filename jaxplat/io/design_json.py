@@ -11,7 +11,7 @@ import numpy as np
 from .. import design as dmod
 from ..design import Design, validate_design
 from ..errors import ConfigError
-from .files import write_text
+from .files import strict_json, write_text
 
 __all__ = ["DESIGN_SCHEMA_VERSION", "design_to_dict", "design_from_dict", "save_design", "load_design"]
 
@@ -129,7 +129,7 @@ def _resolve_type(name: str):
 
 def save_design(design, path) -> Path:
     """Write ``design.json`` (:func:`design_to_dict`)."""
-    return write_text(path, json.dumps(design_to_dict(design), indent=1) + "\n")
+    return write_text(path, json.dumps(strict_json(design_to_dict(design), name="design"), indent=1, allow_nan=False) + "\n")
 
 
 def load_design(path, dtype=None):

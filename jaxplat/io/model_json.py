@@ -12,7 +12,7 @@ from ..errors import ConfigError
 from ..frame import element_data, section_data
 from ..modal import checked_modes, classify_modes
 from .design_json import design_to_dict
-from .files import as_float, generator_version, write_text
+from .files import as_float, generator_version, strict_json, write_text
 
 __all__ = ["SCHEMA_VERSION", "SECTION_KEYS", "TIMOSHENKO_KEYS", "COVER_TOL", "model_dict", "export_json", "load_model_json",
            "uniform_pieces"]
@@ -114,7 +114,7 @@ def model_dict(design, n_modes: int = 6, *, frequencies: bool = True) -> dict:
 
 def export_json(design, path, n_modes: int = 6) -> Path:
     """Write :func:`model_dict` to ``path`` (JSON).  Returns the path."""
-    return write_text(path, json.dumps(model_dict(design, n_modes), indent=1) + "\n")
+    return write_text(path, json.dumps(strict_json(model_dict(design, n_modes), name="model"), indent=1, allow_nan=False) + "\n")
 
 
 _REQUIRED_MODEL_KEYS = ("schema_version", "units", "nodes", "elements", "supports", "rigid_links",

@@ -25,6 +25,7 @@ import numpy as np
 from ..design import Design, paper_design
 from ..discrete import resolve_sampling, sample
 from ..disturbance import ShapingFilter, band_limit_filter, white_noise_intensity
+from ..errors import ConfigError
 from ..numerics import decay_rates, ks_max, soft_min
 from ..pof import closed_loop
 from ..statespace import reduced_plant
@@ -39,6 +40,7 @@ from .model import (
 )
 
 __all__ = ["CONSTRAINT_NAMES", "Limits", "Problem", "design_part", "control_part", "evaluate", "evaluate_jit",
+           "check_limits",
            "constraint_report", "exact_values", "paper_sampling", "make_problem", "decay_rates"]
 
 #: Constraint order in every vector ``g`` (``g <= 0`` is feasible; each normalised by its limit).
@@ -289,6 +291,24 @@ def paper_sampling(paper: Design, *, tau="auto", N="auto", n_modes: int = 6, sam
     return tau, N, jnp.asarray(W, dtype=dt)
 
 
+def check_limits(**limits) -> None:
+    """Every limit must be a finite number > 0: each normalised constraint divides by its
+    limit (``1 - f1 / f1_min``, ``v / voltage_limit - 1``, ...), so 0 would give an infinite
+    constraint that freezes the optimiser.  (A limit cannot be "turned off" by 0; a small
+    lower bound, or a large upper one, relaxes it.)
+
+    Raises:
+        ConfigError: naming the first bad limit and its value.
+    """
+    for name, v in limits.items():
+        try:
+            ok = bool(np.all(np.isfinite(v)) and np.all(np.asarray(v, dtype=np.float64) > 0))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ConfigError(f"{name} = {v!r}: must be a finite number > 0 (the constraint is normalised by it)")
+
+
 def make_problem(base: Design, *, objective: str = "base", n_modes: int = 14, stability_modes: int = 18,
                  tau="auto", N="auto", sampling_modes: int = 6, samples_per_period: float = 40.0,
                  rms: float = 1.0, f_max: float = 1000.0, load_factor: float = 20.0, voltage_limit: float = 50.0,
@@ -303,6 +323,9 @@ def make_problem(base: Design, *, objective: str = "base", n_modes: int = 14, st
     the paper run's shaping filter.  Limits in SI units; ``mass_ratio`` multiplies the
     paper design's platform mass; ``load_factor`` (g) the RWA mass.
     """
+    check_limits(voltage_limit=voltage_limit, field_limit=field_limit, deflection_limit=deflection_limit,
+                 allowable_stress=allowable_stress, mass_ratio=mass_ratio, f1_min=f1_min,
+                 decay_rate_min=decay_rate_min)
     paper = paper_design(base.n_sub, dtype=base.geometry.radius.dtype, beam_theory=base.beam_theory)
     tau, N, W = paper_sampling(paper, tau=tau, N=N, n_modes=sampling_modes,
                                samples_per_period=samples_per_period, rms=rms, f_max=f_max)

@@ -58,6 +58,7 @@ from ..realistic import (
 from ..scatter import Scatter, sample_design
 from .model import STANDARD_GRAVITY, platform_mass, static_response
 from .params import Params, to_design
+from .problem import check_limits
 
 __all__ = ["ROBUST_CONSTRAINTS", "RobustLimits", "RobustProblem", "make_robust_problem", "ppf_theta",
            "controller_of", "sample_evaluate", "robust_evaluate", "full_plant_margins", "cvar", "realistic_design", "n_dof"]
@@ -338,6 +339,10 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str = "b
         raise ValueError(f"alpha must be in [0, 1), got {alpha!r}")
     if int(samples) < 1:
         raise ValueError(f"samples must be >= 1, got {samples!r}")
+    check_limits(voltage_limit=voltage_limit, field_limit=field_limit, deflection_limit=deflection_limit,
+                 allowable_stress=allowable_stress, pzt_stress_limit=pzt_stress_limit, mass_ratio=mass_ratio,
+                 f1_min=f1_min, clearance_min=clearance_min, decay_rate_min=decay_rate_min,
+                 decay_rate_2x_min=decay_rate_2x_min)
     base = realistic_design(base, modal_zeta, layout)
     dt = base.geometry.radius.dtype
     paper = realistic_design(paper_design(base.n_sub, dtype=dt, beam_theory=base.beam_theory), modal_zeta, layout)

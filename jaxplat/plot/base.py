@@ -456,8 +456,11 @@ def plot_history(history: dict, title: str | None = None, xlabel: str = "iterati
 
 
 def save(fig, path, dpi: int = 120) -> Path:
-    """Write ``fig`` as PNG to ``path`` (parent directories created).  Returns the path."""
+    """Write ``fig`` as PNG to ``path`` atomically (parent directories created; a symbolic
+    link is written through; :mod:`jaxplat.atomic`).  Returns the path."""
+    from ..atomic import replace_atomically
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi, format="png")
+    with replace_atomically(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
     return path

@@ -62,9 +62,12 @@ OPTIMIZE: dict[str, Field] = {
                                        doc="RWA centroid deflection limit under the launch load"),
     "optimize.mass_ratio": Field("float", 1.10, lo=0.0, lo_open=True,
                                  doc="platform mass limit as a multiple of the paper design's"),
-    "optimize.f1_min": Field("float", 40.0, lo=0.0, unit="Hz", doc="minimum first natural frequency"),
-    "optimize.decay_rate_min": Field("float", 5.0, lo=0.0, unit="1/s",
-                                     doc="minimum closed-loop decay rate, rho <= exp(-sigma_min tau)"),
+    "optimize.f1_min": Field("float", 40.0, lo=0.0, lo_open=True, unit="Hz",
+                             doc="minimum first natural frequency (> 0: the constraint is 1 - f1 / f1_min; a "
+                                 "small value relaxes it)"),
+    "optimize.decay_rate_min": Field("float", 5.0, lo=0.0, lo_open=True, unit="1/s",
+                                     doc="minimum closed-loop decay rate, rho <= exp(-sigma_min tau) (> 0: the "
+                                         "constraint is 1 - sigma / sigma_min)"),
     "optimize.pzt_stress_limit": Field("float", 50e6, lo=0.0, lo_open=True, unit="Pa",
                                        doc="PZT layer stress reported (not enforced) against this limit"),
     "optimize.gradient_check": Field("bool", True, doc="central-difference check of the final gradient"),
@@ -202,8 +205,8 @@ ROBUST: dict[str, Field] = {
     "robust.allowable_stress": _f(276e6, "aluminium von Mises stress at launch", "Pa"),
     "robust.pzt_stress_limit": _f(50e6, "PZT layer stress at launch (enforced)", "Pa"),
     "robust.mass_ratio": _f(1.10, "platform mass limit / the paper design's"),
-    "robust.f1_min": _f(40.0, "first natural frequency", "Hz", lo_open=False),
-    "robust.clearance_min": _f(2e-3, "beam-to-beam clearance", "m", lo_open=False),
+    "robust.f1_min": _f(40.0, "first natural frequency (> 0: the constraint is 1 - f1 / f1_min)", "Hz"),
+    "robust.clearance_min": _f(2e-3, "beam-to-beam clearance (> 0: the constraint is 1 - c / c_min)", "m"),
     "robust.decay_rate_min": _f(0.5, "closed-loop decay rate", "1/s"),
     "robust.decay_rate_2x_min": _f(1.5, "closed-loop decay rate at 2x the gains", "1/s"),
     "robust.full_plant_guard": Field("bool", False,
@@ -218,9 +221,9 @@ ROBUST: dict[str, Field] = {
     "robust.gradient_check": Field("bool", True, doc="finite-difference check of the final gradient"),
     "robust.gradient_check_samples": Field("int", 2, lo=1, hi=64, doc="samples in the gradient check"),
     "robust.pareto": Field("bool", False, doc="Pareto fronts: attenuation vs voltage and vs mass limit"),
-    "robust.pareto_voltages": Field("array", [12.5, 25.0, 50.0, 100.0], shape=(4,), lo=0.0, unit="V",
+    "robust.pareto_voltages": Field("array", [12.5, 25.0, 50.0, 100.0], shape=(4,), lo=0.0, lo_open=True, unit="V",
                                     doc="voltage limits of the Pareto front"),
-    "robust.pareto_mass_ratios": Field("array", [0.85, 1.0, 1.1, 1.3], shape=(4,), lo=0.0,
+    "robust.pareto_mass_ratios": Field("array", [0.85, 1.0, 1.1, 1.3], shape=(4,), lo=0.0, lo_open=True,
                                        doc="mass limits of the Pareto front (x the paper design's)"),
     "robust.pareto_steps": Field("int", 20, lo=1, doc="Adam steps per Pareto point (warm start)"),
     "robust.pareto_samples": Field("int", 4, lo=1, hi=1024, doc="samples per step on the Pareto front"),
@@ -241,11 +244,47 @@ FIELDS: dict[str, dict[str, Field]] = {"paper": {}, "optimize": OPTIMIZE, "monte
 ALIASES: dict[str, dict[str, str]] = {"optimize": {"optimize.voltage_limit": "controller.voltage_limit"}}
 
 
-def _rwa_checks(get):
-    if get("rwa.rpm_min") >= get("rwa.rpm_max"):
-        return f"rwa.rpm_min = {get('rwa.rpm_min'):g} must be below rwa.rpm_max = {get('rwa.rpm_max'):g}"
+#: Most output samples of one time simulation (``seconds / controller.tau``): the paper run's
+#: default is 7.9e3 (1 s at tau = 1.27e-4 s); 1e7 samples (tau = 1e-7 s) ran out of memory.
+MAX_SIM_SAMPLES = 1_000_000
+
+
+def _simulation_check(get, seconds_key: str):
+    """A message when an explicit ``controller.tau`` makes the time simulation of
+    ``seconds_key`` longer than :data:`MAX_SIM_SAMPLES` (the study checks ``tau = "auto"``)."""
+    tau, secs = get("controller.tau"), get(seconds_key)
+    if tau == "auto" or not secs:
+        return None
+    n = secs / tau
+    if n > MAX_SIM_SAMPLES:
+        return (f"controller.tau = {tau:g} s: the time simulation of {seconds_key} = {secs:g} s would take "
+                f"{n:.3g} output samples (at most {MAX_SIM_SAMPLES:.0e}): choose a longer tau or a shorter "
+                "simulation")
     return None
 
 
+def _rwa_checks(get):
+    if get("rwa.rpm_min") >= get("rwa.rpm_max"):
+        return f"rwa.rpm_min = {get('rwa.rpm_min'):g} must be below rwa.rpm_max = {get('rwa.rpm_max'):g}"
+    if get("rwa.wheel") == "imbalance" and get("rwa.Us_gcm") == 0 and get("rwa.Ud_gcm2") == 0:
+        return ("rwa.wheel = \"imbalance\" with rwa.Us_gcm = rwa.Ud_gcm2 = 0: the wheel exerts no force, every "
+                "attenuation would be 0/0; give an imbalance")
+    return _simulation_check(get, "rwa.check_seconds")
+
+
+def _outer_check(get, prefix: str):
+    steps, outer = get(f"{prefix}.steps"), get(f"{prefix}.outer")
+    if steps and outer > steps:
+        return (f"{prefix}.outer = {outer}: more outer iterations than {prefix}.steps = {steps} (each runs at "
+                "least one step)")
+    return None
+
+
+def _montecarlo_checks(get):
+    return _simulation_check(get, "montecarlo.sim_seconds") if get("montecarlo.sim_samples") else None
+
+
 #: Checks across keys of one kind: ``check(get) -> message | None`` (``get(key)`` reads a value).
-CROSS_CHECKS = {"rwa": _rwa_checks}
+CROSS_CHECKS = {"rwa": _rwa_checks, "paper": lambda get: _simulation_check(get, "disturbance.duration"),
+                "montecarlo": _montecarlo_checks, "optimize": lambda get: _outer_check(get, "optimize"),
+                "robust": lambda get: _outer_check(get, "robust")}

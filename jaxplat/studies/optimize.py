@@ -7,7 +7,6 @@ every output.
 from __future__ import annotations
 
 import functools
-import json
 import logging
 import time
 from pathlib import Path
@@ -44,7 +43,7 @@ from ..paper import paper_problem, voltage_limited_design
 from ..pof import closed_loop, dvf_gains
 from ..response import attenuation_db, pof_frf
 from ..statespace import reduced_plant
-from .common import write_json
+from .common import history_undefined, write_json
 from .fields import FIELDS as _ALL_FIELDS
 
 __all__ = ["FIELDS", "run", "problem_from_config"]
@@ -297,7 +296,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     io.save_statespace(out / "plant_full.npz", full.plant, noise_psd=np.asarray(prob.W))
     io.save_npz(out / "controller.npz", K=np.asarray(res.K), K_initial=np.asarray(res.K0),
                 tau=np.asarray(prob.tau), N=np.asarray(prob.N))
-    io.write_text(out / "history.json", json.dumps(res.history))
+    write_json(out / "history.json", res.history, indent=None, undefined=history_undefined(res.history))
     if get("output.plots"):
         t0 = time.perf_counter()
         _figures(out, prob, res, res.history, get("output.dpi"), pareto_res)

@@ -46,7 +46,7 @@ from ..paper import (
 from ..pof import best_dvf_gain, state_feedback_lqr
 from ..response import attenuation_db, pof_frf, steady_state_covariance
 from ..statespace import Plant
-from .common import problem_from_config, write_json
+from .common import check_simulation_length, problem_from_config, write_json
 from .fields import FIELDS as _ALL_FIELDS
 
 __all__ = ["FIELDS", "run"]
@@ -102,6 +102,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
 
     _, prob = problem_from_config(cfg, design)
     log.info("tau = %.4g s, N = %d", prob.tau, prob.N)
+    check_simulation_length(get("disturbance.duration"), prob.tau, "disturbance.duration")
     steps, lr = get("controller.steps"), get("controller.learning_rate")
     res = paper_pof_design(prob, 1.0, steps, lr)
     K = res.K

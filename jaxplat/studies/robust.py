@@ -52,7 +52,7 @@ from ..optim.robust_check import constraint_table, gradient_check, statistics, v
 from ..realistic import realistic_design
 from ..scatter import Scatter
 from ..statespace import reduced_plant
-from .common import write_json
+from .common import history_undefined, write_json
 from .fields import FIELDS as _ALL_FIELDS
 from .montecarlo import scatter_from_config
 
@@ -267,7 +267,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     io.save_npz(out / "controller.npz", **controller_arrays(comp), delay_steps=np.asarray(prob.delay_steps),
                 N=np.asarray(prob.N))
     io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
-    io.write_text(out / "history.json", json.dumps(res.history))
+    write_json(out / "history.json", res.history, indent=None, undefined=history_undefined(res.history))
     if get("output.plots"):
         t0 = time.perf_counter()
         dpi = int(get("output.dpi"))

@@ -34,10 +34,10 @@ from ..rwa import (
     sweep,
     wheel_plant,
 )
-from .common import paper_controller, problem_from_config, write_json
+from .common import check_simulation_length, paper_controller, problem_from_config, write_json
 from .fields import FIELDS as _ALL_FIELDS
 
-__all__ = ["FIELDS", "run", "wheel_from_config"]
+__all__ = ["FIELDS", "run", "wheel_from_config", "attenuation"]
 
 #: The ``[rwa]`` keys (with their defaults).
 FIELDS = _ALL_FIELDS["rwa"]
@@ -69,6 +69,40 @@ def _summary_block(sw, prefix):
     }
 
 
+def attenuation(rms_open, rms_closed, rpm) -> tuple[dict, dict]:
+    """Attenuation (dB) of each output group per speed, and the reason of every undefined one.
+
+    Args:
+        rms_open, rms_closed: (n_rpm, n_outputs) RMS over the sweep.
+        rpm: (n_rpm,) speeds.
+
+    Returns:
+        ``({group: (n_rpm,) dB, NaN where undefined}, {"attenuation_db.GROUP[i]": reason})``:
+        the attenuation ``20 log10(open / closed)`` is undefined where an RMS is 0 (at
+        0 rpm the wheel exerts no force, so both are 0); ``summary.json`` writes those
+        entries as ``null`` and lists them under ``undefined``.
+    """
+    att, undefined = {}, {}
+    for name, sl in (("sensor_rss", SENSORS), ("rwa_translation_rss", slice(8, 11)), ("base_force_rss", BASE_FORCE)):
+        o, c = rss(rms_open, sl), rss(rms_closed, sl)
+        ok = (o > 0) & (c > 0) & np.isfinite(o) & np.isfinite(c)
+        db = np.full(o.shape, np.nan)
+        db[ok] = 20 * np.log10(o[ok] / c[ok])
+        for i in np.flatnonzero(~ok):
+            if o[i] == 0 and c[i] == 0:
+                why = (f"{float(rpm[i]):g} rpm: no wheel disturbance, open- and closed-loop RMS both 0 (0/0)"
+                       if float(rpm[i]) == 0 else f"{float(rpm[i]):g} rpm: open- and closed-loop RMS both 0 (0/0)")
+            elif c[i] == 0:
+                why = f"{float(rpm[i]):g} rpm: closed-loop RMS 0 (attenuation infinite)"
+            elif o[i] == 0:
+                why = f"{float(rpm[i]):g} rpm: open-loop RMS 0 (attenuation minus infinity)"
+            else:
+                why = f"{float(rpm[i]):g} rpm: non-finite RMS (open {float(o[i])}, closed {float(c[i])})"
+            undefined[f"attenuation_db.{name}[{i}]"] = why
+        att[name] = db
+    return att, undefined
+
+
 def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     """``jaxplat run rwa``: wheel-speed sweep open vs closed loop with the paper's POF design.
 
@@ -89,6 +123,8 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
     wd.phase("nominal problem")
     log.info("rwa: building the nominal problem and designing the POF controller")
     _, prob = problem_from_config(cfg, design)
+    if float(_get(cfg, "rwa.check_seconds")) > 0:
+        check_simulation_length(_get(cfg, "rwa.check_seconds"), prob.tau, "rwa.check_seconds")
     res = paper_controller(cfg, prob)
     K = res.K
     wd.phase("sweep")
@@ -116,13 +152,7 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
     for name, key in (("sensor_rss_v", "sensor_rss_v"), ("rwa_translation_rss_m", "rwa_translation_rss_m"),
                       ("base_force_rss_n", "base_force_rss_n")):
         worst_case[name] = dict(open=worst(blk_o["open_" + key]), closed=worst(blk_c["closed_" + key]))
-    att = {}
-    for name, sl in (("sensor_rss", SENSORS), ("rwa_translation_rss", slice(8, 11)), ("base_force_rss", BASE_FORCE)):
-        o, c = rss(sw_o["rms"], sl), rss(sw_c["rms"], sl)
-        ok = (o > 0) & (c > 0)
-        db = np.full(o.shape, np.nan)
-        db[ok] = 20 * np.log10(o[ok] / c[ok])
-        att[name] = db
+    att, undefined = attenuation(sw_o["rms"], sw_c["rms"], rpm)
     # time-simulation check at one speed
     check = None
     secs = float(_get(cfg, "rwa.check_seconds"))
@@ -153,7 +183,7 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
         rpm=rpm.tolist(),
         output_labels=list(OUTPUT_LABELS),
         **blk_o, **blk_c,
-        attenuation_db=dict((k, [None if not np.isfinite(x) else float(x) for x in v]) for k, v in att.items()),
+        attenuation_db={k: v.tolist() for k, v in att.items()},
         worst_case_speed=worst_case,
         closed_actuator_rms_v=sw_c["voltage_rms"].tolist(),
         closed_actuator_peak_bound_v=sw_c["voltage_peak_bound"].tolist(),
@@ -185,7 +215,7 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
             "RWA centroid translation": (rss(sw_o["rms"], slice(8, 11)), rss(sw_c["rms"], slice(8, 11)), "m"),
             "force transmitted to the base": (rss(sw_o["rms"], BASE_FORCE), rss(sw_c["rms"], BASE_FORCE), "N"),
         }), out / "sweep_rms.png", dpi)
-    write_json(out / "summary.json", summary, indent=1)
+    write_json(out / "summary.json", summary, indent=1, undefined=undefined)
     if not quiet:
         wc = worst_case["sensor_rss_v"]
         log.info("rwa: worst sensor speed open %.0f rpm, closed %.0f rpm", wc["open"]["rpm"], wc["closed"]["rpm"])
