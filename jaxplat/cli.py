@@ -28,6 +28,7 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -304,9 +305,9 @@ def cmd_run(args) -> int:
         log.info("running %s experiment %r -> %s", kind, run["experiment"]["name"], args.out)
         result = runner(resolved, rd.stage, quiet=bool(args.quiet))
         status = "ok"
-    except Interrupted as e:
+    except (Interrupted, KeyboardInterrupt) as e:
         status = "interrupted"
-        run["reason"] = e.reason
+        run["reason"] = e.reason if isinstance(e, Interrupted) else interrupts.reason(signal.SIGINT)
         raise
     except BaseException as e:
         if rd is not None and isinstance(e, OSError):  # name the file as the user will find it

@@ -84,14 +84,19 @@ def max_local_devices() -> int:
     return max(16, DEVICES_PER_CORE * (os.cpu_count() or 1))
 
 
+def _is_ip(host: str) -> bool:
+    try:
+        ipaddress.ip_address(host)
+        return True
+    except ValueError:
+        return False
+
+
 def _host(prefix: str, coordinator, host: str) -> str:
     """``host`` if it is an IP address or a valid DNS name (RFC 1123), else a ConfigError."""
     opt = _name(prefix, "coordinator")
-    try:
-        ipaddress.ip_address(host)
+    if _is_ip(host):
         return host
-    except ValueError:
-        pass
     if ":" in host:
         raise ConfigError(f"{opt} {coordinator!r}: {host!r} is neither a host name nor an IP address (an IPv6 "
                           "address goes in brackets: [addr]:PORT)")
@@ -139,6 +144,9 @@ def process_group(coordinator=None, num_processes=None, process_id=None, local_d
     host = host[1:-1] if bracketed else host
     if not sep or not host:
         raise ConfigError(f"{_name(prefix, 'coordinator')} {coordinator!r}: must be HOST:PORT")
+    if ":" in host and not bracketed and _is_ip(host):
+        raise ConfigError(f"{_name(prefix, 'coordinator')} {coordinator!r}: an IPv6 address goes in brackets, "
+                          "[addr]:PORT (without them the port is ambiguous)")
     host = _host(prefix, coordinator, host)
     if bracketed and ":" not in host:
         raise ConfigError(f"{_name(prefix, 'coordinator')} {coordinator!r}: brackets are only for IPv6 "

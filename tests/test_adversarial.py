@@ -68,7 +68,7 @@ BAD = [
     (["modal", "--n-modes", "-1"], "--n-modes -1"),
     (["modal", "--n-sub", "0"], "design.n_sub"),
     (["modal", "--n-sub", "1000"], "design.n_sub"),
-    (["modal", "--set", "design.sections.thickness=1e9"], "non-finite"),
+    (["modal", "--set", "design.sections.thickness=1e9"], "beams overlap"),  # 1e9 m sections
     (["modal", "--json", "--set", "design.aluminium.E=1e308"], "non-finite"),
     (["modal", "--n-modes", "abc"], "--n-modes"),
     (["export", "apdl", "--out", "OUT/x.inp", "--n-modes", "-3"], "n_modes"),

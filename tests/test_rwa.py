@@ -147,6 +147,11 @@ def test_run_rwa_cli(tmp_path):
               "closed_actuator_rms_v", "closed_actuator_worst"):
         assert k in s
     assert s["time_simulation_check"]["closed"]["max_rel_error"] < 1e-8
+    # rpm_min = 0: no wheel force, the attenuation is 0/0 -- null, with its reason (issue 23)
+    for k, v in s["attenuation_db"].items():
+        assert v[0] is None and "0 rpm" in s["undefined"][f"attenuation_db.{k}[0]"]
+        assert all(x is not None for x in v[1:])
+    assert json.loads((out / "run.json").read_text())["result"]["undefined"] == s["undefined"]
     assert s["worst_case_speed"]["sensor_rss_v"]["open"]["rpm"] == pytest.approx(2750.0)  # rock-mode crossing
     for png in ("waterfall.png", "waterfall_base_force.png", "campbell.png", "sweep_rms.png"):
         assert (out / png).stat().st_size > 1000

@@ -46,7 +46,8 @@ OPTIMIZE: dict[str, Field] = {
                                       doc="decay-rate constraint on the truncations 6, 10, 14, ... up to this "
                                           "many modes (robustness to spillover)"),
     "optimize.steps": Field("int", 900, lo=0, doc="Adam steps in total (split over the outer iterations)"),
-    "optimize.outer": Field("int", 6, lo=1, doc="augmented-Lagrangian outer iterations"),
+    "optimize.outer": Field("int", 6, lo=1, hi=1000, doc="augmented-Lagrangian outer iterations (each runs at "
+                                                          "least one step)"),
     "optimize.learning_rate": Field("float", 0.05, lo=0.0, lo_open=True,
                                     doc="peak Adam learning rate (unconstrained parameters, cosine decay)"),
     "optimize.lbfgs_steps": Field("int", 0, lo=0, doc="L-BFGS polishing steps on the final merit (0: off)"),
@@ -192,7 +193,7 @@ ROBUST: dict[str, Field] = {
     "robust.ppf_f_hz": _f(200.0, "initial PPF filter frequency", "Hz"),
     "robust.ppf_zeta": _f(0.7, "initial PPF filter damping"),
     "robust.steps": Field("int", 120, lo=0, doc="most Adam steps (split over at most robust.outer subproblems)"),
-    "robust.outer": Field("int", 6, lo=1, doc="most augmented-Lagrangian outer iterations"),
+    "robust.outer": Field("int", 6, lo=1, hi=1000, doc="most augmented-Lagrangian outer iterations"),
     "robust.stop_tol_db": _f(0.1, "stop when a feasible subproblem gains less than this", "dB", lo=0.0,
                              lo_open=False),
     "robust.learning_rate": _f(0.05, "Adam learning rate (unconstrained parameters)"),
@@ -272,13 +273,6 @@ def _rwa_checks(get):
     return _simulation_check(get, "rwa.check_seconds")
 
 
-def _outer_check(get, prefix: str):
-    steps, outer = get(f"{prefix}.steps"), get(f"{prefix}.outer")
-    if steps and outer > steps:
-        return (f"{prefix}.outer = {outer}: more outer iterations than {prefix}.steps = {steps} (each runs at "
-                "least one step)")
-    return None
-
 
 def _montecarlo_checks(get):
     return _simulation_check(get, "montecarlo.sim_seconds") if get("montecarlo.sim_samples") else None
@@ -286,5 +280,4 @@ def _montecarlo_checks(get):
 
 #: Checks across keys of one kind: ``check(get) -> message | None`` (``get(key)`` reads a value).
 CROSS_CHECKS = {"rwa": _rwa_checks, "paper": lambda get: _simulation_check(get, "disturbance.duration"),
-                "montecarlo": _montecarlo_checks, "optimize": lambda get: _outer_check(get, "optimize"),
-                "robust": lambda get: _outer_check(get, "robust")}
+                "montecarlo": _montecarlo_checks}
