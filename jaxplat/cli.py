@@ -399,15 +399,6 @@ def _join_processes(args):
     return group, given
 
 
-def _say(text: str) -> None:
-    """Write to stderr, ignoring a closed terminal (SIGHUP) or pipe."""
-    try:
-        sys.stderr.write(text)
-        sys.stderr.flush()
-    except (OSError, ValueError):
-        pass
-
-
 def _run_as_helper(runner, cfg, args, group) -> int:
     """Process ``I > 0`` of a multi-process run: compute its share of the samples, write nothing.
 
@@ -535,9 +526,9 @@ def main(argv=None) -> int:
 
 def _interrupted(e: BaseException) -> int:
     if isinstance(e, Interrupted):
-        _say(f"jaxplat: {_SIGNAL_LINES.get(e.reason, e.reason)}\n")
+        interrupts.say(f"jaxplat: {_SIGNAL_LINES.get(e.reason, e.reason)}\n")
         return e.exit_status
-    _say("jaxplat: interrupted\n")
+    interrupts.say("jaxplat: interrupted\n")
     return 130
 
 
@@ -558,7 +549,7 @@ def _main(args) -> int:
     except (ConfigError, DesignError, NonFiniteError, UserError, OSError) as e:
         if getattr(args, "verbose", 0) or getattr(args, "debug", False):
             log.debug("traceback", exc_info=True)
-        _say(f"jaxplat: error: {_one_line(e)}\n")
+        interrupts.say(f"jaxplat: error: {_one_line(e)}\n")
         return 2
     except (Interrupted, KeyboardInterrupt) as e:
         return _interrupted(e)
@@ -567,7 +558,7 @@ def _main(args) -> int:
             import traceback
 
             traceback.print_exc()
-        _say(f"jaxplat: internal error: {type(e).__name__}: {_one_line(e)} "
+        interrupts.say(f"jaxplat: internal error: {type(e).__name__}: {_one_line(e)} "
              "(please report it; --debug shows the traceback)\n")
         return 1
 

@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 
-__all__ = ["Interrupted", "signals_end_the_run", "deferred", "check", "received", "bounded_call", "SIGNALS",
+__all__ = ["Interrupted", "signals_end_the_run", "deferred", "check", "received", "bounded_call", "say", "SIGNALS",
            "reason"]
 
 #: The signals that end a run, with the ``reason`` that ``run.json`` records.
@@ -155,14 +155,14 @@ def bounded_call(fn, timeout_s, message: str):
         while not done.is_set():
             left = deadline - time.monotonic()
             if left <= 0:
-                _say(f"jaxplat: error: {message}\n")
+                say(f"jaxplat: error: {message}\n")
                 os._exit(2)
             ready, _, _ = select.select([r], [], [], min(left, 0.5))
             if ready and not done.is_set():
                 data = os.read(r, 16)
                 sigs = [b for b in data if b in SIGNALS]
                 if sigs:
-                    _say(f"jaxplat: {reason(sigs[0])} while joining the run; nothing was written\n")
+                    say(f"jaxplat: {reason(sigs[0])} while joining the run; nothing was written\n")
                     os._exit(128 + sigs[0])
 
     t = threading.Thread(target=watch, name="jaxplat-join-watch", daemon=True)
@@ -178,7 +178,8 @@ def bounded_call(fn, timeout_s, message: str):
         os.close(w)
 
 
-def _say(text: str) -> None:
+def say(text: str) -> None:
+    """Write ``text`` to stderr, ignoring a closed terminal (SIGHUP) or pipe."""
     try:
         sys.stderr.write(text)
         sys.stderr.flush()

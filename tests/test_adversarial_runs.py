@@ -25,20 +25,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_adversarial import _one_line  # one error line, no traceback
 
 from jaxplat.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 BIG = "1" + "0" * 400  # an integer no float64 can hold
-
-
-def _one_line(err):
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1, err
-    assert lines[0].startswith("jaxplat: error: "), err
-    assert "Traceback" not in err
-    return lines[0]
 
 
 def _strict(text):
@@ -308,37 +301,25 @@ def test_signal_while_the_run_directory_is_made_waits_for_run_json(capsys, tmp_p
     assert json.loads((tmp_path / "o" / "run.json").read_text())["status"] == "interrupted"
 
 
-def test_a_second_signal_during_the_commit_is_ignored(capsys, tmp_path, monkeypatch):
+@pytest.mark.parametrize("interrupted", [True, False], ids=["second-signal", "after-a-finished-run"])
+def test_a_signal_during_the_commit_changes_nothing(capsys, tmp_path, monkeypatch, interrupted):
+    """A second signal while an interrupted run is recorded, or one after the run finished:
+    run.json keeps what happened, the commit completes."""
     from jaxplat import rundir
 
     real = rundir.RunDirectory.commit
 
     def commit(self, status):
-        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGINT if interrupted else signal.SIGTERM)
         time.sleep(0.2)
         return real(self, status)
 
     monkeypatch.setattr(rundir.RunDirectory, "commit", commit)
-    _fake(monkeypatch, "paper", _kills(signal.SIGTERM))
+    _fake(monkeypatch, "paper", _kills(signal.SIGTERM) if interrupted else _writes())
     rc, err = _run(capsys, "run", "paper", "--out", str(tmp_path / "o"), "-q")
-    assert rc == 143, err
-    assert json.loads((tmp_path / "o" / "run.json").read_text())["reason"] == "SIGTERM"
-
-
-def test_a_signal_after_a_finished_run_does_not_undo_it(capsys, tmp_path, monkeypatch):
-    from jaxplat import rundir
-
-    real = rundir.RunDirectory.commit
-
-    def commit(self, status):
-        os.kill(os.getpid(), signal.SIGTERM)
-        return real(self, status)
-
-    monkeypatch.setattr(rundir.RunDirectory, "commit", commit)
-    _fake(monkeypatch, "paper", _writes())
-    rc, err = _run(capsys, "run", "paper", "--out", str(tmp_path / "o"), "-q")
-    assert rc == 0, err
-    assert json.loads((tmp_path / "o" / "run.json").read_text())["status"] == "ok"
+    run = json.loads((tmp_path / "o" / "run.json").read_text())
+    assert (rc, run["status"], run.get("reason")) == ((143, "interrupted", "SIGTERM") if interrupted else
+                                                      (0, "ok", None)), err
 
 
 def test_an_ignored_sighup_stays_ignored(capsys, tmp_path, monkeypatch):
