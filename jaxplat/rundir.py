@@ -94,6 +94,24 @@ def _sha256(path: Path) -> str:
     return "sha256:" + h.hexdigest()
 
 
+def _reached(root: Path, rel: str, is_kind) -> Path | None:
+    """``root / rel`` when every folder on the way is a real folder (``lstat``: no symbolic
+    link) and the entry itself passes ``is_kind`` (``stat.S_ISREG``, ``stat.S_ISDIR``), else None."""
+    parts = safe_relative(rel)
+    if parts is None:
+        return None
+    p = root
+    for i, part in enumerate(parts.parts):
+        p = p / part
+        try:
+            mode = os.lstat(p).st_mode
+        except OSError:
+            return None
+        if not (is_kind if i == len(parts.parts) - 1 else stat.S_ISDIR)(mode):
+            return None
+    return p
+
+
 def _name_limits(d: Path) -> tuple[int, int]:
     try:
         return os.pathconf(d, "PC_NAME_MAX"), os.pathconf(d, "PC_PATH_MAX")
@@ -162,7 +180,11 @@ class RunDirectory:
                 raise ConfigError(f"{self._label}: appeared while being created; run again") from None
             except OSError as e:
                 raise ConfigError(f"{self._label}: cannot create the directory: {e.strerror or e}") from None
-        self.before = _snapshot(self.real)
+        try:
+            self.before = _snapshot(self.real)
+        except OSError as e:
+            self._undo_create()
+            raise ConfigError(f"{self._label}: cannot read the directory: {e.strerror or e}") from None
         if self.before and not overwrite:
             self._undo_create()
             raise ConfigError(f"{self._label}: directory is not empty; pass --overwrite to replace the run in it "
@@ -277,6 +299,7 @@ class RunDirectory:
                     else:
                         os.replace(dst, src)
             raise
+        self._prune_previous_dirs(real)
         shutil.rmtree(stage, ignore_errors=True)  # the staging directory: the trash and emptied folders
         return self.target
 
@@ -352,21 +375,8 @@ class RunDirectory:
         for rel, digest in sorted(self.previous.items()):
             if rel in keep or rel.split("/")[0] in changed:
                 continue
-            p = real
-            ok = True
-            parts = safe_relative(rel).parts
-            for i, part in enumerate(parts):
-                p = p / part
-                try:
-                    st = os.lstat(p)
-                except OSError:
-                    ok = False
-                    break
-                want = stat.S_ISREG if i == len(parts) - 1 else stat.S_ISDIR
-                if not want(st.st_mode):
-                    ok = False
-                    break
-            if not ok:
+            p = _reached(real, rel, stat.S_ISREG)
+            if p is None:
                 continue
             try:
                 if _sha256(p) != digest:
@@ -374,10 +384,12 @@ class RunDirectory:
             except OSError:
                 continue
             self._move(p, trash / f"{len(journal)}-{p.name}", journal)
-        # folders of the previous run that are now empty (never a non-empty one)
-        dirs = {str(PurePosixPath(rel).parent) for rel in self.previous if "/" in rel}
+
+    def _prune_previous_dirs(self, real: Path) -> None:
+        """Remove the folders of the previous run that are now empty (never a non-empty one)."""
+        dirs = {str(p) for rel in self.previous for p in PurePosixPath(rel).parents if str(p) != "."}
         for d in sorted(dirs, key=lambda x: -x.count("/")):
-            path = real / d
-            if path.is_dir() and not path.is_symlink() and not any(path.iterdir()):
+            path = _reached(real, d, stat.S_ISDIR)
+            if path is not None and not any(path.iterdir()):
                 with contextlib.suppress(OSError):
                     path.rmdir()

@@ -102,6 +102,26 @@ def test_overwrite_exploit_keeps_the_victim_dir_and_the_absolute_file(capsys, tm
     assert json.loads((out / "run.json").read_text())["status"] == "ok" and not _stages(out)
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_overwrite_exploit_on_a_real_rwa_run(capsys, tmp_path):
+    """The exploit verbatim, on the real study: ``jaxplat run rwa --out out --overwrite ...``."""
+    victim = tmp_path / "victim_dir"
+    victim.mkdir()
+    (victim / "data.txt").write_text("precious")
+    absf = tmp_path / "file.txt"
+    absf.write_text("also precious")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "run.json").write_text(json.dumps({"status": "ok", "files": ["../victim_dir", str(absf)]}))
+    rc, err = _run(capsys, "run", "rwa", "--out", str(out), "--overwrite", "-q", "--set", "rwa.n_rpm=3",
+                   "--set", "rwa.check_seconds=0", "--set", "output.plots=false", "--set", "controller.steps=2")
+    assert rc == 0, err
+    assert (victim / "data.txt").read_text() == "precious" and absf.read_text() == "also precious"
+    s = _strict((out / "summary.json").read_text())
+    assert s["attenuation_db"]["sensor_rss"][0] is None and "attenuation_db.sensor_rss[0]" in s["undefined"]
+
+
 def test_overwrite_with_files_dot_keeps_every_user_file(capsys, tmp_path, monkeypatch):
     out = tmp_path / "out"
     out.mkdir()
@@ -144,12 +164,14 @@ def test_overwrite_never_follows_links_out_of_out(capsys, tmp_path, monkeypatch)
     (out / "linkfile.png").symlink_to(outside / "x.txt")
     hard = out / "hard.txt"
     os.link(outside / "x.txt", hard)  # a hard link: removing it inside --out would not touch outside
+    (outside / "empty").mkdir()  # an empty folder outside: not pruned through the link
     (out / "run.json").write_text(json.dumps({"status": "ok", "checksums": {
-        "linkdir/x.txt": _sha(outside / "x.txt"), "linkfile.png": _sha(outside / "x.txt")}}))
+        "linkdir/x.txt": _sha(outside / "x.txt"), "linkfile.png": _sha(outside / "x.txt"),
+        "linkdir/empty/gone.txt": "sha256:0"}}))
     _fake(monkeypatch, "paper", _writes())
     rc, err = _run(capsys, "run", "paper", "--out", str(out), "-q", "--overwrite")
     assert rc == 0, err
-    assert (outside / "x.txt").read_text() == "outside"
+    assert (outside / "x.txt").read_text() == "outside" and (outside / "empty").is_dir()
     assert (out / "linkdir").is_symlink() and (out / "linkfile.png").is_symlink() and hard.exists()
 
 
