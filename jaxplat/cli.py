@@ -16,8 +16,8 @@ one line ``jaxplat: error: ...`` on stderr and exits with status 2.  Anything el
 an internal error: one line ``jaxplat: internal error: ...`` and status 1
 (``--debug`` prints the traceback).  SIGINT, SIGTERM and SIGHUP end a command with
 status 130, 143 and 129; ``jaxplat run`` first records the run as ``interrupted`` in
-``run.json`` (:mod:`jaxplat.interrupts`, :mod:`jaxplat.rundir`).  ``-q/--quiet`` silences progress messages,
-``-v/--verbose`` enables debug logging (logger ``"jaxplat"``).  The command line runs
+``run.json`` (:mod:`jaxplat.interrupts`, :mod:`jaxplat.rundir`).  ``-q/--quiet``
+silences progress messages, ``-v/--verbose`` enables debug logging (logger ``"jaxplat"``).  The command line runs
 in float64 (``jax_enable_x64`` is switched on in :func:`main`; the library itself
 never does) and ends a batched run that hangs (:func:`jaxplat.runtime.exit_on_hang`).
 """
@@ -306,10 +306,17 @@ def cmd_run(args) -> int:
         result = runner(resolved, rd.stage, quiet=bool(args.quiet))
         status = "ok"
     except (Interrupted, KeyboardInterrupt) as e:
+        interrupts.acknowledge()
         status = "interrupted"
         run["reason"] = e.reason if isinstance(e, Interrupted) else interrupts.reason(signal.SIGINT)
         raise
     except BaseException as e:
+        sig = interrupts.unacknowledged()
+        if sig is not None:  # the signal's exception was turned into this one (raised inside a callback)
+            interrupts.acknowledge()
+            status = "interrupted"
+            run["reason"] = interrupts.reason(sig)
+            raise Interrupted(sig) from e
         if rd is not None and isinstance(e, OSError):  # name the file as the user will find it
             e.filename = rd.where(e.filename) if e.filename else e.filename
             e.filename2 = rd.where(e.filename2) if e.filename2 else e.filename2
@@ -388,12 +395,12 @@ def _join_processes(args):
     if group is not None:
         distributed.check_coordinator(group)
     where = f"--coordinator {group.coordinator}: " if group is not None else "--local-devices: "
+    local = None if opts["local_devices"] is None else int(opts["local_devices"])
+    timeout_s = None if group is None else group.timeout_s
     try:
-        interrupts.bounded_call(lambda: distributed.join(group, local_devices=None if opts["local_devices"] is None
-                                          else int(opts["local_devices"])),
-                 None if group is None else group.timeout_s,
-                 f"{where}could not join the run: not every process joined within --join-timeout "
-                 f"{group.timeout_s if group is not None else 0} s")
+        interrupts.bounded_call(lambda: distributed.join(group, local_devices=local), timeout_s,
+                                f"{where}could not join the run: not every process joined within --join-timeout "
+                                f"{timeout_s} s")
     except Exception as e:  # coordinator unreachable, JAX already started
         raise UserError(f"{where}could not join the run: {type(e).__name__}: {_one_line(e)}") from e
     return group, given
@@ -513,6 +520,7 @@ def main(argv=None) -> int:
         try:
             code = _main(args)
         except (Interrupted, KeyboardInterrupt) as e:  # a signal while an error was being reported
+            interrupts.acknowledge()
             code = _interrupted(e)
         if argv is None and interrupts.received() is not None and code in (129, 130, 143):
             for stream in (sys.stdout, sys.stderr):
@@ -546,21 +554,30 @@ def _main(args) -> int:
     try:
         with exit_on_hang():
             return int(args.func(args) or 0)
-    except (ConfigError, DesignError, NonFiniteError, UserError, OSError) as e:
+    except BaseException as e:
+        return _report(e, args)
+
+
+def _report(e: BaseException, args) -> int:
+    """The exit status of a command that raised ``e``, after its one line on stderr."""
+    sig = interrupts.unacknowledged()
+    if isinstance(e, (Interrupted, KeyboardInterrupt)) or sig is not None:
+        interrupts.acknowledge()  # (a signal whose exception came back as another one counts as the signal)
+        return _interrupted(e if isinstance(e, (Interrupted, KeyboardInterrupt)) else Interrupted(sig))
+    if isinstance(e, (ConfigError, DesignError, NonFiniteError, UserError, OSError)):
         if getattr(args, "verbose", 0) or getattr(args, "debug", False):
             log.debug("traceback", exc_info=True)
         interrupts.say(f"jaxplat: error: {_one_line(e)}\n")
         return 2
-    except (Interrupted, KeyboardInterrupt) as e:
-        return _interrupted(e)
-    except Exception as e:  # an internal error: one line, status 1 (traceback with --debug)
-        if getattr(args, "debug", False):
-            import traceback
+    if not isinstance(e, Exception):  # SystemExit, GeneratorExit
+        raise e
+    if getattr(args, "debug", False):  # an internal error: one line, status 1 (traceback with --debug)
+        import traceback
 
-            traceback.print_exc()
-        interrupts.say(f"jaxplat: internal error: {type(e).__name__}: {_one_line(e)} "
-             "(please report it; --debug shows the traceback)\n")
-        return 1
+        traceback.print_exception(e)
+    interrupts.say(f"jaxplat: internal error: {type(e).__name__}: {_one_line(e)} "
+                   "(please report it; --debug shows the traceback)\n")
+    return 1
 
 
 if __name__ == "__main__":

@@ -6,8 +6,11 @@ Inside :func:`signals_end_the_run` each of the three signals raises
 signal that the process inherited as *ignored* (``nohup`` ignores SIGHUP, a background
 job of a non-interactive shell ignores SIGINT) stays ignored.
 
-* Only the first signal is raised; later ones are recorded and ignored (a second
-  Ctrl-C cannot interrupt the writing of ``run.json``).
+* A signal is raised until the CLI acknowledges its :class:`Interrupted`
+  (:func:`acknowledge`); later ones are recorded and ignored (a second Ctrl-C cannot
+  interrupt the writing of ``run.json``).  If the exception is lost (raised inside a
+  callback whose exceptions are dropped, such as JAX's garbage-collector callback), a
+  watcher thread raises it again (:func:`_redeliver`).
 * Inside :func:`deferred` a signal is only recorded; it is raised when the outermost
   :func:`deferred` block ends (or at the next :func:`check`), never inside it.
 * Python runs signal handlers in the main thread between bytecodes: while the main
@@ -30,8 +33,8 @@ import sys
 import threading
 import time
 
-__all__ = ["Interrupted", "signals_end_the_run", "deferred", "check", "received", "bounded_call", "say", "SIGNALS",
-           "reason"]
+__all__ = ["Interrupted", "signals_end_the_run", "deferred", "check", "acknowledge", "unacknowledged", "received",
+           "bounded_call", "say", "SIGNALS", "REDELIVER_S", "reason"]
 
 #: The signals that end a run, with the ``reason`` that ``run.json`` records.
 SIGNALS = {signal.SIGINT: "SIGINT (Ctrl-C)", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
@@ -63,37 +66,59 @@ def reason(signum: int) -> str:
         return f"signal {signum}"
 
 
+#: Seconds after which a signal whose :class:`Interrupted` has not reached the CLI is raised again.
+REDELIVER_S = 3.0
+
+
 class _State:
     depth = 0  # nesting of deferred()
     pending = None  # the first signal received
-    raised = False  # Interrupted was raised once already
+    acked = False  # the CLI caught the Interrupted: later signals are only recorded
+    last_raise = 0.0  # time.monotonic() of the last raise
 
 
 _state = _State()
+_FIELDS = ("depth", "pending", "acked", "last_raise")
+
+
+def _raise():
+    _state.last_raise = time.monotonic()
+    raise Interrupted(_state.pending)
 
 
 def _handler(signum, frame):  # noqa: ARG001 - signal API
     if _state.pending is None:
         _state.pending = signum
-    if _state.depth or _state.raised:
+    if _state.depth or _state.acked:
         return
-    _state.raised = True
-    raise Interrupted(signum)
+    _raise()
 
 
 def check() -> None:
-    """Raise the recorded signal now (outside :func:`deferred`; at most once)."""
-    if _state.pending is not None and not _state.depth and not _state.raised:
-        _state.raised = True
-        raise Interrupted(_state.pending)
+    """Raise the recorded signal now (outside :func:`deferred`, until :func:`acknowledge`)."""
+    if _state.pending is not None and not _state.depth and not _state.acked:
+        _raise()
+
+
+def acknowledge() -> None:
+    """The caller has caught the :class:`Interrupted` (or ends the run itself): from now on
+    signals are only recorded, and nothing is raised again."""
+    _state.acked = True
+
+
+def unacknowledged() -> int | None:
+    """A signal received whose :class:`Interrupted` has not been acknowledged, else ``None``
+    (the exception may have been swallowed, or turned into another one, by code that Python
+    called back from C++ when the handler ran there)."""
+    return None if _state.acked else _state.pending
 
 
 @contextlib.contextmanager
 def deferred(raise_after: bool = True):
     """Hold the signals for the duration of the block (module docstring).
 
-    ``raise_after=False``: a signal received inside is only recorded (the caller is
-    already ending the run).
+    ``raise_after=False``: a signal received inside is only recorded and counts as
+    acknowledged (the caller is already ending the run).
     """
     _state.depth += 1
     try:
@@ -102,13 +127,52 @@ def deferred(raise_after: bool = True):
         _state.depth -= 1
     if raise_after:
         check()
+    elif _state.pending is not None:
+        acknowledge()
+
+
+def _redeliver(stop: threading.Event) -> None:
+    """Raise a signal again in the main thread while its :class:`Interrupted` has not been
+    acknowledged.  The handler runs wherever the main thread is, also inside a callback
+    that the interpreter or C++ calls and whose exceptions are printed and dropped: JAX's
+    garbage-collector callback (``_xla_gc_callback``) lost 1 of 6 SIGTERMs of
+    ``jaxplat run paper`` before this (the run went on to finish ``ok``).  Such a lost
+    exception is raised again at the next tick (:func:`_unraisable_hook`), any other after
+    :data:`REDELIVER_S` seconds."""
+    import _thread
+
+    main_id = threading.main_thread().ident
+    while not stop.wait(0.5):
+        st = _state
+        if (st.pending is not None and not st.acked and not st.depth
+                and time.monotonic() - st.last_raise > REDELIVER_S):
+            st.last_raise = time.monotonic()
+            if hasattr(signal, "pthread_kill"):  # a real signal to the main thread: it also ends a sleep
+                signal.pthread_kill(main_id, st.pending)
+            else:  # pragma: no cover - not POSIX
+                _thread.interrupt_main(st.pending)
+
+
+def _unraisable_hook(previous):
+    """``sys.unraisablehook`` that takes a lost :class:`Interrupted` back (no traceback): it is
+    raised again at the watcher's next tick, outside the callback that swallowed it."""
+
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, Interrupted):
+            _state.last_raise = float("-inf")
+            return
+        previous(unraisable)
+
+    return hook
 
 
 @contextlib.contextmanager
 def signals_end_the_run():
     """Install the handlers of :data:`SIGNALS` for the block; restore the previous ones after.
 
-    Does nothing outside the main thread (``signal.signal`` works only there).
+    A watcher thread raises again a signal whose :class:`Interrupted` was lost
+    (:func:`_redeliver`).  Does nothing outside the main thread (``signal.signal`` works
+    only there).  Nested blocks keep the state of the outer one.
     """
     previous = {}
     if threading.current_thread() is threading.main_thread():
@@ -121,14 +185,27 @@ def signals_end_the_run():
                 previous[sig] = old
             except (ValueError, OSError):  # pragma: no cover - not the main interpreter
                 continue
-    _state.depth, _state.pending, _state.raised = 0, None, False
+    outer = {k: getattr(_state, k) for k in _FIELDS}
+    _state.depth, _state.pending, _state.acked, _state.last_raise = 0, None, False, 0.0
+    stop = threading.Event()
+    watcher = None
+    old_hook = sys.unraisablehook
+    if previous:
+        sys.unraisablehook = _unraisable_hook(old_hook)
+        watcher = threading.Thread(target=_redeliver, args=(stop,), name="jaxplat-signals", daemon=True)
+        watcher.start()
     try:
         yield
     finally:
+        stop.set()
+        sys.unraisablehook = old_hook
+        if watcher is not None:
+            watcher.join(timeout=2.0)
         for sig, old in previous.items():
             with contextlib.suppress(ValueError, OSError, TypeError):
                 signal.signal(sig, old if old is not None else signal.SIG_DFL)
-        _state.depth, _state.pending, _state.raised = 0, None, False
+        for k, v in outer.items():
+            setattr(_state, k, v)
 
 
 def received() -> int | None:

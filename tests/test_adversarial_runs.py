@@ -344,6 +344,42 @@ def test_a_signal_during_the_commit_changes_nothing(capsys, tmp_path, monkeypatc
                                                       (0, "ok", None)), err
 
 
+def test_a_signal_swallowed_by_a_callback_is_raised_again(capsys, tmp_path, monkeypatch):
+    """The handler can run inside a function that C++ calls back (here: a ``__del__``),
+    which prints the exception and goes on; the watcher raises the signal again."""
+    class Swallows:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.5)  # the handler raises here: "Exception ignored in ..."
+
+    def run(cfg, out_dir, quiet=False):
+        x = Swallows()
+        del x
+        time.sleep(20)  # raised again here, at the watcher's next tick
+        raise AssertionError("the signal was lost")
+
+    _fake(monkeypatch, "paper", run)
+    t0 = time.time()
+    rc, err = _run(capsys, "run", "paper", "--out", str(tmp_path / "o"), "-q")
+    assert rc == 143 and time.time() - t0 < 10, err
+    assert err.strip() == "jaxplat: terminated (SIGTERM)"  # taken back: no "Exception ignored" traceback
+    assert json.loads((tmp_path / "o" / "run.json").read_text())["reason"] == "SIGTERM"
+
+
+def test_a_signal_turned_into_another_error_is_still_the_signal(capsys, tmp_path, monkeypatch):
+    def run(cfg, out_dir, quiet=False):
+        try:
+            os.kill(os.getpid(), signal.SIGHUP)
+            time.sleep(5)
+        except BaseException as e:  # what a C++ layer does with a Python exception in its callback
+            raise RuntimeError("INTERNAL: Python callback failed") from e
+
+    _fake(monkeypatch, "paper", run)
+    rc, err = _run(capsys, "run", "paper", "--out", str(tmp_path / "o"), "-q")
+    assert rc == 129 and "internal error" not in err, err
+    assert json.loads((tmp_path / "o" / "run.json").read_text())["status"] == "interrupted"
+
+
 def test_an_ignored_sighup_stays_ignored(capsys, tmp_path, monkeypatch):
     """nohup: SIGHUP inherited as ignored is not turned into an interruption."""
     def run(cfg, out_dir, quiet=False):
@@ -411,9 +447,12 @@ def test_signals_end_a_real_paper_run_cleanly_20_of_20(tmp_path):
         sig = [signal.SIGTERM, signal.SIGINT, signal.SIGHUP][i % 3]
         delay = rng.uniform(0.5, 17.0)
         rc, err, run, stages, user = _signal_real_run(tmp_path, i, sig, delay)
-        finished = run is not None and run["status"] == "ok" and rc == 0  # the run beat the signal: also fine
-        results.append((sig, round(delay, 1), rc, run and run["status"]))
-        assert finished or (rc == codes[sig] and run is not None and run["status"] == "interrupted"), results
+        # a run that finished before the signal (its wall time, counted from the staging
+        # directory, within the delay) is fine; one that ignored the signal is not
+        finished = (run is not None and run["status"] == "ok" and rc == 0
+                    and run["wall_time_s"] <= delay + 2.0 and "Exception ignored" not in err)
+        results.append((sig.name, round(delay, 1), rc, run and run["status"], run and run.get("wall_time_s")))
+        assert finished or (rc == codes[sig] and run is not None and run["status"] == "interrupted"), (results, err)
         assert not stages and user == "the user's file", results
     print(results)
 
