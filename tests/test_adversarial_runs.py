@@ -434,6 +434,7 @@ def test_signals_end_a_real_paper_run_cleanly(tmp_path):
     for i, (sig, want) in enumerate([(signal.SIGTERM, 143), (signal.SIGINT, 130), (signal.SIGHUP, 129)]):
         rc, err, run, stages, user = _signal_real_run(tmp_path, i, sig, 1.0 + 1.5 * i)
         assert rc == want, (sig, rc, err[-2000:])
+        assert "Traceback" not in err and "Exception ignored" not in err, err[-2000:]
         assert run is not None and run["status"] == "interrupted" and not stages and user == "the user's file"
 
 
@@ -454,6 +455,7 @@ def test_signals_end_a_real_paper_run_cleanly_20_of_20(tmp_path):
         results.append((sig.name, round(delay, 1), rc, run and run["status"], run and run.get("wall_time_s")))
         assert finished or (rc == codes[sig] and run is not None and run["status"] == "interrupted"), (results, err)
         assert not stages and user == "the user's file", results
+        assert "Traceback" not in err and "Exception ignored" not in err and "Fatal Python" not in err, err[-2000:]
     print(results)
 
 
