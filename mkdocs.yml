@@ -134,4 +134,5 @@ nav:
           - jaxplat.app.config: api/app/config.md
           - jaxplat.app.schema: api/app/schema.md
           - jaxplat.app.rundir: api/app/rundir.md
+          - jaxplat.app.interrupts: api/app/interrupts.md
           - jaxplat.app.studies: api/app/studies.md

@@ -15,8 +15,10 @@ command line (:class:`Terminated`).  The modules that raise them re-export them
 
 from __future__ import annotations
 
+import signal
+
 __all__ = ["ConfigError", "DesignError", "SamplingError", "NonFiniteError", "UserError", "LyapunovInputError", "RiccatiInputError",
-           "XlaRuntimeError", "Terminated"]
+           "XlaRuntimeError", "Interrupted", "RunConflict"]
 
 
 class ConfigError(ValueError):
@@ -25,6 +27,11 @@ class ConfigError(ValueError):
     The message is one line naming the source (file, ``--set`` or the option), the
     dotted key and the bad value.
     """
+
+
+class RunConflict(ConfigError):
+    """The commit of a run found ``--out`` changed under the run; nothing there was touched
+    (:mod:`jaxplat.app.rundir`)."""
 
 
 class DesignError(ValueError):
@@ -65,5 +72,36 @@ class XlaRuntimeError(ValueError):
     """A runtime setting was given a bad value."""
 
 
-class Terminated(BaseException):
-    """Raised in the main thread by the SIGTERM handler that :func:`jaxplat.app.cli.main` installs."""
+#: The signals that end a run (:mod:`jaxplat.app.interrupts`), with what ``run.json`` records.
+SIGNALS = {signal.SIGINT: "SIGINT (Ctrl-C)", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
+
+
+def signal_reason(signum: int) -> str:
+    """What ``run.json`` records for signal ``signum``."""
+    try:
+        return SIGNALS.get(signum) or signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
+class Interrupted(BaseException):
+    """Raised in the main thread by a signal of :data:`SIGNALS` (a ``BaseException``, like
+    ``KeyboardInterrupt``, so that ``except Exception`` does not swallow it); the handlers are
+    :mod:`jaxplat.app.interrupts`'."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal_reason(signum))
+        self.signum = int(signum)
+
+    @property
+    def exit_status(self) -> int:
+        """``128 + signal``: 130 (SIGINT), 143 (SIGTERM), 129 (SIGHUP)."""
+        return 128 + self.signum
+
+    @property
+    def reason(self) -> str:
+        return signal_reason(self.signum)
+
+
+#: Old name of :class:`Interrupted`.
+Terminated = Interrupted

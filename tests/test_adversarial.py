@@ -68,7 +68,7 @@ BAD = [
     (["modal", "--n-modes", "-1"], "--n-modes -1"),
     (["modal", "--n-sub", "0"], "design.n_sub"),
     (["modal", "--n-sub", "1000"], "design.n_sub"),
-    (["modal", "--set", "design.sections.thickness=1e9"], "non-finite"),
+    (["modal", "--set", "design.sections.thickness=1e9"], "beams overlap"),  # 1e9 m sections
     (["modal", "--json", "--set", "design.aluminium.E=1e308"], "non-finite"),
     (["modal", "--n-modes", "abc"], "--n-modes"),
     (["export", "apdl", "--out", "OUT/x.inp", "--n-modes", "-3"], "n_modes"),
@@ -220,7 +220,7 @@ sys.exit(main(["run", "paper", "--out", sys.argv[1], "-q"]))
     env = dict(os.environ, PYTHONPATH=str(root), JAX_PLATFORMS="cpu", JAXPLAT_NO_GIT="1")
     p = subprocess.Popen([sys.executable, str(script), str(out)], env=env, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
-    while time.time() - t0 < 90 and not any(tmp_path.glob(".r.partial-*/started")):
+    while time.time() - t0 < 90 and not any(tmp_path.glob("r/.jaxplat-partial-*/started")):
         time.sleep(0.2)
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)

@@ -16,7 +16,8 @@ from jaxplat.control.loop import loop_response
 
 jax.config.update("jax_enable_x64", True)
 
-pytestmark = pytest.mark.slow
+# the fixture runs the whole default study (11-13 min on the loaded 2-core machine)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]
 
 
 @pytest.fixture(scope="module")

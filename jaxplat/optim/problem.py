@@ -27,6 +27,7 @@ from ..control.pof import closed_loop
 from ..control.sampling import sample
 from ..control.sampling_rule import resolve_sampling
 from ..design import Design, paper_design, static_field
+from ..errors import ConfigError
 from ..kernels.numerics import decay_rates, ks_max, soft_min
 from ..plant.disturbance import ShapingFilter, band_limit_filter, white_noise_intensity
 from ..plant.statespace import reduced_plant
@@ -43,6 +44,7 @@ from .model import (
 from .params import Params, design_of, gains_of
 
 __all__ = ["CONSTRAINT_NAMES", "Limits", "OptimisationProblem", "Problem", "design_constraints", "design_part", "control_part", "evaluate", "evaluate_jit",
+           "check_limits",
            "constraint_report", "exact_values", "paper_sampling", "make_problem", "decay_rates"]
 
 #: Constraint order in every vector ``g`` (``g <= 0`` is feasible; each normalised by its limit).
@@ -359,6 +361,24 @@ def paper_sampling(paper: Design, *, tau="auto", N="auto", n_modes: int = 6, sam
     return tau, N, jnp.asarray(W, dtype=dt)
 
 
+def check_limits(**limits) -> None:
+    """Every limit must be a finite number > 0: each normalised constraint divides by its
+    limit (``1 - f1 / f1_min``, ``v / voltage_limit - 1``, ...), so 0 would give an infinite
+    constraint that freezes the optimiser.  (A limit cannot be "turned off" by 0; a small
+    lower bound, or a large upper one, relaxes it.)
+
+    Raises:
+        ConfigError: naming the first bad limit and its value.
+    """
+    for name, v in limits.items():
+        try:
+            ok = bool(np.all(np.isfinite(v)) and np.all(np.asarray(v, dtype=np.float64) > 0))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ConfigError(f"{name} = {v!r}: must be a finite number > 0 (the constraint is normalised by it)")
+
+
 def make_problem(base: Design, *, objective: str, n_modes: int, stability_modes: int, tau, N, sampling_modes: int,
                  samples_per_period: float, rms: float, f_max: float, load_factor: float, voltage_limit: float,
                  field_limit: float, deflection_limit: float, allowable_stress: float, mass_ratio: float,
@@ -376,6 +396,9 @@ def make_problem(base: Design, *, objective: str, n_modes: int, stability_modes:
     the paper run's shaping filter.  Limits in SI units; ``mass_ratio`` multiplies the
     paper design's platform mass; ``load_factor`` (g) the RWA mass.
     """
+    check_limits(voltage_limit=voltage_limit, field_limit=field_limit, deflection_limit=deflection_limit,
+                 allowable_stress=allowable_stress, mass_ratio=mass_ratio, f1_min=f1_min,
+                 decay_rate_min=decay_rate_min)
     paper = paper_design(base.n_sub, dtype=base.geometry.radius.dtype, beam_theory=base.beam_theory)
     tau, N, W = paper_sampling(paper, tau=tau, N=N, n_modes=sampling_modes,
                                samples_per_period=samples_per_period, rms=rms, f_max=f_max)

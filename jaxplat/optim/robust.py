@@ -59,7 +59,7 @@ from ..realistic import (
 )
 from .model import STANDARD_GRAVITY, platform_mass
 from .params import Params, design_of
-from .problem import Limits, design_constraints
+from .problem import Limits, check_limits, design_constraints
 
 __all__ = ["ROBUST_CONSTRAINTS", "RobustLimits", "RobustProblem", "make_robust_problem", "ppf_theta",
            "controller_of", "sample_evaluate", "robust_evaluate", "full_plant_margins", "cvar", "realistic_design", "n_dof"]
@@ -290,6 +290,10 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, mod
         raise ValueError(f"alpha must be in [0, 1), got {alpha!r}")
     if int(samples) < 1:
         raise ValueError(f"samples must be >= 1, got {samples!r}")
+    check_limits(voltage_limit=voltage_limit, field_limit=field_limit, deflection_limit=deflection_limit,
+                 allowable_stress=allowable_stress, pzt_stress_limit=pzt_stress_limit, mass_ratio=mass_ratio,
+                 f1_min=f1_min, clearance_min=clearance_min, decay_rate_min=decay_rate_min,
+                 decay_rate_2x_min=decay_rate_2x_min)
     base = realistic_design(base, modal_zeta, layout)
     dt = base.geometry.radius.dtype
     paper = realistic_design(paper_design(base.n_sub, dtype=dt, beam_theory=base.beam_theory), modal_zeta, layout)

@@ -53,7 +53,7 @@ from ...plant.statespace import reduced_plant
 from ...realistic import realistic_design
 from ...runtime.batching import fallback_record
 from .. import config as cfgmod
-from .common import write_json
+from .common import history_undefined, write_json
 from .fields import FIELDS as _ALL_FIELDS
 from .montecarlo import scatter_from_config
 
@@ -282,7 +282,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     io.save_npz(out / "controller.npz", **controller_arrays(comp), delay_steps=np.asarray(prob.loop.delay_steps),
                 N=np.asarray(prob.loop.N))
     io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
-    io.write_text(out / "history.json", json.dumps(res.history))
+    write_json(out / "history.json", res.history, indent=None, undefined=history_undefined(res.history))
     if get("output.plots"):
         t0 = time.perf_counter()
         dpi = int(get("output.dpi"))
