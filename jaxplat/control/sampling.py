@@ -451,15 +451,5 @@ def _sample(plant, tau, N):
     phi, gamma, gamma_w = fs.Phi, fs.Gamma, fs.Gamma_w
     phi_tau, gamma_tau, gamma_lift = lifted_matrices(phi, gamma, N)
     _, _, gamma_w_lift = lifted_matrices(phi, gamma_w, N)
-    return SampledSystem(
-        Phi=phi,
-        Gamma=gamma,
-        Gamma_w=gamma_w,
-        Phi_tau=phi_tau,
-        Gamma_tau=gamma_tau,
-        Gamma_lift=gamma_lift,
-        Gamma_w_lift=gamma_w_lift,
-        tau=tau,
-        delta=delta,
-        N=N,
-    )
+    return SampledSystem(Phi=phi, Gamma=gamma, Gamma_w=gamma_w, Phi_tau=phi_tau, Gamma_tau=gamma_tau,
+                         Gamma_lift=gamma_lift, Gamma_w_lift=gamma_w_lift, tau=tau, delta=delta, N=N)

@@ -324,6 +324,47 @@ def _grid(n):
     return int(np.ceil(n / ncols)), ncols
 
 
+def _grid_figure(n: int, row_height: float, pad: float, sharex: bool):
+    """A figure with a grid of about ``n`` panels (one or two columns; the spare one hidden).
+
+    Returns ``(fig, the n axes, (nrows, ncols))``; call it inside :func:`style`.
+    """
+    nrows, ncols = _grid(n)
+    fig = figure((4.0 * ncols + 1.0, row_height * nrows + pad))
+    axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    return fig, list(axes.flat[:n]), (nrows, ncols)
+
+
+def _channel_grid(Y, Y2, labels, draw, *, title, ylabel, xlabel, legend, legend_loc, row_height, xlim=None):
+    """One subplot per channel of ``Y`` (T,) or (T, c), ``Y2`` overlaid; ``draw(ax, v, colour, label)``
+    draws one channel's series (the grid of :func:`plot_time_histories` and :func:`plot_psd`)."""
+    y, y2 = (None if v is None else np.asarray(v, dtype=np.float64) for v in (Y, Y2))
+    y = y[:, None] if y.ndim == 1 else y
+    if y2 is not None and y2.ndim == 1:
+        y2 = y2[:, None]
+    c = y.shape[1]
+    labels = list(labels) if labels is not None else [f"channel {i + 1}" for i in range(c)]
+    with style():
+        fig, axes, (nrows, ncols) = _grid_figure(c, row_height, 0.8, sharex=True)
+        for i, ax in enumerate(axes):
+            draw(ax, y[:, i], "#1f77b4", legend[0])
+            if y2 is not None:
+                draw(ax, y2[:, i], "#d62728", legend[1])
+            ax.set_title(labels[i], fontsize=9)
+            ax.set_ylabel(ylabel)
+            if xlim:
+                ax.set_xlim(*xlim)
+            if i // ncols == nrows - 1 or i + ncols >= c:
+                ax.set_xlabel(xlabel)
+        if y2 is not None:
+            axes[0].legend(loc=legend_loc, frameon=False)
+        if title:
+            fig.suptitle(title)
+    return fig
+
+
 def plot_time_histories(t, Y, labels=None, title: str | None = None, ylabel: str = "", *, Y2=None,
                         legend=("open loop", "closed loop"), xlabel: str = "time (s)"):
     """Grid of time histories, one subplot per channel (e.g. 8 sensors or 3 forces).
@@ -337,34 +378,12 @@ def plot_time_histories(t, Y, labels=None, title: str | None = None, ylabel: str
         legend: names of the two sets.
     """
     t = np.asarray(t, dtype=np.float64)
-    y = np.asarray(Y, dtype=np.float64)
-    y = y[:, None] if y.ndim == 1 else y
-    y2 = None if Y2 is None else np.asarray(Y2, dtype=np.float64)
-    if y2 is not None and y2.ndim == 1:
-        y2 = y2[:, None]
-    c = y.shape[1]
-    labels = list(labels) if labels is not None else [f"channel {i + 1}" for i in range(c)]
-    nrows, ncols = _grid(c)
-    with style():
-        fig = figure((4.0 * ncols + 1.0, 1.7 * nrows + 0.8))
-        axes = fig.subplots(nrows, ncols, sharex=True, squeeze=False)
-        for i in range(nrows * ncols):
-            ax = axes.flat[i]
-            if i >= c:
-                ax.set_visible(False)
-                continue
-            ax.plot(t, y[:, i], color="#1f77b4", lw=0.8, label=legend[0])
-            if y2 is not None:
-                ax.plot(t, y2[:, i], color="#d62728", lw=0.8, label=legend[1])
-            ax.set_title(labels[i], fontsize=9)
-            ax.set_ylabel(ylabel)
-            if i // ncols == nrows - 1 or i + ncols >= c:
-                ax.set_xlabel(xlabel)
-        if y2 is not None:
-            axes.flat[0].legend(loc="upper right", frameon=False)
-        if title:
-            fig.suptitle(title)
-    return fig
+
+    def draw(ax, v, color, label):
+        ax.plot(t, v, color=color, lw=0.8, label=label)
+
+    return _channel_grid(Y, Y2, labels, draw, title=title, ylabel=ylabel, xlabel=xlabel, legend=legend,
+                         legend_loc="upper right", row_height=1.7)
 
 
 def plot_psd(f, P, labels=None, title: str | None = None, ylabel: str = "PSD (V$^2$/Hz)", *, P2=None,
@@ -377,37 +396,13 @@ def plot_psd(f, P, labels=None, title: str | None = None, ylabel: str = "PSD (V$
         xlim: optional (f_min, f_max).
     """
     f = np.asarray(f, dtype=np.float64)
-    p = np.asarray(P, dtype=np.float64)
-    p = p[:, None] if p.ndim == 1 else p
-    p2 = None if P2 is None else np.asarray(P2, dtype=np.float64)
-    if p2 is not None and p2.ndim == 1:
-        p2 = p2[:, None]
-    c = p.shape[1]
-    labels = list(labels) if labels is not None else [f"channel {i + 1}" for i in range(c)]
-    nrows, ncols = _grid(c)
     pos = f > 0
-    with style():
-        fig = figure((4.0 * ncols + 1.0, 1.8 * nrows + 0.8))
-        axes = fig.subplots(nrows, ncols, sharex=True, squeeze=False)
-        for i in range(nrows * ncols):
-            ax = axes.flat[i]
-            if i >= c:
-                ax.set_visible(False)
-                continue
-            ax.loglog(f[pos], np.maximum(p[pos, i], 1e-300), color="#1f77b4", lw=0.9, label=legend[0])
-            if p2 is not None:
-                ax.loglog(f[pos], np.maximum(p2[pos, i], 1e-300), color="#d62728", lw=0.9, label=legend[1])
-            ax.set_title(labels[i], fontsize=9)
-            ax.set_ylabel(ylabel)
-            if xlim:
-                ax.set_xlim(*xlim)
-            if i // ncols == nrows - 1 or i + ncols >= c:
-                ax.set_xlabel("frequency (Hz)")
-        if p2 is not None:
-            axes.flat[0].legend(loc="lower left", frameon=False)
-        if title:
-            fig.suptitle(title)
-    return fig
+
+    def draw(ax, v, color, label):
+        ax.loglog(f[pos], np.maximum(v[pos], 1e-300), color=color, lw=0.9, label=label)
+
+    return _channel_grid(P, P2, labels, draw, title=title, ylabel=ylabel, xlabel="frequency (Hz)", legend=legend,
+                         legend_loc="lower left", row_height=1.8, xlim=xlim)
 
 
 def plot_history(history: dict, title: str | None = None, xlabel: str = "iteration", units: dict | None = None):
@@ -432,17 +427,9 @@ def plot_history(history: dict, title: str | None = None, xlabel: str = "iterati
     if not series:
         raise ValueError("plot_history: no numeric series in history "
                          f"(keys: {sorted(history)})")
-    n = len(series)
-    nrows, ncols = _grid(n)
     with style():
-        fig = figure((4.0 * ncols + 1.0, 2.0 * nrows + 0.6))
-        axes = fig.subplots(nrows, ncols, sharex=False, squeeze=False)
-        for i in range(nrows * ncols):
-            ax = axes.flat[i]
-            if i >= n:
-                ax.set_visible(False)
-                continue
-            k, a = list(series.items())[i]
+        fig, axes, _ = _grid_figure(len(series), 2.0, 0.6, sharex=False)
+        for ax, (k, a) in zip(axes, series.items(), strict=True):
             ax.plot(np.arange(a.shape[0]), a, lw=1.0)
             finite = a[np.isfinite(a)]
             if finite.size and np.all(finite > 0) and finite.max() / finite.min() > 100:

@@ -155,65 +155,64 @@ def plot_montecarlo_histograms(out: dict, stats: dict, nominal_att=None) -> dict
     return figs
 
 
-def plot_pareto(pres: dict):
-    """Pareto study: attenuation vs constraint level (``pres = {"voltage": [...], "mass": [...]}``,
-    the points of ``jaxplat run optimize``'s ``pareto.json``)."""
+_PARETO_AXES = (("voltage", "3-sigma voltage limit (V)"), ("mass", "mass limit (x paper design)"))
+
+
+def _pareto_panels(pres: dict, title: str, draw):
+    """The voltage- and mass-limit panels of a Pareto figure; ``draw(ax, pts, levels)`` fills one."""
     with style():
         fig = figure((9.0, 3.6))
-        for i, (key, xlabel) in enumerate((("voltage", "3-sigma voltage limit (V)"),
-                                           ("mass", "mass limit (x paper design)"))):
+        for i, (key, xlabel) in enumerate(_PARETO_AXES):
             if key not in pres:
                 continue
             ax = fig.add_subplot(1, 2, i + 1)
             pts = pres[key]
-            x = [p["level"] for p in pts]
-            for lab, k in (("objective (-dB)", "objective_attenuation_db"),
-                           ("RWA x (dB)", "rwa_attenuation_db_x"), ("sensor 1 (dB)", "sensor1_attenuation_db"),
-                           ("sensor 5 (dB)", "sensor5_attenuation_db")):
-                ax.plot(x, [p[k] for p in pts], marker="o", label=lab)
-            feas = [p for p in pts if not p["feasible"]]
-            if feas:
-                ax.plot([p["level"] for p in feas], [p["objective_attenuation_db"] for p in feas], "kx",
-                        ms=9, label="infeasible")
+            draw(ax, pts, [p["level"] for p in pts])
             if key == "voltage":
                 ax.set_xscale("log")
             ax.set_xlabel(xlabel)
             ax.set_ylabel("attenuation re paper open loop (dB)")
-            ax.legend(frameon=False, fontsize=7)
-        fig.suptitle("Pareto study: attenuation vs constraint level")
+        fig.suptitle(title)
     return fig
+
+
+def plot_pareto(pres: dict):
+    """Pareto study: attenuation vs constraint level (``pres = {"voltage": [...], "mass": [...]}``,
+    the points of ``jaxplat run optimize``'s ``pareto.json``)."""
+
+    def draw(ax, pts, x):
+        for lab, k in (("objective (-dB)", "objective_attenuation_db"),
+                       ("RWA x (dB)", "rwa_attenuation_db_x"), ("sensor 1 (dB)", "sensor1_attenuation_db"),
+                       ("sensor 5 (dB)", "sensor5_attenuation_db")):
+            ax.plot(x, [p[k] for p in pts], marker="o", label=lab)
+        feas = [p for p in pts if not p["feasible"]]
+        if feas:
+            ax.plot([p["level"] for p in feas], [p["objective_attenuation_db"] for p in feas], "kx",
+                    ms=9, label="infeasible")
+        ax.legend(frameon=False, fontsize=7)
+
+    return _pareto_panels(pres, "Pareto study: attenuation vs constraint level", draw)
 
 
 def plot_robust_pareto(pres: dict):
     """Robust Pareto fronts: base-force attenuation (median of fresh samples, dB re the paper
     design's open loop) and the feasible fraction against the voltage and the mass limit
     (``pres`` = ``jaxplat run robust``'s ``pareto.json``)."""
-    with style():
-        fig = figure((9.0, 3.6))
-        for i, (key, xlabel) in enumerate((("voltage", "3-sigma voltage limit (V)"),
-                                           ("mass", "mass limit (x paper design)"))):
-            if key not in pres:
-                continue
-            ax = fig.add_subplot(1, 2, i + 1)
-            pts = pres[key]
-            x = [p["level"] for p in pts]
-            y = [np.nan if p["base_force_attenuation_db_re_paper"] is None else
-                 p["base_force_attenuation_db_re_paper"]["p50"] for p in pts]
-            ax.plot(x, y, marker="o", label="base force, median (dB)")
-            bad = [(xi, yi) for xi, yi, p in zip(x, y, pts, strict=True) if p["feasible_fraction"] < 0.99]
-            if bad:
-                ax.plot(*zip(*bad, strict=True), "kx", ms=9, label="< 99 % of samples feasible")
-            ax2 = ax.twinx()
-            ax2.plot(x, [p["feasible_fraction"] for p in pts], color="#999999", ls="--", label="feasible fraction")
-            ax2.set_ylim(0, 1.05)
-            ax2.set_ylabel("feasible fraction")
-            if key == "voltage":
-                ax.set_xscale("log")
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel("attenuation re paper open loop (dB)")
-            ax.legend(frameon=False, fontsize=7, loc="upper left")
-        fig.suptitle("Robust Pareto fronts (warm-started from the optimum)")
-    return fig
+
+    def draw(ax, pts, x):
+        y = [np.nan if p["base_force_attenuation_db_re_paper"] is None else
+             p["base_force_attenuation_db_re_paper"]["p50"] for p in pts]
+        ax.plot(x, y, marker="o", label="base force, median (dB)")
+        bad = [(xi, yi) for xi, yi, p in zip(x, y, pts, strict=True) if p["feasible_fraction"] < 0.99]
+        if bad:
+            ax.plot(*zip(*bad, strict=True), "kx", ms=9, label="< 99 % of samples feasible")
+        ax2 = ax.twinx()
+        ax2.plot(x, [p["feasible_fraction"] for p in pts], color="#999999", ls="--", label="feasible fraction")
+        ax2.set_ylim(0, 1.05)
+        ax2.set_ylabel("feasible fraction")
+        ax.legend(frameon=False, fontsize=7, loc="upper left")
+
+    return _pareto_panels(pres, "Robust Pareto fronts (warm-started from the optimum)", draw)
 
 
 def plot_geometry_pair(design0, design1, titles=("initial design", "optimised design")):

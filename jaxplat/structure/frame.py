@@ -182,8 +182,11 @@ class SectionProps(NamedTuple):
     rhoJ: jax.Array
 
 
-class TimoshenkoSection(NamedTuple):
-    """:class:`SectionProps` plus the shear and rotary-inertia terms of the Timoshenko element.
+#: :class:`SectionProps` plus the shear and rotary-inertia terms of the Timoshenko element
+#: (its fields first, then these).
+TimoshenkoSection = NamedTuple("TimoshenkoSection", [*SectionProps.__annotations__.items(), ("GAy", jax.Array),
+                                                     ("GAz", jax.Array), ("rhoIy", jax.Array), ("rhoIz", jax.Array)])
+TimoshenkoSection.__doc__ = """:class:`SectionProps` plus the shear and rotary-inertia terms of the Timoshenko element.
 
     The first six fields are those of :class:`SectionProps` (same names, order, units);
     then GAy (N, shear rigidity ``k G A`` for shear along local y, pairs with EIz),
@@ -191,17 +194,6 @@ class TimoshenkoSection(NamedTuple):
     of inertia per length about local y and z).  :func:`element_matrices` uses the
     Timoshenko element when it is given this type.
     """
-
-    EA: jax.Array
-    EIy: jax.Array
-    EIz: jax.Array
-    GJ: jax.Array
-    rhoA: jax.Array
-    rhoJ: jax.Array
-    GAy: jax.Array
-    GAz: jax.Array
-    rhoIy: jax.Array
-    rhoIz: jax.Array
 
 
 def _torsion_constant(b, h):

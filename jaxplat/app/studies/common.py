@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
+import time
 from pathlib import Path
 
 from ... import io
 from ...paper import PaperProblem, paper_pof_design, paper_problem
 from .. import config as cfgmod
 
-__all__ = ["problem_from_config", "paper_controller", "write_json"]
+__all__ = ["problem_from_config", "paper_controller", "write_json", "log", "timed", "checked_gradient", "study_output"]
+
+#: The package's logger (the CLI configures its handler).
+log = logging.getLogger("jaxplat")
 
 
 def problem_from_config(cfg: dict, design=None) -> tuple:
@@ -40,3 +46,38 @@ def write_json(path, obj, indent: int = 2, undefined: dict | None = None) -> Pat
     """
     clean = io.strict_json(obj, undefined, name=Path(path).stem)
     return io.write_text(path, json.dumps(clean, indent=indent, allow_nan=False) + "\n")
+
+
+@contextlib.contextmanager
+def timed(timings: dict, key: str):
+    """Record the wall time of the block, s, as ``timings[key]`` (the studies' ``timings``)."""
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[key] = time.perf_counter() - t0
+
+
+def checked_gradient(enabled: bool, timings: dict, label: str, check):
+    """The finite-difference check of a study's final gradient: ``check()`` (a report with
+    ``max_rel_error`` and ``n_entries``), timed as ``gradient_check_s`` and logged; None
+    when not ``enabled``."""
+    if not enabled:
+        return None
+    with timed(timings, "gradient_check_s"):
+        grad = check()
+    log.info("%s: max relative error %.2e over %d entries", label, grad["max_rel_error"], grad["n_entries"])
+    return grad
+
+
+def study_output(cfg: dict, out_dir, quiet: bool, section: str):
+    """``(out, get, bar_quiet)`` of a study's run: the output directory (created), ``get(key)``
+    (:func:`jaxplat.app.config.get` on ``cfg``) and whether its progress bar is off
+    (``quiet`` or ``SECTION.progress = false``)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def get(key):
+        return cfgmod.get(cfg, key)
+
+    return out, get, bool(quiet or not get(f"{section}.progress"))

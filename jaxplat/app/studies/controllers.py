@@ -25,7 +25,6 @@ Writes ``summary.json`` (every point of every sweep, the table rows, the target)
 from __future__ import annotations
 
 import dataclasses
-import logging
 import re
 import time
 from pathlib import Path
@@ -55,15 +54,12 @@ from ...control.loop import (
 from ...plant.disturbance import band_limit_filter
 from ...plant.statespace import reduced_plant
 from .. import config as cfgmod
-from .common import paper_controller, problem_from_config, write_json
-from .fields import FIELDS as _ALL_FIELDS
+from .common import log, paper_controller, problem_from_config, write_json
+from .fields import CONTROLLERS as FIELDS  # the study's own section (with its defaults)
 
 __all__ = ["FIELDS", "run"]
 
-#: The ``[controllers]`` keys (with their defaults).
-FIELDS = _ALL_FIELDS["controllers"]
 
-log = logging.getLogger("jaxplat")
 
 #: Gains swept per structure (chosen around each structure's 2x-gain stability limit on
 #: the paper geometry, docs/realistic_loop.md).

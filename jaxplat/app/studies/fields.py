@@ -31,7 +31,10 @@ SCATTER_DEFAULTS = {
     "rwa_inertia": (0.05, "relative sigma of each RWA inertia"),
 }
 
-__all__ = ["FIELDS", "ALIASES", "OPTIMIZE", "MONTECARLO", "RWA", "CONTROLLERS", "ROBUST"]
+__all__ = ["FIELDS", "ALIASES", "PAPER", "OPTIMIZE", "MONTECARLO", "RWA", "CONTROLLERS", "ROBUST"]
+
+#: The paper run has no section of its own (the base sections only).
+PAPER: dict[str, Field] = {}
 
 OPTIMIZE: dict[str, Field] = {
     "optimize.mode": Field("choice", "symmetric", choices=("symmetric", "free"),
@@ -92,6 +95,19 @@ OPTIMIZE: dict[str, Field] = {
 }
 
 
+def _evaluation_plant_fields(section: str, note: str = "") -> dict[str, Field]:
+    """The evaluation plant's keys of a study's section (modal damping, AA filter, delay):
+    one definition for the Monte Carlo and the controllers study."""
+    return {
+        f"{section}.modal_zeta": Field("float", 0.005, lo=0.0, lo_open=True, hi=1.0, hi_open=True,
+                                       doc="modal damping ratio of the evaluation plant" + note),
+        f"{section}.aa_order": Field("int", 2, lo=0, hi=8, doc="anti-aliasing filter order per sensor (0 = none)"),
+        f"{section}.aa_cut_hz": Field("float", 2000.0, lo=0.0, lo_open=True, hi=1e6, unit="Hz",
+                                      doc="anti-aliasing filter cut-off"),
+        f"{section}.delay_steps": Field("int", 1, lo=0, hi=64, doc="computation delay in fast steps (1 = one Delta)"),
+    }
+
+
 MONTECARLO: dict[str, Field] = {
     "montecarlo.samples": Field("int", 256, lo=1, hi=10_000_000, doc="number of samples (CLI: --samples N)"),
     "montecarlo.chunk": Field("int", 64, lo=1, hi=65536, doc="samples per device per chunk (memory bound)"),
@@ -116,12 +132,7 @@ MONTECARLO: dict[str, Field] = {
     "montecarlo.plant": Field("choice", "evaluation", choices=("evaluation", "design"),
                               doc="judge the samples on the realistic evaluation plant or on the 6-mode design "
                                   "model (docs/montecarlo.md)"),
-    "montecarlo.modal_zeta": Field("float", 0.005, lo=0.0, lo_open=True, hi=1.0, hi_open=True,
-                                   doc="modal damping ratio of the evaluation plant (plant = evaluation)"),
-    "montecarlo.aa_order": Field("int", 2, lo=0, hi=8, doc="anti-aliasing filter order per sensor (0 = none)"),
-    "montecarlo.aa_cut_hz": Field("float", 2000.0, lo=0.0, lo_open=True, hi=1e6, unit="Hz",
-                                  doc="anti-aliasing filter cut-off"),
-    "montecarlo.delay_steps": Field("int", 1, lo=0, hi=64, doc="computation delay in fast steps (1 = one Delta)"),
+    **_evaluation_plant_fields("montecarlo", " (plant = evaluation)"),
     "montecarlo.eval_f_max_hz": Field("float", 8000.0, lo=0.0, lo_open=True, unit="Hz",
                                       doc="evaluation plant: modes below this kept exactly (whole clusters), "
                                           "the others statically corrected"),
@@ -150,12 +161,7 @@ CONTROLLERS: dict[str, Field] = {
     "controllers.layout": Field("choice", "bimorph_differential",
                                 choices=("opposite_face", "same_face_split", "bimorph_differential"),
                                 doc="transducer layout of the study (docs/realistic_loop.md)"),
-    "controllers.modal_zeta": Field("float", 0.005, lo=0.0, lo_open=True, hi=1.0, hi_open=True,
-                                    doc="modal damping ratio of the evaluation plant"),
-    "controllers.aa_order": Field("int", 2, lo=0, hi=8, doc="anti-aliasing filter order per sensor (0 = none)"),
-    "controllers.aa_cut_hz": Field("float", 2000.0, lo=0.0, lo_open=True, hi=1e6, unit="Hz",
-                                   doc="anti-aliasing filter cut-off"),
-    "controllers.delay_steps": Field("int", 1, lo=0, hi=64, doc="computation delay in fast steps (1 = one Delta)"),
+    **_evaluation_plant_fields("controllers"),
     "controllers.h2_steps": Field("int", 40, lo=0, hi=100_000, doc="gradient steps of the H2-refined compensator"),
     "controllers.sensor": Field("choice", "current", choices=("current", "charge"),
                                 doc="sensor amplifier: current (the paper's rate signal) or charge (strain signal)"),
@@ -237,7 +243,7 @@ ROBUST.update({k: f for k, f in MONTECARLO.items() if k.startswith("montecarlo.s
 
 
 #: Each kind's own section (the paper run has none beyond the base sections).
-FIELDS: dict[str, dict[str, Field]] = {"paper": {}, "optimize": OPTIMIZE, "montecarlo": MONTECARLO, "rwa": RWA,
+FIELDS: dict[str, dict[str, Field]] = {"paper": PAPER, "optimize": OPTIMIZE, "montecarlo": MONTECARLO, "rwa": RWA,
                                         "controllers": CONTROLLERS, "robust": ROBUST}
 
 #: Old spellings still accepted (kind -> {old key: new key}); docs/getting_started.md lists them.

@@ -10,7 +10,6 @@ Writes ``summary.json``, ``samples.npz`` and histogram PNGs (docs/montecarlo.md)
 from __future__ import annotations
 
 import dataclasses
-import logging
 import time
 from pathlib import Path
 
@@ -31,15 +30,12 @@ from ...runtime.batching import fallback_record
 from ...runtime.distributed import same_on_every_process
 from ...runtime.process import Watchdog, blas_threads
 from .. import config as cfgmod
-from .common import paper_controller, problem_from_config, write_json
-from .fields import FIELDS as _ALL_FIELDS
+from .common import log, paper_controller, problem_from_config, write_json
+from .fields import MONTECARLO as FIELDS  # the study's own section (with its defaults)
 
 __all__ = ["FIELDS", "run", "settings_from_config", "scatter_from_config"]
 
-#: The ``[montecarlo]`` keys (with their defaults).
-FIELDS = _ALL_FIELDS["montecarlo"]
 
-log = logging.getLogger("jaxplat")
 
 
 def settings_from_config(cfg: dict) -> dict:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import functools
 import json
-import logging
 import time
 from pathlib import Path
 
@@ -44,15 +43,12 @@ from ...optim.baseline import scipy_baseline
 from ...paper import paper_problem, voltage_limited_design
 from ...plant.statespace import reduced_plant
 from .. import config as cfgmod
-from .common import write_json
-from .fields import FIELDS as _ALL_FIELDS
+from .common import checked_gradient, log, study_output, timed, write_json
+from .fields import OPTIMIZE as FIELDS  # the study's own section (with its defaults)
 
 __all__ = ["FIELDS", "run", "problem_from_config"]
 
-#: The ``[optimize]`` keys (with their defaults).
-FIELDS = _ALL_FIELDS["optimize"]
 
-log = logging.getLogger("jaxplat")
 
 
 #: The one mapping from a configuration to :func:`jaxplat.optim.make_problem`: its keyword
@@ -202,10 +198,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     """
     t_start = time.perf_counter()
     timings = {}
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
-    bar_quiet = bool(quiet or not get("optimize.progress"))
+    out, get, bar_quiet = study_output(cfg, out_dir, quiet, "optimize")
     base = cfgmod.design_from_config(cfg)
     prob, limits = problem_from_config(cfg, base)
     n_red = int(get("controller.n_modes"))
@@ -225,12 +218,11 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     start_finite = bool(np.isfinite(float(v0)) and all(bool(jnp.all(jnp.isfinite(x)))
                                                        for x in jax.tree_util.tree_leaves(g0)))
 
-    t0 = time.perf_counter()
-    res = optimize(prob, limits, params0, steps=get("optimize.steps"), outer=get("optimize.outer"),
-                   learning_rate=get("optimize.learning_rate"), gain_lr=get("optimize.gain_lr"),
-                   lbfgs_steps=get("optimize.lbfgs_steps"), mu0=get("optimize.mu0"),
-                   mu_max=get("optimize.mu_max"), quiet=bar_quiet)
-    timings["optimisation_s"] = time.perf_counter() - t0
+    with timed(timings, "optimisation_s"):
+        res = optimize(prob, limits, params0, steps=get("optimize.steps"), outer=get("optimize.outer"),
+                       learning_rate=get("optimize.learning_rate"), gain_lr=get("optimize.gain_lr"),
+                       lbfgs_steps=get("optimize.lbfgs_steps"), mu0=get("optimize.mu0"),
+                       mu_max=get("optimize.mu_max"), quiet=bar_quiet)
 
     J0, gv0, aux0 = evaluate_jit(res.design0, res.K0, prob, limits)
     J1, gv1, aux1 = evaluate_jit(res.design, res.K, prob, limits)
@@ -249,50 +241,41 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         stab_check[tag] = dict(spectral_radius_by_truncation=rho,
                                frequencies_hz=_tolist(np.sqrt(np.asarray(m30.omega2[:30])) / (2 * np.pi)))
 
-    t0 = time.perf_counter()
-    refs = _open_refs(prob.paper, prob, n_red)
-    met0 = _closed_loop_metrics(res.design0, res.K0, prob, refs, n_red)
-    met1 = _closed_loop_metrics(res.design, res.K, prob, refs, n_red)
-    timings["evaluation_s"] = time.perf_counter() - t0
+    with timed(timings, "evaluation_s"):
+        refs = _open_refs(prob.paper, prob, n_red)
+        met0 = _closed_loop_metrics(res.design0, res.K0, prob, refs, n_red)
+        met1 = _closed_loop_metrics(res.design, res.K, prob, refs, n_red)
 
     paper_ref = None
     if get("optimize.paper_reference"):
-        t0 = time.perf_counter()
-        pp = paper_problem(prob.paper, n_modes=n_red, tau=prob.tau, N=prob.N, Q=get("controller.Q"),
-                           R=get("controller.R"), rms=get("disturbance.rms"), f_max=get("disturbance.f_max"))
-        res_v, r_scale = voltage_limited_design(pp, float(get("controller.voltage_limit")),
-                                                get("controller.steps"), get("controller.learning_rate"))
-        paper_ref = dict(description="paper design, POF with the paper's weights and R scaled so that the "
-                                     "worst 3-sigma voltage meets the voltage limit (jaxplat.paper.voltage_limited_design)",
-                         R_scale=float(r_scale), **_closed_loop_metrics(prob.paper, res_v.K, prob, refs, n_red))
-        timings["paper_reference_s"] = time.perf_counter() - t0
+        with timed(timings, "paper_reference_s"):
+            pp = paper_problem(prob.paper, n_modes=n_red, tau=prob.tau, N=prob.N, Q=get("controller.Q"),
+                               R=get("controller.R"), rms=get("disturbance.rms"), f_max=get("disturbance.f_max"))
+            res_v, r_scale = voltage_limited_design(pp, float(get("controller.voltage_limit")),
+                                                    get("controller.steps"), get("controller.learning_rate"))
+            paper_ref = dict(description="paper design, POF with the paper's weights and R scaled so that the "
+                                         "worst 3-sigma voltage meets the voltage limit (jaxplat.paper.voltage_limited_design)",
+                             R_scale=float(r_scale), **_closed_loop_metrics(prob.paper, res_v.K, prob, refs, n_red))
 
-    grad = None
-    if get("optimize.gradient_check"):
-        t0 = time.perf_counter()
-        grad = gradient_check(prob, limits, res.design, res.K, quiet=bar_quiet)
-        timings["gradient_check_s"] = time.perf_counter() - t0
-        log.info("gradient check: max relative error %.2e over %d entries", grad["max_rel_error"],
-                 grad["n_entries"])
+    grad = checked_gradient(get("optimize.gradient_check"), timings, "gradient check",
+                            lambda: gradient_check(prob, limits, res.design, res.K, quiet=bar_quiet))
 
     pareto_res = None
     if get("optimize.pareto"):
-        t0 = time.perf_counter()
-        pareto_res = dict(
-            batch=get("optimize.pareto_batch"), steps=get("optimize.pareto_steps"),
-            voltage=_pareto_points(prob, limits, res, "voltage", _tolist(get("optimize.pareto_voltages")), get),
-            mass=_pareto_points(prob, limits, res, "mass", _tolist(get("optimize.pareto_mass_ratios")), get,
-                                scale=float(prob.mass_paper)))
-        timings["pareto_s"] = time.perf_counter() - t0
+        with timed(timings, "pareto_s"):
+            pareto_res = dict(
+                batch=get("optimize.pareto_batch"), steps=get("optimize.pareto_steps"),
+                voltage=_pareto_points(prob, limits, res, "voltage", _tolist(get("optimize.pareto_voltages")), get),
+                mass=_pareto_points(prob, limits, res, "mass", _tolist(get("optimize.pareto_mass_ratios")), get,
+                                    scale=float(prob.mass_paper)))
         write_json(out / "pareto.json", pareto_res)
 
     baseline = None
     if get("optimize.baseline"):
-        t0 = time.perf_counter()
-        baseline = scipy_baseline(prob, limits, params0, gain_lr=get("optimize.gain_lr"),
-                                  learning_rate=get("optimize.learning_rate"),
-                                  max_seconds=float(get("optimize.baseline_seconds")))
-        timings["baseline_s"] = time.perf_counter() - t0
+        with timed(timings, "baseline_s"):
+            baseline = scipy_baseline(prob, limits, params0, gain_lr=get("optimize.gain_lr"),
+                                      learning_rate=get("optimize.learning_rate"),
+                                      max_seconds=float(get("optimize.baseline_seconds")))
 
     # files
     red = reduced_plant(res.design, n_modes=n_red)
@@ -305,9 +288,8 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
                 tau=np.asarray(prob.tau), N=np.asarray(prob.N))
     io.write_text(out / "history.json", json.dumps(res.history))
     if get("output.plots"):
-        t0 = time.perf_counter()
-        _figures(out, prob, res, res.history, get("output.dpi"), pareto_res)
-        timings["plots_s"] = time.perf_counter() - t0
+        with timed(timings, "plots_s"):
+            _figures(out, prob, res, res.history, get("output.dpi"), pareto_res)
 
     enforced_ok = all(v["satisfied"] for v in cons1.values() if v.get("enforced"))
     att1 = np.asarray(met1["reduced"]["attenuation_db"])

@@ -6,7 +6,6 @@ Writes ``summary.json``, ``plant.npz``, ``plant_full.npz``, ``controller.npz``,
 
 from __future__ import annotations
 
-import logging
 import time
 from pathlib import Path
 
@@ -46,15 +45,12 @@ from ...structure.modal import (
     modes,
 )
 from .. import config as cfgmod
-from .common import problem_from_config, write_json
-from .fields import FIELDS as _ALL_FIELDS
+from .common import log, problem_from_config, write_json
+from .fields import PAPER as FIELDS  # the study's own section (with its defaults)
 
 __all__ = ["FIELDS", "run"]
 
-#: The keys of this study's own section (none: the paper run uses the base sections only).
-FIELDS = _ALL_FIELDS["paper"]
 
-log = logging.getLogger("jaxplat")
 
 
 def _figures(out: Path, prob: PaperProblem, t, w, sim_open, sim_closed, K, dpi):

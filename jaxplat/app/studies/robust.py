@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import time
 from pathlib import Path
 
@@ -53,16 +52,13 @@ from ...plant.statespace import reduced_plant
 from ...realistic import realistic_design
 from ...runtime.batching import fallback_record
 from .. import config as cfgmod
-from .common import write_json
-from .fields import FIELDS as _ALL_FIELDS
+from .common import checked_gradient, log, study_output, timed, write_json
+from .fields import ROBUST as FIELDS  # the study's own section (with its defaults)
 from .montecarlo import scatter_from_config
 
 __all__ = ["FIELDS", "run", "robust_problem_from_config", "load_run"]
 
-#: The ``[robust]`` keys (with their defaults).
-FIELDS = _ALL_FIELDS["robust"]
 
-log = logging.getLogger("jaxplat")
 
 
 #: The one mapping from a configuration to :func:`jaxplat.optim.robust.make_robust_problem`:
@@ -189,10 +185,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     """``jaxplat run robust --out DIR`` (module docstring)."""
     t_start = time.perf_counter()
     timings = {}
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
-    bar_quiet = bool(quiet or not get("robust.progress"))
+    out, get, bar_quiet = study_output(cfg, out_dir, quiet, "robust")
     prob, limits = robust_problem_from_config(cfg)
     n_groups = max(prob.groups) + 1
     dt = prob.base.geometry.radius.dtype
@@ -203,70 +196,59 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     log.info("robust: %d samples/step (%s), objective plant %d modes + static correction, tau = %.4g s, N = %d",
              prob.samples, prob.risk, prob.loop.n_modes, prob.loop.tau, prob.loop.N)
 
-    t0 = time.perf_counter()
-    start = dict(objective_plant=_nominal(params0, prob, limits, False), full_plant=_nominal(params0, prob, limits, True))
-    timings["baseline_s"] = time.perf_counter() - t0
+    with timed(timings, "baseline_s"):
+        start = dict(objective_plant=_nominal(params0, prob, limits, False), full_plant=_nominal(params0, prob, limits, True))
 
-    t0 = time.perf_counter()
-    res = optimize(prob, limits, params0, steps=int(get("robust.steps")), outer=int(get("robust.outer")),
-                   learning_rate=float(get("robust.learning_rate")), gain_lr=float(get("robust.gain_lr")),
-                   mu0=float(get("robust.mu0")), mu_max=float(get("robust.mu_max")), quiet=bar_quiet,
-                   stop_tol_db=float(get("robust.stop_tol_db")), continue_fraction=0.25)
-    timings["optimisation_s"] = time.perf_counter() - t0
+    with timed(timings, "optimisation_s"):
+        res = optimize(prob, limits, params0, steps=int(get("robust.steps")), outer=int(get("robust.outer")),
+                       learning_rate=float(get("robust.learning_rate")), gain_lr=float(get("robust.gain_lr")),
+                       mu0=float(get("robust.mu0")), mu_max=float(get("robust.mu_max")), quiet=bar_quiet,
+                       stop_tol_db=float(get("robust.stop_tol_db")), continue_fraction=0.25)
     steps_run = res.outer_run * max(int(get("robust.steps")) // int(get("robust.outer")), 1)
 
-    t0 = time.perf_counter()
-    n_conv = int(get("robust.convergence_samples"))
-    j_fin = _objective_on(res.params, prob, limits, n_conv, 7_000_001)
-    j_more = _objective_on(res.continued["params"], prob, limits, n_conv, 7_000_001) if res.continued else None
-    j_ini = _objective_on(params0, prob, limits, n_conv, 7_000_001)
-    gain_more = None if j_more is None else float(10 * np.log10(j_fin / j_more))
-    convergence = dict(
-        rule=f"stop when a feasible subproblem's best improves by < {float(get('robust.stop_tol_db'))} dB",
-        stopped_early=bool(res.stopped_early), outer_iterations=int(res.outer_run), steps=int(steps_run),
-        check_steps=None if res.continued is None else int(res.continued["steps"]),
-        check_samples=n_conv, objective_db_initial=float(10 * np.log10(j_ini)),
-        objective_db_final=float(10 * np.log10(j_fin)),
-        objective_db_after_more_steps=None if j_more is None else float(10 * np.log10(j_more)),
-        gain_db_from_more_steps=gain_more, converged=bool(gain_more is not None and gain_more < 0.1))
-    timings["convergence_check_s"] = time.perf_counter() - t0
+    with timed(timings, "convergence_check_s"):
+        n_conv = int(get("robust.convergence_samples"))
+        j_fin = _objective_on(res.params, prob, limits, n_conv, 7_000_001)
+        j_more = _objective_on(res.continued["params"], prob, limits, n_conv, 7_000_001) if res.continued else None
+        j_ini = _objective_on(params0, prob, limits, n_conv, 7_000_001)
+        gain_more = None if j_more is None else float(10 * np.log10(j_fin / j_more))
+        convergence = dict(
+            rule=f"stop when a feasible subproblem's best improves by < {float(get('robust.stop_tol_db'))} dB",
+            stopped_early=bool(res.stopped_early), outer_iterations=int(res.outer_run), steps=int(steps_run),
+            check_steps=None if res.continued is None else int(res.continued["steps"]),
+            check_samples=n_conv, objective_db_initial=float(10 * np.log10(j_ini)),
+            objective_db_final=float(10 * np.log10(j_fin)),
+            objective_db_after_more_steps=None if j_more is None else float(10 * np.log10(j_more)),
+            gain_db_from_more_steps=gain_more, converged=bool(gain_more is not None and gain_more < 0.1))
 
-    t0 = time.perf_counter()
-    final = dict(objective_plant=_nominal(res.params, prob, limits, False),
-                 full_plant=_nominal(res.params, prob, limits, True))
-    n_val = int(get("robust.validation_samples"))
-    samples, timing = validate(res.params, prob, limits, n_val, chunk=int(get("robust.chunk")),
-                               progress=not bar_quiet)
-    mc = statistics(samples, limits, prob.ref)
-    mc.update(plant=f"objective plant ({prob.loop.n_modes} modes exactly, the rest statically)",
-              batching=dict(strategy=timing["strategy"], chunk=timing["chunk"], devices=timing["devices"],
-                            **fallback_record(timing)),
-              run_s=timing["run_s"], constraints=constraint_table(samples, limits))
-    n_full = min(int(get("robust.full_plant_samples")), n_val)
-    mc_full = None
-    if n_full > 0:
-        sf, _ = validate(res.params, prob, limits, n_full, full=True, chunk=int(get("robust.chunk")))
-        mc_full = statistics(sf, limits, prob.ref)
-        mc_full["plant"] = f"every mode ({prob.loop.n_all})"
-    timings["validation_s"] = time.perf_counter() - t0
+    with timed(timings, "validation_s"):
+        final = dict(objective_plant=_nominal(res.params, prob, limits, False),
+                     full_plant=_nominal(res.params, prob, limits, True))
+        n_val = int(get("robust.validation_samples"))
+        samples, timing = validate(res.params, prob, limits, n_val, chunk=int(get("robust.chunk")),
+                                   progress=not bar_quiet)
+        mc = statistics(samples, limits, prob.ref)
+        mc.update(plant=f"objective plant ({prob.loop.n_modes} modes exactly, the rest statically)",
+                  batching=dict(strategy=timing["strategy"], chunk=timing["chunk"], devices=timing["devices"],
+                                **fallback_record(timing)),
+                  run_s=timing["run_s"], constraints=constraint_table(samples, limits))
+        n_full = min(int(get("robust.full_plant_samples")), n_val)
+        mc_full = None
+        if n_full > 0:
+            sf, _ = validate(res.params, prob, limits, n_full, full=True, chunk=int(get("robust.chunk")))
+            mc_full = statistics(sf, limits, prob.ref)
+            mc_full["plant"] = f"every mode ({prob.loop.n_all})"
 
-    grad = None
-    if get("robust.gradient_check"):
-        t0 = time.perf_counter()
-        grad = gradient_check(res.params, dataclasses.replace(prob, samples=int(get("robust.gradient_check_samples"))),
-                              limits)
-        timings["gradient_check_s"] = time.perf_counter() - t0
-        log.info("robust gradient check: max relative error %.2e over %d entries", grad["max_rel_error"],
-                 grad["n_entries"])
+    grad = checked_gradient(get("robust.gradient_check"), timings, "robust gradient check", lambda: gradient_check(
+        res.params, dataclasses.replace(prob, samples=int(get("robust.gradient_check_samples"))), limits))
 
     pareto_res = None
     if get("robust.pareto"):
-        t0 = time.perf_counter()
-        pareto_res = dict(
-            voltage=_pareto(prob, limits, res, "voltage", np.asarray(get("robust.pareto_voltages")).tolist(), get),
-            mass=_pareto(prob, limits, res, "mass", np.asarray(get("robust.pareto_mass_ratios")).tolist(), get,
-                         scale=float(limits.mass) / float(get("robust.mass_ratio"))))
-        timings["pareto_s"] = time.perf_counter() - t0
+        with timed(timings, "pareto_s"):
+            pareto_res = dict(
+                voltage=_pareto(prob, limits, res, "voltage", np.asarray(get("robust.pareto_voltages")).tolist(), get),
+                mass=_pareto(prob, limits, res, "mass", np.asarray(get("robust.pareto_mass_ratios")).tolist(), get,
+                             scale=float(limits.mass) / float(get("robust.mass_ratio"))))
         write_json(out / "pareto.json", pareto_res, undefined={"voltage": "unstable points", "mass": "unstable points"})
 
     # files
@@ -284,23 +266,22 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
     io.write_text(out / "history.json", json.dumps(res.history))
     if get("output.plots"):
-        t0 = time.perf_counter()
-        dpi = int(get("output.dpi"))
-        h = {"objective (dB re paper open loop)": res.history["objective_db"],
-             "worst normalised constraint": res.history["worst_constraint"],
-             **{f"g: {k}": res.history[k] for k in ROBUST_CONSTRAINTS}}
-        plot.save(plot.plot_history(h, title=f"Robust optimisation ({prob.risk}, S = {prob.samples})"),
-                  out / "history.png", dpi)
-        fsw = sample_fast(ev, prob.loop.tau, prob.loop.N, prob.loop.W, shaped=False)
-        freqs = np.logspace(0, np.log10(0.45 / float(fsw.delta)), 200)
-        zero = scale_compensator(delay_compensator(comp, prob.loop.delay_steps), 0.0)
-        h_open = np.abs(np.asarray(loop_frf(fsw, zero, freqs)))
-        closed = {"optimised PPF": np.abs(np.asarray(loop_frf(fsw, delay_compensator(comp, prob.loop.delay_steps), freqs)))}
-        plot.save(plot.plot_controller_frf(freqs, h_open, closed), out / "frf.png", dpi)
-        plot.save(plot.plot_geometry_pair(res.design0, res.design), out / "geometry_before_after.png", dpi)
-        if pareto_res:
-            plot.save(plot.plot_robust_pareto(pareto_res), out / "pareto.png", dpi)
-        timings["plots_s"] = time.perf_counter() - t0
+        with timed(timings, "plots_s"):
+            dpi = int(get("output.dpi"))
+            h = {"objective (dB re paper open loop)": res.history["objective_db"],
+                 "worst normalised constraint": res.history["worst_constraint"],
+                 **{f"g: {k}": res.history[k] for k in ROBUST_CONSTRAINTS}}
+            plot.save(plot.plot_history(h, title=f"Robust optimisation ({prob.risk}, S = {prob.samples})"),
+                      out / "history.png", dpi)
+            fsw = sample_fast(ev, prob.loop.tau, prob.loop.N, prob.loop.W, shaped=False)
+            freqs = np.logspace(0, np.log10(0.45 / float(fsw.delta)), 200)
+            zero = scale_compensator(delay_compensator(comp, prob.loop.delay_steps), 0.0)
+            h_open = np.abs(np.asarray(loop_frf(fsw, zero, freqs)))
+            closed = {"optimised PPF": np.abs(np.asarray(loop_frf(fsw, delay_compensator(comp, prob.loop.delay_steps), freqs)))}
+            plot.save(plot.plot_controller_frf(freqs, h_open, closed), out / "frf.png", dpi)
+            plot.save(plot.plot_geometry_pair(res.design0, res.design), out / "geometry_before_after.png", dpi)
+            if pareto_res:
+                plot.save(plot.plot_robust_pareto(pareto_res), out / "pareto.png", dpi)
 
     b0 = start["full_plant"].get("base_force_attenuation_db")
     b1 = final["full_plant"].get("base_force_attenuation_db")

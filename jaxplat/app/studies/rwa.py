@@ -6,7 +6,6 @@ and :mod:`jaxplat.plot` (waterfall, Campbell, RMS vs speed); docs/rwa.md.
 
 from __future__ import annotations
 
-import logging
 import time
 from pathlib import Path
 
@@ -34,15 +33,12 @@ from ...rwa import (
     wheel_plant,
 )
 from .. import config as cfgmod
-from .common import paper_controller, problem_from_config, write_json
-from .fields import FIELDS as _ALL_FIELDS
+from .common import log, paper_controller, problem_from_config, write_json
+from .fields import RWA as FIELDS  # the study's own section (with its defaults)
 
 __all__ = ["FIELDS", "run", "wheel_from_config"]
 
-#: The ``[rwa]`` keys (with their defaults).
-FIELDS = _ALL_FIELDS["rwa"]
 
-log = logging.getLogger("jaxplat")
 
 
 def _get(cfg, key):
