@@ -190,10 +190,9 @@ class Problem:
 
 def jax_objective(prob: Problem, eigensolver: str = "full"):
     """``f(design, K) -> POF cost`` (pure JAX): the benchmark's forward."""
-    import jax.numpy as jnp
 
     from jaxplat.control.pof import pof_cost
-    from jaxplat.control.sampling import sample
+    from jaxplat.control.sampling import lifted_noise_covariance, sample
     from jaxplat.plant.statespace import projected_plant
 
     tau, N, Q, R, W = prob.tau, prob.N, prob.Q, prob.R, prob.W
@@ -201,8 +200,7 @@ def jax_objective(prob: Problem, eigensolver: str = "full"):
     def f(design, K):
         plant = projected_plant(design, 6, eigensolver).plant
         s = sample(plant, tau, N)
-        X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(N), W / s.delta) @ s.Gamma_w_lift.T
-        return pof_cost(K, s, plant.C, Q, R, X0=X0)
+        return pof_cost(K, s, plant.C, Q, R, X0=lifted_noise_covariance(s, W))
 
     return f
 
@@ -293,12 +291,11 @@ def bench_fd(prob: Problem, repeats: int) -> dict:
 def bench_stages(prob: Problem, repeats: int) -> dict:
     """Where the forward time goes: jitted jaxplat stages and the SciPy stages."""
     import jax
-    import jax.numpy as jnp
     import numpy as np
     import scipy_reference as sr
 
     from jaxplat.control.pof import pof_cost
-    from jaxplat.control.sampling import sample
+    from jaxplat.control.sampling import lifted_noise_covariance, sample
     from jaxplat.kernels.linalg import generalized_eigh_lowest
     from jaxplat.plant.statespace import projected_plant
     from jaxplat.structure.constraints import constrained_matrices
@@ -307,7 +304,7 @@ def bench_stages(prob: Problem, repeats: int) -> dict:
     Kc, Mc, _, _ = constrained_matrices(d)
     plant = projected_plant(d, 6, "full").plant
     s = sample(plant, prob.tau, prob.N)
-    X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(prob.N), prob.W / s.delta) @ s.Gamma_w_lift.T
+    X0 = lifted_noise_covariance(s, prob.W)
     fa = jax.jit(lambda d: constrained_matrices(d)[:2])
     fe = jax.jit(generalized_eigh_lowest)
     fm = jax.jit(lambda d: projected_plant(d, 6, "full").plant)

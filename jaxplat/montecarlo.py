@@ -45,7 +45,7 @@ from scipy import stats as sst
 from .control.controllers import pof_compensator
 from .control.pof import design_pof
 from .control.response import attenuation_db, simulate_pof, steady_state_covariance
-from .control.sampling import sample
+from .control.sampling import lifted_noise_covariance, sample
 from .design import Design
 from .plant.disturbance import band_limited_white_noise, shaped_output, shaped_plant
 from .plant.evalplant import z_slices
@@ -99,9 +99,7 @@ def evaluate_design(design: Design, K, tau, W, n_modes: int = 6, eigensolver: st
         plant, Cz = shaped_plant(plant, filt), shaped_output(Cz, filt)
     if controller == "redesign":
         sys_ = sample(plant, tau, K.shape[0])
-        Nn = K.shape[0]
-        X0 = sys_.Gamma_w_lift @ jnp.kron(jnp.eye(Nn, dtype=W.dtype), W / sys_.delta) @ sys_.Gamma_w_lift.T
-        K = design_pof(sys_, plant.C, Q, R, X0=X0, steps=redesign_steps,
+        K = design_pof(sys_, plant.C, Q, R, X0=lifted_noise_covariance(sys_, W), steps=redesign_steps,
                        lbfgs_steps=redesign_lbfgs_steps, check=False).K
     elif controller != "fixed":
         raise ValueError(f"controller must be 'fixed' or 'redesign', got {controller!r}")

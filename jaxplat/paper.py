@@ -16,7 +16,7 @@ import numpy as np
 
 from .control.pof import closed_loop, design_pof
 from .control.response import attenuation_db, simulate_pof, steady_state_covariance
-from .control.sampling import sample
+from .control.sampling import lifted_noise_covariance, sample
 from .control.sampling_rule import resolve_sampling
 from .design import Design
 from .kernels.linalg import spectral_radius
@@ -69,7 +69,7 @@ class PaperProblem:
         self.f_max = float(f_max)
         self.filt = band_limit_filter(self.f_max, q=W.shape[0])
         s = self.sys
-        self.X0 = s.Gamma_w_lift @ jnp.kron(jnp.eye(self.N), W / s.delta) @ s.Gamma_w_lift.T
+        self.X0 = lifted_noise_covariance(s, W)
         self.Q, self.R = Q, R
 
     @property

@@ -241,3 +241,15 @@ def test_choose_tau_N(toy_plant):
     assert not pathological_sampling(toy_plant.A, tau2).pathological
     with pytest.raises(ValueError, match="samples_per_period"):
         choose_tau_N(toy_plant, samples_per_period=2.0)
+
+
+def test_lifted_noise_covariance_is_the_noise_accumulated_over_one_period(toy_plant):
+    from jaxplat.control.sampling import lifted_noise_covariance
+
+    sys = sample(toy_plant, TAU, 4)
+    W = np.diag([2.0, 0.5])
+    phi, gw = np.asarray(sys.Phi), np.asarray(sys.Gamma_w)
+    s = np.zeros_like(phi)
+    for _ in range(4):  # S_{l+1} = Phi S_l Phi^T + Gw (W / Delta) Gw^T
+        s = phi @ s @ phi.T + gw @ (W / float(sys.delta)) @ gw.T
+    np.testing.assert_allclose(np.asarray(lifted_noise_covariance(sys, W)), s, rtol=1e-10, atol=1e-14 * np.max(s))

@@ -61,6 +61,7 @@ __all__ = [
     "SampledSystem",
     "sample",
     "lifted_matrices",
+    "lifted_noise_covariance",
 ]
 
 #: The sampling rule's names, importable from here as before it had its own module
@@ -453,3 +454,17 @@ def _sample(plant, tau, N):
     _, _, gamma_w_lift = lifted_matrices(phi, gamma_w, N)
     return SampledSystem(Phi=phi, Gamma=gamma, Gamma_w=gamma_w, Phi_tau=phi_tau, Gamma_tau=gamma_tau,
                          Gamma_lift=gamma_lift, Gamma_w_lift=gamma_w_lift, tau=tau, delta=delta, N=N)
+
+
+def lifted_noise_covariance(sys: SampledSystem, W):
+    """Covariance of the state after one period from white noise held per fast step.
+
+    ``Gamma_w_lift (I_N (x) W / Delta) Gamma_w_lift^T`` (n, n): the ``N`` held samples of
+    one period are independent with covariance ``W / Delta`` each; the POF design's
+    initial-state weight ``X0`` (:func:`jaxplat.control.pof.design_pof`).
+
+    Args:
+        sys: :class:`SampledSystem`.  W: (q, q) two-sided intensity, N^2 s.
+    """
+    W = jnp.asarray(W)
+    return sys.Gamma_w_lift @ jnp.kron(jnp.eye(sys.N, dtype=W.dtype), W / sys.delta) @ sys.Gamma_w_lift.T
