@@ -7,7 +7,14 @@ restructuring (commit 0a24f0c), which the restructured tree reproduced (commit 4
 paper and rwa bit-identical, the Monte Carlo to 2.9e-13 relative, the optimiser to 1.8e-9);
 intended numerical changes since (the O(n^3) doubling Lyapunov solver, the one-thread XLA
 pool) were re-recorded (commit 4323930, on an "Intel(R) Xeon(R) Processor":
-``intel-r-xeon-r-processor/``).
+``intel-r-xeon-r-processor/``).  Issue 21 (the layered packages, one sampled-loop stack:
+the paper's POF through ``pof_compensator`` -> ``sampling.fast_system`` ->
+``loop.periodic_covariance`` instead of the lifted covariance) reproduced the AMD EPYC files
+without re-recording, measured on this machine: ``rwa`` bit-identical (26790 numbers),
+``mc`` to 2.1e-14 relative (69 of 99 numbers bit-identical), ``paper`` to 2.7e-12 (145 of
+206; the worst is the time-simulation vs covariance check), ``optimize`` to 3.7e-10 (181 of
+573; the worst is a full-order attenuation of the optimised design, after 240 optimiser
+steps on the moved round-off).
 
 Why per CPU model: on an AMD EPYC the code of the recording commit gives the numbers of
 the current code there, and they differ from the Intel files by 3e-5 relative in the
