@@ -35,7 +35,7 @@ def check_simulation_length(seconds: float, tau: float, seconds_key: str) -> Non
     """Refuse (before the work) a time simulation of more than
     :data:`jaxplat.studies.fields.MAX_SIM_SAMPLES` output samples at the resolved ``tau``
     (``tau = "auto"`` with a large ``controller.samples_per_period``)."""
-    from ..errors import ConfigError
+    from ...errors import ConfigError
     from .fields import MAX_SIM_SAMPLES
 
     n = float(seconds) / float(tau)
