@@ -212,7 +212,7 @@ def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path)
     from jaxplat.optim.robust import ppf_values
 
     prob2, lim2, d2, theta2 = load_run(out)
-    assert prob2.n_modes == s["n_modes_objective_plant"] and prob2.samples == 2
+    assert prob2.loop.n_modes == s["n_modes_objective_plant"] and prob2.samples == 2
     g, f, z = (np.asarray(x) for x in ppf_values(theta2, prob2.groups))
     c = s["controller_final"]
     np.testing.assert_allclose(g, c["gain"], rtol=1e-12)
@@ -244,11 +244,19 @@ def test_one_mapping_from_the_configuration_covers_every_setting_of_the_problem(
     assert "loop" in names and not names & {f.name for f in dataclasses.fields(RealisticLoop)}
 
 
-@pytest.mark.slow  # ~2 min: the reference open loop of the problem
+@pytest.mark.slow  # ~4 min: two problems' reference open loops and one evaluation
 def test_the_robust_problem_can_use_the_charge_sensor():
-    cfg = {"experiment": {"kind": "robust"}, "robust": {"sensor": "charge"}}
-    prob, lim = robust_problem_from_config(cfg, base=paper_design(), samples=1, scatter=Scatter().scaled(0.0))
-    assert prob.loop.sensor == "charge"
-    params = init_params(prob.base, ppf_theta(dtype=jnp.float64), split=True, gain_scale=1.0)
-    J, g, aux = jax.jit(robust_evaluate)(params, prob, lim)
-    assert np.isfinite(float(J)) and np.all(np.isfinite(np.asarray(g)))
+    """The sensor setting reaches the loop the problem holds: the charge amplifier changes the
+    sensor signal of the reference open loop, not the mechanics (RWA, base force)."""
+    zero = Scatter().scaled(0.0)
+    charge = {"experiment": {"kind": "robust"}, "robust": {"sensor": "charge"}}
+    prob_q, lim = robust_problem_from_config(charge, base=paper_design(), samples=1, scatter=zero)
+    prob_i, _ = robust_problem_from_config(ROBUST_DEFAULTS, base=paper_design(), samples=1, scatter=zero)
+    assert (prob_q.loop.sensor, prob_i.loop.sensor) == ("charge", "current")
+    for k in ("rwa", "base"):
+        np.testing.assert_allclose(np.asarray(prob_q.ref[k]), np.asarray(prob_i.ref[k]), rtol=1e-9)
+    assert not np.allclose(np.asarray(prob_q.ref["sensors"]), np.asarray(prob_i.ref["sensors"]), rtol=1e-2)
+    # a gentle PPF gain (the default start is tuned for the rate signal): a finite objective
+    params = init_params(prob_q.base, ppf_theta(g=1.0, dtype=jnp.float64), split=True, gain_scale=1.0)
+    J, g, aux = jax.jit(robust_evaluate)(params, prob_q, lim)
+    assert bool(aux["stable"][0]) and np.isfinite(float(J)) and np.all(np.isfinite(np.asarray(g)))
