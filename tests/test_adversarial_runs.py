@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from jaxplat.cli import main
+from jaxplat.app.cli import main
 from test_adversarial import _one_line  # one error line, no traceback
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,9 +46,9 @@ def _sha(path):
 
 def _fake(monkeypatch, kind, fn):
     """Replace the study of ``kind`` with ``fn(cfg, out_dir, quiet)``."""
-    mod = types.ModuleType(f"jaxplat.studies.{kind}")
+    mod = types.ModuleType(f"jaxplat.app.studies.{kind}")
     mod.run = fn
-    monkeypatch.setitem(sys.modules, f"jaxplat.studies.{kind}", mod)
+    monkeypatch.setitem(sys.modules, f"jaxplat.app.studies.{kind}", mod)
 
 
 def _writes(*names, result=None):
@@ -306,7 +306,7 @@ def test_signal_in_process_records_interrupted(capsys, tmp_path, monkeypatch, si
 
 
 def test_signal_while_the_run_directory_is_made_waits_for_run_json(capsys, tmp_path, monkeypatch):
-    from jaxplat import rundir
+    from jaxplat.app import rundir
 
     real = rundir.RunDirectory.write_json
 
@@ -326,7 +326,7 @@ def test_signal_while_the_run_directory_is_made_waits_for_run_json(capsys, tmp_p
 def test_a_signal_during_the_commit_changes_nothing(capsys, tmp_path, monkeypatch, interrupted):
     """A second signal while an interrupted run is recorded, or one after the run finished:
     run.json keeps what happened, the commit completes."""
-    from jaxplat import rundir
+    from jaxplat.app import rundir
 
     real = rundir.RunDirectory.commit
 
@@ -489,10 +489,12 @@ def test_degenerate_limits_are_refused_in_one_line(capsys, tmp_path, argv, needl
 def test_library_limits_that_divide_must_be_positive():
     from jaxplat.design import paper_design
     from jaxplat.errors import ConfigError
-    from jaxplat.optim.problem import check_limits, make_problem
+    from jaxplat.app.config import load_config
+    from jaxplat.app.studies.optimize import problem_from_config
+    from jaxplat.optim.problem import check_limits
 
-    with pytest.raises(ConfigError, match="f1_min = 0"):
-        make_problem(paper_design(), f1_min=0.0)
+    with pytest.raises(ConfigError, match="f1_min = 0"):  # make_problem checks before it builds anything
+        problem_from_config(load_config("optimize"), paper_design(), f1_min=0.0)
     with pytest.raises(ConfigError, match="decay_rate_min"):
         check_limits(decay_rate_min=float("nan"))
     with pytest.raises(ConfigError, match="voltage"):
@@ -501,7 +503,7 @@ def test_library_limits_that_divide_must_be_positive():
 
 
 def test_history_json_is_strict_with_reasons(tmp_path):
-    from jaxplat.studies.common import history_undefined, write_json
+    from jaxplat.app.studies.common import history_undefined, write_json
 
     hist = {"objective": [1.0, float("inf")], "merit": [0.5, float("nan")], "mu": [10.0, 10.0],
             "first_frequency": [-0.2, float("-inf")]}
@@ -646,7 +648,7 @@ def test_out_that_cannot_be_written_is_refused_before_the_work(capsys, tmp_path,
     """The same for any user (root included): the staging directory cannot be made."""
     import tempfile
 
-    from jaxplat import rundir
+    from jaxplat.app import rundir
 
     def mkdtemp(*a, **k):
         raise PermissionError(errno.EACCES, "Permission denied", k.get("dir"))
@@ -744,7 +746,7 @@ def test_plot_out_a_file_is_one_line(capsys, tmp_path):
 
 
 def test_files_respect_the_umask_and_keep_their_mode(tmp_path):
-    from jaxplat.atomic import current_umask, write_text
+    from jaxplat.io.atomic import current_umask, write_text
 
     old = os.umask(0o027)
     try:
@@ -849,8 +851,8 @@ def test_bad_config_files_are_one_line_and_quick(capsys, tmp_path, make, needle)
 
 
 def test_tiny_tau_in_the_library_names_the_right_problem():
-    from jaxplat.discrete import check_sampling
-    from jaxplat.statespace import reduced_plant
+    from jaxplat.control.sampling import check_sampling
+    from jaxplat.plant.statespace import reduced_plant
 
     from jaxplat.design import paper_design
     from jaxplat.errors import SamplingError
@@ -867,8 +869,8 @@ def test_an_integer_that_fits_a_float_is_still_accepted(capsys):
 
 # =========================================================================== 9. nulls with reasons
 def test_rwa_attenuation_at_zero_rpm_is_null_with_its_reason(tmp_path):
-    from jaxplat.studies.common import write_json
-    from jaxplat.studies.rwa import attenuation
+    from jaxplat.app.studies.common import write_json
+    from jaxplat.app.studies.rwa import attenuation
 
     rpm = np.array([0.0, 100.0, 200.0])
     o = np.ones((3, 30))
