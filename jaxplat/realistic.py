@@ -50,8 +50,8 @@ from .structure.constraints import constraint_map
 from .structure.frame import mesh
 from .structure.modal import cluster_safe_count
 
-__all__ = ["RealisticLoop", "RealisticResponse", "realistic_loop", "realistic_response", "realistic_margins",
-           "realistic_design", "n_dof"]
+__all__ = ["RealisticLoop", "RealisticResponse", "RealisticPlant", "realistic_loop", "realistic_plant",
+           "realistic_response", "realistic_margins", "wide_margin_decays", "loop_decay", "realistic_design", "n_dof"]
 
 
 
@@ -110,17 +110,37 @@ class RealisticResponse(NamedTuple):
     decay_2x: jax.Array
 
 
+class RealisticPlant(NamedTuple):
+    """The plant stages of one platform (:func:`realistic_plant`)."""
+
+    full: ReducedModel
+    ev: EvalPlant
+    fs: FastSystem
+
+
+def realistic_plant(design, loop: RealisticLoop, noise: str = "continuous") -> RealisticPlant:
+    """``design``'s realistic plant: every mode, the evaluation plant of ``loop``, sampled at ``tau / N``.
+
+    The one chain from a design to the :class:`~jaxplat.control.loop.FastSystem` that
+    :func:`realistic_response`, :func:`realistic_margins` and the synthesis in the robust
+    problem (:func:`jaxplat.optim.robust.h2_compensator`) evaluate or design on.
+    ``noise``: as :func:`jaxplat.control.loop.sample_fast` (``"none"``: the dynamics only).
+    """
+    full = projected_plant(design, loop.n_all, form="projected")
+    ratio = charge_ratio(design, loop.charge_gain) if loop.sensor == "charge" else None
+    ev = evaluation_plant_from_model(full, loop.n_modes, loop.aa_order, loop.aa_cut_hz, sensor=loop.sensor,
+                                     ratio=ratio)
+    fs = sample_fast(ev, loop.tau, loop.N, loop.W, f_band=loop.f_band, k=loop.squarings, noise=noise)
+    return RealisticPlant(full=full, ev=ev, fs=fs)
+
+
 def realistic_response(design, comp: Compensator, loop: RealisticLoop, with_open: bool = False) -> RealisticResponse:
     """Evaluate the (undelayed) compensator ``comp`` on ``design``'s realistic plant (module docstring).
 
     Pure and vmappable over ``design`` (the damping model is ``design.damping``: pass a
     modal-damping design, e.g. :func:`jaxplat.optim.robust.realistic_design`).
     """
-    full = projected_plant(design, loop.n_all, form="projected")
-    ratio = charge_ratio(design, loop.charge_gain) if loop.sensor == "charge" else None
-    ev = evaluation_plant_from_model(full, loop.n_modes, loop.aa_order, loop.aa_cut_hz, sensor=loop.sensor,
-                                     ratio=ratio)
-    fs = sample_fast(ev, loop.tau, loop.N, loop.W, f_band=loop.f_band, k=loop.squarings)
+    full, ev, fs = realistic_plant(design, loop)
     c = delay_compensator(comp, loop.delay_steps)
     closed = loop_response(fs, c)
     d1, d2 = _decays(fs, c, loop)
@@ -131,12 +151,29 @@ def realistic_response(design, comp: Compensator, loop: RealisticLoop, with_open
     return RealisticResponse(full=full, ev=ev, fs=fs, comp=c, closed=closed, open=op, decay=d1, decay_2x=d2)
 
 
+def loop_decay(fs: FastSystem, c: Compensator, tau):
+    """Decay rates (1/s) of every eigenvalue of the one-period monodromy of ``fs`` with the
+    (delayed) compensator ``c``; computed in the sampling's balanced coordinates (same
+    values, entries O(omega Delta) instead of spanning 16 orders of magnitude)."""
+    return decay_rates(balanced_monodromy(fs, closed_loop_periodic(fs, c)[1]), tau)
+
+
+def wide_margin_decays(fs: FastSystem, comp: Compensator, loop: RealisticLoop, low: float = 0.5,
+                       extra_delay: int = 1):
+    """Decay rates (1/s) of the loop of the *undelayed* ``comp`` at ``low`` x the gains and, at
+    1x, with ``extra_delay`` more fast steps of computation delay than ``loop.delay_steps``.
+
+    With :func:`realistic_response`'s 1x and ``gain_margin`` x these are the checks of a
+    controller with unstable poles (an LQG), for which a gain *reduction* or a late sample
+    can be what destabilises the loop.
+    """
+    c = delay_compensator(comp, loop.delay_steps)
+    return (loop_decay(fs, scale_compensator(c, low), loop.tau),
+            loop_decay(fs, delay_compensator(comp, loop.delay_steps + int(extra_delay)), loop.tau))
+
+
 def _decays(fs, c, loop):
-    # eigenvalues of the monodromy in the sampling's balanced coordinates (same values,
-    # entries O(omega Delta) instead of spanning 16 orders of magnitude)
-    mono1 = balanced_monodromy(fs, closed_loop_periodic(fs, c)[1])
-    mono2 = balanced_monodromy(fs, closed_loop_periodic(fs, scale_compensator(c, loop.gain_margin))[1])
-    return decay_rates(mono1, loop.tau), decay_rates(mono2, loop.tau)
+    return loop_decay(fs, c, loop.tau), loop_decay(fs, scale_compensator(c, loop.gain_margin), loop.tau)
 
 
 def realistic_margins(design, comp: Compensator, loop: RealisticLoop):
@@ -146,11 +183,7 @@ def realistic_margins(design, comp: Compensator, loop: RealisticLoop):
     noise="none")``) and without the covariance: the cheap stability-margin check,
     e.g. on the plant with every mode (``loop.n_modes == loop.n_all``).
     """
-    full = projected_plant(design, loop.n_all, form="projected")
-    ratio = charge_ratio(design, loop.charge_gain) if loop.sensor == "charge" else None
-    ev = evaluation_plant_from_model(full, loop.n_modes, loop.aa_order, loop.aa_cut_hz, sensor=loop.sensor,
-                                     ratio=ratio)
-    fs = sample_fast(ev, loop.tau, loop.N, loop.W, f_band=loop.f_band, k=loop.squarings, noise="none")
+    fs = realistic_plant(design, loop, noise="none").fs
     return _decays(fs, delay_compensator(comp, loop.delay_steps), loop)
 
 

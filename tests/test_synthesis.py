@@ -250,3 +250,7 @@ def test_montecarlo_from_refuses_bad_directories(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"experiment": {"kind": "controllers"}}))
     with pytest.raises(cfgmod.ConfigError, match="unreadable"):
         load_run_controller(tmp_path)
+    # a robust run without its optimised design
+    (tmp_path / "config.json").write_text(json.dumps({"experiment": {"kind": "robust"}}))
+    with pytest.raises(cfgmod.ConfigError, match="design.json"):
+        load_run_controller(tmp_path)

@@ -61,7 +61,10 @@ class H2Weights:
         base: weight of each base-force row (normalised by its open-loop variance).
         rwa: weight of each RWA-translation row (normalised likewise).
         sensors: weight of each unfiltered sensor row (normalised likewise).
-        r: weight of each applied voltage, 1/V^2 (and ``1e-3 r`` on the commands).
+        r: weight of each applied voltage, 1/V^2 (and ``r_command r`` on the commands).
+        r_command: relative weight of the commanded voltages (> 0: keeps the control
+            weight positive definite when a delay or a roll-off lies between the command
+            and the applied voltage).
         noise: sensor-noise RMS over the fast band / the sensor's open-loop RMS.
         input_noise: fictitious noise on the commanded voltages, V^2 per fast step.
         rolloff_hz, rolloff_zeta: a 2nd-order low-pass per channel in the compensator's
@@ -72,6 +75,7 @@ class H2Weights:
     rwa: jax.Array = 1.0
     sensors: jax.Array = 0.0
     r: jax.Array = 1e-2
+    r_command: jax.Array = 1e-3
     noise: jax.Array = 0.3
     input_noise: jax.Array = 100.0
     rolloff_hz: jax.Array | None = None
@@ -165,10 +169,10 @@ def lqg_compensator(fs, w: H2Weights, z_open, y_open, N: int, delay: int = 1) ->
     dza = fs.Dzu @ di
     wz = z_weights(w, z_open, p)
     # cost sum_j z_j^T Wz z_j + r u_j^T u_j on the *applied* voltage u = ci xi + di v (the
-    # filtered, delayed command), plus 1e-3 r |v|^2 so that R > 0 with a delay or a filter
+    # filtered, delayed command), plus r_command r |v|^2 so that R > 0 with a delay or a filter
     cu = jnp.concatenate([jnp.zeros((m, n), dt), ci], axis=1)
     q = cza.T @ (wz[:, None] * cza) + w.r * cu.T @ cu
-    rr = dza.T @ (wz[:, None] * dza) + w.r * (di.T @ di + 1e-3 * jnp.eye(m, dtype=dt))
+    rr = dza.T @ (wz[:, None] * dza) + w.r * (di.T @ di + w.r_command * jnp.eye(m, dtype=dt))
     s = cza.T @ (wz[:, None] * dza) + w.r * cu.T @ di
     P = dare(a, b, q, rr, s)
     F = dare_gain(a, b, rr, s, P)

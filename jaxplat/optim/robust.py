@@ -8,12 +8,16 @@ One evaluation of the robust objective (:meth:`RobustProblem.evaluate_params`)::
             through repeated pairs) --> evaluation plant: the modes below ``f_obj``,
             the static correction of the others, the AA filter per sensor
         --> sample_fast (exact ZOH, exact band-limited noise, fixed squarings)
-        --> PPF bank (per channel group: gain, filter frequency, damping) with the
-            computation delay --> periodic stationary covariance (loop_response)
+        --> the controller with the computation delay: a PPF bank (per channel group:
+            gain, filter frequency, damping) or the H2/LQG compensator synthesised on the
+            *nominal* platform's plant from the design-variable weights (one controller
+            for every sample, as a flight unit carries) --> periodic stationary
+            covariance (loop_response)
         --> base-force (or RWA) RMS / the paper design's open-loop RMS on the same plant
         --> constraints: 3-sigma voltage, PZT field, launch deflection, beam stress,
             PZT layer stress (enforced), mass, first frequency, beam clearance, decay
-            rate of the closed loop at 1x and at ``gain_margin`` x the gains
+            rate of the closed loop at 1x, at ``gain_margin`` x and at 0.5x the gains, and
+            with one extra fast step of computation delay
     objective = mean or CVaR_alpha over the S platforms of ``mean((rms / ref)^2)``
     g_c = KS maximum over the S platforms of each normalised constraint
     + with ``full_plant_guard``, the nominal platform's decay rates at 1x and 2x on the
@@ -45,6 +49,7 @@ import numpy as np
 
 from ..control.compensator import Compensator
 from ..control.controllers import ppf_compensator
+from ..control.synthesis import H2Weights, lqg_compensator
 from ..design import Design, paper_design, static_field
 from ..kernels.numerics import ks_max, soft_min
 from ..plant.evalplant import z_reference, z_slices
@@ -55,14 +60,17 @@ from ..realistic import (
     realistic_design,
     realistic_loop,
     realistic_margins,
+    realistic_plant,
     realistic_response,
+    wide_margin_decays,
 )
 from .model import STANDARD_GRAVITY, platform_mass
 from .params import Params, design_of
 from .problem import Limits, check_limits, design_constraints
 
 __all__ = ["ROBUST_CONSTRAINTS", "RobustLimits", "RobustProblem", "make_robust_problem", "ppf_theta",
-           "controller_of", "sample_evaluate", "robust_evaluate", "full_plant_margins", "cvar", "realistic_design", "n_dof"]
+           "controller_of", "compensator_of", "h2_theta", "h2_values", "h2_weights", "h2_compensator", "CONTROLLERS",
+           "H2_REF", "sample_evaluate", "robust_evaluate", "full_plant_margins", "cvar", "realistic_design", "n_dof"]
 
 #: Constraint order of the robust ``g`` vector (``g <= 0`` feasible, normalised by the limit).
 ROBUST_CONSTRAINTS = (
@@ -76,6 +84,8 @@ ROBUST_CONSTRAINTS = (
     "beam_clearance",
     "decay_rate",
     "decay_rate_2x",
+    "decay_rate_half",
+    "decay_rate_extra_delay",
     "decay_rate_full",
     "decay_rate_2x_full",
 )
@@ -83,6 +93,25 @@ ROBUST_CONSTRAINTS = (
 #: Reference values of the PPF parametrisation: theta = 0 is g = 1e4, f = 200 Hz, zeta = 0.7
 #: (the best structure on the paper geometry, docs/realistic_loop.md).
 PPF_REF = (1.0e4, 200.0, 0.7)
+
+#: Controllers the robust problem optimises through (``robust.controller``): the PPF bank
+#: (its gains, filter frequencies and dampings are design variables) or the H2 synthesis
+#: (its weights are design variables; the compensator is the LQG of the nominal platform).
+CONTROLLERS = ("ppf", "h2")
+
+#: Reference values of the H2 parametrisation (:func:`h2_theta`): theta = 0 is the robust
+#: synthesis family's centre (:data:`jaxplat.control.synthesis.ROBUST_FAMILY`: voltage weight
+#: r = 3e-3 per V^2, sensor noise 3x the open-loop RMS, input noise 3 V^2, 250 Hz roll-off).
+H2_REF = dict(r=3e-3, noise=3.0, input_noise=3.0, rolloff_hz=250.0)
+
+#: Weights of the base-force and RWA rows in the synthesis (normalised by the paper design's
+#: open-loop variances), as in the controllers study's robust H2 rows, and the relative
+#: weight of the commanded voltages.  ``r_command = 1`` (the controllers study: 1e-3): with
+#: 1e-3 the control Riccati equation is so badly conditioned (the command, one delay step
+#: before the applied voltage, almost free) that its solution carries ~1e-8 relative noise
+#: and the gradient of the objective through it was 1.8e-4 off the finite differences;
+#: with 1 it is 2.7e-6 (measured on the nominal paper design, 3 kHz objective plant).
+H2_Z_WEIGHTS = dict(base=1.0, rwa=1.0, r_command=1.0)
 
 
 
@@ -100,11 +129,14 @@ class RobustProblem:
     (``loop``: ``W`` (3, 3) disturbance intensity, N^2 s, its leaf; ``tau``, ``N``,
     ``squarings``, ``n_all`` modes computed, ``n_modes`` kept exactly, the AA filter,
     ``delay_steps``, ``f_band``, ``gain_margin``, the sensor amplifier), the same
-    settings the Monte Carlo study evaluates with.
+    settings the Monte Carlo study evaluates with.  ``controller`` (static): ``"ppf"``
+    (``Params.gains`` are the PPF parameters of :func:`ppf_theta`) or ``"h2"`` (the H2
+    weights of :func:`h2_theta`; the compensator is synthesised on the nominal platform at
+    every evaluation, :func:`h2_compensator`).
 
     Leaves: ``base`` (materials, RWA, damping, layout of every design), ``ref`` (dict of
     the paper design's open-loop RMS on the objective's plant: ``sensors`` (8,), ``rwa``
-    (3,), ``base`` (3,)), ``load`` (N), ``key`` (PRNG key of the samples), ``loop.W``.
+    (3,), ``base`` (3,), ``y`` (8,): the filtered sensor signal), ``load`` (N), ``key`` (PRNG key of the samples), ``loop.W``.
     Static: ``squarings_full`` (the plant with every mode, the spill-over guard), the
     statistics (``samples`` S, ``risk`` "mean" | "cvar", ``alpha``), ``objective``
     "base" | "rwa", the scatter, the PPF channel groups, ``full_plant_guard``, and the
@@ -126,6 +158,7 @@ class RobustProblem:
     scatter: Scatter = static_field()
     groups: tuple = static_field()
     full_plant_guard: bool = static_field()
+    controller: str = static_field("ppf")
     f_leak_hz: float = static_field(1.0)
     ks: float = static_field(100.0)
     f_soft: float = static_field(0.5)
@@ -164,16 +197,71 @@ def controller_of(theta, prob: RobustProblem) -> Compensator:
     return ppf_compensator(g, f, z, prob.loop.tau, prob.loop.N, f_leak_hz=prob.f_leak_hz)
 
 
+def h2_theta(r=H2_REF["r"], noise=H2_REF["noise"], input_noise=H2_REF["input_noise"],
+             rolloff_hz=H2_REF["rolloff_hz"], dtype=jnp.float64):
+    """Unconstrained H2 parameters (4,): the logs of ``r, noise, input_noise, rolloff_hz`` over :data:`H2_REF`."""
+    ref = np.asarray([H2_REF[k] for k in ("r", "noise", "input_noise", "rolloff_hz")], dtype=np.float64)
+    return jnp.asarray(np.log(np.asarray([r, noise, input_noise, rolloff_hz], dtype=np.float64) / ref), dtype=dtype)
+
+
+def h2_values(theta) -> dict:
+    """``{r, noise, input_noise, rolloff_hz}`` of the H2 parameters ``theta`` (4,)."""
+    v = jnp.asarray([H2_REF[k] for k in ("r", "noise", "input_noise", "rolloff_hz")], dtype=theta.dtype)
+    v = v * jnp.exp(theta)
+    return dict(r=v[0], noise=v[1], input_noise=v[2], rolloff_hz=v[3])
+
+
+def h2_weights(theta) -> H2Weights:
+    """The :class:`~jaxplat.control.synthesis.H2Weights` of ``theta`` (:data:`H2_Z_WEIGHTS` on the outputs)."""
+    return H2Weights(**H2_Z_WEIGHTS, sensors=0.0, **h2_values(theta))
+
+
+def h2_compensator(theta, design: Design, prob: RobustProblem) -> Compensator:
+    """The undelayed LQG of ``design``'s objective plant with the weights of ``theta``.
+
+    :func:`jaxplat.control.synthesis.lqg_compensator` on the plant of
+    :func:`jaxplat.realistic.realistic_plant` (the loop's modes exactly, the rest
+    statically, the AA filter, the band-limited disturbance), with the computation delay
+    designed in.  The outputs are normalised, and the sensor noise scaled, by the paper
+    design's open loop on the same plant (``prob.ref``): fixed hardware numbers, so the
+    synthesis depends on the design only through its plant.  Differentiable in ``design``
+    and ``theta`` through the two Riccati solutions (implicit derivatives,
+    :mod:`jaxplat.control.riccati`).  One compensator for every platform: a flight unit
+    carries one controller, designed on the nominal plant.
+    """
+    fs = realistic_plant(design, prob.loop).fs
+    z_open = jnp.concatenate([prob.ref["sensors"], prob.ref["rwa"], prob.ref["base"]])
+    return lqg_compensator(fs, h2_weights(theta), z_open, prob.ref["y"], N=prob.loop.N, delay=prob.loop.delay_steps)
+
+
+def compensator_of(theta, design: Design, prob: RobustProblem) -> Compensator:
+    """The undelayed compensator of the controller parameters ``theta`` for the nominal ``design``.
+
+    ``prob.controller == "ppf"``: :func:`controller_of` (``design`` unused); ``"h2"``:
+    :func:`h2_compensator` of the nominal design.
+    """
+    if prob.controller == "ppf":
+        return controller_of(theta, prob)
+    if prob.controller == "h2":
+        return h2_compensator(theta, design, prob)
+    raise ValueError(f"controller must be one of {CONTROLLERS}, got {prob.controller!r}")
+
+
 # ----------------------------------------------------------------------------- one platform
 
-def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLimits, with_open: bool = False):
+def sample_evaluate(design: Design, comp: Compensator, prob: RobustProblem, limits: RobustLimits,
+                    with_open: bool = False):
     """Objective term, normalised constraints and raw values of one platform (pure, vmappable).
 
+    Args:
+        design: the (scattered) platform.
+        comp: the undelayed compensator (:func:`compensator_of` of the nominal design).
+
     Returns:
-        ``(J_i, g_i (10,), aux)``; ``J_i = inf`` when the loop is not stable.  With
+        ``(J_i, g_i (12,), aux)``; ``J_i = inf`` when the loop is not stable.  With
         ``with_open`` the open-loop RMS of the same plant is in ``aux["open_z_rms"]``.
     """
-    rr = realistic_response(design, controller_of(theta, prob), prob.loop, with_open=with_open)
+    rr = realistic_response(design, comp, prob.loop, with_open=with_open)
     full, ev, res = rr.full, rr.ev, rr.closed
     p = ev.plant.C.shape[0]
     z = res.z_rms
@@ -183,19 +271,23 @@ def sample_evaluate(design: Design, theta, prob: RobustProblem, limits: RobustLi
         raise ValueError(f"objective must be 'base' or 'rwa', got {prob.objective!r}")
     J = jnp.mean(ratio**2)
     dr1, dr2 = rr.decay, rr.decay_2x
+    dr_half, dr_late = wide_margin_decays(rr.fs, comp, prob.loop)
     sig1, sig2 = soft_min(dr1, prob.decay_soft), soft_min(dr2, prob.decay_soft)
+    sig_h, sig_l = soft_min(dr_half, prob.decay_soft), soft_min(dr_late, prob.decay_soft)
     ks = prob.ks
     hp = design.piezo.thickness
     v3 = res.u_peak
     gd, ad = design_constraints(design, prob.load, full, limits, ks=ks, f_soft=prob.f_soft)
     gc = dict(actuator_voltage_3sigma=ks_max(v3 / limits.voltage, ks) - 1.0,
               pzt_field=ks_max(v3 / hp / limits.field, ks) - 1.0,
-              decay_rate=1.0 - sig1 / limits.decay_min, decay_rate_2x=1.0 - sig2 / limits.decay_2x_min)
-    g = jnp.stack([{**gd, **gc}[k] for k in ROBUST_CONSTRAINTS[:10]])
+              decay_rate=1.0 - sig1 / limits.decay_min, decay_rate_2x=1.0 - sig2 / limits.decay_2x_min,
+              decay_rate_half=1.0 - sig_h / limits.decay_2x_min, decay_rate_extra_delay=1.0 - sig_l / limits.decay_2x_min)
+    g = jnp.stack([{**gd, **gc}[k] for k in ROBUST_CONSTRAINTS[:12]])
     d1, d2 = jnp.min(dr1), jnp.min(dr2)
     aux = dict(z_rms=z, u_peak=v3, field=v3 / hp, deflection=ad["deflection"], stress=jnp.max(ad["stress"]),
                pzt_stress=jnp.max(ad["pzt_stress"]), mass=ad["mass"], f_hz=ad["f_hz"], clearance=ad["clearance"],
-               decay=d1, decay_2x=d2, spectral_radius=res.spectral_radius, stable=res.stable,
+               decay=d1, decay_2x=d2, decay_half=jnp.min(dr_half), decay_extra_delay=jnp.min(dr_late),
+               spectral_radius=res.spectral_radius, stable=res.stable,
                spectral_radius_2x=jnp.exp(-d2 * prob.loop.tau))
     if with_open:
         aux["open_z_rms"] = rr.open.z_rms
@@ -220,21 +312,22 @@ def robust_evaluate(params: Params, prob: RobustProblem, limits: RobustLimits):
     """Robust objective, KS-aggregated constraints and per-sample raw values (module docstring).
 
     Returns:
-        ``(J, g (10,), aux)`` with ``aux`` holding per-sample arrays (leading axis S),
+        ``(J, g (14,), aux)`` with ``aux`` holding per-sample arrays (leading axis S),
         ``J_samples`` and ``g_samples``.
     """
     design = design_of(params, prob.base)
     keys = jax.random.split(prob.key, prob.samples)
+    comp = compensator_of(params.gains, design, prob)  # one controller, of the nominal platform
 
     def one(k):
-        return sample_evaluate(sample_design(design, k, prob.scatter), params.gains, prob, limits)
+        return sample_evaluate(sample_design(design, k, prob.scatter), comp, prob, limits)
 
     Js, gs, aux = jax.vmap(one)(keys)
     J = jnp.mean(Js) if prob.risk == "mean" else cvar(Js, prob.alpha)
     g = jax.vmap(lambda c: ks_max(c, prob.ks), in_axes=1)(gs)
     extra = {"J_samples": Js, "g_samples": gs}
     if prob.full_plant_guard:
-        sig_f, sig2_f, dmin = full_plant_margins(design, params.gains, prob)
+        sig_f, sig2_f, dmin = full_plant_margins(design, comp, prob)
         g_full = jnp.stack([1.0 - sig_f / limits.decay_min, 1.0 - sig2_f / limits.decay_2x_min])
         extra.update(decay_full=dmin[0], decay_2x_full=dmin[1])
     else:
@@ -243,7 +336,7 @@ def robust_evaluate(params: Params, prob: RobustProblem, limits: RobustLimits):
     return J, jnp.concatenate([g, g_full]), {**aux, **extra}
 
 
-def full_plant_margins(design: Design, theta, prob: RobustProblem):
+def full_plant_margins(design: Design, comp: Compensator, prob: RobustProblem):
     """Decay rates (1/s) of the nominal design's loop on the plant with *every* mode.
 
     The samples are judged on the objective's plant (modes below ``f_obj_hz`` exactly,
@@ -256,7 +349,7 @@ def full_plant_margins(design: Design, theta, prob: RobustProblem):
         ``(soft-min decay at 1x, soft-min at 2x, exact minima (2,))``.
     """
     lp = dataclasses.replace(prob.loop, n_modes=prob.loop.n_all, squarings=prob.squarings_full)
-    d1, d2 = realistic_margins(design, controller_of(theta, prob), lp)
+    d1, d2 = realistic_margins(design, comp, lp)
     return soft_min(d1, prob.decay_soft), soft_min(d2, prob.decay_soft), jnp.stack([jnp.min(d1), jnp.min(d2)])
 
 
@@ -267,7 +360,7 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, mod
                         scatter: Scatter, seed: int, groups, full_plant_guard: bool, load_factor: float,
                         voltage_limit: float, field_limit: float, deflection_limit: float, allowable_stress: float,
                         pzt_stress_limit: float, mass_ratio: float, f1_min: float, clearance_min: float,
-                        decay_rate_min: float, decay_rate_2x_min: float,
+                        decay_rate_min: float, decay_rate_2x_min: float, controller: str,
                         gain_margin: float = 2.0) -> tuple[RobustProblem, RobustLimits]:
     """Build the :class:`RobustProblem` and its :class:`RobustLimits` (concrete set-up).
 
@@ -284,6 +377,8 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, mod
     design's open loop on that plant, with the same layout, damping and loop.  Limits in
     SI units; ``mass_ratio`` multiplies the paper design's platform mass.
     """
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
     if risk not in ("mean", "cvar"):
         raise ValueError(f"risk must be 'mean' or 'cvar', got {risk!r}")
     if not 0.0 <= alpha < 1.0:
@@ -307,11 +402,13 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, mod
                          squarings_full=realistic_loop(paper, f_max_hz=np.inf, **plant).squarings,
                          samples=int(samples), risk=str(risk), alpha=float(alpha), objective=str(objective),
                          scatter=scatter, groups=tuple(int(x) for x in groups),
-                         full_plant_guard=bool(full_plant_guard))
+                         full_plant_guard=bool(full_plant_guard), controller=str(controller))
     # the paper design's open loop on the same plant (the PPF bank at zero gain)
     rr = realistic_response(paper, controller_of(ppf_theta(n_groups=max(prob.groups) + 1, dtype=dt), prob),
                             loop, with_open=True)
-    prob = dataclasses.replace(prob, ref=z_reference(rr.open.z_rms, rr.ev.plant.C.shape[0]))
+    # ``y``: the filtered sensor signal's open-loop RMS (the H2 synthesis' sensor-noise scale)
+    ref = dict(z_reference(rr.open.z_rms, rr.ev.plant.C.shape[0]), y=rr.open.y_rms)
+    prob = dataclasses.replace(prob, ref=ref)
     mass = float(platform_mass(paper))
     limits = RobustLimits(voltage=a(voltage_limit), field=a(field_limit), deflection=a(deflection_limit),
                           stress=a(allowable_stress), pzt_stress=a(pzt_stress_limit), mass=a(mass_ratio * mass),

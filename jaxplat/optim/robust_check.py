@@ -4,7 +4,9 @@
   with :func:`jaxplat.runtime.batching.run_batched` (``vmap`` by default), on the objective's
   plant or on the plant with every mode (``full=True``); per sample the exact
   (not smoothed) constraint values, the closed- and open-loop RMS and the stability at
-  1x and 2x gains.
+  1x, 0.5x and 2x gains and with one extra step of delay.  The compensator is the
+  one of the nominal design (:func:`jaxplat.optim.robust.compensator_of`, on the
+  objective's plant), for every sample and on either plant.
 * :func:`statistics` -- fractions (stable, stable at 2x, every constraint met) and
   quantiles of the attenuations.
 * :func:`constraint_table` -- ``{name: {value, limit, satisfied}}`` of the worst sample.
@@ -31,6 +33,7 @@ from .robust import (
     ROBUST_CONSTRAINTS,
     RobustLimits,
     RobustProblem,
+    compensator_of,
     robust_evaluate,
     sample_evaluate,
 )
@@ -42,7 +45,8 @@ LIMIT_FIELDS = dict(actuator_voltage_3sigma=("voltage", False), pzt_field=("fiel
                     static_deflection=("deflection", False), beam_stress=("stress", False),
                     pzt_layer_stress=("pzt_stress", False), platform_mass=("mass", False),
                     first_frequency=("f1_min", True), beam_clearance=("clearance", True),
-                    decay_rate=("decay_min", True), decay_rate_2x=("decay_2x_min", True))
+                    decay_rate=("decay_min", True), decay_rate_2x=("decay_2x_min", True),
+                    decay_rate_half=("decay_2x_min", True), decay_rate_extra_delay=("decay_2x_min", True))
 
 
 def full_plant_problem(prob: RobustProblem, design) -> RobustProblem:
@@ -61,14 +65,15 @@ def _exact(aux) -> dict:
                 static_deflection=jnp.max(aux["deflection"]), beam_stress=aux["stress"],
                 pzt_layer_stress=aux["pzt_stress"], platform_mass=aux["mass"],
                 first_frequency=jnp.min(aux["f_hz"]), beam_clearance=aux["clearance"],
-                decay_rate=aux["decay"], decay_rate_2x=aux["decay_2x"])
+                decay_rate=aux["decay"], decay_rate_2x=aux["decay_2x"], decay_rate_half=aux["decay_half"],
+                decay_rate_extra_delay=aux["decay_extra_delay"])
 
 
-def _validate_one(i, params, prob, limits, seed):
+def _validate_one(i, comp, params, prob, limits, seed):
     """One validation sample (module level, so run_batched keeps its compiled program)."""
     design = to_design(params, prob.base)
     d = sample_design(design, sample_key(seed, i), prob.scatter)
-    J, _g, aux = sample_evaluate(d, params.gains, prob, limits, with_open=True)
+    J, _g, aux = sample_evaluate(d, comp, prob, limits, with_open=True)
     return dict(J=J, z_rms=aux["z_rms"], open_z_rms=aux["open_z_rms"], stable=aux["stable"],
                 spectral_radius=aux["spectral_radius"], spectral_radius_2x=aux["spectral_radius_2x"],
                 **_exact(aux))
@@ -86,10 +91,13 @@ def validate(params: Params, prob: RobustProblem, limits: RobustLimits, n: int, 
         ``open_z_rms``, ``stable``, one entry per constraint in :data:`ROBUST_CONSTRAINTS`,
         ...) and :func:`jaxplat.runtime.batching.run_batched`'s timing.
     """
-    pr = full_plant_problem(prob, to_design(params, prob.base)) if full else prob
+    design = to_design(params, prob.base)
+    # the controller a flight unit carries: synthesised once, on the nominal objective plant
+    comp = jax.jit(compensator_of)(params.gains, design, prob)
+    pr = full_plant_problem(prob, design) if full else prob
     out, timing = run_batched(_validate_one, int(n), chunk=min(int(chunk), int(n)), strategy=strategy,
                               progress=progress, label="validate",
-                              args=(params, pr, limits, jnp.asarray(seed, dtype=jnp.uint32)))
+                              args=(comp, params, pr, limits, jnp.asarray(seed, dtype=jnp.uint32)))
     out = {k: np.asarray(v) for k, v in out.items()}
     out["n_states"] = np.asarray(2 * pr.loop.n_modes)
     return out, timing
@@ -113,9 +121,11 @@ def statistics(samples: dict, limits: RobustLimits, ref: dict, p: int = 8, qs=(5
     z, z0 = np.asarray(samples["z_rms"]), np.asarray(samples["open_z_rms"])
     stable = np.asarray(samples["stable"]) & np.all(np.isfinite(z), axis=1)
     stable2 = stable & (np.asarray(samples["decay_rate_2x"]) > 0)
+    wide = stable2 & (np.asarray(samples["decay_rate_half"]) > 0) & (np.asarray(samples["decay_rate_extra_delay"]) > 0)
     feas = _satisfied(samples, limits) & stable
     n = z.shape[0]
     out = dict(samples=int(n), stable_fraction=float(np.mean(stable)), stable_2x_fraction=float(np.mean(stable2)),
+               stable_half_2x_and_delay_fraction=float(np.mean(wide)),
                all_constraints_fraction=float(np.mean(feas)),
                constraint_fractions={k: v["satisfied_fraction"] for k, v in constraint_table(samples, limits).items()})
     if not np.any(stable):

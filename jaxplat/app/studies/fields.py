@@ -114,7 +114,7 @@ def _evaluation_plant_fields(section: str, note: str = "") -> dict[str, Field]:
 
 MONTECARLO: dict[str, Field] = {
     "montecarlo.samples": Field("int", 256, lo=1, hi=10_000_000, doc="number of samples (CLI: --samples N)"),
-    "montecarlo.from_run": Field("str", "", doc="a finished 'jaxplat run controllers' directory: its design and "
+    "montecarlo.from_run": Field("str", "", doc="a finished 'jaxplat run controllers' or 'robust' directory: its design and "
                                                "controller.npz, on its evaluation plant with every mode "
                                                "(CLI: --from RUN; empty: the paper's POF)"),
     "montecarlo.chunk": Field("int", 64, lo=1, hi=65536, doc="samples per device per chunk (memory bound)"),
@@ -205,6 +205,13 @@ ROBUST: dict[str, Field] = {
     "robust.mode": Field("choice", "symmetric", choices=("symmetric", "free"), doc="as optimize.mode"),
     "robust.groups": Field("choice", "pairs", choices=("pairs", "each"),
                            doc="PPF parameters per group: pairs 1-4 / 5-8, or every channel"),
+    "robust.controller": Field("choice", "ppf", choices=("ppf", "h2"),
+                               doc="controller optimised with the platform: the PPF bank, or the H2/LQG "
+                                   "synthesis of the nominal platform (its weights are design variables)"),
+    "robust.h2_r": _f(3e-3, "initial H2 voltage weight (controller = h2)", "1/V^2"),
+    "robust.h2_noise": _f(3.0, "initial H2 sensor noise / open-loop sensor RMS (controller = h2)"),
+    "robust.h2_input_noise": _f(3.0, "initial H2 fictitious input noise (controller = h2)", "V^2"),
+    "robust.h2_rolloff_hz": _f(250.0, "initial H2 roll-off frequency (controller = h2)", "Hz"),
     "robust.ppf_gain": _f(1.0e4, "initial PPF gain (V per V s)"),
     "robust.ppf_f_hz": _f(200.0, "initial PPF filter frequency", "Hz"),
     "robust.ppf_zeta": _f(0.7, "initial PPF filter damping"),

@@ -168,7 +168,8 @@ def _run(cfg, out, quiet, s, wd, t_start):
 
 
 def load_run_controller(run_dir) -> dict:
-    """A finished ``jaxplat run controllers`` directory: its configuration, design and controller.
+    """A finished ``jaxplat run controllers`` or ``jaxplat run robust`` directory: its configuration,
+    design and controller (a robust run: its optimised ``design.json``).
 
     Returns:
         dict ``cfg`` (the run's resolved configuration), ``design`` (with its layout and the
@@ -191,8 +192,10 @@ def load_run_controller(run_dir) -> dict:
                                      "directory)")
     run_cfg = cfgmod.load_config(str(rd / "config.json"))
     kind = cfgmod.get(run_cfg, "experiment.kind")
-    if kind != "controllers":
-        raise cfgmod.ConfigError(f"{where}: a {kind!r} run; --from takes a 'controllers' run")
+    if kind not in ("controllers", "robust"):
+        raise cfgmod.ConfigError(f"{where}: a {kind!r} run; --from takes a 'controllers' or a 'robust' run")
+    if kind == "robust" and not (rd / "design.json").is_file():
+        raise cfgmod.ConfigError(f"{where}: no design.json there (a finished 'jaxplat run robust' writes one)")
     rget = lambda k: cfgmod.get(run_cfg, k)  # noqa: E731
     try:
         with np.load(rd / "controller.npz", allow_pickle=False) as z:
@@ -204,11 +207,20 @@ def load_run_controller(run_dir) -> dict:
                        Dc=jnp.asarray(arrs["Dc"]), tau=jnp.asarray(float(arrs["tau"])))
     if not all(np.all(np.isfinite(a)) for a in arrs.values()):
         raise cfgmod.ConfigError(f"{where}: controller.npz holds non-finite values")
-    d = cfgmod.design_from_config(run_cfg)
-    d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, layout=rget("controllers.layout")))
-    settings = dict(modal_zeta=float(rget("controllers.modal_zeta")), aa_order=int(rget("controllers.aa_order")),
-                    aa_cut_hz=float(rget("controllers.aa_cut_hz")), delay_steps=int(rget("controllers.delay_steps")),
-                    sensor=rget("controllers.sensor"), charge_gain=float(rget("controllers.charge_gain")))
+    if kind == "robust":  # the optimised design (its layout inside), the robust problem's loop settings
+        from ... import io
+
+        try:
+            d = io.load_design(rd / "design.json")
+        except (OSError, ValueError, KeyError) as exc:
+            raise cfgmod.ConfigError(f"{where}: design.json unreadable ({type(exc).__name__}: {exc})") from None
+    else:
+        d = cfgmod.design_from_config(run_cfg)
+        d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, layout=rget("controllers.layout")))
+    sec = kind  # the two studies name the loop settings alike, each in its own section
+    settings = dict(modal_zeta=float(rget(f"{sec}.modal_zeta")), aa_order=int(rget(f"{sec}.aa_order")),
+                    aa_cut_hz=float(rget(f"{sec}.aa_cut_hz")), delay_steps=int(rget(f"{sec}.delay_steps")),
+                    sensor=rget(f"{sec}.sensor"), charge_gain=float(rget(f"{sec}.charge_gain")))
     return dict(cfg=run_cfg, design=realistic_design(d, settings["modal_zeta"]), comp=comp, delay_inside=inside,
                 settings=settings)
 

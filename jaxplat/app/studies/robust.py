@@ -7,7 +7,7 @@ check); docs/robust.md describes the problem, every output and the measured resu
 
 Writes ``summary.json``, ``history.json``, ``design.json``, ``model.json``,
 ``plant_eval.npz`` (the final design's evaluation plant, every mode), ``controller.npz``
-(the PPF bank in the periodic compensator form), ``samples.npz`` (the validation
+(the PPF bank or the H2 compensator as it runs: the delay inside, ``Dc = 0``), ``samples.npz`` (the validation
 samples), ``history.png``, ``frf.png``, ``geometry_before_after.png`` and, with
 ``robust.pareto``, ``pareto.json`` and ``pareto.png``.
 """
@@ -33,13 +33,16 @@ from ...control.loop import (
     sample_fast,
     scale_compensator,
 )
+from ...control.synthesis import MARGIN_SCALES, gain_margin_of, lqr_bound, margins
 from ...design import paper_design
 from ...optim import init_params, optimize, pareto, stack_limits
 from ...optim.problem import paper_sampling
 from ...optim.robust import (
     ROBUST_CONSTRAINTS,
-    controller_of,
+    compensator_of,
     cvar,
+    h2_theta,
+    h2_values,
     make_robust_problem,
     ppf_theta,
     ppf_values,
@@ -75,7 +78,7 @@ PROBLEM_KEYS = {
     "deflection_limit": "robust.deflection_limit", "allowable_stress": "robust.allowable_stress",
     "pzt_stress_limit": "robust.pzt_stress_limit", "mass_ratio": "robust.mass_ratio", "f1_min": "robust.f1_min",
     "clearance_min": "robust.clearance_min", "decay_rate_min": "robust.decay_rate_min",
-    "decay_rate_2x_min": "robust.decay_rate_2x_min",
+    "decay_rate_2x_min": "robust.decay_rate_2x_min", "controller": "robust.controller",
 }
 
 
@@ -101,12 +104,13 @@ def robust_problem_from_config(cfg: dict, base=None, **overrides):
 
 
 def load_run(run_dir):
-    """The problem, limits, final design and PPF parameters of a finished ``jaxplat run robust --out RUN``.
+    """The problem, limits, final design and controller parameters of a finished ``jaxplat run robust --out RUN``.
 
     Reads ``config.json`` (the problem as the run built it), ``design.json`` (the final
     design, with the problem's modal damping) and ``summary.json``'s ``controller_final``
-    (the PPF gain, frequency and damping per channel, back to the parameters ``theta``
-    (n_groups, 3) of :func:`jaxplat.optim.robust.ppf_theta`).
+    (PPF: the gain, frequency and damping per channel, back to the parameters ``theta``
+    (n_groups, 3) of :func:`jaxplat.optim.robust.ppf_theta`; H2: the synthesis weights,
+    back to ``theta`` (4,) of :func:`jaxplat.optim.robust.h2_theta`).
 
     Returns:
         ``(prob, limits, design, theta)``.
@@ -116,6 +120,9 @@ def load_run(run_dir):
     prob, limits = robust_problem_from_config(cfg)
     design = realistic_design(io.load_design(run / "design.json"), float(cfgmod.get(cfg, "robust.modal_zeta")))
     c = json.loads((run / "summary.json").read_text())["controller_final"]
+    if prob.controller == "h2":
+        theta = h2_theta(c["r"], c["noise"], c["input_noise"], c["rolloff_hz"], dtype=design.geometry.radius.dtype)
+        return prob, limits, design, theta
     first = [prob.groups.index(k) for k in range(max(prob.groups) + 1)]  # one channel per group
     theta = jnp.stack([ppf_theta(c["gain"][i], c["f_hz"][i], c["zeta"][i], n_groups=1,
                                  dtype=design.geometry.radius.dtype)[0] for i in first])
@@ -155,9 +162,67 @@ def _objective_on(params, prob, limits, n, seed):
     return float(jnp.mean(J) if prob.risk == "mean" else cvar(J, prob.alpha))
 
 
-def _ppf_report(theta, prob) -> dict:
+def _controller_report(theta, prob) -> dict:
+    """``controller_initial`` / ``controller_final``: the PPF bank per channel, or the H2 weights."""
+    if prob.controller == "h2":
+        v = {k: float(x) for k, x in h2_values(jnp.asarray(theta)).items()}
+        return dict(kind="h2", **v, delay_steps=prob.loop.delay_steps,
+                    designed_on=f"the nominal platform's objective plant ({prob.loop.n_modes} modes exactly)")
     g, f, z = (np.asarray(x).tolist() for x in ppf_values(jnp.asarray(theta), prob.groups))
     return dict(gain=g, f_hz=f, zeta=z, f_leak_hz=prob.f_leak_hz, delay_steps=prob.loop.delay_steps)
+
+
+def _theta0(prob, get):
+    """Initial controller parameters of the configuration (``robust.ppf_*`` or ``robust.h2_*``)."""
+    dt = prob.base.geometry.radius.dtype
+    if prob.controller == "h2":
+        return h2_theta(float(get("robust.h2_r")), float(get("robust.h2_noise")), float(get("robust.h2_input_noise")),
+                        float(get("robust.h2_rolloff_hz")), dtype=dt)
+    return ppf_theta(float(get("robust.ppf_gain")), float(get("robust.ppf_f_hz")), float(get("robust.ppf_zeta")),
+                     max(prob.groups) + 1, dt)
+
+
+def _authority(params, prob) -> dict:
+    """Margins and the full-state LQR bound of ``params``'s nominal platform, on the plant
+    with every mode (the exported ``plant_eval.npz``) at the controller's own 3-sigma voltage.
+
+    The margins are the synthesis' (:func:`jaxplat.control.synthesis.margins`): every gain
+    scale of :data:`~jaxplat.control.synthesis.MARGIN_SCALES` on all channels at once, and
+    one extra fast step of delay.
+    """
+    from ...optim.params import design_of
+    from ...realistic import realistic_plant
+
+    design = design_of(params, prob.base)
+    comp = compensator_of(params.gains, design, prob)
+    lp = dataclasses.replace(prob.loop, n_modes=prob.loop.n_all, squarings=prob.squarings_full)
+    rp = realistic_plant(design, lp)
+    closed = _assess_on(rp, comp, lp)
+    mg = margins(rp.fs, comp, lp.delay_steps, scales=MARGIN_SCALES)
+    out = dict(gain_margin=gain_margin_of(mg["scales"], mg["spectral_radius"]), margins=mg)
+    v = closed["voltage_3sigma_v"]
+    if closed["stable"] and np.isfinite(v) and v > 0:
+        b = lqr_bound(rp.ev, lp.W, lp.f_band, v)
+        out.update(voltage_3sigma_v=v, base_force_attenuation_db=closed["base_force_attenuation_db"],
+                   rwa_attenuation_db=closed["rwa_attenuation_db"], lqr_bound_at_same_voltage=b,
+                   base_force_gap_to_lqr_bound_db=float(b["base_force_attenuation_db"]
+                                                        - closed["base_force_attenuation_db"]))
+    return out
+
+
+def _assess_on(rp, comp, lp) -> dict:
+    """Worst-axis attenuations (own open loop) and 3-sigma voltage of ``comp`` on the plant ``rp``."""
+    from ...control.controllers import dvf_compensator
+    from ...control.loop import loop_response
+
+    r = loop_response(rp.fs, delay_compensator(comp, lp.delay_steps))
+    if not bool(r.stable):
+        return dict(stable=False, voltage_3sigma_v=float("nan"))
+    o = loop_response(rp.fs, dvf_compensator(0.0, lp.tau, lp.N, m=rp.fs.Gamma.shape[1]))
+    att = 20 * np.log10(np.asarray(o.z_rms) / np.asarray(r.z_rms))
+    zs = z_slices(rp.fs.C.shape[0])
+    return dict(stable=True, voltage_3sigma_v=float(np.max(np.asarray(r.u_peak))),
+                base_force_attenuation_db=float(att[zs.base].min()), rwa_attenuation_db=float(att[zs.rwa].min()))
 
 
 def _pareto(prob, limits, res, field, levels, get, scale=1.0):
@@ -187,14 +252,12 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     timings = {}
     out, get, bar_quiet = study_output(cfg, out_dir, quiet, "robust")
     prob, limits = robust_problem_from_config(cfg)
-    n_groups = max(prob.groups) + 1
-    dt = prob.base.geometry.radius.dtype
-    theta0 = ppf_theta(float(get("robust.ppf_gain")), float(get("robust.ppf_f_hz")), float(get("robust.ppf_zeta")),
-                       n_groups, dt)
+    theta0 = _theta0(prob, get)
     params0 = init_params(prob.base, theta0, mode=get("robust.mode"), split=True, gain_scale=1.0)
     timings["setup_s"] = time.perf_counter() - t_start
-    log.info("robust: %d samples/step (%s), objective plant %d modes + static correction, tau = %.4g s, N = %d",
-             prob.samples, prob.risk, prob.loop.n_modes, prob.loop.tau, prob.loop.N)
+    log.info("robust: %s controller, %d samples/step (%s), objective plant %d modes + static correction, "
+             "tau = %.4g s, N = %d", prob.controller, prob.samples, prob.risk, prob.loop.n_modes, prob.loop.tau,
+             prob.loop.N)
 
     with timed(timings, "baseline_s"):
         start = dict(objective_plant=_nominal(params0, prob, limits, False), full_plant=_nominal(params0, prob, limits, True))
@@ -239,6 +302,14 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
             mc_full = statistics(sf, limits, prob.ref)
             mc_full["plant"] = f"every mode ({prob.loop.n_all})"
 
+    with timed(timings, "authority_s"):  # margins and the LQR bound of the final design
+        authority = dict(initial=_authority(params0, prob), final=_authority(res.params, prob))
+        a1 = authority["final"]
+        log.info("robust: final design on every mode: gain margin %.2f, base %.2f dB at %.2f V; LQR bound at that "
+                 "voltage %.2f dB", a1["gain_margin"], a1.get("base_force_attenuation_db", np.nan),
+                 a1.get("voltage_3sigma_v", np.nan),
+                 a1.get("lqr_bound_at_same_voltage", {}).get("base_force_attenuation_db", np.nan))
+
     grad = checked_gradient(get("robust.gradient_check"), timings, "robust gradient check", lambda: gradient_check(
         res.params, dataclasses.replace(prob, samples=int(get("robust.gradient_check_samples"))), limits))
 
@@ -256,13 +327,15 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     ev = evaluation_plant(d_eval, aa_order=prob.loop.aa_order, aa_cut_hz=prob.loop.aa_cut_hz,
                           sensor=prob.loop.sensor, charge_gain=prob.loop.charge_gain,
                           full=reduced_plant(d_eval, f_max_hz=np.inf))
-    comp = controller_of(res.params.gains, prob)
+    comp = compensator_of(res.params.gains, res.design, prob)
     io.save_design(res.design, out / "design.json")
     io.export_json(res.design, out / "model.json")
     io.save_npz(out / "plant_eval.npz", **plant_eval_arrays(ev, np.asarray(prob.loop.W),
                                                             band_limit_filter(prob.loop.f_band, q=prob.loop.W.shape[0])))
-    io.save_npz(out / "controller.npz", **controller_arrays(comp), delay_steps=np.asarray(prob.loop.delay_steps),
-                N=np.asarray(prob.loop.N))
+    # the compensator as it runs (the controllers study's format): the computation delay
+    # inside, Dc = 0, and delay_steps_inside says how many fast steps that is
+    io.save_npz(out / "controller.npz", **controller_arrays(delay_compensator(comp, prob.loop.delay_steps)),
+                delay_steps_inside=np.asarray(prob.loop.delay_steps), N=np.asarray(prob.loop.N))
     io.save_npz(out / "samples.npz", **{k: np.asarray(v) for k, v in samples.items()})
     write_json(out / "history.json", res.history, indent=None, undefined=history_undefined(res.history))
     if get("output.plots"):
@@ -277,7 +350,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
             freqs = np.logspace(0, np.log10(0.45 / float(fsw.delta)), 200)
             zero = scale_compensator(delay_compensator(comp, prob.loop.delay_steps), 0.0)
             h_open = np.abs(np.asarray(loop_frf(fsw, zero, freqs)))
-            closed = {"optimised PPF": np.abs(np.asarray(loop_frf(fsw, delay_compensator(comp, prob.loop.delay_steps), freqs)))}
+            closed = {f"optimised {prob.controller.upper()}": np.abs(np.asarray(loop_frf(fsw, delay_compensator(comp, prob.loop.delay_steps), freqs)))}
             plot.save(plot.plot_controller_frf(freqs, h_open, closed), out / "frf.png", dpi)
             plot.save(plot.plot_geometry_pair(res.design0, res.design), out / "geometry_before_after.png", dpi)
             if pareto_res:
@@ -294,7 +367,11 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
                                                    and mc["stable_2x_fraction"] >= 0.99),
         full_plant_all_constraints_fraction=None if mc_full is None else mc_full["all_constraints_fraction"],
         full_plant_stable_2x_fraction=None if mc_full is None else mc_full["stable_2x_fraction"],
-        converged=convergence["converged"])
+        converged=convergence["converged"],
+        stable_half_2x_and_delay_fraction=mc["stable_half_2x_and_delay_fraction"],
+        base_force_20db_on_every_mode=bool((b1 or -np.inf) >= 20.0),
+        gap_to_lqr_bound_db=authority["final"].get("base_force_gap_to_lqr_bound_db"),
+        within_3db_of_lqr_bound=bool((authority["final"].get("base_force_gap_to_lqr_bound_db") or np.inf) <= 3.0))
     if grad is not None:
         targets["gradient_within_1e-5"] = bool(grad["max_rel_error"] <= 1e-5)
     summary = dict(
@@ -310,8 +387,9 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         base_force_attenuation_db=final["objective_plant"].get("base_force_attenuation_db"),
         start=start, final=final, constraints=final["objective_plant"]["constraints"],
         montecarlo=mc, montecarlo_full_plant=mc_full, convergence=convergence, gradient_check=grad,
-        pareto=pareto_res, targets=targets, controller_initial=_ppf_report(theta0, prob),
-        controller_final=_ppf_report(res.params.gains, prob),
+        pareto=pareto_res, targets=targets, controller=prob.controller,
+        controller_initial=_controller_report(theta0, prob), controller_final=_controller_report(res.params.gains, prob),
+        authority=authority,
         split_initial=float(np.asarray(prob.base.piezo.split)), split_final=float(np.asarray(res.design.piezo.split)),
         multipliers={k: float(v) for k, v in zip(ROBUST_CONSTRAINTS, res.lam, strict=True)}, penalty=res.mu,
         layout=prob.base.piezo.layout, tau=prob.loop.tau, N=prob.loop.N, n_modes_objective_plant=prob.loop.n_modes,
