@@ -139,7 +139,8 @@ def test_batched_strategies_agree_and_progress(dvf):
     buf = io.StringIO()
     a, ta = batching.run_batched(fn, 6, chunk=4, strategy="map", batch_size=1, progress=False)
     b, _ = batching.run_batched(fn, 6, chunk=6, strategy="loop", progress=False)
-    assert ta["chunk"] == 4 * len(jax.devices()) and len(ta["chunk_s"]) == -(-6 // ta["chunk"])
+    nd = len(jax.devices())  # a chunk is no larger than the samples need: min(4, ceil(6 / nd)) per device
+    assert ta["chunk"] == min(4, -(-6 // nd)) * nd and len(ta["chunk_s"]) == -(-6 // ta["chunk"])
     for k in a:
         np.testing.assert_allclose(np.asarray(a[k], float), np.asarray(b[k], float), rtol=1e-10, err_msg=k)
     assert a["attenuation_db"].shape == (6, 8) and a["stable"].all()
@@ -337,3 +338,48 @@ def test_blas_threads_pins_and_restores_every_loaded_openblas():
     with runtime.blas_threads(2):
         assert set(runtime.blas_thread_counts().values()) == {2}
     assert runtime.blas_thread_counts() == before
+
+
+def _cli_montecarlo(out, *extra, env=None):
+    """``python -m jaxplat run montecarlo`` (the console script: it owns its process) on the
+    evaluation plant, small; returns the summary and samples."""
+    cmd = [sys.executable, "-m", "jaxplat", "run", "montecarlo", "--out", str(out), "-q", "--set",
+           "montecarlo.samples=6", "--set", "output.plots=false", "--set", "controller.steps=40",
+           "--set", "montecarlo.eval_f_max_hz=2000", *extra]
+    e = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT), **(env or {}))
+    for k in ("XLA_FLAGS", "PJRT_NPROC"):
+        e.pop(k, None)
+    p = subprocess.run(cmd, env=e, capture_output=True, text=True, timeout=400)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads((out / "summary.json").read_text()), dict(np.load(out / "samples.npz"))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_cli_montecarlo_uses_every_core_by_default(tmp_path):
+    """The console script gives a Monte Carlo run one CPU device per core (no flag); ``--local-devices 1``
+    asks for one; both record devices and threads and give the same samples to round-off."""
+    cores = len(os.sched_getaffinity(0))
+    every, a = _cli_montecarlo(tmp_path / "every")
+    one, b = _cli_montecarlo(tmp_path / "one", "--local-devices", "1")
+    assert every["devices"] == every["runtime"]["devices"] == cores and every["batching"]["devices"] == cores
+    assert one["devices"] == one["runtime"]["devices"] == 1 and one["batching"]["devices"] == 1
+    for s in (every, one):
+        rt = s["runtime"]
+        assert rt["cpu_cores"] == cores and rt["pjrt_nproc"] == "1" and rt["processes"] == 1
+        assert rt["xla_pool_threads"] == s["devices"]  # one pool thread per CPU device
+        assert rt["openblas_threads"] and all(v == 1 for v in rt["openblas_threads"].values())  # blas_threads=1
+    if cores > 1:  # several devices: run_batched's deadlock fallback ran, and says so
+        assert every["batching"]["strategy"] == "map" and every["batching"]["requested_strategy"] == "vmap"
+    assert one["batching"]["strategy"] == "vmap" and "fallback" not in one["batching"]
+    assert sorted(a) == sorted(b)
+    def reldiff(x, y):  # over the finite entries (an unstable sample's statistics are inf on both)
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        f = np.isfinite(x) & np.isfinite(y)
+        return float(np.max(np.abs(x[f] - y[f]) / np.maximum(np.abs(y[f]), 1e-300), initial=0.0))
+
+    print(f"{cores} devices vs 1: max relative difference per samples.npz key "
+          f"{ {k: reldiff(a[k], b[k]) for k in a} }")
+    for k in a:
+        np.testing.assert_allclose(np.asarray(a[k], float), np.asarray(b[k], float), rtol=1e-9, atol=0, err_msg=k)
+    assert every["stable_fraction"] == one["stable_fraction"]

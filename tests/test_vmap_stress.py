@@ -158,10 +158,58 @@ print("ok")
 """
 
 
+#: configure(cpu_devices=...) before the backend starts: that many CPU devices, a pool thread each.
+CONFIGURE_DEVICES = r"""
+import os, warnings
+warnings.simplefilter("error")
+import jax
+from jaxplat import xla_runtime
+from importlib.metadata import version
+v = tuple(int(x) for x in version("jaxlib").split(".")[:3])
+affected = xla_runtime.FAN_OUT_JAXLIB[0] <= v < xla_runtime.FAN_OUT_JAXLIB[1]
+for bad in (0, -2, 1.5, True, "all", "2"):
+    try:
+        xla_runtime.configure(cpu_devices=bad)
+    except xla_runtime.XlaRuntimeError as e:
+        assert "cpu_devices" in str(e) and repr(bad) in str(e), e
+    else:
+        raise AssertionError(bad)
+assert xla_runtime.cpu_device_count("cores") == len(os.sched_getaffinity(0)) == xla_runtime.cpu_cores()
+st = xla_runtime.configure(cpu_devices=3)
+assert st.effective and st.cpu_devices == 3 and st.env_value == "1", st
+assert xla_runtime.deadlock_possible() == affected  # not started yet: a pool thread per device
+assert len(jax.devices()) == 3 and xla_runtime.intra_op_threads() == 3, xla_runtime.intra_op_threads()
+rec = xla_runtime.runtime_record()
+assert rec["devices"] == rec["local_devices"] == 3 and rec["xla_pool_threads"] == 3 and rec["pjrt_nproc"] == "1"
+assert rec["cpu_cores"] == len(os.sched_getaffinity(0)) and rec["processes"] == 1, rec
+assert xla_runtime.configure(cpu_devices=3).effective  # idempotent once running
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    st = xla_runtime.configure(cpu_devices=1)
+assert not st.effective and st.cpu_devices == 3 and len(w) == 1 and "asked for 1" in str(w[0].message), (st, w)
+print("ok")
+"""
+
+#: "cores" gives one device per core; a device count the user forced through XLA_FLAGS is kept.
+CONFIGURE_CORES = r"""
+import os, sys
+import jax
+from jaxplat import xla_runtime
+forced = os.environ.get("XLA_FLAGS", "")
+st = xla_runtime.configure(cpu_devices="cores")
+want = 5 if forced else len(os.sched_getaffinity(0))
+assert st.cpu_devices == want and len(jax.devices()) == want, (st, jax.devices())
+print("ok")
+"""
+
+
 @pytest.mark.parametrize("script, env", [(CONFIGURE_EARLY, {"NPROC": "2"}),  # PJRT_NPROC wins over NPROC
                                          (CONFIGURE_LATE, {"PJRT_NPROC": "2"}),
-                                         (CONFIGURE_ENV, {"PJRT_NPROC": "3"})],
-                         ids=["early", "late", "user_env"])
+                                         (CONFIGURE_ENV, {"PJRT_NPROC": "3"}),
+                                         (CONFIGURE_DEVICES, {}),
+                                         (CONFIGURE_CORES, {}),
+                                         (CONFIGURE_CORES, {"XLA_FLAGS": "--xla_force_host_platform_device_count=5"})],
+                         ids=["early", "late", "user_env", "devices", "cores", "user_devices"])
 def test_configure(script, env):
     status, detail, _ = run_watched(script, "fixed", timeout=120, env_extra=env)
     assert status == "ok", detail

@@ -519,7 +519,7 @@ def main(argv=None) -> int:
         return int(e.code) if isinstance(e.code, int) else (0 if e.code is None else 2)
     with interrupts.signals_end_the_run():
         try:
-            code = _main(args)
+            code = _main(args, owns_process=argv is None)
         except (Interrupted, KeyboardInterrupt) as e:  # a signal while an error was being reported
             interrupts.acknowledge()
             code = _interrupted(e)
@@ -541,14 +541,56 @@ def _interrupted(e: BaseException) -> int:
     return 130
 
 
-def _main(args) -> int:
+#: Experiment kinds whose batched work all goes through run_batched (safe on several CPU
+#: devices: it falls back to lax.map batch 1 there), so the console script gives them one CPU
+#: device per core.  The others (robust: a vmap inside the objective's gradient) keep one.
+EVERY_CORE_KINDS = ("montecarlo",)
+
+
+def _peek_kind(spec) -> str | None:
+    """``experiment.kind`` of a built-in name or a TOML/JSON file, read without JAX
+    (``None`` when it cannot be read: the real load reports that)."""
+    from .config import BUILTIN_EXPERIMENTS, MAX_CONFIG_BYTES
+
+    path = Path(str(spec))
+    try:
+        if not path.is_file():
+            return str(spec) if path.parent == Path(".") and path.stem in BUILTIN_EXPERIMENTS else None
+        if path.stat().st_size > MAX_CONFIG_BYTES:
+            return None
+        text = path.read_text(encoding="utf-8")
+        if path.suffix == ".json":
+            cfg = json.loads(text)
+        else:
+            import tomllib
+
+            cfg = tomllib.loads(text)
+        kind = cfg.get("experiment", {}).get("kind", "paper")
+        return kind if isinstance(kind, str) else None
+    except Exception:  # unreadable, not TOML: load_config says why, with one line
+        return None
+
+
+def _cpu_devices_for(args) -> str | None:
+    """``"cores"`` for a single-process ``jaxplat run`` of an :data:`EVERY_CORE_KINDS` experiment
+    without ``--local-devices`` (which chooses the count itself; ``--local-devices 1``: one device)."""
+    if getattr(args, "func", None) is not cmd_run or any(getattr(args, k, None) is not None
+                                                         for k in _PROCESS_OPTIONS):
+        return None
+    return "cores" if _peek_kind(args.experiment) in EVERY_CORE_KINDS else None
+
+
+def _main(args, owns_process: bool = False) -> int:
+    """Run the parsed command.  ``owns_process`` (the console script, ``python -m jaxplat``):
+    this process is the command's alone, so a Monte Carlo run gets one CPU device per core;
+    called from Python (tests, scripts), the device count stays the caller's."""
     import jax
 
     from ..runtime import xla as xla_runtime
 
     jax.config.update("jax_enable_x64", True)
     if xla_runtime.intra_op_threads() is None:  # before JAX's CPU backend starts (docs/batching.md)
-        xla_runtime.configure()
+        xla_runtime.configure(cpu_devices=_cpu_devices_for(args) if owns_process else None)
     _setup_logging(args)
     from ..runtime.process import exit_on_hang
 

@@ -81,7 +81,9 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
     Args:
         fn: ``fn(i) -> PyTree of arrays`` for an int32 scalar ``i`` (pure JAX).
         n: number of samples.
-        chunk: samples per device per chunk (a chunk holds ``chunk * n_devices`` samples).
+        chunk: samples per device per chunk (a chunk holds ``chunk * n_devices`` samples;
+            fewer, ``ceil(n / n_devices)`` per device, when ``n`` is smaller: the padding of
+            the last chunk is computed and dropped).
             Memory per device is bounded by one chunk whatever the device count.  Sample
             ``i`` is the same on any number of devices; its results agree to round-off
             (~1e-12 relative: XLA compiles the partitioned and the 1-device programs with
@@ -174,7 +176,9 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
             nd_used = 1
             chunk_used = int(chunk)
         elif strategy in ("map", "vmap"):
-            chunk_used = max(1, int(chunk)) * nd  # the per-device program is the same for any nd
+            # the per-device program is the same for any nd; no larger than the samples need
+            # (a chunk is padded with copies of the last sample, computed and dropped)
+            chunk_used = max(1, min(int(chunk), math.ceil(n / nd))) * nd
             mesh = Mesh(np.asarray(devices), ("samples",))
             sh = NamedSharding(mesh, P("samples"))
             bs = int(batch_size)

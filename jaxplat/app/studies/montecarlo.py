@@ -30,6 +30,7 @@ from ...realistic import realistic_design, realistic_loop
 from ...runtime.batching import fallback_record
 from ...runtime.distributed import same_on_every_process
 from ...runtime.process import Watchdog, blas_threads
+from ...runtime.xla import runtime_record
 from .. import config as cfgmod
 from .common import log, paper_controller, problem_from_config, write_json
 from .fields import MONTECARLO as FIELDS  # the study's own section (with its defaults)
@@ -119,6 +120,7 @@ def _run(cfg, out, quiet, s, wd, t_start):
     summary = dict(
         samples=n,
         devices=stats["devices"],
+        runtime=runtime_record(),  # devices, cores, XLA pool and OpenBLAS threads of this run
         attenuation_db_quantiles=stats["attenuation_db_quantiles"],
         stable_fraction=stats["stable_fraction"],
         counts=dict(stable=stats["samples"] - stats["n_unstable"] - stats["n_invalid"],
@@ -242,7 +244,7 @@ def _run_from(cfg, out, quiet, s, wd, t_start):
     log.info("montecarlo --from: %d samples, stable %.4f at 1x, %.4f at 2x; base force p5/p50/p95 %s dB",
              n, rs["stable_fraction"], rs["stable_2x_fraction"], rs["base_attenuation_db_quantiles"])
     summary = dict(
-        samples=n, devices=stats["devices"], from_run=str(s["montecarlo.from_run"]),
+        samples=n, devices=stats["devices"], runtime=runtime_record(), from_run=str(s["montecarlo.from_run"]),
         controller=dict(n_states=int(comp.Ac.shape[1]), delay_steps_inside=src["delay_inside"], N=N,
                         tau=float(comp.tau)),
         attenuation_db_quantiles=stats["attenuation_db_quantiles"], stable_fraction=stats["stable_fraction"],
