@@ -38,7 +38,17 @@ Measured (keys of the last JSON line with ``--json``):
   (``compile`` also has n_sub = 1, 2, 4 with trace and compile apart);
 * ``dlyap_n40_vs_scipy``: :func:`jaxplat.kernels.linalg.dlyap` forward + VJP over
   :func:`scipy.linalg.solve_discrete_lyapunov` forward, n = 40, random stable ``A``;
-* ``blas_threads``: the thread count the headline configuration ran with (verified).
+* ``blas_threads``: the thread count the headline configuration ran with (verified);
+* ``realistic_eval_speedup_vs_scipy``: one platform on the realistic plant
+  (:func:`jaxplat.realistic.realistic_response`: plant build, fast sampling, periodic
+  covariance, decay rates) against ``scipy_realistic.evaluate``, the smallest ratio over
+  the PPF bank and the robust H2 compensator on the Monte Carlo's evaluation plant and on
+  the plant with every mode (``realistic_bench``);
+* ``realistic_samples_per_s`` (``one_core``, ``all_cores``) and ``montecarlo_core_scaling``
+  (their ratio): the realistic Monte Carlo sample through ``run_batched`` as ``jaxplat run
+  montecarlo`` runs it, in a process pinned to one core and in one with every core.
+
+``--realistic`` runs only the realistic sections (the new keys; the others are None).
 
 This is an entry point: it switches float64 on itself (the library never does).
 """
@@ -61,15 +71,21 @@ PIN_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 CONFIGS = ("one_thread", "default")
 TARGETS = dict(forward_speedup_vs_scipy=(">=", 2.0), montecarlo_speedup_vs_scipy=(">=", 5.0),
-               ad_speedup_vs_fd=(">=", 100.0), optimize_step_ms=("<=", 30.0), grad_compile_s=("<=", 15.0))
+               ad_speedup_vs_fd=(">=", 100.0), optimize_step_ms=("<=", 30.0), grad_compile_s=("<=", 15.0),
+               realistic_eval_speedup_vs_scipy=(">=", 10.0), montecarlo_core_scaling=(">=", 1.8))
 MODES = dict(  # repeats, Monte Carlo samples, n_sub of the compile table, dlyap n, worker timeout (s)
     tiny=dict(repeats=2, mc=2, n_subs=(), dlyap_n=12, strategies=("loop",), timeout=300, gradient=False,
               sections=("forward", "montecarlo", "dlyap")),
     quick=dict(repeats=5, mc=16, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap",), timeout=900,
-               default_sections=("forward", "dlyap"),
-               sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile")),
+               default_sections=("forward", "dlyap"), realistic_mc=32,
+               sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile", "realistic",
+                         "mc_cores")),
     full=dict(repeats=11, mc=32, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap", "map", "loop"), timeout=1800,
-              sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile")),
+              realistic_mc=64,
+              sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile", "realistic",
+                        "mc_cores")),
+    realistic=dict(repeats=5, mc=0, n_subs=(), dlyap_n=0, strategies=(), timeout=900, default_sections=(),
+                   realistic_mc=64, sections=("realistic", "mc_cores")),
 )
 #: sections repeated at the default thread counts (the second table)
 DEFAULT_SECTIONS = ("forward", "montecarlo", "dlyap")
@@ -406,6 +422,32 @@ def mc_worker(strategy: str, n: int, repeats: int) -> dict:
                 threads=verify_threads(os.environ.get("_JAXPLAT_BENCH_CONFIG", "?")))
 
 
+def bench_mc_cores(n: int, timeout: float) -> dict:
+    """The realistic Monte Carlo throughput pinned to one core and on every core (own processes)."""
+    import numpy as np
+
+    out = {}
+    for name in ("one_core", "all_cores"):
+        print(f"    realistic Monte Carlo, {name} ...", file=sys.stderr, flush=True)
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--_mc_cores", name, "--_n", str(n)]
+        try:
+            p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=dict(os.environ))
+        except subprocess.TimeoutExpired:
+            out[name] = dict(error=f"no result after {timeout:.0f} s (killed)")
+            continue
+        lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+        if p.returncode != 0 or not lines:
+            out[name] = dict(error=f"exit status {p.returncode}: {p.stderr.strip().splitlines()[-1:]}")
+            continue
+        out[name] = json.loads(lines[-1])
+    ok = all("samples_per_s" in out[k] for k in out)
+    if ok:
+        a, b = (np.asarray(out[k].pop("spectral_radius")) for k in ("one_core", "all_cores"))
+        out["spectral_radius_max_rel_diff"] = float(np.max(np.abs(a - b) / np.abs(a)))
+        out["montecarlo_core_scaling"] = out["all_cores"]["samples_per_s"] / out["one_core"]["samples_per_s"]
+    return out
+
+
 def bench_dlyap(n: int, repeats: int) -> dict:
     """jaxplat ``dlyap`` forward + VJP against SciPy's forward, random stable A (seeded)."""
     import jax
@@ -546,7 +588,9 @@ def worker(config: str, mode: str, device: str, sections) -> dict:
                  stages=lambda: bench_stages(prob, r),
                  montecarlo=lambda: bench_montecarlo(m["mc"], max(2, r // 2), m["strategies"], STRATEGY_TIMEOUT_S),
                  dlyap=lambda: bench_dlyap(m["dlyap_n"], r), optimize=lambda: bench_optimize(r),
-                 compile=lambda: bench_compile(m["n_subs"], r))
+                 compile=lambda: bench_compile(m["n_subs"], r),
+                 realistic=lambda: __import__("realistic_bench").bench_realistic(r),
+                 mc_cores=lambda: bench_mc_cores(m.get("realistic_mc", 8), STRATEGY_TIMEOUT_S))
     for name in sections:
         print(f"  [{config}] {name} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
@@ -588,6 +632,10 @@ def headline(one: dict) -> dict:
         grad_compile_s=comp[0]["grad_compile_s"] if comp else one.get("forward", {}).get("compile_gradient_s"),
         dlyap_n40_vs_scipy=(one["dlyap"]["ratio"] if one.get("dlyap", {}).get("n") == 40 else None),
         blas_threads=one.get("threads", {}).get("blas_threads"),
+        realistic_eval_speedup_vs_scipy=one.get("realistic", {}).get("realistic_eval_speedup_vs_scipy"),
+        montecarlo_core_scaling=one.get("mc_cores", {}).get("montecarlo_core_scaling"),
+        realistic_samples_per_s=({k: one["mc_cores"][k].get("samples_per_s") for k in ("one_core", "all_cores")}
+                                 if "mc_cores" in one else None),
     )
 
 
@@ -623,11 +671,33 @@ def print_report(res: dict) -> None:
             print(f"  compile n_sub={row['n_sub']} ({row['dof']} DOF): {row['grad_compile_s']:.1f} s (trace+lower "
                   f"{row['trace_lower_s']:.1f} s, XLA {row['xla_compile_s']:.1f} s, {row['stablehlo_lines']} "
                   f"StableHLO lines), gradient {_ms(row['gradient']['median'])}")
+        for plant, pr in r.get("realistic", {}).items():
+            if not isinstance(pr, dict):
+                continue
+            print(f"  realistic {plant}: {pr['n_modes_exact']} of {pr['n_modes']} modes exact, "
+                  f"{pr['plant_states']} plant states, {pr['squarings']} squarings")
+            for c, v in pr["controllers"].items():
+                t = v["timings"]
+                print(f"    {c}: {v['loop_states']} loop states; jaxplat {_ms(t['jaxplat']['median'])}, scipy "
+                      f"{_ms(t['scipy']['median'])} (loop only {_ms(t['scipy_loop_only']['median'])}, bilinear "
+                      f"dlyap {_ms(t['scipy_loop_only_bilinear_dlyap']['median'])}); speedup "
+                      f"{v['speedup_vs_scipy']:.2f}; agreement z {v['agreement']['z_rms']:.1e}")
+            for c, stages in pr["profile"].items():
+                print(f"    profile {c}: " + ", ".join(
+                    f"{k} {_ms(x['median_s'])}" + (f" ({x['gflop_per_s']:.2f} GFLOP/s)" if x["gflop_per_s"] else "")
+                    for k, x in stages.items()))
+        for k, v in r.get("mc_cores", {}).items():
+            if isinstance(v, dict):
+                print(f"  realistic Monte Carlo {k}: " + (v["error"] if "error" in v else
+                      f"{v['samples_per_s']:.1f} samples/s on {v['devices']} device(s) ({v['strategy']}, "
+                      f"compile {v['compile_s']:.1f} s)"))
     print("\nheadline (one thread; target):")
     for k, v in res["headline"].items():
         op, tv = TARGETS.get(k, (None, None))
         met = res["targets_met"].get(k)
-        print(f"  {k:30s} {'-' if v is None else f'{v:10.4g}'}" + (f"   ({op} {tv:g}) "
+        vs = "-" if v is None else (str({a: round(b, 2) for a, b in v.items()}) if isinstance(v, dict)
+                                    else f"{v:10.4g}")
+        print(f"  {k:30s} {vs}" + (f"   ({op} {tv:g}) "
               f"{'met' if met else 'MISSED' if met is not None else 'not measured'}" if op else ""))
 
 
@@ -636,6 +706,8 @@ def main(argv=None) -> int:
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--quick", action="store_true", help="fewer repeats and samples (< 5 min)")
     g.add_argument("--tiny", action="store_true", help="the harness only, one configuration (tests)")
+    g.add_argument("--realistic", action="store_true",
+                   help="only the realistic workload and the Monte Carlo core scaling (the new keys)")
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     ap.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
     ap.add_argument("--out", default=None, help="also write the JSON to this file")
@@ -643,9 +715,15 @@ def main(argv=None) -> int:
     ap.add_argument("--_mode", default="full", help=argparse.SUPPRESS)
     ap.add_argument("--_sections", default="", help=argparse.SUPPRESS)
     ap.add_argument("--_mc", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--_mc_cores", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--_n", type=int, default=8, help=argparse.SUPPRESS)
     ap.add_argument("--_repeats", type=int, default=2, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a._mc_cores:
+        import realistic_bench
+
+        print(json.dumps(realistic_bench.mc_cores_worker(a._n, a._mc_cores == "one_core"), default=float))
+        return 0
     if a._mc:
         import jax
 
@@ -655,7 +733,7 @@ def main(argv=None) -> int:
     if a._worker:
         print(json.dumps(worker(a._worker, a._mode, a.device, [s for s in a._sections.split(",") if s])))
         return 0
-    mode = "tiny" if a.tiny else "quick" if a.quick else "full"
+    mode = "tiny" if a.tiny else "quick" if a.quick else "realistic" if a.realistic else "full"
     if a.device == "gpu":
         probe = subprocess.run([sys.executable, "-c", "import jax; print(jax.default_backend())"],
                                capture_output=True, text=True, env=config_env("default", "gpu"))
@@ -665,7 +743,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     res = dict(machine=machine_info(), mode=mode, device=a.device, load_average_start=list(os.getloadavg()),
                started_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), configs={})
-    configs = ("one_thread",) if mode == "tiny" else CONFIGS
+    configs = ("one_thread",) if mode in ("tiny", "realistic") else CONFIGS
     for cfg in configs:
         secs = MODES[mode]["sections"] if cfg == "one_thread" else MODES[mode].get("default_sections",
                                                                                     DEFAULT_SECTIONS)

@@ -17,7 +17,10 @@ from it) and takes plain NumPy arrays:
    covariance by ``scipy.linalg.solve_discrete_lyapunov`` (for a time-invariant loop the
    periodic covariance at every fast instant is this one), the RMS of the outputs, and the
    spectral radius and slowest decay rate over one output period at 1x and ``margin`` x
-   the gains from ``numpy.linalg.eigvals`` of the one-step closed loop.
+   the gains from ``numpy.linalg.eigvals`` of the one-step closed loop.  The Lyapunov
+   solve is the squared Smith (doubling) iteration stopped at convergence:
+   ``solve_discrete_lyapunov`` (bilinear) is fast but inaccurate on these loops
+   (:func:`stein`).
 
 Run it with one BLAS thread (``benchmarks/run.py`` pins it) for the comparison.
 """
@@ -28,7 +31,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy_reference as sr
 
-__all__ = ["modal_plant", "sample", "delayed", "closed_loop_stats", "evaluate"]
+__all__ = ["modal_plant", "sample", "delayed", "stein", "closed_loop_stats", "evaluate"]
 
 
 def modal_plant(p, n_sub: int = 1, n_modes: int | None = None) -> dict:
@@ -87,12 +90,39 @@ def _closed(phi, gam, C, Ac, Bc, Cc, Dc):
     return A
 
 
-def closed_loop_stats(phi, gam, qd, C, Cz, Dzu, comp, delay: int, N: int, tau: float, scale, margin: float = 2.0):
+def stein(A, Q, method: str = "doubling", tol: float = 1e-15, max_iter: int = 64):
+    """``X = A X A^T + Q`` for a Schur-stable ``A``.
+
+    ``method="doubling"`` (the reference): the squared Smith iteration ``X <- X + A_k X A_k^T``,
+    ``A_{k+1} = A_k^2``, stopped when the increment is below ``tol`` of ``X``.
+    ``method="bilinear"``: ``scipy.linalg.solve_discrete_lyapunov(A, Q)`` (SciPy's choice for
+    n > 10), which is *not* accurate on these near-critical loops: measured relative residuals
+    2e-4 (PPF) and 2e-2 (robust LQG) in physical coordinates, 6e-8 (PPF) in the balanced ones,
+    where the doubling reaches 2e-15 (docs/performance.md).
+    """
+    if method == "bilinear":
+        return sla.solve_discrete_lyapunov(A, Q)
+    if method != "doubling":
+        raise ValueError(f"method must be 'doubling' or 'bilinear', got {method!r}")
+    X, Ak = Q.copy(), A.copy()
+    for _ in range(max_iter):
+        D = Ak @ X @ Ak.T
+        X = X + D
+        if np.linalg.norm(D) <= tol * np.linalg.norm(X):
+            break
+        Ak = Ak @ Ak
+    return X
+
+
+def closed_loop_stats(phi, gam, qd, C, Cz, Dzu, comp, delay: int, N: int, tau: float, scale, margin: float = 2.0,
+                      method: str = "doubling"):
     """Stationary statistics of the fast-rate loop with the (undelayed) compensator ``comp``.
 
     Args:
         comp: ``(Ac, Bc, Cc, Dc)`` of the compensator (time-invariant), before the delay.
-        scale: (n_s,) balancing of the first plant states (eigenvalues are taken there).
+        scale: (n_s,) balancing of the first plant states (eigenvalues and the Lyapunov
+            solve are taken there).
+        method: the Lyapunov solver (:func:`stein`).
 
     Returns:
         dict ``z_rms``, ``u_rms``, ``y_rms``, ``spectral_radius`` (over one output period),
@@ -112,7 +142,11 @@ def closed_loop_stats(phi, gam, qd, C, Cz, Dzu, comp, delay: int, N: int, tau: f
     rho2, dec2 = radius(_closed(phi, gam, C, Ac, Bc, margin * Cc, margin * Dc))
     Q = np.zeros((n + nc, n + nc))
     Q[:n, :n] = qd
-    X = sla.solve_discrete_lyapunov(A, Q) if rho < 1.0 else None
+    # in balanced coordinates: physical ones span ~16 orders of magnitude (Phi's entries up
+    # to 1e8 with every mode)
+    ss = s[:, None] * s[None, :]
+    Xt = stein(A * (s[None, :] / s[:, None]), Q / ss, method) if rho < 1.0 else None
+    X = None if Xt is None else Xt * ss
     gu = np.hstack([Dc @ C, Cc])
     gz = np.hstack([Cz, np.zeros((Cz.shape[0], nc))]) + Dzu @ gu
     gy = np.hstack([C, np.zeros((C.shape[0], nc))])
@@ -127,7 +161,7 @@ def closed_loop_stats(phi, gam, qd, C, Cz, Dzu, comp, delay: int, N: int, tau: f
 
 
 def evaluate(p, n_sub, loop_plant: dict, comp, delay: int, N: int, tau: float, margin: float = 2.0,
-             build: bool = True) -> dict:
+             build: bool = True, method: str = "doubling") -> dict:
     """Plant build (``build``), fast sampling and the closed-loop statistics of one platform.
 
     ``loop_plant``: arrays ``A, B, E, C, Cz, Dzu, W, scale`` of the continuous loop plant
@@ -139,6 +173,6 @@ def evaluate(p, n_sub, loop_plant: dict, comp, delay: int, N: int, tau: float, m
     lp = loop_plant
     phi, gam, qd = sample(lp["A"], lp["B"], lp["E"], lp["W"], lp["scale"], lp["delta"])
     out.update(closed_loop_stats(phi, gam, qd, lp["C"], lp["Cz"], lp["Dzu"], comp, delay, N, tau, lp["scale"],
-                                 margin))
+                                 margin, method))
     out["Phi"], out["Gamma"], out["Qd"] = phi, gam, qd
     return out

@@ -34,8 +34,9 @@ def prob():
     return paper_dvf_problem(beam_theory="euler_bernoulli")
 
 
-def test_reference_shares_no_code_with_jaxplat():
-    src = (ROOT / "benchmarks" / "scipy_reference.py").read_text()
+@pytest.mark.parametrize("name", ["scipy_reference.py", "scipy_realistic.py"])
+def test_reference_shares_no_code_with_jaxplat(name):
+    src = (ROOT / "benchmarks" / name).read_text()
     assert "import jaxplat" not in src and "from jaxplat" not in src and "import jax" not in src
 
 
@@ -166,3 +167,72 @@ def test_harness_runs_tiny():
     for key in ("min", "q1", "median", "q3", "max"):
         assert one["forward"]["timings"]["jaxplat_forward"][key] > 0
     assert len(res["load_average_start"]) == 3 and res["machine"]["cores"] >= 1
+
+
+@pytest.fixture(scope="module")
+def realistic():
+    """The realistic workload of the benchmark (Monte Carlo evaluation plant, PPF and robust LQG)."""
+    import realistic_bench as rb
+
+    nominal, loop, comps = rb.workload()
+    return rb, nominal, loop, comps, rb.loop_plant_arrays(nominal, loop)
+
+
+def test_scipy_realistic_sampling_agrees(realistic):
+    """ZOH and the Van Loan noise covariance by scipy.linalg.expm equal jaxplat's scaled Taylor sampling."""
+    import scipy_realistic as spr
+
+    from jaxplat.realistic import realistic_response
+
+    rb, nominal, loop, comps, lp = realistic
+    fs = realistic_response(nominal, comps["ppf"], loop).fs
+    phi, gam, qd = spr.sample(lp["A"], lp["B"], lp["E"], lp["W"], lp["scale"], lp["delta"])
+    for got, want in ((phi, fs.Phi), (gam, fs.Gamma), (qd, fs.Qd)):
+        want = np.asarray(want)
+        assert np.linalg.norm(got - want) / np.linalg.norm(want) < 1e-12
+    np.testing.assert_array_equal(lp["C"], np.asarray(fs.C))
+
+
+@pytest.mark.parametrize("controller", ["ppf", "lqg"])
+def test_scipy_realistic_evaluation_agrees(realistic, controller):
+    """The SciPy re-analysis (FE + eigh of every mode, expm, a Lyapunov solve) gives jaxplat's statistics."""
+    import scipy_realistic as spr
+
+    from jaxplat.realistic import realistic_response
+
+    rb, nominal, loop, comps, lp = realistic
+    comp = comps[controller]
+    rr = realistic_response(nominal, comp, loop)
+    ref = spr.evaluate(sr.params_from_design(nominal), nominal.n_sub, lp, rb.comp_arrays(comp), loop.delay_steps,
+                       loop.N, loop.tau, loop.gain_margin)
+    ag = rb.agreement(rr, ref)
+    print(f"{controller}: jaxplat vs SciPy, largest relative differences {ag}")
+    assert bool(rr.closed.stable) and ref["spectral_radius"] < 1.0
+    assert ag["omega"] < 1e-6  # every mode of the FE model (102), Euler-Bernoulli on both sides
+    assert ag["spectral_radius"] < 1e-10 and ag["decay"] < 1e-6 and ag["decay_2x"] < 1e-6
+    assert ag["z_rms"] < 1e-8 and ag["u_rms"] < 1e-8 and ag["y_rms"] < 1e-8
+
+
+def test_bilinear_dlyap_is_inaccurate_on_the_realistic_loop(realistic):
+    """Why the reference solves the Lyapunov equation by doubling: SciPy's solve_discrete_lyapunov
+    (bilinear, its choice for n > 10) leaves a large residual on these near-critical loops."""
+    import scipy_realistic as spr
+
+    rb, nominal, loop, comps, lp = realistic
+    phi, gam, qd = spr.sample(lp["A"], lp["B"], lp["E"], lp["W"], lp["scale"], lp["delta"])
+    Ac, Bc, Cc, Dc = spr.delayed(*rb.comp_arrays(comps["ppf"]), loop.delay_steps)
+    A = spr._closed(phi, gam, lp["C"], Ac, Bc, Cc, Dc)
+    s = np.concatenate([lp["scale"], np.ones(A.shape[0] - len(lp["scale"]))])
+    At = A * (s[None, :] / s[:, None])
+    Q = np.zeros_like(A)
+    Q[:len(qd), :len(qd)] = qd / (s[:len(qd), None] * s[None, :len(qd)])
+
+    def residual(X):
+        return np.linalg.norm(At @ X @ At.T + Q - X) / np.linalg.norm(X)
+
+    r_dbl = residual(spr.stein(At, Q))
+    with np.errstate(all="ignore"), __import__("warnings").catch_warnings():
+        __import__("warnings").simplefilter("ignore")
+        r_bil = residual(spr.stein(At, Q, "bilinear"))
+    print(f"Lyapunov residual: doubling {r_dbl:.1e}, solve_discrete_lyapunov {r_bil:.1e}")
+    assert r_dbl < 1e-13 and r_bil > 1e3 * r_dbl
