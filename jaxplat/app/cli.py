@@ -20,6 +20,8 @@ status 130, 143 and 129; ``jaxplat run`` first records the run as ``interrupted`
 silences progress messages, ``-v/--verbose`` enables debug logging (logger ``"jaxplat"``).  The command line runs
 in float64 (``jax_enable_x64`` is switched on in :func:`main`; the library itself
 never does) and ends a batched run that hangs (:func:`jaxplat.runtime.exit_on_hang`).
+As the console script, ``jaxplat run montecarlo`` gets one CPU device per core
+(:data:`EVERY_CORE_KINDS`; ``--local-devices 1`` for one).
 """
 
 from __future__ import annotations
@@ -486,7 +488,8 @@ def build_parser() -> argparse.ArgumentParser:
     dist.add_argument("--process-id", metavar="I", default=None,
                       help="this process, 0..N-1; process 0 writes --out, the others write nothing")
     dist.add_argument("--local-devices", metavar="K", default=None,
-                      help="CPU devices of this process (jax_num_cpu_devices; also without --coordinator)")
+                      help="CPU devices of this process (jax_num_cpu_devices; also without --coordinator). "
+                           "Default of a single-process montecarlo run: one per CPU core; 1 = one device")
     dist.add_argument("--join-timeout", metavar="SECONDS", default=None,
                       help="how long to wait for every process to join (default 300); past it, one line and "
                            "exit 2")
