@@ -219,3 +219,40 @@ def mc_cores_worker(n: int, one_core: bool) -> dict:
                 strategy=tm["strategy"], fallback=tm.get("fallback"), compile_s=tm0["compile_s"],
                 run_s=tm["run_s"], samples_per_s=n / tm["run_s"], runtime=xla.runtime_record(),
                 spectral_radius=np.asarray(out["spectral_radius"]).tolist())
+
+
+def bench_robust_step(repeats: int) -> dict:
+    """One value-and-gradient of the default ``jaxplat run robust`` merit (S = ``robust.samples``, 16),
+    its compile, and the problem setup, as the study builds them (its modules are only called)."""
+    import jax
+    import jax.numpy as jnp
+    from run import interleaved
+
+    from jaxplat.app import config as cfgmod
+    from jaxplat.app.studies.robust import robust_problem_from_config
+    from jaxplat.optim import init_params
+    from jaxplat.optim.robust import ppf_theta
+    from jaxplat.optim.solver import constraint_names, merit
+
+    cfg = cfgmod.load_config("robust")
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    t0 = time.perf_counter()
+    prob, limits = robust_problem_from_config(cfg)
+    setup_s = time.perf_counter() - t0
+    dt = prob.base.geometry.radius.dtype
+    theta0 = ppf_theta(float(get("robust.ppf_gain")), float(get("robust.ppf_f_hz")), float(get("robust.ppf_zeta")),
+                       max(prob.groups) + 1, dt)
+    p0 = init_params(prob.base, theta0, mode=get("robust.mode"), split=True, gain_scale=1.0)
+    lam = jnp.zeros(len(constraint_names(prob)), dtype=dt)
+    mu = jnp.asarray(float(get("robust.mu0")), dt)
+    vg = jax.jit(jax.value_and_grad(merit, has_aux=True))
+    t0 = time.perf_counter()
+    comp = vg.lower(p0, lam, mu, prob, limits).compile()
+    compile_s = time.perf_counter() - t0
+    (val, _), g = comp(p0, lam, mu, prob, limits)
+    finite = bool(np.isfinite(float(val)) and all(np.all(np.isfinite(np.asarray(x)))
+                                                  for x in jax.tree_util.tree_leaves(g)))
+    t = interleaved(dict(value_and_grad=lambda: comp(p0, lam, mu, prob, limits)), repeats)
+    return dict(samples=int(prob.samples), n_modes_objective=int(prob.loop.n_modes), setup_s=setup_s,
+                compile_s=compile_s, timings=t, merit=float(val), gradient_finite=finite,
+                robust_step_s=t["value_and_grad"]["median"], robust_compile_s=compile_s)

@@ -48,6 +48,9 @@ Measured (keys of the last JSON line with ``--json``):
   (their ratio): the realistic Monte Carlo sample through ``run_batched`` as ``jaxplat run
   montecarlo`` runs it, in a process pinned to one core and in one with every core.
 
+* ``robust_step_s``, ``robust_compile_s``: one jitted value-and-gradient of the default
+  ``jaxplat run robust`` merit (S = 16 sampled platforms, one thread) and its compile.
+
 ``--realistic`` runs only the realistic sections (the new keys; the others are None).
 
 This is an entry point: it switches float64 on itself (the library never does).
@@ -72,20 +75,21 @@ XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_thread
 CONFIGS = ("one_thread", "default")
 TARGETS = dict(forward_speedup_vs_scipy=(">=", 2.0), montecarlo_speedup_vs_scipy=(">=", 5.0),
                ad_speedup_vs_fd=(">=", 100.0), optimize_step_ms=("<=", 30.0), grad_compile_s=("<=", 15.0),
-               realistic_eval_speedup_vs_scipy=(">=", 10.0), montecarlo_core_scaling=(">=", 1.8))
+               realistic_eval_speedup_vs_scipy=(">=", 10.0), montecarlo_core_scaling=(">=", 1.8),
+               robust_step_s=("<=", 0.5), robust_compile_s=("<=", 20.0))
 MODES = dict(  # repeats, Monte Carlo samples, n_sub of the compile table, dlyap n, worker timeout (s)
     tiny=dict(repeats=2, mc=2, n_subs=(), dlyap_n=12, strategies=("loop",), timeout=300, gradient=False,
               sections=("forward", "montecarlo", "dlyap")),
     quick=dict(repeats=5, mc=16, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap",), timeout=900,
                default_sections=("forward", "dlyap"), realistic_mc=32,
                sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile", "realistic",
-                         "mc_cores")),
+                         "mc_cores", "robust")),
     full=dict(repeats=11, mc=32, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap", "map", "loop"), timeout=1800,
               realistic_mc=64,
               sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile", "realistic",
-                        "mc_cores")),
+                        "mc_cores", "robust")),
     realistic=dict(repeats=5, mc=0, n_subs=(), dlyap_n=0, strategies=(), timeout=900, default_sections=(),
-                   realistic_mc=64, sections=("realistic", "mc_cores")),
+                   realistic_mc=64, sections=("realistic", "mc_cores", "robust")),
 )
 #: sections repeated at the default thread counts (the second table)
 DEFAULT_SECTIONS = ("forward", "montecarlo", "dlyap")
@@ -590,7 +594,8 @@ def worker(config: str, mode: str, device: str, sections) -> dict:
                  dlyap=lambda: bench_dlyap(m["dlyap_n"], r), optimize=lambda: bench_optimize(r),
                  compile=lambda: bench_compile(m["n_subs"], r),
                  realistic=lambda: __import__("realistic_bench").bench_realistic(r),
-                 mc_cores=lambda: bench_mc_cores(m.get("realistic_mc", 8), STRATEGY_TIMEOUT_S))
+                 mc_cores=lambda: bench_mc_cores(m.get("realistic_mc", 8), STRATEGY_TIMEOUT_S),
+                 robust=lambda: __import__("realistic_bench").bench_robust_step(max(2, r // 2)))
     for name in sections:
         print(f"  [{config}] {name} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
@@ -634,6 +639,8 @@ def headline(one: dict) -> dict:
         blas_threads=one.get("threads", {}).get("blas_threads"),
         realistic_eval_speedup_vs_scipy=one.get("realistic", {}).get("realistic_eval_speedup_vs_scipy"),
         montecarlo_core_scaling=one.get("mc_cores", {}).get("montecarlo_core_scaling"),
+        robust_step_s=one.get("robust", {}).get("robust_step_s"),
+        robust_compile_s=one.get("robust", {}).get("robust_compile_s"),
         realistic_samples_per_s=({k: one["mc_cores"][k].get("samples_per_s") for k in ("one_core", "all_cores")}
                                  if "mc_cores" in one else None),
     )
