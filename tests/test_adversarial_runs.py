@@ -25,8 +25,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from jaxplat.app.cli import main
 from test_adversarial import _one_line  # one error line, no traceback
+
+from jaxplat.app.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
@@ -487,10 +488,10 @@ def test_degenerate_limits_are_refused_in_one_line(capsys, tmp_path, argv, needl
 
 
 def test_library_limits_that_divide_must_be_positive():
-    from jaxplat.design import paper_design
-    from jaxplat.errors import ConfigError
     from jaxplat.app.config import load_config
     from jaxplat.app.studies.optimize import problem_from_config
+    from jaxplat.design import paper_design
+    from jaxplat.errors import ConfigError
     from jaxplat.optim.problem import check_limits
 
     with pytest.raises(ConfigError, match="f1_min = 0"):  # make_problem checks before it builds anything
@@ -852,10 +853,9 @@ def test_bad_config_files_are_one_line_and_quick(capsys, tmp_path, make, needle)
 
 def test_tiny_tau_in_the_library_names_the_right_problem():
     from jaxplat.control.sampling import check_sampling
-    from jaxplat.plant.statespace import reduced_plant
-
     from jaxplat.design import paper_design
     from jaxplat.errors import SamplingError
+    from jaxplat.plant.statespace import reduced_plant
 
     plant = reduced_plant(paper_design(), n_modes=6).plant
     with pytest.raises(SamplingError, match="too short"):
