@@ -429,6 +429,7 @@ def _signal_real_run(tmp_path, i, sig, delay):
 
 
 @pytest.mark.timeout(900)
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_signals_end_a_real_paper_run_cleanly(tmp_path):
     """One try per signal (the slow tier has 20): no segfault (exit 139), run.json final."""
     for i, (sig, want) in enumerate([(signal.SIGTERM, 143), (signal.SIGINT, 130), (signal.SIGHUP, 129)]):

@@ -178,6 +178,7 @@ def realistic():
     return rb, nominal, loop, comps, rb.loop_plant_arrays(nominal, loop)
 
 
+@pytest.mark.slow  # the realistic fixture builds two plants (38 s): the 5-minute budget
 def test_scipy_realistic_sampling_agrees(realistic):
     """ZOH and the Van Loan noise covariance by scipy.linalg.expm equal jaxplat's scaled Taylor sampling."""
     import scipy_realistic as spr
@@ -194,6 +195,7 @@ def test_scipy_realistic_sampling_agrees(realistic):
 
 
 @pytest.mark.parametrize("controller", ["ppf", "lqg"])
+@pytest.mark.slow  # the realistic fixture builds two plants (38 s): the 5-minute budget
 def test_scipy_realistic_evaluation_agrees(realistic, controller):
     """The SciPy re-analysis (FE + eigh of every mode, expm, a Lyapunov solve) gives jaxplat's statistics."""
     import scipy_realistic as spr
@@ -213,6 +215,7 @@ def test_scipy_realistic_evaluation_agrees(realistic, controller):
     assert ag["z_rms"] < 1e-8 and ag["u_rms"] < 1e-8 and ag["y_rms"] < 1e-8
 
 
+@pytest.mark.slow  # the realistic fixture builds two plants (38 s): the 5-minute budget
 def test_bilinear_dlyap_is_inaccurate_on_the_realistic_loop(realistic):
     """Why the reference solves the Lyapunov equation by doubling: SciPy's solve_discrete_lyapunov
     (bilinear, its choice for n > 10) leaves a large residual on these near-critical loops."""

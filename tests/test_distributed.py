@@ -115,6 +115,7 @@ def test_cli_rejects_bad_process_options_in_one_line(tmp_path, capsys, argv, opt
     assert not (tmp_path / "mc").exists()
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_cli_process_options_only_for_montecarlo(tmp_path):
     """A one-process group joins (before the configuration is read), then a paper run is refused."""
     p = subprocess.run([sys.executable, "-m", "jaxplat", "run", "paper", "--out", str(tmp_path / "p"), "-q",

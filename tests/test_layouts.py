@@ -131,6 +131,7 @@ def test_modal_damping_model_one_zeta_for_all_modes():
     assert_trees_allclose(red.zeta, jnp.full(6, 0.01), rtol=0)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_modal_damping_model_and_validation():
     with pytest.raises(ValueError, match="damping.modal_zeta"):
         validate_design(_with_modal(paper_design(), 1.5))

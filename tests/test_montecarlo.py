@@ -59,6 +59,7 @@ def _fd(f, x, e, eps=1e-8):
     return (f(x + eps * e) - f(x - eps * e)) / (2 * eps)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_subspace_eigh_lowest_modes_of_a_scattered_design():
     """The fast tier's case of the check below: values and projector, one design, no gradient."""
     d = scatter.sample_design(paper_design(), scatter.sample_key(0, 1), scatter.Scatter())
@@ -132,6 +133,7 @@ def test_modal_model_gradient_exact_at_the_symmetric_design(dvf):
 
 
 @pytest.mark.timeout(240)
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_batched_strategies_agree_and_progress(dvf):
     tau, K = dvf
     study = mc.MonteCarloStudy(nominal=paper_design(), K=K, tau=tau, W=5e-4 * jnp.eye(3), seed=3)
@@ -290,6 +292,7 @@ def test_run_montecarlo_on_the_evaluation_plant(tmp_path):
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_vmap_falls_back_to_map_where_the_pool_has_several_threads():
     """Two CPU devices give the XLA pool two threads even after configure(): vmap then runs as map(batch 1)."""
     script = textwrap.dedent("""

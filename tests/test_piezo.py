@@ -87,6 +87,7 @@ def test_element_vectors_are_end_differences():
     assert np.count_nonzero(np.asarray(dw)) == 2
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_pairs_collocated_and_on_their_beams():
     """Each pair's actuator and sensor act on the same DOF.  The lower (sensing) layer strains
     opposite to the upper one in bending and its electrodes are wired reversed, so the

@@ -63,6 +63,7 @@ def test_paper_problem_sampling_rule(problem):
     assert 0.5 / problem.tau > f_full.max()
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_paper_weights_design_is_stable_and_attenuates(problem):
     from jaxplat.paper import evaluate_controller, paper_pof_design
 

@@ -45,6 +45,7 @@ def test_modes(design, tmp_path):
     _saved(fig, tmp_path / "modes.png")
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_frf_time_psd_history(tmp_path):
     f = np.geomspace(1, 1000, 200)
     s = 2j * np.pi * f

@@ -257,6 +257,7 @@ def test_design_pof_toy_plant(setup):
     assert float(res.cost) < float(dvf.cost)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_design_pof_invariant_to_weight_scale(setup):
     """Q = 1e12 I / R = 0.5 I and the same weights divided by 1e12 give the same gains."""
     plant, sys, _, _ = setup

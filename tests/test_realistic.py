@@ -161,6 +161,7 @@ def test_vmapped_realistic_samples_equal_single_evaluations(modal):
     assert not np.allclose(np.asarray(batch["frequencies_hz"][0]), np.asarray(batch["frequencies_hz"][1]))
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_evaluate_realistic_direct_keys(modal):
     """The keys statistics() reads are present with their shapes (nominal, concrete)."""
     d, _ = modal

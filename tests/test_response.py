@@ -135,6 +135,7 @@ def _monte_carlo_rms(plant, k, n_runs, seed, chunk=16):
 
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("gain", [0.0, 30.0])
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_simulation_rms_matches_covariance(toy_plant, gain):
     """64 runs x 20 s = 1280 s of simulated time per case (5.1e6 fast steps).
 
@@ -385,6 +386,7 @@ def _shaped_paper(paper_dvf):
 
 
 @pytest.mark.parametrize("scale", [0.0, 1.0, 3.0])  # open loop, the DVF start, 3x the gains
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_covariance_on_the_one_loop_stack_matches_the_lifted_oracle(paper_dvf, scale):
     """The paper's POF through pof_compensator -> fast_system -> periodic_covariance against
     the lifted-plant derivation it replaced (tests/pof_oracle.py), on the paper's shaped plant."""
@@ -407,6 +409,7 @@ def test_covariance_on_the_one_loop_stack_matches_the_lifted_oracle(paper_dvf, s
     np.testing.assert_allclose(float(new.spectral_radius), float(old.spectral_radius), rtol=1e-10)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_covariance_gradient_on_the_one_loop_stack_matches_the_lifted_oracle(paper_dvf):
     from pof_oracle import steady_state_covariance_lifted
 

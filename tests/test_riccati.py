@@ -121,6 +121,7 @@ def test_care_gradient_finite_differences(seed):
     _fd_check(care, _system(seed, 5, 2, False), seed)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_vmap_equals_loop():
     systems = [_system(s, 6, 2, True) for s in range(3)]
     stacked = [np.stack(x) for x in zip(*systems, strict=True)]

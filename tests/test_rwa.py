@@ -134,6 +134,7 @@ def test_sweep_and_crossings(setup):
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_run_rwa_cli(tmp_path):
     from jaxplat.app.cli import main
 

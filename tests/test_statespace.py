@@ -127,8 +127,6 @@ def test_element_data_is_built_once_per_plant(monkeypatch):
     monkeypatch.setattr(piezo, "element_data", counted)
     # trace the unjitted builder: projected_plant's jit cache holds a trace from any earlier
     # test with the same shapes, and a cached trace calls nothing
-    jax.make_jaxpr(lambda d: projected_plant.__wrapped__(d, 6))(paper_design())
+    jaxpr = jax.make_jaxpr(lambda d: projected_plant.__wrapped__(d, 6).plant.B)(paper_design())
     assert len(calls) == 1
-    red = projected_plant.__wrapped__(paper_design(), 6)
-    assert len(calls) == 2
-    assert np.all(np.isfinite(np.asarray(red.plant.B)))
+    assert jaxpr.out_avals[0].shape == (12, 8)

@@ -298,6 +298,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_configs_load_in_a_fresh_interpreter_that_imported_only_config():
     env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
     p = subprocess.run([sys.executable, "-c", _FRESH], env=env, capture_output=True, text=True, timeout=120)

@@ -171,6 +171,7 @@ def _tf(c, zs):
     return np.array([cc @ np.linalg.solve(z * eye - a, b) + d for z in zs])
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_rolloff_and_balanced_truncation(small):
     ev, fs, op = small
     z_open, y_open = np.asarray(op.z_rms), np.asarray(op.y_rms)
@@ -217,6 +218,7 @@ def test_margins_and_gain_margin(small):
     assert gain_margin_of((0.5, 1.0, 2.0), (0.9, 1.2, 0.9)) == 0.0
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_lqr_bound_small_plant(small):
     ev, fs, op = small
     W = 1e-2 * np.eye(3)

@@ -429,6 +429,7 @@ def test_patch_end_vectors():
 
 
 # --------------------------------------------------------------------- gradients
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_element_gradients_against_finite_differences():
     def f(x):
         L, a, b, ga, ri = x
