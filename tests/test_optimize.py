@@ -142,6 +142,7 @@ def test_static_response_paper_design_symmetry_and_mass():
     np.testing.assert_allclose(mass, hand, rtol=1e-9)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_constraints_at_paper_design(small):
     prob, limits, K0 = small
     J, g, aux = opt.evaluate_jit(prob.base, K0, prob, limits)

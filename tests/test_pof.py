@@ -204,6 +204,7 @@ def test_pof_cost_gradient_central_differences(setup):
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6 * scale)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_pof_cost_gradient_wrt_plant(toy_plant):
     """Differentiable through sample (expm) and dlyap: d J / d (actuator scale)."""
     K = dvf_gains(N, 2, 2, 300.0)

@@ -50,6 +50,7 @@ def test_charge_output_is_the_scaled_integral_of_the_current_output(modal, aa_or
     assert np.allclose(np.asarray(ev.Cz[:8, 12:24]), 0.0) and not np.allclose(np.asarray(ev.Cz[:8, :12]), 0.0)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_charge_static_correction_restores_the_dc_gain_of_the_full_plant(modal):
     d, full = modal
 

@@ -26,6 +26,7 @@ def test_shapes_and_structure():
     np.testing.assert_array_equal(np.asarray(p.C)[:, :6], 0)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_matrices_against_direct_projection():
     d = paper_design()
     r = reduced_plant(d)
@@ -84,6 +85,7 @@ def test_full_order_plant_keeps_every_mode_below_2khz():
     np.testing.assert_allclose(f[:6], np.asarray(reduced_plant(d).omega) / (2 * np.pi), rtol=1e-12)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_base_force_balances_static_load():
     """A static force at node 1 is carried entirely by the base: the transmitted force equals it."""
     d = paper_design()

@@ -405,6 +405,7 @@ def test_platform_partial_coverage_exact_whatever_n_sub():
     assert abs(f[1][0] / f[10][0] - 1) < 1e-3
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget
 def test_patch_end_vectors():
     L, a, b = jnp.asarray(0.055), jnp.asarray(0.011), jnp.asarray(0.0385)
     # Euler-Bernoulli sections: the same numbers as the piezo module's vectors
