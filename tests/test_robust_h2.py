@@ -86,8 +86,10 @@ def test_h2_one_sample_without_scatter_is_the_nominal_objective(h2_nominal):
     # the objective's compensator is the nominal platform's synthesis, evaluated on the sample
     c_nom = h2_compensator(params.gains, d, prob)
     J1, g1, _ = jax.jit(sample_evaluate)(d, c_nom, prob, lim)
-    assert float(J1) == pytest.approx(float(J), rel=1e-12)
-    np.testing.assert_allclose(np.asarray(g1), np.asarray(g)[:12], rtol=1e-9, atol=1e-12)
+    # two compiled programs: the synthesis' round-off differs between them (the control
+    # Riccati solution carries ~1e-9 relative noise; measured 3.2e-10 on J)
+    assert float(J1) == pytest.approx(float(J), rel=1e-8)
+    np.testing.assert_allclose(np.asarray(g1), np.asarray(g)[:12], rtol=1e-7, atol=1e-9)
 
 
 @pytest.mark.slow  # ~5 min: the reverse-mode Jacobian through the Riccati solutions and 4 x 22 evaluations
