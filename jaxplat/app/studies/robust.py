@@ -36,6 +36,7 @@ from ...control.loop import (
 from ...control.synthesis import MARGIN_SCALES, gain_margin_of, lqr_bound, margins
 from ...design import paper_design
 from ...optim import init_params, optimize, pareto, stack_limits
+from ...optim.params import design_of
 from ...optim.problem import paper_sampling
 from ...optim.robust import (
     ROBUST_CONSTRAINTS,
@@ -52,7 +53,7 @@ from ...plant.disturbance import band_limit_filter
 from ...plant.evalplant import z_slices
 from ...plant.scatter import Scatter
 from ...plant.statespace import reduced_plant
-from ...realistic import realistic_design
+from ...realistic import realistic_design, realistic_response
 from ...runtime.batching import fallback_record
 from .. import config as cfgmod
 from .common import checked_gradient, history_undefined, log, study_output, timed, write_json
@@ -188,41 +189,26 @@ def _authority(params, prob) -> dict:
 
     The margins are the synthesis' (:func:`jaxplat.control.synthesis.margins`): every gain
     scale of :data:`~jaxplat.control.synthesis.MARGIN_SCALES` on all channels at once, and
-    one extra fast step of delay.
+    one extra fast step of delay.  The loop is :func:`jaxplat.realistic.realistic_response`'s
+    (attenuation over the plant's own open loop).
     """
-    from ...optim.params import design_of
-    from ...realistic import realistic_plant
-
     design = design_of(params, prob.base)
     comp = compensator_of(params.gains, design, prob)
     lp = dataclasses.replace(prob.loop, n_modes=prob.loop.n_all, squarings=prob.squarings_full)
-    rp = realistic_plant(design, lp)
-    closed = _assess_on(rp, comp, lp)
-    mg = margins(rp.fs, comp, lp.delay_steps, scales=MARGIN_SCALES)
+    rr = realistic_response(design, comp, lp, with_open=True)
+    mg = margins(rr.fs, comp, lp.delay_steps, scales=MARGIN_SCALES)
     out = dict(gain_margin=gain_margin_of(mg["scales"], mg["spectral_radius"]), margins=mg)
-    v = closed["voltage_3sigma_v"]
-    if closed["stable"] and np.isfinite(v) and v > 0:
-        b = lqr_bound(rp.ev, lp.W, lp.f_band, v)
-        out.update(voltage_3sigma_v=v, base_force_attenuation_db=closed["base_force_attenuation_db"],
-                   rwa_attenuation_db=closed["rwa_attenuation_db"], lqr_bound_at_same_voltage=b,
-                   base_force_gap_to_lqr_bound_db=float(b["base_force_attenuation_db"]
-                                                        - closed["base_force_attenuation_db"]))
+    if not bool(rr.closed.stable):
+        return out
+    att = 20 * np.log10(np.asarray(rr.open.z_rms) / np.asarray(rr.closed.z_rms))
+    zs = z_slices(rr.fs.C.shape[0])
+    base, v = float(att[zs.base].min()), float(np.max(np.asarray(rr.closed.u_peak)))
+    if np.isfinite(v) and v > 0:
+        b = lqr_bound(rr.ev, lp.W, lp.f_band, v)
+        out.update(voltage_3sigma_v=v, base_force_attenuation_db=base, rwa_attenuation_db=float(att[zs.rwa].min()),
+                   lqr_bound_at_same_voltage=b,
+                   base_force_gap_to_lqr_bound_db=float(b["base_force_attenuation_db"] - base))
     return out
-
-
-def _assess_on(rp, comp, lp) -> dict:
-    """Worst-axis attenuations (own open loop) and 3-sigma voltage of ``comp`` on the plant ``rp``."""
-    from ...control.controllers import dvf_compensator
-    from ...control.loop import loop_response
-
-    r = loop_response(rp.fs, delay_compensator(comp, lp.delay_steps))
-    if not bool(r.stable):
-        return dict(stable=False, voltage_3sigma_v=float("nan"))
-    o = loop_response(rp.fs, dvf_compensator(0.0, lp.tau, lp.N, m=rp.fs.Gamma.shape[1]))
-    att = 20 * np.log10(np.asarray(o.z_rms) / np.asarray(r.z_rms))
-    zs = z_slices(rp.fs.C.shape[0])
-    return dict(stable=True, voltage_3sigma_v=float(np.max(np.asarray(r.u_peak))),
-                base_force_attenuation_db=float(att[zs.base].min()), rwa_attenuation_db=float(att[zs.rwa].min()))
 
 
 def _pareto(prob, limits, res, field, levels, get, scale=1.0):
