@@ -181,6 +181,19 @@ def test_validation_statistics_identical_on_1_and_4_devices(tmp_path):
             assert s4["quantiles"][name][p_] == pytest.approx(v, rel=1e-9)
 
 
+def summary_consistent_with_samples(out) -> dict:
+    """A finished robust run's ``summary.json``, after checking that its constraint report
+    (satisfied, satisfied fraction) is what its own ``samples.npz`` says."""
+    s = json.loads((out / "summary.json").read_text())
+    smp = np.load(out / "samples.npz")
+    for name, c in s["montecarlo"]["constraints"].items():
+        v = np.asarray(smp[name], dtype=float)
+        ok = v >= c["limit"] if c["kind"] == "min" else v <= c["limit"]
+        assert c["satisfied"] == bool(np.all(ok)), name
+        assert c["satisfied_fraction"] == pytest.approx(float(np.mean(ok)))
+    return s
+
+
 @pytest.mark.slow
 def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path):
     from jaxplat.app.cli import main
@@ -192,13 +205,7 @@ def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path)
                "--set", "robust.gradient_check=false", "--set", "robust.chunk=2", "--set", "output.plots=false",
                "--set", "robust.f_obj_hz=5000"])
     assert rc == 0
-    s = json.loads((out / "summary.json").read_text())
-    smp = np.load(out / "samples.npz")
-    for name, c in s["montecarlo"]["constraints"].items():
-        v = np.asarray(smp[name], dtype=float)
-        ok = v >= c["limit"] if c["kind"] == "min" else v <= c["limit"]
-        assert c["satisfied"] == bool(np.all(ok)), name
-        assert c["satisfied_fraction"] == pytest.approx(float(np.mean(ok)))
+    s = summary_consistent_with_samples(out)
     # the start violates the PZT stress limit (147 MPa > 50 MPa): four steps cannot fix it,
     # and the target flag must say so
     assert not s["targets"]["at_least_99pct_feasible_and_2x_stable"] or s["montecarlo"]["all_constraints_fraction"] >= 0.99

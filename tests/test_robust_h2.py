@@ -6,7 +6,6 @@ synthesised on that plant, Richardson-extrapolated finite differences through th
 Riccati solutions, and the samples a run wrote.
 """
 
-import json
 
 import jax
 import jax.numpy as jnp
@@ -112,6 +111,8 @@ def test_h2_gradient_through_the_synthesis_matches_finite_differences(h2_nominal
 
 @pytest.mark.slow  # ~6 min: a short co-design run through the CLI
 def test_h2_study_reports_margins_and_the_lqr_bound_and_never_a_violated_constraint(tmp_path):
+    from test_robust import summary_consistent_with_samples
+
     from jaxplat.app.cli import main
     from jaxplat.app.studies.robust import load_run
 
@@ -122,12 +123,7 @@ def test_h2_study_reports_margins_and_the_lqr_bound_and_never_a_violated_constra
                "--set", "robust.gradient_check=false", "--set", "output.plots=false",
                "--set", "robust.f_obj_hz=3000", "-q"])
     assert rc == 0
-    s = json.loads((out / "summary.json").read_text())
-    smp = np.load(out / "samples.npz")
-    for name, c in s["montecarlo"]["constraints"].items():
-        v = np.asarray(smp[name], dtype=float)
-        ok = v >= c["limit"] if c["kind"] == "min" else v <= c["limit"]
-        assert c["satisfied"] == bool(np.all(ok)), name
+    s = summary_consistent_with_samples(out)
     assert {"decay_rate_half", "decay_rate_extra_delay"} <= set(s["montecarlo"]["constraints"])
     assert s["controller"] == "h2" and s["controller_final"]["kind"] == "h2"
     fin = s["authority"]["final"]
