@@ -75,6 +75,8 @@ LINKED_NODES = (2, 3, 4, 5)
 #: Values of the static ``Design.beam_theory``: the legacy Euler-Bernoulli element, or the
 #: Timoshenko element (shear deformation, rotary inertia, exact piecewise coverage).
 BEAM_THEORIES = ("euler_bernoulli", "timoshenko")
+#: Most finite elements per beam (``n_sub``; 64 gives 7686 DOF): the configuration's limit too.
+N_SUB_MAX = 64
 
 
 def static_field(default=dataclasses.MISSING):
@@ -353,8 +355,8 @@ def validate_design(design: Design) -> Design:
     Returns:
         The design, unchanged.
     """
-    if not isinstance(design.n_sub, int) or design.n_sub < 1:
-        raise DesignError(f"design.n_sub must be a positive integer, got {design.n_sub!r}")
+    if not isinstance(design.n_sub, int) or isinstance(design.n_sub, bool) or not 1 <= design.n_sub <= N_SUB_MAX:
+        raise DesignError(f"design.n_sub must be an integer in 1..{N_SUB_MAX}, got {design.n_sub!r}")
     if design.beam_theory not in BEAM_THEORIES:
         raise DesignError(f"design.beam_theory must be one of {BEAM_THEORIES}, got {design.beam_theory!r}")
     beams = tuple(design.piezo.beams)

@@ -178,7 +178,8 @@ def test_overwrite_replaces_the_run_and_keeps_other_files(capsys, tmp_path, monk
 
     def runner(cfg, out_dir, quiet=False):
         (out_dir / "summary.json").write_text(json.dumps({"seed": cfg["disturbance"]["seed"]}))
-        (out_dir / f"only_{cfg['disturbance']['seed']}.txt").write_text("x")
+        name = {1: "plant.npz", 2: "modes.png"}[cfg["disturbance"]["seed"]]  # names the paper study writes
+        (out_dir / name).write_text("x")
         return {}
 
     fake = types.ModuleType("jaxplat.app.studies.paper")
@@ -191,7 +192,7 @@ def test_overwrite_replaces_the_run_and_keeps_other_files(capsys, tmp_path, monk
     capsys.readouterr()
     assert main(["run", "paper", "--out", str(out), "-q", "--overwrite", "--set", "disturbance.seed=2"]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["config.json", "notes.txt", "only_2.txt", "run.json", "summary.json"], names
+    assert names == ["config.json", "modes.png", "notes.txt", "run.json", "summary.json"], names
     assert json.loads((out / "summary.json").read_text()) == {"seed": 2}
     assert json.loads((out / "run.json").read_text())["status"] == "ok"
 

@@ -139,19 +139,29 @@ def test_overwrite_with_files_dot_keeps_every_user_file(capsys, tmp_path, monkey
 
 def test_overwrite_removes_only_the_previous_runs_verified_files(capsys, tmp_path, monkeypatch):
     out = tmp_path / "r"
-    _fake(monkeypatch, "paper", _writes("only_1.txt", "edited.txt", "sub/a.txt", "keep/b.txt"))
-    assert main(["run", "paper", "--out", str(out), "-q", "--set", "disturbance.seed=1"]) == 0
+    _fake(monkeypatch, "controllers", _writes("table.md", "frf.png", "controllers/a.npz", "controllers/b.npz",
+                                              "extra.txt"))
+    assert main(["run", "controllers", "--out", str(out), "-q", "--set", "disturbance.seed=1"]) == 0
     run1 = json.loads((out / "run.json").read_text())
-    assert set(run1["checksums"]) >= {"only_1.txt", "sub/a.txt", "config.json", "summary.json"}
-    (out / "edited.txt").write_text("the user changed it")  # no longer the run's bytes: kept
-    (out / "keep" / "mine.txt").write_text("user file in the run's folder")
-    _fake(monkeypatch, "paper", _writes("only_2.txt"))
-    rc, err = _run(capsys, "run", "paper", "--out", str(out), "-q", "--overwrite", "--set", "disturbance.seed=2")
+    assert set(run1["checksums"]) >= {"table.md", "controllers/a.npz", "extra.txt", "config.json", "summary.json"}
+    (out / "frf.png").write_text("the user changed it")  # no longer the run's bytes: kept
+    (out / "controllers" / "b.npz").unlink()
+    (out / "controllers" / "mine.txt").write_text("user file in the run's folder")
+    _fake(monkeypatch, "controllers", _writes("pareto.png"))
+    rc, err = _run(capsys, "run", "controllers", "--out", str(out), "-q", "--overwrite", "--set",
+                   "disturbance.seed=2")
     assert rc == 0, err
     names = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
-    assert names == ["config.json", "edited.txt", "keep", "keep/mine.txt", "only_2.txt", "run.json",
-                     "summary.json"], names
+    # table.md and controllers/a.npz: the previous run's (name and checksum); extra.txt: a name no study writes
+    assert names == ["config.json", "controllers", "controllers/mine.txt", "extra.txt", "frf.png", "pareto.png",
+                     "run.json", "summary.json"], names
     assert json.loads((out / "summary.json").read_text()) == {"seed": 2}
+    (out / "controllers" / "mine.txt").unlink()  # the run's folder, now empty, goes with the next overwrite
+    _fake(monkeypatch, "controllers", _writes("synthesis.png", "controllers/c.npz"))
+    assert main(["run", "controllers", "--out", str(out), "-q", "--overwrite"]) == 0
+    _fake(monkeypatch, "controllers", _writes("table.md"))
+    assert main(["run", "controllers", "--out", str(out), "-q", "--overwrite"]) == 0
+    assert not (out / "controllers").exists() and not (out / "synthesis.png").exists()
 
 
 def test_overwrite_never_follows_links_out_of_out(capsys, tmp_path, monkeypatch):
@@ -700,17 +710,20 @@ def test_out_whose_parent_is_missing_is_created(capsys, tmp_path, monkeypatch):
 
 
 # =========================================================================== 7. the user's file system
-def test_export_writes_through_a_symlink(capsys, tmp_path):
+def test_export_never_writes_through_a_symlink(capsys, tmp_path):
+    """Round three: the link is replaced by the export, the file it names is left as it was,
+    and a dangling link's target is never created."""
     real = tmp_path / "real.json"
     real.write_text("old")
     link = tmp_path / "link.json"
     link.symlink_to(real)
     assert main(["export", "json", "--out", str(link), "-q"]) == 0
-    assert link.is_symlink() and _strict(real.read_text())["schema_version"] == 1
+    assert not link.is_symlink() and _strict(link.read_text())["schema_version"] == 1
+    assert real.read_text() == "old"
     dangling = tmp_path / "d.inp"
     dangling.symlink_to(tmp_path / "made.inp")
     assert main(["export", "apdl", "--out", str(dangling), "-q"]) == 0
-    assert dangling.is_symlink() and (tmp_path / "made.inp").stat().st_size > 100
+    assert not dangling.is_symlink() and dangling.stat().st_size > 100 and not (tmp_path / "made.inp").exists()
 
 
 def test_export_into_a_character_device_keeps_the_device(capsys):

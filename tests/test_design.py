@@ -148,7 +148,7 @@ def _invalid_designs():
          r"geometry\.radius must have shape \(4,\), got \(3,\)"),
         ("wrong shape 2-D", _with(d, "geometry.vertical_lengths", jnp.full((4, 2), 0.01)),
          r"geometry\.vertical_lengths must have shape \(4, 3\), got \(4, 2\)"),
-        ("n_sub = 0", paper_design(n_sub=0), r"n_sub must be a positive integer, got 0"),
+        ("n_sub = 0", paper_design(n_sub=0), r"n_sub must be an integer in 1..64, got 0"),
         ("negative RWA mass", _with(d, "rwa.mass", jnp.asarray(-10.0)),
          r"rwa\.mass must be > 0.*-10\.0"),
         ("infinite E", _with(d, "aluminium.E", jnp.asarray(np.inf)),

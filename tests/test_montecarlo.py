@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_adversarial_files import assert_owned
 
 from jaxplat import montecarlo as mc
 from jaxplat.control.sampling import sample
@@ -244,6 +245,7 @@ def test_run_montecarlo_cli_nominal_reproduces_paper_attenuation(tmp_path):
                "--set", "montecarlo.sim_samples=1", "--set", "montecarlo.sim_seconds=8.0",
                "--set", "controller.steps=40", "--set", "montecarlo.plant=design"])
     assert rc == 0
+    assert_owned(out)  # every file is in the study's output manifest (--overwrite ownership)
     s = json.loads((out / "summary.json").read_text())
     assert s["plant"] == "design_model"
     for k in ("samples", "devices", "attenuation_db_quantiles", "stable_fraction", "throughput_samples_per_s"):

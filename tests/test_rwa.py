@@ -5,6 +5,7 @@ import json
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_adversarial_files import assert_owned
 
 from jaxplat import rwa
 from jaxplat.control.pof import closed_loop
@@ -142,6 +143,7 @@ def test_run_rwa_cli(tmp_path):
     rc = main(["run", "rwa", "--out", str(out), "-q", "--set", "rwa.n_rpm=25", "--set", "controller.steps=30",
                "--set", "rwa.check_seconds=0.01"])
     assert rc == 0
+    assert_owned(out)  # every file is in the study's output manifest (--overwrite ownership)
     s = json.loads((out / "summary.json").read_text())
     assert len(s["rpm"]) == 25 and len(s["open_sensor_rms_v"]) == 25 and len(s["closed_sensor_rms_v"][0]) == 8
     for k in ("open_base_force_rss_n", "closed_rwa_translation_rss_m", "worst_case_speed", "crossings",

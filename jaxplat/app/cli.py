@@ -127,8 +127,15 @@ def _int_arg(name: str, value, lo: int, hi: int) -> int:
 
 def _reduced_plant(design, cfg):
     from ..plant.statespace import reduced_plant
+    from ..structure.constraints import constraint_map
+    from ..structure.frame import mesh
 
-    return reduced_plant(design, n_modes=int(get(cfg, "controller.n_modes")))
+    n = int(get(cfg, "controller.n_modes"))
+    n_dof = constraint_map(mesh(design.n_sub)).n_dof
+    if n > n_dof:  # never fewer modes than asked for without a word (checked before the work)
+        raise ConfigError(f"controller.n_modes = {n}: the design has only {n_dof} modes (n_sub = {design.n_sub}); "
+                          "ask for at most that many or refine the mesh (design.n_sub)")
+    return reduced_plant(design, n_modes=n)
 
 
 def _noise_intensity(cfg, q):
@@ -186,6 +193,8 @@ def cmd_modal(args) -> int:
 def cmd_export(args) -> int:
     from .. import io
 
+    if not str(args.out).strip():
+        raise UserError("--out '': empty file name")
     cfg = _config_from_args(args)
     design = _design(cfg)
     out = Path(args.out)
@@ -215,7 +224,11 @@ def cmd_plot(args) -> int:
 
     from .. import plot
 
+    if not str(args.out).strip():
+        raise UserError("--out '': empty directory name")
     out = Path(args.out)
+    if out.is_symlink() and not out.exists():
+        raise UserError(f"--out {args.out}: a symbolic link to {os.readlink(out)}, which does not exist")
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {args.out}: exists and is not a directory")
     names = _plot_names(args.what)
@@ -272,11 +285,15 @@ def cmd_run(args) -> int:
     if getattr(args, "samples", None) is not None:
         overrides.append(f"montecarlo.samples={args.samples}")
     if getattr(args, "from_run", None) is not None:  # a JSON string is a TOML basic string
+        if not str(args.from_run).strip():
+            raise ConfigError("--from '': empty run directory name (leave --from out for the paper's POF)")
         overrides.append("montecarlo.from_run=" + json.dumps(str(args.from_run)))
     cfg = apply_overrides(cfg, overrides)
     kind = get(cfg, "experiment.kind")
     if given and kind != "montecarlo":
         raise ConfigError(f"{', '.join(given)}: only for montecarlo experiments (this one is {kind!r})")
+    if kind == "montecarlo" and get(cfg, "montecarlo.from_run"):
+        _check_out_apart(args.out, str(get(cfg, "montecarlo.from_run")))
     runner = study_runner(kind)
     if group is not None and group.process_id != 0:
         return _run_as_helper(runner, cfg, args, group)
@@ -330,6 +347,15 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _check_out_apart(out, source) -> None:
+    """Refuse an ``--out`` equal to, inside or containing the run ``--from`` reads (its files
+    would be replaced or removed by the run that reads them)."""
+    o, f = Path(os.path.realpath(out)), Path(os.path.realpath(source))
+    if o == f or f in o.parents or o in f.parents:
+        how = "is" if o == f else ("is inside" if f in o.parents else "contains")
+        raise ConfigError(f"--out {out}: {how} the run that --from {source} reads; choose another --out")
+
+
 def _finish_run(rd: RunDirectory, run: dict, status: str, result, t0: float) -> None:
     """Write the final ``run.json`` and move the run into ``--out`` (:meth:`RunDirectory.commit`).
 
@@ -353,19 +379,55 @@ def _finish_run(rd: RunDirectory, run: dict, status: str, result, t0: float) -> 
                 run["result"] = json.loads((rd.stage / "summary.json").read_text(encoding="utf-8"))
             except (OSError, ValueError):
                 pass
+    stray = rd.unowned(run["experiment"]["kind"])
+    if stray:  # a study writing a name outside its manifest (tests check none does): --overwrite keeps it
+        log.debug("%s: not in the %s study's output manifest (jaxplat.app.studies.outputs): %s",
+                    rd.target, run["experiment"]["kind"], ", ".join(stray[:5]))
+    staged = os.path.join(str(rd.target), rd.stage.name)
     try:
         rd.write_json("run.json", run)
+    except ConfigError as e:  # e.g. a full disk: the final status in place of the staged record
+        _final_status_in_place(rd, run, staged)
+        msg = f"{_one_line(e)}; the {status} run was not moved into --out: it is in {staged}"
+        if status == "ok":
+            raise ConfigError(msg) from None
+        log.error("%s", msg)
+        return
+    try:
         where = rd.commit(status)
     except (OSError, ConfigError) as e:
         if status == "ok":
             if isinstance(e, OSError):
                 raise ConfigError(f"--out {rd.target}: cannot move the finished run into place: "
-                                  f"{_one_line(e)}; it is in {rd.where(rd.stage)}/{rd.stage.name}") from None
+                                  f"{_one_line(e)}; it is in {staged}") from None
             raise
         log.error("%s", _one_line(e))
         return
     if status != "ok":
         log.info("run %s; its run.json is in %s", status, where)
+
+
+def _final_status_in_place(rd: RunDirectory, run: dict, staged: str) -> None:
+    """Make the staged ``run.json`` final when a new one cannot be written (a full disk).
+
+    The compact record (status, reason, where the run lies) is written over the staged
+    ``run.json`` in place: it is shorter than the record written at the start, so it needs
+    no new block of the file system.
+    """
+    rec = {"status": run["status"], "reason": run.get("reason", "the final run.json could not be written"),
+           "experiment": run["experiment"], "finished": run.get("finished"), "moved_into_out": False,
+           "lies_in": staged}
+    data = json.dumps(rec, separators=(",", ":"), default=str).encode("utf-8")
+    try:
+        fd = os.open(rd.stage / "run.json", os.O_WRONLY | getattr(os, "O_NOFOLLOW", 0))
+        try:
+            if os.fstat(fd).st_size >= len(data):
+                os.write(fd, data)
+                os.ftruncate(fd, len(data))
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
 
 
 _PROCESS_OPTIONS = ("coordinator", "num_processes", "process_id", "local_devices")

@@ -259,7 +259,7 @@ def load_config(name_or_path) -> dict:
     spec = str(name_or_path)
     path = Path(spec)
     stem = path.stem if path.suffix in (".toml", ".json") else path.name
-    if not path.is_file() and path.parent == Path(".") and stem in BUILTIN_EXPERIMENTS:
+    if not path.is_file() and path.parent == Path(".") and path.suffix == "" and stem in BUILTIN_EXPERIMENTS:
         source = f"{stem}.toml"
         cfg = parse_config(_builtin_text(stem), source)
     else:
@@ -300,7 +300,9 @@ def _read_config_file(path: Path, spec: str) -> bytes:
         st = path.stat()
     except FileNotFoundError:
         builtins = ", ".join(BUILTIN_EXPERIMENTS)
-        raise ConfigError(f"{spec}: no such file (and not a built-in experiment: {builtins})") from None
+        hint = (f"; the built-in experiment is named {path.stem!r}, without {path.suffix}"
+                if path.stem in BUILTIN_EXPERIMENTS else "")
+        raise ConfigError(f"{spec}: no such file (and not a built-in experiment: {builtins}){hint}") from None
     except OSError as e:
         raise ConfigError(f"{spec}: cannot read: {e.strerror or e}") from None
     if stat.S_ISDIR(st.st_mode):
@@ -480,14 +482,14 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
 
     Starts from ``paper_design(design.n_sub)`` and replaces every leaf the
     ``[design]`` section gives (broadcast to the leaf's shape), then runs
-    :func:`jaxplat.design.validate_design`.
+    :func:`jaxplat.structure.validity.check_platform`.
 
     Raises:
-        ConfigError: invalid value, or a design ``validate_design`` rejects.
+        ConfigError: invalid value, or a design ``check_platform`` rejects.
     """
     import jax.numpy as jnp
 
-    from ..design import paper_design, validate_design
+    from ..design import paper_design
 
     SCHEMA = schema_for(kind_of(cfg, source))  # noqa: N806
     flat = _flatten(cfg, source)
@@ -522,34 +524,12 @@ def design_from_config(cfg: dict, source: str = "<config>", *, _checked: bool = 
         given = [float(f"{v:.6g}") for v in end]
         raise ConfigError(f"{source}: design.piezo.start + design.piezo.extent = {format_value(given)}: "
                           "must be <= 1 (each patch must end on its beam)")
+    from ..structure.validity import check_platform
+
     try:
-        validate_design(design)
+        check_platform(design)
     except DesignError as e:
         raise ConfigError(f"{source}: {e}") from None
-    from ..structure.frame import (
-        element_data,  # the geometry the values describe (lengths of every element)
-    )
-
-    data = element_data(design)
-    xyz = np.asarray(data["xyz"], dtype=np.float64)
-    dist = np.linalg.norm(xyz[:, None, :] - xyz[None, :, :], axis=-1) + np.eye(len(xyz))
-    if not np.all(np.isfinite(dist)) or np.min(dist) < 1e-5:
-        i, j = np.unravel_index(int(np.argmin(np.where(np.isfinite(dist), dist, -1.0))), dist.shape)
-        raise ConfigError(f"{source}: design.geometry: nodes {i + 1} and {j + 1} are {dist[i, j]:.3g} m apart (at "
-                          "least 1e-5 m needed): the geometry collapses (check radius, fold_angle, rwa_height and "
-                          "the segment lengths)")
-    L = np.asarray(data["L"], dtype=np.float64)
-    if not np.all(np.isfinite(L)) or np.min(L) < 1e-5:
-        i = int(np.argmin(np.where(np.isfinite(L), L, -1.0)))
-        raise ConfigError(f"{source}: design.geometry: element {i + 1} has length {L[i]:.3g} m (at least 1e-5 m "
-                          "needed): the geometry collapses (check radius, fold_angle and the segment lengths)")
-    from ..structure.clearance import hard_clearance
-
-    clr = hard_clearance(design, xyz)
-    if not clr > 0:
-        raise ConfigError(f"{source}: design.geometry / design.sections: neighbouring folded beams overlap (beam "
-                          f"clearance {clr * 1e3:.3g} mm; jaxplat.clearance): check radius, fold_angle, the "
-                          "horizontal lengths and the section sizes")
     return design
 
 

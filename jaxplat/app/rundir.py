@@ -15,10 +15,12 @@
 * ``overwrite`` replaces the entries the new run writes (files, never a directory of
   the user's: a name clash with a directory is a conflict) and removes the files of the
   previous run that the new one does not write -- only those that are *provably* the
-  previous run's: listed in its ``run.json`` ``checksums`` under a plain relative path
-  (no ``..``, not absolute), reached through real directories (no symbolic link),
-  a regular file, with exactly the recorded SHA-256.  ``run.json``'s ``files`` list is
-  never trusted; anything else is kept.
+  previous run's: a name that a study writes (:mod:`jaxplat.app.studies.outputs`: the
+  manifest is in the code, so a planted ``run.json`` cannot claim ``.git/HEAD``), listed
+  in its ``run.json`` ``checksums`` under a plain relative path (no ``..``, not
+  absolute), reached through real directories (no symbolic link), a regular file, with
+  exactly the recorded SHA-256.  ``run.json``'s ``files`` list is never trusted; anything
+  else is kept, and a folder is removed only when a study creates it and it is empty.
 * ``run.json`` goes ``running`` -> ``ok`` | ``failed`` | ``interrupted`` (with the
   reason); a run that did not finish never leaves a ``summary.json`` behind.  A failed
   run into a new or empty directory is moved there (without ``summary.json``) so its
@@ -42,6 +44,7 @@ from pathlib import Path, PurePosixPath
 
 from ..errors import ConfigError, RunConflict
 from ..io.atomic import current_umask, write_text
+from .studies.outputs import owned_folder, owned_name
 
 __all__ = ["RunDirectory", "RunConflict", "STAGE_PREFIX", "safe_relative"]
 
@@ -128,7 +131,8 @@ def _previous_checksums(t: Path) -> dict:
     sums = prev.get("checksums") if isinstance(prev, dict) else None
     if not isinstance(sums, dict):
         return {}
-    return {k: v for k, v in sums.items() if isinstance(v, str) and safe_relative(k) is not None}
+    return {k: v for k, v in sums.items()
+            if isinstance(v, str) and safe_relative(k) is not None and owned_name(str(safe_relative(k)))}
 
 
 class RunDirectory:
@@ -183,6 +187,12 @@ class RunDirectory:
             raise ConfigError(f"{self._label}: cannot read the directory: {e.strerror or e}") from None
         if self.before and not overwrite:
             self._undo_create()
+            stale = sorted(n for n in self.before if n.startswith(STAGE_PREFIX))
+            if stale and len(stale) == len(self.before):
+                raise ConfigError(f"{self._label}: directory is not empty: it holds the staging directory of "
+                                  f"another run, still running or one that did not finish "
+                                  f"({os.path.join(str(target), stale[0])}: its run.json says which); wait for it, "
+                                  "move it away or pass --overwrite (it is kept), or choose a new directory")
             raise ConfigError(f"{self._label}: directory is not empty; pass --overwrite to replace the run in it "
                               "(other files are kept), or choose a new directory")
         self.previous = _previous_checksums(self.real) if self.before else {}
@@ -251,6 +261,11 @@ class RunDirectory:
                 if stat.S_ISREG(os.lstat(p).st_mode):
                     sums[rel] = _sha256(p)
         return names, sums
+
+    def unowned(self, kind: str) -> list:
+        """Staged files whose names are not in ``kind``'s output manifest
+        (:mod:`jaxplat.app.studies.outputs`): a later ``--overwrite`` would keep them."""
+        return sorted(rel for rel in self._staged_files("") if not owned_name(rel, (kind,)))
 
     # ------------------------------------------------------------------ commit
     def commit(self, status: str) -> Path:
@@ -384,7 +399,7 @@ class RunDirectory:
     def _prune_previous_dirs(self, real: Path) -> None:
         """Remove the folders of the previous run that are now empty (never a non-empty one)."""
         dirs = {str(p) for rel in self.previous for p in PurePosixPath(rel).parents if str(p) != "."}
-        for d in sorted(dirs, key=lambda x: -x.count("/")):
+        for d in sorted((d for d in dirs if owned_folder(d)), key=lambda x: -x.count("/")):
             path = _reached(real, d, stat.S_ISDIR)
             if path is not None and not any(path.iterdir()):
                 with contextlib.suppress(OSError):

@@ -71,6 +71,8 @@ Other formats
 * :func:`save_npz` / :func:`load_npz`: arrays only (``allow_pickle=False``).
 * :func:`save_statespace` / :func:`load_statespace`, :func:`to_control`.
 * :func:`save_design` / :func:`load_design`: ``design.json``, exact round trip.
+* :func:`read_json`, :func:`read_npz`, :func:`controller_from_arrays`: the validated
+  readers of every file read back from disk (:mod:`jaxplat.io.runfiles`).
 """
 
 from .apdl import apdl_input, export_apdl
@@ -85,10 +87,12 @@ from .design_json import (
 from .files import json_safe, replace_atomically, strict_json, write_bytes, write_text
 from .model_json import SCHEMA_VERSION, export_json, load_model_json, model_dict, uniform_pieces
 from .opensees import export_opensees, opensees_script
+from .runfiles import CONTROLLER_SPEC, ArraySpec, controller_from_arrays, read_json, read_npz
 
 __all__ = [
     "SCHEMA_VERSION", "DESIGN_SCHEMA_VERSION", "model_dict", "export_json", "load_model_json", "uniform_pieces",
     "export_opensees", "opensees_script", "export_apdl", "apdl_input", "save_npz", "load_npz",
     "save_statespace", "load_statespace", "to_control", "design_to_dict", "design_from_dict", "save_design",
     "load_design", "json_safe", "strict_json", "write_text", "write_bytes", "replace_atomically",
+    "read_json", "read_npz", "ArraySpec", "CONTROLLER_SPEC", "controller_from_arrays",
 ]

@@ -9,6 +9,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..plant.statespace import Plant
 from .files import replace_atomically
+from .runfiles import read_npz
 
 __all__ = ["save_npz", "load_npz", "save_statespace", "load_statespace", "to_control"]
 
@@ -34,20 +35,13 @@ def save_npz(path, **arrays) -> Path:
 
 
 def load_npz(path) -> dict:
-    """Load every array of an ``.npz`` with ``allow_pickle=False``.
+    """Load every array of an ``.npz`` with ``allow_pickle=False``, checked before it is
+    inflated (:func:`jaxplat.io.runfiles.read_npz`: size limits, no object array).
 
     Raises:
-        ValueError: the file holds an object (pickled) array.
+        ConfigError: naming the file and what is wrong with it.
     """
-    out = {}
-    with np.load(path, allow_pickle=False) as f:
-        for k in f.files:
-            try:
-                out[k] = f[k]
-            except ValueError as e:
-                raise ConfigError(f"{path}: array {k!r} is an object array and cannot be loaded "
-                                 f"with allow_pickle=False ({e})") from None
-    return out
+    return read_npz(path, None)
 
 
 def _plant_arrays(plant):
@@ -58,7 +52,7 @@ def save_statespace(path, plant, noise_psd=None, **extra) -> Path:
     """Save a :class:`jaxplat.plant.statespace.Plant` (``A, B, C, E`` and optional ``noise_psd``).
 
     ``.mat`` paths are written with :func:`scipy.io.savemat`; anything else as
-    ``.npz`` (:func:`save_npz`).  Input/output names ``u1..um``, ``w1..wq``,
+    ``.npz`` (:func:`save_npz`); both atomically (:mod:`jaxplat.io.atomic`).  Input/output names ``u1..um``, ``w1..wq``,
     ``y1..yp`` are stored alongside.
 
     Args:
@@ -79,9 +73,8 @@ def save_statespace(path, plant, noise_psd=None, **extra) -> Path:
     if path.suffix == ".mat":
         from scipy.io import savemat
 
-        if path.parent and not path.parent.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
-        savemat(path, arrs)
+        with replace_atomically(path) as tmp, open(tmp, "wb") as f:  # never a truncated .mat in place
+            savemat(f, arrs)
         return path
     return save_npz(path, **arrs)
 

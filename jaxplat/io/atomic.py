@@ -5,11 +5,14 @@ used by every writer of the package (:mod:`jaxplat.io`, :mod:`jaxplat.plot`, the
 CLI's run directories).  Kept free of heavy imports so the CLI can use it before JAX
 loads.  What it does with the target:
 
-* a regular file (or nothing) is replaced atomically; a symbolic link is written
-  *through* (the file it points to is replaced, the link stays a link), like a shell's
-  ``>`` does;
-* a target that is not a regular file (``/dev/stdout``, a FIFO, a character device)
-  cannot be replaced atomically: the bytes are written into it, as ``>`` would;
+* a regular file (or nothing) is replaced atomically;
+* a symbolic link is never written through: the *link* is replaced by the new file (the
+  file it pointed to, wherever it is, is left as it was), so a link planted in an output
+  directory cannot make jaxplat write outside it;
+* a target that is not a regular file (a FIFO, a character device such as ``/dev/null``,
+  or a link to one) and the process's own descriptors (``/dev/stdout``, ``/dev/fd/N``,
+  ``/proc/self/fd/N``) cannot be replaced atomically: the bytes are written into it, as a
+  shell's ``>`` would;
 * a directory is refused (``IsADirectoryError`` naming the target);
 * a new file gets the mode ``0666 & ~umask`` (the user's umask, as ``open`` would
   give it), a replaced file keeps its mode;
@@ -56,8 +59,13 @@ def _renamed(e: OSError, path: Path) -> OSError:
     return OSError(e.errno, e.strerror or str(e), str(path)) if e.errno else OSError(f"{path}: {e}")
 
 
+#: Names of the process's own descriptors: written into, never replaced.
+_DESCRIPTORS = ("/dev/stdout", "/dev/stderr", "/dev/fd/", "/proc/self/fd/")
+
+
 def _target(path: Path):
-    """``(kind, real path, stat or None)``: kind ``"replace"`` or ``"stream"`` (module docstring)."""
+    """``(kind, path to replace, stat of what is replaced or None)``: kind ``"replace"`` or
+    ``"stream"`` (module docstring)."""
     try:
         st = os.stat(path)  # follows symbolic links
     except FileNotFoundError:
@@ -66,9 +74,11 @@ def _target(path: Path):
         raise IsADirectoryError(errno.EISDIR, "Is a directory", str(path))
     if st is not None and not stat.S_ISREG(st.st_mode):
         return "stream", path, st
-    # a link (or a link in a parent): write beside the file it names, so the link survives
-    real = Path(os.path.realpath(path)) if (path.is_symlink() or st is not None) else path
-    return "replace", real, st
+    if path.is_symlink():
+        if str(path.absolute()).startswith(_DESCRIPTORS):
+            return "stream", path, st
+        return "replace", path, None  # the link itself is replaced (a new file: the umask's mode)
+    return "replace", path, st
 
 
 @contextlib.contextmanager

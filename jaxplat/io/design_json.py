@@ -9,13 +9,17 @@ from pathlib import Path
 import numpy as np
 
 from .. import design as dmod
-from ..design import Design, validate_design
-from ..errors import ConfigError
+from ..design import Design
+from ..errors import ConfigError, DesignError
+from ..structure.validity import check_platform
 from .files import strict_json, write_text
+from .runfiles import read_json
 
 __all__ = ["DESIGN_SCHEMA_VERSION", "design_to_dict", "design_from_dict", "save_design", "load_design"]
 
 DESIGN_SCHEMA_VERSION = 1
+#: Largest ``design.json`` read (one is about 10 kB).
+MAX_DESIGN_BYTES = 4 << 20
 
 
 def _is_static(f) -> bool:
@@ -48,7 +52,8 @@ def design_to_dict(design) -> dict:
 
 
 def design_from_dict(d: dict, dtype=None):
-    """Inverse of :func:`design_to_dict`; validates the result.
+    """Inverse of :func:`design_to_dict`; checks the result like a configuration
+    (:func:`jaxplat.structure.validity.check_platform`).
 
     Args:
         d: the dict.
@@ -82,7 +87,9 @@ def design_from_dict(d: dict, dtype=None):
                     raise ConfigError(f"design dict: {name} must be a string, got {v!r}")
                 kwargs[name] = v
             else:
-                kwargs[name] = int(v)
+                if not isinstance(v, int) or isinstance(v, bool):
+                    raise ConfigError(f"design dict: {name} must be an integer, got {v!r}")
+                kwargs[name] = v
             continue
         cls = f.type if isinstance(f.type, type) else _resolve_type(name)
         sub_fields = {g.name: g for g in dataclasses.fields(cls)}
@@ -111,14 +118,19 @@ def design_from_dict(d: dict, dtype=None):
                         raise ConfigError(f"design dict: {name}.{g_name} must be a string, got {x!r}")
                     sub[g_name] = x
                 else:
-                    sub[g_name] = tuple(int(t) for t in x)
+                    if not isinstance(x, list) or not all(isinstance(t, int) and not isinstance(t, bool) for t in x):
+                        raise ConfigError(f"design dict: {name}.{g_name} must be a list of integers, got {x!r}")
+                    sub[g_name] = tuple(x)
             else:
                 try:
                     sub[g_name] = jnp.asarray(np.asarray(x, dtype=np.float64), dtype=dt)
                 except (TypeError, ValueError):
                     raise ConfigError(f"design dict: {name}.{g_name} is not a numeric array: {x!r}") from None
         kwargs[name] = cls(**sub)
-    return validate_design(Design(**kwargs))
+    try:
+        return check_platform(Design(**kwargs))
+    except DesignError as e:
+        raise ConfigError(f"design dict: {e}") from None
 
 
 def _resolve_type(name: str):
@@ -133,12 +145,14 @@ def save_design(design, path) -> Path:
 
 
 def load_design(path, dtype=None):
-    """Read a ``design.json`` written by :func:`save_design`."""
+    """Read a ``design.json`` written by :func:`save_design`, checked like a configuration
+    (:func:`jaxplat.io.runfiles.read_json`, :func:`design_from_dict`).
+
+    Raises:
+        ConfigError: naming the file, the key and the value.
+    """
     path = Path(path)
-    try:
-        d = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{path}: not a valid JSON file: {e}") from None
+    d = read_json(path, max_bytes=MAX_DESIGN_BYTES)
     try:
         return design_from_dict(d, dtype)
     except ValueError as e:

@@ -125,13 +125,13 @@ def load_model_json(path) -> dict:
     """Read a neutral model JSON file and check its schema version and top-level keys.
 
     Raises:
-        ValueError: not a model file, or an unsupported ``schema_version``.
+        ConfigError: not a model file (:func:`jaxplat.io.runfiles.read_json`), or an
+            unsupported ``schema_version``.
     """
+    from .runfiles import read_json
+
     path = Path(path)
-    try:
-        d = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{path}: not a valid JSON file: {e}") from None
+    d = read_json(path)
     if not isinstance(d, dict):
         raise ConfigError(f"{path}: expected a JSON object (jaxplat model), got {type(d).__name__}")
     missing = [k for k in _REQUIRED_MODEL_KEYS if k not in d]

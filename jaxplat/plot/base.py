@@ -443,7 +443,7 @@ def plot_history(history: dict, title: str | None = None, xlabel: str = "iterati
 
 def save(fig, path, dpi: int = 120) -> Path:
     """Write ``fig`` as PNG to ``path`` atomically (parent directories created; a symbolic
-    link is written through; :mod:`jaxplat.atomic`).  Returns the path."""
+    link at ``path`` is replaced, never written through; :mod:`jaxplat.io.atomic`).  Returns the path."""
     from ..io.atomic import replace_atomically
 
     path = Path(path)

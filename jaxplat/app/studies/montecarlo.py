@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import dataclasses
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from ... import io, plot
+from ...design import PIEZO_BEAMS
 from ...montecarlo import (
     PLANTS,
     MonteCarloStudy,
@@ -32,7 +32,7 @@ from ...runtime.distributed import same_on_every_process
 from ...runtime.process import Watchdog, blas_threads
 from ...runtime.xla import runtime_record
 from .. import config as cfgmod
-from .common import log, paper_controller, problem_from_config, write_json
+from .common import check_simulation_length, log, paper_controller, problem_from_config, write_json
 from .fields import MONTECARLO as FIELDS  # the study's own section (with its defaults)
 
 __all__ = ["FIELDS", "run", "settings_from_config", "scatter_from_config", "load_run_controller"]
@@ -77,6 +77,8 @@ def _run(cfg, out, quiet, s, wd, t_start):
         raise cfgmod.ConfigError("montecarlo.plant = 'evaluation' needs montecarlo.controller = 'fixed' "
                                  "(set montecarlo.plant=design for a per-sample re-design)")
     design, prob = problem_from_config(cfg)
+    if int(s["montecarlo.sim_samples"]) > 0 and s["montecarlo.controller"] == "fixed" and s["montecarlo.plant"] == "design":
+        check_simulation_length(s["montecarlo.sim_seconds"], prob.tau, "montecarlo.sim_seconds")  # before the work
     res = paper_controller(cfg, prob)
     if not bool(res.stable):
         log.warning("montecarlo: the nominal POF design is not stabilising; every sample will be judged "
@@ -199,26 +201,19 @@ def load_run_controller(run_dir) -> dict:
     if kind == "robust" and not (rd / "design.json").is_file():
         raise cfgmod.ConfigError(f"{where}: no design.json there (a finished 'jaxplat run robust' writes one)")
     rget = lambda k: cfgmod.get(run_cfg, k)  # noqa: E731
-    try:
-        with np.load(rd / "controller.npz", allow_pickle=False) as z:
-            arrs = {k: np.asarray(z[k]) for k in ("Ac", "Bc", "Cc", "Dc", "tau")}
-            inside = int(z["delay_steps_inside"]) if "delay_steps_inside" in z.files else 0
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
-        raise cfgmod.ConfigError(f"{where}: controller.npz unreadable ({type(exc).__name__}: {exc})") from None
-    comp = Compensator(Ac=jnp.asarray(arrs["Ac"]), Bc=jnp.asarray(arrs["Bc"]), Cc=jnp.asarray(arrs["Cc"]),
-                       Dc=jnp.asarray(arrs["Dc"]), tau=jnp.asarray(float(arrs["tau"])))
-    if not all(np.all(np.isfinite(a)) for a in arrs.values()):
-        raise cfgmod.ConfigError(f"{where}: controller.npz holds non-finite values")
     if kind == "robust":  # the optimised design (its layout inside), the robust problem's loop settings
-        from ... import io
-
-        try:
-            d = io.load_design(rd / "design.json")
-        except (OSError, ValueError, KeyError) as exc:
-            raise cfgmod.ConfigError(f"{where}: design.json unreadable ({type(exc).__name__}: {exc})") from None
+        d = io.load_design(rd / "design.json")
     else:
-        d = cfgmod.design_from_config(run_cfg)
+        d = cfgmod.design_from_config(run_cfg, str(rd / "config.json"))
         d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, layout=rget("controllers.layout")))
+    if tuple(d.piezo.beams) != PIEZO_BEAMS:
+        raise cfgmod.ConfigError(f"{where}: design.json: piezo.beams = {list(d.piezo.beams)}; a run's platform has "
+                                 f"the {len(PIEZO_BEAMS)} pairs on beams {list(PIEZO_BEAMS)}")
+    what = f"{where}: controller.npz"
+    arrs, inside = io.controller_from_arrays(io.read_npz(rd / "controller.npz", io.CONTROLLER_SPEC, what),
+                                             len(d.piezo.beams), what)
+    comp = Compensator(Ac=jnp.asarray(arrs["Ac"]), Bc=jnp.asarray(arrs["Bc"]), Cc=jnp.asarray(arrs["Cc"]),
+                       Dc=jnp.asarray(arrs["Dc"]), tau=jnp.asarray(arrs["tau"]))
     sec = kind  # the two studies name the loop settings alike, each in its own section
     settings = dict(modal_zeta=float(rget(f"{sec}.modal_zeta")), aa_order=int(rget(f"{sec}.aa_order")),
                     aa_cut_hz=float(rget(f"{sec}.aa_cut_hz")), delay_steps=int(rget(f"{sec}.delay_steps")),

@@ -15,7 +15,6 @@ samples), ``history.png``, ``frf.png``, ``geometry_before_after.png`` and, with
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from ...control.loop import (
     scale_compensator,
 )
 from ...control.synthesis import MARGIN_SCALES, gain_margin_of, lqr_bound, margins
-from ...design import paper_design
+from ...design import PIEZO_BEAMS, paper_design
 from ...optim import init_params, optimize, pareto, stack_limits
 from ...optim.params import design_of
 from ...optim.problem import paper_sampling
@@ -115,12 +114,29 @@ def load_run(run_dir):
 
     Returns:
         ``(prob, limits, design, theta)``.
+
+    Raises:
+        ConfigError: a file missing or not what the run writes (:mod:`jaxplat.io.runfiles`).
     """
     run = Path(run_dir)
-    cfg = json.loads((run / "config.json").read_text())
-    prob, limits = robust_problem_from_config(cfg)
+    cfg = cfgmod.load_config(str(run / "config.json"))
+    if cfgmod.get(cfg, "experiment.kind") != "robust":
+        raise cfgmod.ConfigError(f"{run / 'config.json'}: a {cfgmod.get(cfg, 'experiment.kind')!r} run, not a "
+                                 "'robust' one")
     design = realistic_design(io.load_design(run / "design.json"), float(cfgmod.get(cfg, "robust.modal_zeta")))
-    c = json.loads((run / "summary.json").read_text())["controller_final"]
+    summary = io.read_json(run / "summary.json")
+    c = summary.get("controller_final") if isinstance(summary, dict) else None
+    if not isinstance(c, dict):
+        raise cfgmod.ConfigError(f"{run / 'summary.json'}: no controller_final object (not a finished robust run)")
+    h2 = cfgmod.get(cfg, "robust.controller") == "h2"
+    for k in ("r", "noise", "input_noise", "rolloff_hz") if h2 else ("gain", "f_hz", "zeta"):
+        v = np.asarray(c.get(k), dtype=object)  # checked before the robust problem is built (the expensive part)
+        size_ok = v.ndim == 0 if h2 else (v.ndim == 1 and v.size == len(PIEZO_BEAMS))
+        if not size_ok or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
+                                  for x in v.ravel()):
+            raise cfgmod.ConfigError(f"{run / 'summary.json'}: controller_final.{k} = {c.get(k)!r} (expected "
+                                     f"{'a finite number' if h2 else 'one finite number per channel'})")
+    prob, limits = robust_problem_from_config(cfg)
     if prob.controller == "h2":
         theta = h2_theta(c["r"], c["noise"], c["input_noise"], c["rolloff_hz"], dtype=design.geometry.radius.dtype)
         return prob, limits, design, theta
