@@ -552,3 +552,29 @@ def test_a_full_disk_at_the_final_run_json_says_where_the_run_is(capsys, tmp_pat
     rc, err = _run(capsys, "run", "paper", "--out", str(out), "-q")
     line = _one_line(err)
     assert rc == 2 and "staging directory of another run" in line and os.path.basename(stage) in line, line
+
+
+@pytest.mark.parametrize("suffix", [".mat", ".npz"])
+@pytest.mark.parametrize("bad,needle", [
+    (dict(A=np.zeros((2, 3))), "inconsistent shapes"),
+    (dict(B=np.full((2, 1), np.inf)), "B must be a 2-D array of finite real numbers"),
+    (dict(C=np.zeros((1, 3))), "inconsistent shapes"),
+    (dict(E=np.full((2, 1), "x")), "E must be a 2-D array of finite real numbers"),
+], ids=["A_not_square", "B_inf", "C_columns", "E_text"])
+def test_a_bad_state_space_file_is_one_line(tmp_path, suffix, bad, needle):
+    from scipy.io import savemat
+
+    p = _small_plant()
+    arrs = dict(A=np.asarray(p.A), B=np.asarray(p.B), C=np.asarray(p.C), E=np.asarray(p.E), **{})
+    arrs.update(bad)
+    path = tmp_path / f"p{suffix}"
+    savemat(path, arrs) if suffix == ".mat" else np.savez(path, **arrs)
+    with pytest.raises(ConfigError, match=needle):
+        io.load_statespace(path)
+
+
+def test_a_mat_that_is_not_one_is_one_line(tmp_path):
+    path = tmp_path / "p.mat"
+    path.write_bytes(b"MATLAB 5.0 but not really" * 10)
+    with pytest.raises(ConfigError, match="p.mat"):
+        io.load_statespace(path)

@@ -9,7 +9,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..plant.statespace import Plant
 from .files import replace_atomically
-from .runfiles import read_npz
+from .runfiles import MAX_NPZ_BYTES, read_npz, regular_file
 
 __all__ = ["save_npz", "load_npz", "save_statespace", "load_statespace", "to_control"]
 
@@ -92,14 +92,26 @@ def load_statespace(path):
     if path.suffix == ".mat":
         from scipy.io import loadmat
 
-        d = {k: v for k, v in loadmat(path).items() if not k.startswith("__")}
+        regular_file(path, str(path), MAX_NPZ_BYTES)
+        try:
+            d = {k: v for k, v in loadmat(path).items() if not k.startswith("__")}
+        except (ValueError, TypeError, OSError, NotImplementedError) as e:
+            raise ConfigError(f"{path}: not a readable .mat file ({type(e).__name__}: {' '.join(str(e).split())})") \
+                from None
     else:
         d = load_npz(path)
-    try:
-        plant = Plant(*(jnp.asarray(d.pop(k)) for k in ("A", "B", "C", "E")))
-    except KeyError as e:
-        raise ConfigError(f"{path}: not a state-space file (missing {e.args[0]!r})") from None
-    return plant, d
+    missing = [k for k in ("A", "B", "C", "E") if k not in d]
+    if missing:
+        raise ConfigError(f"{path}: not a state-space file (missing {missing[0]!r})")
+    mats = {k: np.asarray(d.pop(k)) for k in ("A", "B", "C", "E")}
+    n = mats["A"].shape[0] if mats["A"].ndim == 2 else -1
+    for k, a in mats.items():
+        if a.ndim != 2 or a.dtype.kind not in "fiu" or not np.all(np.isfinite(a)):
+            raise ConfigError(f"{path}: {k} must be a 2-D array of finite real numbers, got {a.dtype} {a.shape}")
+    if mats["A"].shape != (n, n) or mats["B"].shape[0] != n or mats["E"].shape[0] != n or mats["C"].shape[1] != n:
+        raise ConfigError(f"{path}: inconsistent shapes A {mats['A'].shape}, B {mats['B'].shape}, "
+                          f"C {mats['C'].shape}, E {mats['E'].shape}")
+    return Plant(*(jnp.asarray(mats[k]) for k in ("A", "B", "C", "E"))), d
 
 
 def to_control(plant):

@@ -36,7 +36,7 @@ from ..errors import ConfigError
 
 __all__ = ["MAX_JSON_BYTES", "MAX_JSON_DEPTH", "MAX_NPZ_BYTES", "MAX_ARRAY_BYTES", "ArraySpec", "read_json",
            "read_npz", "CONTROLLER_SPEC", "controller_from_arrays", "MAX_CONTROLLER_STATES", "TAU_MAX",
-           "MAX_PERIOD_STEPS", "MAX_DELAY_STEPS"]
+           "MAX_PERIOD_STEPS", "MAX_DELAY_STEPS", "regular_file"]
 
 #: Largest JSON file read back, bytes.
 MAX_JSON_BYTES = 16 << 20
@@ -58,7 +58,8 @@ TAU_MAX = 1.0
 TAU_MIN = 1e-9
 
 
-def _regular(path: Path, what: str, limit: int) -> int:
+def regular_file(path: Path, what: str, limit: int) -> int:
+    """The size of ``path`` when it is a regular file of at most ``limit`` bytes (else a ConfigError)."""
     try:
         st = os.stat(path)
     except FileNotFoundError:
@@ -108,7 +109,7 @@ def read_json(path, what: str | None = None, *, max_bytes: int = MAX_JSON_BYTES)
     """
     path = Path(path)
     what = what or str(path)
-    _regular(path, what, max_bytes)
+    regular_file(path, what, max_bytes)
     try:
         with open(path, "rb") as f:
             raw = f.read(max_bytes + 1)
@@ -186,7 +187,7 @@ def read_npz(path, spec: dict | None, what: str | None = None, *, max_bytes: int
     """
     path = Path(path)
     what = what or str(path)
-    _regular(path, what, max_bytes)
+    regular_file(path, what, max_bytes)
     try:
         with zipfile.ZipFile(path) as zf:
             infos = {i.filename[:-4]: i for i in zf.infolist() if i.filename.endswith(".npy")}
