@@ -105,6 +105,7 @@ nav:
           - jaxplat.structure.modal: api/structure/modal.md
           - jaxplat.structure.piezo: api/structure/piezo.md
           - jaxplat.structure.clearance: api/structure/clearance.md
+          - jaxplat.structure.validity: api/structure/validity.md
       - plant:
           - jaxplat.plant.statespace: api/plant/statespace.md
           - jaxplat.plant.evalplant: api/plant/evalplant.md

@@ -10,7 +10,7 @@ The layers, lowest first (docs/module_map.py writes this block)::
                 -- every exception; numerical kernels; process and execution runtime
     design      design
                 -- the Design PyTree and the paper's design (Tables 1-2)
-    structure   structure/ (clearance, constraints, frame, modal, piezo)
+    structure   structure/ (clearance, constraints, frame, modal, piezo, validity)
                 -- the finite-element structure: beams, constraints, modes, piezo maps (Eq.
                    1-38)
     plant       plant/ (disturbance, evalplant, scatter, statespace)
@@ -24,8 +24,8 @@ The layers, lowest first (docs/module_map.py writes this block)::
     optim       optim/ (baseline, gradcheck, model, params, problem, robust, robust_check,
                 solver)
                 -- joint optimisation of shape, layout and controller (nominal and robust)
-    files       io/ (apdl, arrays, atomic, design_json, files, model_json, opensees); plot/
-                (base, studies)
+    files       io/ (apdl, arrays, atomic, design_json, files, model_json, opensees, runfiles);
+                plot/ (base, studies)
                 -- file formats and figures (outside the numerical core)
     app         app/ (cli, config, interrupts, rundir, schema, studies); __main__
                 -- the command line, configurations, run directories and studies
@@ -33,9 +33,9 @@ The layers, lowest first (docs/module_map.py writes this block)::
 The numerical core (every layer before ``io``) imports none of ``io``, ``plot`` or ``app``.  Names
 below are imported on first use, so ``import jaxplat`` is cheap.
 
-Module paths from before the layered packages (``jaxplat.loop``, ``jaxplat.frame``,
-``jaxplat.studies.paper``, ``jaxplat.cli``, ...) still import: they are aliases of the
-same module objects (``LEGACY_MODULES``), resolved on first import.
+Every module imports at its layered path only (``jaxplat.control.loop``,
+``jaxplat.structure.frame``, ``jaxplat.app.cli``, ...): the flat paths from before the
+layered packages were removed, with no alias.
 
 The library never switches float64 on; do it at your entry point::
 
@@ -46,9 +46,6 @@ The library never switches float64 on; do it at your entry point::
 from __future__ import annotations
 
 import importlib
-import importlib.abc
-import importlib.util
-import sys
 
 __version__ = "0.1.0"
 
@@ -93,75 +90,6 @@ _EXPORTS = {
     "io": ("to_control",),
 }
 _WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
-
-#: Module paths from before the layered packages -> where the module lives now.  A
-#: path below one of them maps likewise (``jaxplat.studies.paper`` ->
-#: ``jaxplat.app.studies.paper``).  ``jaxplat.runtime`` is a package now and keeps the
-#: old module's names itself (:mod:`jaxplat.runtime`).
-LEGACY_MODULES = {
-    "jaxplat.linalg": "jaxplat.kernels.linalg",
-    "jaxplat.subspace": "jaxplat.kernels.subspace",
-    "jaxplat.numerics": "jaxplat.kernels.numerics",
-    "jaxplat.frame": "jaxplat.structure.frame",
-    "jaxplat.constraints": "jaxplat.structure.constraints",
-    "jaxplat.modal": "jaxplat.structure.modal",
-    "jaxplat.piezo": "jaxplat.structure.piezo",
-    "jaxplat.clearance": "jaxplat.structure.clearance",
-    "jaxplat.statespace": "jaxplat.plant.statespace",
-    "jaxplat.evalplant": "jaxplat.plant.evalplant",
-    "jaxplat.disturbance": "jaxplat.plant.disturbance",
-    "jaxplat.scatter": "jaxplat.plant.scatter",
-    "jaxplat.discrete": "jaxplat.control.sampling",
-    "jaxplat.compensator": "jaxplat.control.compensator",
-    "jaxplat.controllers": "jaxplat.control.controllers",
-    "jaxplat.pof": "jaxplat.control.pof",
-    "jaxplat.lqr": "jaxplat.control.lqr",
-    "jaxplat.loop": "jaxplat.control.loop",
-    "jaxplat.response": "jaxplat.control.response",
-    "jaxplat.xla_runtime": "jaxplat.runtime.xla",
-    "jaxplat.batching": "jaxplat.runtime.batching",
-    "jaxplat.distributed": "jaxplat.runtime.distributed",
-    "jaxplat.provenance": "jaxplat.runtime.provenance",
-    "jaxplat.atomic": "jaxplat.io.atomic",
-    "jaxplat.cli": "jaxplat.app.cli",
-    "jaxplat.config": "jaxplat.app.config",
-    "jaxplat.schema": "jaxplat.app.schema",
-    "jaxplat.rundir": "jaxplat.app.rundir",
-    "jaxplat.studies": "jaxplat.app.studies",
-}
-
-
-def _current_name(fullname: str) -> str | None:
-    """Where the legacy module ``fullname`` lives now, or None if it is no legacy path."""
-    parts = fullname.split(".")
-    prefix = ".".join(parts[:2])  # the legacy module; a path below it keeps its tail
-    if prefix not in LEGACY_MODULES:
-        return None
-    return ".".join([LEGACY_MODULES[prefix]] + parts[2:])
-
-
-class _LegacyAlias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
-    """Imports a legacy path as the module object of its current path (one object, two names)."""
-
-    def find_spec(self, fullname, path=None, target=None):
-        if not fullname.startswith("jaxplat."):
-            return None
-        current = _current_name(fullname)
-        if current is None:
-            return None
-        return importlib.util.spec_from_loader(fullname, self)
-
-    def create_module(self, spec):
-        return importlib.import_module(_current_name(spec.name))
-
-    def exec_module(self, module):
-        pass  # already executed under its current name
-
-
-if not any(isinstance(f, _LegacyAlias) for f in sys.meta_path):
-    # first: a path below an alias (jaxplat.studies.paper) must not be found again as a
-    # second copy of the file by the path finder
-    sys.meta_path.insert(0, _LegacyAlias())
 
 __all__ = sorted(_WHERE)
 

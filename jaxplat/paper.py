@@ -89,7 +89,7 @@ def paper_problem(design: Design, *, n_modes=6, tau="auto", N="auto", samples_pe
     mode ``samples_per_period`` output samples per period (default 40, i.e. the
     output Nyquist frequency, 3.9 kHz for the paper design, lies above every mode of
     the 2 kHz spillover plant, so no residual mode aliases onto the controlled
-    band), ``N = max(controllability index, 4)`` (:func:`jaxplat.control.sampling.choose_tau_N`).
+    band), ``N = max(controllability index, 4)`` (:func:`jaxplat.control.sampling_rule.choose_tau_N`).
     """
     red = reduced_plant(design, n_modes=n_modes)
     full = reduced_plant(design, f_max_hz=FULL_ORDER_HZ)

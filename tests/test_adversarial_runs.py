@@ -866,7 +866,7 @@ def test_bad_config_files_are_one_line_and_quick(capsys, tmp_path, make, needle)
 
 
 def test_tiny_tau_in_the_library_names_the_right_problem():
-    from jaxplat.control.sampling import check_sampling
+    from jaxplat.control.sampling_rule import check_sampling
     from jaxplat.design import paper_design
     from jaxplat.errors import SamplingError
     from jaxplat.plant.statespace import reduced_plant

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 _WORKER = textwrap.dedent("""
     import json, sys
-    from jaxplat import distributed, xla_runtime
+    from jaxplat.runtime import distributed, xla as xla_runtime
     xla_runtime.configure()                      # before JAX's CPU backend starts, as the CLI does
     coord, n, i = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
     group = distributed.process_group(coord, n, i, 2) if n > 1 else None

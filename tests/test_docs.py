@@ -52,14 +52,17 @@ PLACEHOLDER = re.compile(r"(?:^|[./])(?:NAME|FILE|KIND)(?:[./]|$)")
 
 def _dotted_names():
     for p in PAGES + SOURCES:
-        for m in re.finditer(r"\bjaxplat(?:\.[A-Za-z_]\w*)+", p.read_text()):
+        text = p.read_text()
+        for m in re.finditer(r"\bjaxplat(?:\.[A-Za-z_]\w*)+", text):
             if not PLACEHOLDER.search(m.group(0)):
                 yield p, m.group(0).rstrip(".")
+        for m in re.finditer(r"^\s*from (jaxplat(?:\.\w+)*) import ([\w, ]+)", text, re.M):  # code examples
+            for name in m.group(2).split(","):
+                if name.strip():
+                    yield p, f"{m.group(1)}.{name.split(' as ')[0].strip()}"
 
 
 def _resolve(name: str):
-    import jaxplat
-
     parts = name.split(".")
     for k in range(len(parts), 0, -1):
         mod = ".".join(parts[:k])
@@ -77,7 +80,7 @@ def _resolve(name: str):
             else:
                 return False
         return True
-    return name in jaxplat.LEGACY_MODULES
+    return False  # no alias layer: a name resolves at its current path or not at all
 
 
 def test_every_dotted_name_in_the_docs_and_the_sources_resolves():

@@ -219,7 +219,7 @@ def test_watchdog_ends_a_hung_run(tmp_path):
     script = tmp_path / "hang.py"
     script.write_text(textwrap.dedent("""
         import time, jax, jax.numpy as jnp
-        from jaxplat import batching, runtime
+        from jaxplat.runtime import batching, process as runtime
         def fn(i):
             return jax.pure_callback(lambda x: (time.sleep(30), x)[1], jax.ShapeDtypeStruct((), jnp.int32), i,
                                      vmap_method="sequential")
@@ -299,10 +299,10 @@ def test_vmap_falls_back_to_map_where_the_pool_has_several_threads():
     """Two CPU devices give the XLA pool two threads even after configure(): vmap then runs as map(batch 1)."""
     script = textwrap.dedent("""
         import json
-        from jaxplat import xla_runtime
+        from jaxplat.runtime import xla as xla_runtime
         xla_runtime.configure()
         import jax, jax.numpy as jnp, numpy as np
-        from jaxplat import batching
+        from jaxplat.runtime import batching
 
         def fn(i):
             a = jnp.eye(6) * (2.0 + i) + 0.1 * jnp.ones((6, 6))

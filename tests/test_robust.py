@@ -146,7 +146,7 @@ def test_validation_statistics_identical_on_1_and_4_devices(tmp_path):
     script = textwrap.dedent("""
         import json, os, sys
         os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=" + sys.argv[1]
-        from jaxplat import xla_runtime; xla_runtime.configure()
+        from jaxplat.runtime import xla as xla_runtime; xla_runtime.configure()
         import jax, jax.numpy as jnp, numpy as np
         jax.config.update("jax_enable_x64", True)
         from jaxplat.design import paper_design

@@ -164,47 +164,35 @@ def test_at_most_15_modules_at_the_package_root():
         "kernels", "runtime", "structure", "plant", "control", "optim", "io", "plot", "app"}
 
 
-def test_legacy_module_paths_are_aliases_not_files():
-    import jaxplat
-
-    for old, new in jaxplat.LEGACY_MODULES.items():
-        leaf = old.split(".", 1)[1]
-        assert not (PKG / f"{leaf}.py").exists() and not (PKG / leaf).exists(), f"{old} is still a file"
-        assert new in _modules(), f"{old} -> {new}: no such module"
-
+#: The flat module paths from before the layered packages (removed, with no alias).
+_REMOVED_PATHS = ("linalg", "subspace", "numerics", "frame", "constraints", "modal", "piezo", "clearance",
+                  "statespace", "evalplant", "disturbance", "scatter", "discrete", "compensator", "controllers",
+                  "pof", "lqr", "loop", "response", "xla_runtime", "batching", "distributed", "provenance",
+                  "atomic", "cli", "config", "schema", "rundir", "studies")
 
 _LEGACY = """
 import importlib, json, sys
 import jaxplat
-out = {"after_import": sorted(m for m in sys.modules if m.startswith("jaxplat"))}
-same = {}
-for old, new in jaxplat.LEGACY_MODULES.items():
-    same[old] = importlib.import_module(old) is importlib.import_module(new)
-import jaxplat.studies.paper as sp, jaxplat.app.studies.paper as sp2
-same["jaxplat.studies.paper"] = sp is sp2
-from jaxplat.frame import element_data
-from jaxplat.structure.frame import element_data as ed2
-same["from jaxplat.frame import"] = element_data is ed2
-from jaxplat import loop, runtime
-same["from jaxplat import loop"] = loop is sys.modules["jaxplat.control.loop"]
-from jaxplat.runtime import Progress, set_blas_threads
-same["jaxplat.runtime names"] = Progress is sys.modules["jaxplat.runtime.process"].Progress
-from jaxplat.cli import main
-same["jaxplat.cli:main"] = main is sys.modules["jaxplat.app.cli"].main
-from jaxplat.discrete import check_sampling, sample  # the rule has its own module now
-same["jaxplat.discrete names"] = check_sampling is sys.modules["jaxplat.control.sampling_rule"].check_sampling
-out["same"] = same
+out = {"after_import": sorted(m for m in sys.modules if m.startswith("jaxplat")), "imports": []}
+for leaf in %r:
+    try:
+        importlib.import_module("jaxplat." + leaf)
+        out["imports"].append(leaf)
+    except ModuleNotFoundError:
+        pass
 print(json.dumps(out))
-"""
+""" % (_REMOVED_PATHS,)
 
 
-def test_legacy_module_paths_import_the_same_module_objects():
+def test_removed_module_paths_do_not_import_and_import_jaxplat_stays_cheap():
     env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
     p = subprocess.run([sys.executable, "-c", _LEGACY], env=env, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
     assert out["after_import"] == ["jaxplat"], out["after_import"]  # "import jaxplat" stays cheap
-    assert all(out["same"].values()), {k: v for k, v in out["same"].items() if not v}
+    assert out["imports"] == [], out["imports"]  # no silent alias
+    for leaf in _REMOVED_PATHS:
+        assert not (PKG / f"{leaf}.py").exists() and not (PKG / leaf).exists(), f"jaxplat.{leaf} is a file"
 
 
 def test_built_in_experiments_are_package_data():

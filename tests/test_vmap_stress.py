@@ -29,7 +29,7 @@ import sys
 import jax
 jax.config.update("jax_enable_x64", True)
 if sys.argv[1] == "fixed":
-    from jaxplat import xla_runtime
+    from jaxplat.runtime import xla as xla_runtime
     st = xla_runtime.configure()
     assert st.effective, st
 import jax.numpy as jnp
@@ -78,7 +78,7 @@ import sys
 import jax
 jax.config.update("jax_enable_x64", True)
 if sys.argv[1] == "fixed":
-    from jaxplat import xla_runtime
+    from jaxplat.runtime import xla as xla_runtime
     assert xla_runtime.configure().effective
 import jax.numpy as jnp
 
@@ -103,7 +103,7 @@ CONFIGURE_EARLY = r"""
 import warnings
 warnings.simplefilter("error")
 import jax
-from jaxplat import xla_runtime
+from jaxplat.runtime import xla as xla_runtime
 assert xla_runtime.intra_op_threads() is None  # backend not started by the imports
 from importlib.metadata import version
 v = tuple(int(x) for x in version("jaxlib").split(".")[:3])
@@ -123,7 +123,7 @@ print("ok")
 CONFIGURE_LATE = r"""
 import warnings
 import jax
-from jaxplat import xla_runtime
+from jaxplat.runtime import xla as xla_runtime
 jax.devices()
 with warnings.catch_warnings(record=True) as w:
     warnings.simplefilter("always")
@@ -140,7 +140,7 @@ print("ok")
 #: a user's PJRT_NPROC is kept (with a warning) unless override=True; bad values raise.
 CONFIGURE_ENV = r"""
 import os, warnings
-from jaxplat import xla_runtime
+from jaxplat.runtime import xla as xla_runtime
 with warnings.catch_warnings(record=True) as w:
     warnings.simplefilter("always")
     st = xla_runtime.configure()
@@ -163,7 +163,7 @@ CONFIGURE_DEVICES = r"""
 import os, warnings
 warnings.simplefilter("error")
 import jax
-from jaxplat import xla_runtime
+from jaxplat.runtime import xla as xla_runtime
 from importlib.metadata import version
 v = tuple(int(x) for x in version("jaxlib").split(".")[:3])
 affected = xla_runtime.FAN_OUT_JAXLIB[0] <= v < xla_runtime.FAN_OUT_JAXLIB[1]
@@ -194,7 +194,7 @@ print("ok")
 CONFIGURE_CORES = r"""
 import os, sys
 import jax
-from jaxplat import xla_runtime
+from jaxplat.runtime import xla as xla_runtime
 forced = os.environ.get("XLA_FLAGS", "")
 st = xla_runtime.configure(cpu_devices="cores")
 want = 5 if forced else len(os.sched_getaffinity(0))

@@ -19,7 +19,7 @@ status 130, 143 and 129; ``jaxplat run`` first records the run as ``interrupted`
 ``run.json`` (:mod:`jaxplat.app.interrupts`, :mod:`jaxplat.app.rundir`).  ``-q/--quiet``
 silences progress messages, ``-v/--verbose`` enables debug logging (logger ``"jaxplat"``).  The command line runs
 in float64 (``jax_enable_x64`` is switched on in :func:`main`; the library itself
-never does) and ends a batched run that hangs (:func:`jaxplat.runtime.exit_on_hang`).
+never does) and ends a batched run that hangs (:func:`jaxplat.runtime.process.exit_on_hang`).
 As the console script, ``jaxplat run montecarlo`` gets one CPU device per core
 (:data:`EVERY_CORE_KINDS`; ``--local-devices 1`` for one).
 """

@@ -17,7 +17,7 @@ job of a non-interactive shell ignores SIGINT) stays ignored.
   thread is inside one long XLA call the signal takes effect when that call returns.
 
 After an interrupted run the console script leaves with ``os._exit`` once
-``run.json`` is final (:func:`jaxplat.cli.main`): ending the interpreter normally while
+``run.json`` is final (:func:`jaxplat.app.cli.main`): ending the interpreter normally while
 XLA's threads may still be running work that the interrupted main thread dispatched
 crashes the process in its teardown (exit 139, measured: 6 of 9 tries of
 ``jaxplat run paper`` interrupted 1-17 s after its start).

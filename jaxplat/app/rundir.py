@@ -27,7 +27,7 @@
   ``run.json`` and partial outputs can be read; a failed ``overwrite`` leaves the old
   run untouched and the partial one in the staging directory.
 * Directories are created with the user's umask (``mkdir``), files keep the modes
-  their writers gave them (:mod:`jaxplat.atomic`: ``0666 & ~umask``).
+  their writers gave them (:mod:`jaxplat.io.atomic`: ``0666 & ~umask``).
 """
 
 from __future__ import annotations

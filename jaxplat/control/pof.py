@@ -424,7 +424,7 @@ def design_pof(
 
     Args:
         system: a :class:`~jaxplat.plant.statespace.Plant` (then ``tau`` and ``N`` are used, or
-            chosen by :func:`~jaxplat.control.sampling.choose_tau_N` when None) or a
+            chosen by :func:`~jaxplat.control.sampling_rule.choose_tau_N` when None) or a
             :class:`~jaxplat.control.sampling.SampledSystem`.
         C: (p, n) output matrix (default ``plant.C``; required with a SampledSystem).
         Q: (n, n) state weight per fast sample (required).
@@ -441,7 +441,7 @@ def design_pof(
             ``rho ~ 1 - zeta omega tau`` (0.9997 for the toy plant at tau = 0.5 ms); pass
             e.g. ``exp(-sigma tau)`` to demand a decay rate ``sigma``.
         beta: sharpness of the smooth spectral-radius bound in phase 3.
-        check: with concrete inputs, run :func:`~jaxplat.control.sampling.check_sampling` for a
+        check: with concrete inputs, run :func:`~jaxplat.control.sampling_rule.check_sampling` for a
             Plant and warn when no stabilising gain was found.
         K_init: optional (N, m, p) starting gains instead of the least-squares start
             (e.g. a reduced-model design scaled into the stable region of a

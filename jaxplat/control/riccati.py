@@ -6,7 +6,7 @@ per doubling, quadratic convergence, no Schur or QZ decomposition (which JAX can
 neither differentiate nor batch well), so both batch under ``vmap`` and run on GPUs.
 Derivatives are implicit (``custom_vjp``): the adjoint of a Riccati equation is one
 Lyapunov (Stein) equation with the closed-loop matrix, solved by the package's
-doubling solvers (:func:`jaxplat.linalg.dlyap`, :func:`jaxplat.linalg.clyap`); the
+doubling solvers (:func:`jaxplat.kernels.linalg.dlyap`, :func:`jaxplat.kernels.linalg.clyap`); the
 iterations are never differentiated.
 
 Conventions are SciPy's: :func:`dare` is ``scipy.linalg.solve_discrete_are(A, B, Q, R,
@@ -16,7 +16,7 @@ has the measured accuracy on the evaluation plant.
 
 Conditioning.  The doubling converges in any coordinates, but the evaluation plant in
 physical coordinates spans 16 orders of magnitude; solve it in the balanced modal
-coordinates of the sampling (``x = S x~``, :attr:`jaxplat.loop.FastSystem.scale`), as
+coordinates of the sampling (``x = S x~``, :attr:`jaxplat.control.sampling.FastSystem.scale`), as
 :mod:`jaxplat.control.synthesis` does.
 """
 
@@ -190,7 +190,7 @@ def _care_solve(A, B, Q, R, S, shift):
     # A^T X + X A - X G X + H = 0 into the doubling's (A_0, G_0, H_0):
     #   A_g = A - gamma I,  W_g = A_g^T + H A_g^-1 G,  V_g = A_g + G A_g^-T H,
     #   A_0 = I + 2 gamma V_g^-1,  G_0 = 2 gamma A_g^-1 G W_g^-1,  H_0 = 2 gamma W_g^-1 H A_g^-1.
-    # gamma: about the geometric mean of A's eigenvalue moduli (as jaxplat.linalg.clyap), so that
+    # gamma: about the geometric mean of A's eigenvalue moduli (as jaxplat.kernels.linalg.clyap), so that
     # a spectrum spread over decades maps as far inside the unit circle as one shift allows.
     if shift is None:
         # stop_gradient: the shift only conditions the transform, X does not depend on it.

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib
 import math
 
 import jax
@@ -63,18 +62,6 @@ __all__ = [
     "lifted_matrices",
     "lifted_noise_covariance",
 ]
-
-#: The sampling rule's names, importable from here as before it had its own module
-#: (:mod:`jaxplat.control.sampling_rule`; loaded on first use).
-_RULE = ("controllability_index", "SamplingReport", "pathological_sampling", "check_sampling", "choose_tau_N",
-         "resolve_sampling")
-
-
-def __getattr__(name):
-    if name in _RULE:
-        return getattr(importlib.import_module(f"{__package__}.sampling_rule"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
 
 # ----------------------------------------------------------------------------- ZOH
 

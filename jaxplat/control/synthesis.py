@@ -4,7 +4,7 @@ On the realistic plant, with the computation delay designed in.
 
 docs/synthesis.md has the method and the measured results.  Conventions:
 
-* **Plant.** A :class:`~jaxplat.loop.FastSystem` (the evaluation plant sampled at
+* **Plant.** A :class:`~jaxplat.control.sampling.FastSystem` (the evaluation plant sampled at
   ``Delta = tau / N``, shaped disturbance); the synthesis works in its balanced modal
   coordinates ``x = S x~`` (``S = diag(fs.scale)``), where the Riccati equations keep
   their digits (in physical coordinates the entries span 16 orders of magnitude).
@@ -20,8 +20,8 @@ docs/synthesis.md has the method and the measured results.  Conventions:
   design), then an LQR gain ``F`` and a current-estimator Kalman gain ``L`` of the
   augmented system (:func:`jaxplat.control.riccati.dare`):
   ``x^_{j|j} = x^_j + L (y_j - C x^_j)``, ``v_j = -F x^_{j|j}``, ``x^_{j+1} = (A - B F) x^_{j|j}``.
-  The result is the *undelayed* :class:`~jaxplat.compensator.Compensator` (``Dc = -F L``);
-  :func:`jaxplat.compensator.delay_compensator` puts the delay in front of its output,
+  The result is the *undelayed* :class:`~jaxplat.control.compensator.Compensator` (``Dc = -F L``);
+  :func:`jaxplat.control.compensator.delay_compensator` puts the delay in front of its output,
   which makes the exported ``Dc = 0``, as every other structure of the package.
 * **LQR bound** (:func:`lqr_bound`).  Continuous full-state LQR of the evaluation plant
   with the shaping filter (so the disturbance state is known too), weights on the base
@@ -91,7 +91,7 @@ def z_weights(w: H2Weights, z_open, p: int):
 
 
 def balanced(fs):
-    """``(Phi, Gamma, Qd, C, Cz)`` of a :class:`~jaxplat.loop.FastSystem` in its balanced coordinates."""
+    """``(Phi, Gamma, Qd, C, Cz)`` of a :class:`~jaxplat.control.sampling.FastSystem` in its balanced coordinates."""
     s = fs.scale
     return (fs.Phi * s[None, :] / s[:, None], fs.Gamma / s[:, None], fs.Qd / (s[:, None] * s[None, :]),
             fs.C * s[None, :], fs.Cz * s[None, :])
@@ -138,7 +138,7 @@ def lqg_compensator(fs, w: H2Weights, z_open, y_open, N: int, delay: int = 1) ->
     """Fast-rate LQG compensator of the sampled plant with ``delay`` steps of computation delay.
 
     Args:
-        fs: :class:`~jaxplat.loop.FastSystem` (shaped disturbance, ``noise="continuous"``).
+        fs: :class:`~jaxplat.control.sampling.FastSystem` (shaped disturbance, ``noise="continuous"``).
         w: :class:`H2Weights`.
         z_open: (p + 6,) open-loop RMS of ``z`` (normalisation); y_open: (p,) open-loop RMS
             of the filtered sensor signal (noise model).
@@ -146,7 +146,7 @@ def lqg_compensator(fs, w: H2Weights, z_open, y_open, N: int, delay: int = 1) ->
         delay: computation delay in fast steps (static), modelled in the design.
 
     Returns:
-        The undelayed time-invariant :class:`~jaxplat.compensator.Compensator` (order
+        The undelayed time-invariant :class:`~jaxplat.control.compensator.Compensator` (order
         ``n + m delay``, ``N`` copies): ``delay_compensator(result, delay)`` is what runs.
         NaN entries when a Riccati solve did not converge.
     """
@@ -257,7 +257,7 @@ def lqr_gain_response(ev, W, f_band, r, *, weights=None):
     filter's feed-through.  Balanced coordinates (``ev.scale``).
 
     Args:
-        ev: :class:`~jaxplat.evalplant.EvalPlant`; W: (q, q) noise intensity, N^2 s;
+        ev: :class:`~jaxplat.plant.evalplant.EvalPlant`; W: (q, q) noise intensity, N^2 s;
             f_band: disturbance band edge, Hz; r: voltage weight, 1/V^2.
         weights: optional (p + 6,) diagonal of ``Wz`` (absolute).
 
@@ -383,7 +383,7 @@ def balanced_truncation(comp: Compensator, order: int) -> tuple[Compensator, np.
     compensators have a few) is kept exactly: an ordered real Schur form and a Sylvester
     solve split ``Ac`` into ``blkdiag(A_u, A_s)``; the stable part is reduced by
     square-root balanced truncation (gramians ``P = A P A^T + B B^T``,
-    ``Q = A^T Q A + C^T C`` by :func:`jaxplat.linalg.dlyap`, ``T = Lp V S^-1/2`` from the SVD
+    ``Q = A^T Q A + C^T C`` by :func:`jaxplat.kernels.linalg.dlyap`, ``T = Lp V S^-1/2`` from the SVD
     of ``Lq^T Lp``; error bound ``2 sum`` of the dropped Hankel singular values).  ``Dc``
     is kept.  Concrete (NumPy/SciPy): a reduction is done once, after the design.
 

@@ -351,7 +351,7 @@ def _open_loop_reference(paper: Design, n_modes: int, tau: float, N: int, W, fil
 
 def paper_sampling(paper: Design, *, tau="auto", N="auto", n_modes: int = 6, samples_per_period: float = 40.0,
                    rms: float = 1.0, f_max: float = 1000.0):
-    """``(tau, N, W)`` of the paper run for ``paper``: :func:`jaxplat.control.sampling.resolve_sampling`
+    """``(tau, N, W)`` of the paper run for ``paper``: :func:`jaxplat.control.sampling_rule.resolve_sampling`
     on its ``n_modes`` reduced plant, and the disturbance intensity (3, 3) of ``rms`` N RMS
     white noise over ``f_max`` Hz per axis."""
     red = reduced_plant(paper, n_modes=n_modes)
@@ -391,7 +391,7 @@ def make_problem(base: Design, *, objective: str, n_modes: int, stability_modes:
     configuration (``**overrides`` for a variation).
 
     The sampling is fixed to the paper run's (``tau`` "auto" -> 0.127 ms, ``N`` 4: the rule
-    of :func:`jaxplat.control.sampling.resolve_sampling` on the paper design's ``sampling_modes``
+    of :func:`jaxplat.control.sampling_rule.resolve_sampling` on the paper design's ``sampling_modes``
     plant), the disturbance to ``rms`` N RMS over ``f_max`` Hz per axis, band-limited by
     the paper run's shaping filter.  Limits in SI units; ``mass_ratio`` multiplies the
     paper design's platform mass; ``load_factor`` (g) the RWA mass.

@@ -10,7 +10,7 @@ docs/batching.md for the jaxlib 0.10 CPU LAPACK deadlock that batched LAPACK cal
 on a multi-thread XLA pool, and :func:`jaxplat.runtime.xla.configure`, which rules it
 out (the CLI calls it before JAX starts).
 
-Pure: it never ends the process.  A :class:`jaxplat.runtime.Watchdog` passed in by an
+Pure: it never ends the process.  A :class:`jaxplat.runtime.process.Watchdog` passed in by an
 entry point reports (and, if that entry point asked for it, ends) a hung chunk.
 """
 
@@ -106,7 +106,7 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
         watchdog_s: warn when the compilation or a chunk runs longer (None: off).
         timeout_s: log an error when a chunk runs longer than this (None: off).  The
             library never ends the process; an entry point that wants a hung run ended
-            passes its own ``watchdog`` (:class:`jaxplat.runtime.Watchdog` with
+            passes its own ``watchdog`` (:class:`jaxplat.runtime.process.Watchdog` with
             ``exit_on_timeout=True``), which then replaces ``watchdog_s``/``timeout_s``.
         watchdog: an existing watchdog to report phases to (not closed here).
         args: optional tuple of PyTrees passed as ``fn(i, *args)`` (replicated on every

@@ -71,7 +71,7 @@ def beam_clearance(design: Design, n: int = 17, soft: float = 1e-5):
 
 def hard_clearance(design: Design, xyz=None, n: int = 17) -> float:
     """The exact (not smoothed) minimum of the gaps, in NumPy: a concrete check of a design
-    (``jaxplat.config`` refuses a design whose beams overlap).  ``xyz`` as in
+    (``jaxplat.structure.validity.check_platform`` refuses a design whose beams overlap).  ``xyz`` as in
     :func:`clearance_points`."""
     pts, r = clearance_points(design, n, xyz=None if xyz is None else np.asarray(xyz, dtype=np.float64), xp=np)
     return float(np.min(clearance_gaps(np.asarray(pts, dtype=np.float64), np.asarray(r, dtype=np.float64), np)))

@@ -33,7 +33,7 @@ def problem_from_config(cfg: dict, design=None) -> tuple:
 
 def check_simulation_length(seconds: float, tau: float, seconds_key: str) -> None:
     """Refuse (before the work) a time simulation of more than
-    :data:`jaxplat.studies.fields.MAX_SIM_SAMPLES` output samples at the resolved ``tau``
+    :data:`jaxplat.app.studies.fields.MAX_SIM_SAMPLES` output samples at the resolved ``tau``
     (``tau = "auto"`` with a large ``controller.samples_per_period``)."""
     from ...errors import ConfigError
     from .fields import MAX_SIM_SAMPLES
