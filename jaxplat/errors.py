@@ -8,7 +8,7 @@ status 2 (with ``OSError`` on the user's files); any other exception is an inter
 
 The others are raised by the library for a programming error of its caller
 (:class:`LyapunovInputError`, :class:`XlaRuntimeError`) or are control flow of the
-command line (:class:`Terminated`).  The modules that raise them re-export them
+command line (:class:`Interrupted`).  The modules that raise them re-export them
 (``jaxplat.kernels.linalg.LyapunovInputError``, ``jaxplat.runtime.xla.XlaRuntimeError``,
 ``jaxplat.control.loop.SamplingError``, ``jaxplat.app.cli.UserError``).
 """
@@ -103,5 +103,3 @@ class Interrupted(BaseException):
         return signal_reason(self.signum)
 
 
-#: Old name of :class:`Interrupted`.
-Terminated = Interrupted

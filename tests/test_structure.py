@@ -211,7 +211,7 @@ def test_built_in_experiments_are_package_data():
 
 def _is_exception_class(node) -> bool:
     names = {b.id if isinstance(b, ast.Name) else getattr(b, "attr", "") for b in node.bases}
-    return any(n.endswith(("Error", "Exception")) or n in ("BaseException", "Terminated") for n in names)
+    return any(n.endswith(("Error", "Exception")) or n == "BaseException" for n in names)
 
 
 def test_every_exception_class_is_defined_in_errors():

@@ -78,7 +78,6 @@ __all__ = [
     "run_metadata",
     "ConfigError",
     "Field",
-    "SCHEMA",
     "BASE",
     "KINDS",
     "BUILTIN_EXPERIMENTS",
@@ -96,9 +95,8 @@ __all__ = [
     "schema_table",
 ]
 
+#: The built-in experiments: one per kind (``jaxplat/app/experiments/KIND.toml``).
 BUILTIN_EXPERIMENTS = KINDS
-#: The keys every experiment accepts (alias of :data:`jaxplat.app.schema.BASE`).
-SCHEMA = BASE
 
 
 def schema_for(kind: str) -> dict[str, Field]:
