@@ -615,12 +615,12 @@ EVERY_CORE_KINDS = ("montecarlo",)
 def _peek_kind(spec) -> str | None:
     """``experiment.kind`` of a built-in name or a TOML/JSON file, read without JAX
     (``None`` when it cannot be read: the real load reports that)."""
-    from .config import BUILTIN_EXPERIMENTS, MAX_CONFIG_BYTES
+    from .config import KINDS, MAX_CONFIG_BYTES
 
     path = Path(str(spec))
     try:
         if not path.is_file():
-            return str(spec) if path.parent == Path(".") and path.stem in BUILTIN_EXPERIMENTS else None
+            return str(spec) if path.parent == Path(".") and path.suffix == "" and path.name in KINDS else None
         if path.stat().st_size > MAX_CONFIG_BYTES:
             return None
         text = path.read_text(encoding="utf-8")

@@ -80,7 +80,6 @@ __all__ = [
     "Field",
     "BASE",
     "KINDS",
-    "BUILTIN_EXPERIMENTS",
     "schema_for",
     "kind_of",
     "sections",
@@ -95,8 +94,6 @@ __all__ = [
     "schema_table",
 ]
 
-#: The built-in experiments: one per kind (``jaxplat/app/experiments/KIND.toml``).
-BUILTIN_EXPERIMENTS = KINDS
 
 
 def schema_for(kind: str) -> dict[str, Field]:
@@ -257,7 +254,7 @@ def load_config(name_or_path) -> dict:
     spec = str(name_or_path)
     path = Path(spec)
     stem = path.stem if path.suffix in (".toml", ".json") else path.name
-    if not path.is_file() and path.parent == Path(".") and path.suffix == "" and stem in BUILTIN_EXPERIMENTS:
+    if not path.is_file() and path.parent == Path(".") and path.suffix == "" and stem in KINDS:
         source = f"{stem}.toml"
         cfg = parse_config(_builtin_text(stem), source)
     else:
@@ -297,9 +294,9 @@ def _read_config_file(path: Path, spec: str) -> bytes:
     try:
         st = path.stat()
     except FileNotFoundError:
-        builtins = ", ".join(BUILTIN_EXPERIMENTS)
+        builtins = ", ".join(KINDS)
         hint = (f"; the built-in experiment is named {path.stem!r}, without {path.suffix}"
-                if path.stem in BUILTIN_EXPERIMENTS else "")
+                if path.stem in KINDS else "")
         raise ConfigError(f"{spec}: no such file (and not a built-in experiment: {builtins}){hint}") from None
     except OSError as e:
         raise ConfigError(f"{spec}: cannot read: {e.strerror or e}") from None
