@@ -503,9 +503,10 @@ def test_any_json_as_design_json_is_a_design_or_one_config_error(tmp_path, value
 
 
 # =========================================================================== 5. silent acceptances
+@pytest.mark.slow  # builds the paper problem (about 40 s under load on the 2-core machine) before the check
 def test_montecarlo_time_simulation_length_is_checked_before_the_work(capsys, tmp_path):
     rc, err = _run(capsys, "run", "montecarlo", "--out", str(tmp_path / "mc"), "-q", "--set", "montecarlo.plant=design",
-                   "--set", "montecarlo.sim_seconds=600", "--set", "controller.samples_per_period=1e4")
+                   "--set", "montecarlo.sim_seconds=600")  # 600 s at the paper's tau = 0.127 ms: 4.7e6 samples
     line = _one_line(err)
     assert rc == 2 and "montecarlo.sim_seconds" in line and "output samples" in line, line
 
