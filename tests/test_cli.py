@@ -181,3 +181,14 @@ def test_help_and_version(capsys):
     assert main(["--version"]) == 0
     assert "jaxplat" in capsys.readouterr().out
     assert main(["--help"]) == 0
+
+
+def test_modal_compares_with_table_3_only_for_the_paper_design(capsys):
+    rc, out, _ = _run(capsys, "modal", "--n-modes", "3")
+    assert rc == 0 and "paper: Table 3" in out and "rel. err." in out
+    rc, out, _ = _run(capsys, "modal", "--n-modes", "3", "--set", "design.piezo.thickness=0.0012")
+    assert rc == 0 and "Table 3" in out and "no comparison" in out and "ANSYS" not in out and "rel. err." not in out
+    rows = [ln.split() for ln in out.splitlines() if ln.strip()[:1].isdigit()]
+    assert [r[0] for r in rows] == ["1", "2", "3"] and float(rows[0][2]) > 40.0
+    rc, out, _ = _run(capsys, "modal", "--json", "--n-modes", "2", "--set", "design.piezo.thickness=0.0012")
+    assert rc == 0 and json.loads(out)["paper_design"] is False

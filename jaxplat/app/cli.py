@@ -172,8 +172,17 @@ def cmd_modal(args) -> int:
             "n_sub": int(design.n_sub),
             "paper_ansys_hz": list(PAPER_TABLE3_ANSYS),
             "paper_equation_hz": list(PAPER_TABLE3_EQUATION),
+            "paper_design": _is_paper_design(design),
         }
         print(json.dumps(out, allow_nan=False))
+        return 0
+    if not _is_paper_design(design):  # Table 3 describes the paper's platform only
+        print(f"Modal analysis: {m.cmap.n_dof} DOF (n_sub = {design.n_sub}); your design (not the paper's: "
+              "no comparison with its Table 3)")
+        print(f"{'mode':>4}  {'kind':<10}  {'f (Hz)':>12}")
+        print("-" * 30)
+        for i in range(n):
+            print(f"{i + 1:>4}  {kinds[i]:<10}  {f[i]:>12.4f}")
         return 0
     print(f"Modal analysis: {m.cmap.n_dof} DOF (n_sub = {design.n_sub}); paper: Table 3")
     head = f"{'mode':>4}  {'kind':<10}  {'paper kind':<10}  {'ANSYS':>8}  {'paper eq.':>9}  {'jaxplat':>10}  {'rel. err.':>10}"
@@ -188,6 +197,19 @@ def cmd_modal(args) -> int:
         else:
             print(f"{i + 1:>4}  {kinds[i]:<10}  {'':<10}  {'':>8}  {'':>9}  {f[i]:>10.4f}  {'':>10}")
     return 0
+
+
+def _is_paper_design(design) -> bool:
+    """Whether ``design`` is the paper's (every leaf and static field as ``paper_design``)."""
+    import jax
+    import numpy as np
+
+    from ..design import paper_design
+
+    ref = paper_design(design.n_sub, beam_theory=design.beam_theory)
+    a, ta = jax.tree_util.tree_flatten(design)
+    b, tb = jax.tree_util.tree_flatten(ref)
+    return ta == tb and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(a, b, strict=True))
 
 
 def cmd_export(args) -> int:
