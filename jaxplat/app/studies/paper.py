@@ -225,8 +225,12 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
             design_model=assess(fs_des, comp, op_d, v_lim_),
             evaluation_plant=assess(fs_eval, delay_compensator(comp, REALISTIC["delay_steps"]), op_e, v_lim_))
     summary["realistic"] = realistic
-    log.info("realistic plant: paper POF stable %s (rho %.4g)", realistic["paper_weights"]["evaluation_plant"]
-             ["stable"], realistic["paper_weights"]["evaluation_plant"]["spectral_radius"])
+    pw = realistic["paper_weights"]["evaluation_plant"]
+    if pw["stable"]:
+        log.info("realistic plant: paper POF stable (rho %.4g)", pw["spectral_radius"])
+    else:  # what would be built does not work: a warning, not an info line
+        log.warning("realistic plant (every mode, delay, AA filter): the paper POF is UNSTABLE (spectral radius "
+                    "%.4g); its design-model attenuation does not describe the built platform", pw["spectral_radius"])
     io.save_npz(out / "controller.npz", K=np.asarray(K), tau=np.asarray(prob.tau),
                 K_voltage_limited=np.asarray(res_v.K), K_spillover_aware=np.asarray(res_s.K),
                 **{k: v for k, v in controller_arrays(pof_compensator(K, prob.tau)).items() if k != "tau"})
