@@ -250,7 +250,7 @@ def test_montecarlo_from_refuses_bad_directories(tmp_path):
         load_run_controller(tmp_path)
     # a controllers run whose controller.npz is not an npz
     (tmp_path / "config.json").write_text(json.dumps({"experiment": {"kind": "controllers"}}))
-    with pytest.raises(cfgmod.ConfigError, match="unreadable"):
+    with pytest.raises(cfgmod.ConfigError, match="controller.npz: not a readable .npz file"):
         load_run_controller(tmp_path)
     # a robust run without its optimised design
     (tmp_path / "config.json").write_text(json.dumps({"experiment": {"kind": "robust"}}))
