@@ -73,7 +73,7 @@ class XlaRuntimeError(ValueError):
 
 
 #: The signals that end a run (:mod:`jaxplat.app.interrupts`), with what ``run.json`` records.
-SIGNALS = {signal.SIGINT: "SIGINT (Ctrl-C)", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
+SIGNALS = {signal.SIGINT: "SIGINT (Ctrl-C)", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP", signal.SIGQUIT: "SIGQUIT"}
 
 
 def signal_reason(signum: int) -> str:
@@ -95,7 +95,7 @@ class Interrupted(BaseException):
 
     @property
     def exit_status(self) -> int:
-        """``128 + signal``: 130 (SIGINT), 143 (SIGTERM), 129 (SIGHUP)."""
+        """``128 + signal``: 130 (SIGINT), 143 (SIGTERM), 129 (SIGHUP), 131 (SIGQUIT)."""
         return 128 + self.signum
 
     @property

@@ -215,7 +215,7 @@ def test_built_in_experiments_are_package_data():
 
     text = (ROOT / "pyproject.toml").read_text()
     data = tomllib.loads(text)
-    assert data["project"]["scripts"]["jaxplat"] == "jaxplat.app.cli:main"
+    assert data["project"]["scripts"]["jaxplat"] == "jaxplat.__main__:main"  # signals handled before JAX loads
     assert data["tool"]["setuptools"]["package-data"] == {"jaxplat.app": ["experiments/*.toml"]}
     assert sorted(p.stem for p in (PKG / "app" / "experiments").glob("*.toml")) == sorted(
         ("paper", "optimize", "montecarlo", "rwa", "controllers", "robust"))

@@ -14,9 +14,14 @@ Every user error (bad configuration or design: :class:`~jaxplat.errors.ConfigErr
 :class:`~jaxplat.errors.DesignError`; a file that cannot be read or written) prints
 one line ``jaxplat: error: ...`` on stderr and exits with status 2.  Anything else is
 an internal error: one line ``jaxplat: internal error: ...`` and status 1
-(``--debug`` prints the traceback).  SIGINT, SIGTERM and SIGHUP end a command with
-status 130, 143 and 129; ``jaxplat run`` first records the run as ``interrupted`` in
-``run.json`` (:mod:`jaxplat.app.interrupts`, :mod:`jaxplat.app.rundir`).  ``-q/--quiet``
+(``--debug`` prints the traceback).  SIGINT, SIGTERM, SIGHUP and SIGQUIT end a command
+with status 130, 143, 129 and 131; ``jaxplat run`` first records the run as ``interrupted``
+in ``run.json`` (:mod:`jaxplat.app.interrupts`, :mod:`jaxplat.app.rundir`).  The console
+script (:mod:`jaxplat.__main__`) handles them from its first instruction, before this module
+is imported.  An environment in which JAX cannot start (``JAX_PLATFORMS``, ``XLA_FLAGS``)
+is one line and status 2 before the command computes anything, and the processes of a
+multi-process run check that they run the same command and configuration before they
+compute (:func:`jaxplat.runtime.distributed.agree`).  ``-q/--quiet``
 silences progress messages, ``-v/--verbose`` enables debug logging (logger ``"jaxplat"``).  The command line runs
 in float64 (``jax_enable_x64`` is switched on in :func:`main`; the library itself
 never does) and ends a batched run that hangs (:func:`jaxplat.runtime.exit_on_hang`).
@@ -278,6 +283,8 @@ def cmd_run(args) -> int:
     if given and kind != "montecarlo":
         raise ConfigError(f"{', '.join(given)}: only for montecarlo experiments (this one is {kind!r})")
     runner = study_runner(kind)
+    if group is not None:
+        _same_run_on_every_process(cfg, kind)
     if group is not None and group.process_id != 0:
         return _run_as_helper(runner, cfg, args, group)
     _use_agg()
@@ -397,13 +404,34 @@ def _join_processes(args):
     where = f"--coordinator {group.coordinator}: " if group is not None else "--local-devices: "
     local = None if opts["local_devices"] is None else int(opts["local_devices"])
     timeout_s = None if group is None else group.timeout_s
+    from ..runtime import xla as xla_runtime
+
+    def join():
+        distributed.join(group, local_devices=local)
+        xla_runtime.start_backend()  # every process starts it (XLA_FLAGS, JAX_PLATFORMS: one line)
+
     try:
-        interrupts.bounded_call(lambda: distributed.join(group, local_devices=local), timeout_s,
-                                f"{where}could not join the run: not every process joined within --join-timeout "
-                                f"{timeout_s} s")
+        interrupts.bounded_call(join, timeout_s, f"{where}could not join the run: not every process joined within "
+                                                 f"--join-timeout {timeout_s} s")
+    except UserError:
+        raise
     except Exception as e:  # coordinator unreachable, JAX already started
         raise UserError(f"{where}could not join the run: {type(e).__name__}: {_one_line(e)}") from e
     return group, given
+
+
+def _same_run_on_every_process(cfg, kind) -> None:
+    """Every process of a multi-process run has the same command, configuration (but
+    ``[output]`` and ``montecarlo.sim_samples``, process 0's alone) and versions
+    (:func:`jaxplat.runtime.distributed.agree`): else one line naming what differs and
+    status 2, on every process, before any sample is computed."""
+    from ..runtime import distributed
+
+    resolved = resolved_config(cfg)
+    resolved.pop("output", None)
+    resolved.get("montecarlo", {}).pop("sim_samples", None)
+    versions = {k: v for k, v in run_metadata()["packages"].items() if k in ("jaxplat", "jax", "jaxlib")}
+    distributed.agree({"command": f"jaxplat run {kind}", "versions": versions, **resolved})
 
 
 def _run_as_helper(runner, cfg, args, group) -> int:
@@ -504,7 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: What :func:`main` says on stderr when a signal ended the command.
-_SIGNAL_LINES = {"SIGINT (Ctrl-C)": "interrupted", "SIGTERM": "terminated (SIGTERM)", "SIGHUP": "hung up (SIGHUP)"}
+_SIGNAL_LINES = interrupts.LINES
 
 
 def main(argv=None) -> int:
@@ -526,7 +554,7 @@ def main(argv=None) -> int:
         except (Interrupted, KeyboardInterrupt) as e:  # a signal while an error was being reported
             interrupts.acknowledge()
             code = _interrupted(e)
-        if argv is None and interrupts.received() is not None and code in (129, 130, 143):
+        if argv is None and interrupts.received() is not None and code - 128 in interrupts.SIGNALS:
             for stream in (sys.stdout, sys.stderr):
                 try:
                     stream.flush()
@@ -598,6 +626,8 @@ def _main(args, owns_process: bool = False) -> int:
     from ..runtime.process import exit_on_hang
 
     try:
+        if not any(getattr(args, k, None) is not None for k in _PROCESS_OPTIONS):
+            xla_runtime.start_backend()  # JAX_PLATFORMS, XLA_FLAGS: one line (a run that joins starts it there)
         with exit_on_hang():
             return int(args.func(args) or 0)
     except BaseException as e:

@@ -1,10 +1,18 @@
-"""SIGINT, SIGTERM and SIGHUP end a command-line run cleanly (entered by the CLI only).
+"""SIGINT, SIGTERM, SIGHUP and SIGQUIT end a command-line run cleanly (entered by the CLI only).
 
-Inside :func:`signals_end_the_run` each of the three signals raises
-:class:`Interrupted` in the main thread, so that ``jaxplat run`` can record the run as
-``interrupted`` in ``run.json`` and exit with ``128 + signal`` (130, 143, 129).  A
-signal that the process inherited as *ignored* (``nohup`` ignores SIGHUP, a background
-job of a non-interactive shell ignores SIGINT) stays ignored.
+Two stages, both for the console script and ``python -m jaxplat`` (:mod:`jaxplat.__main__`):
+
+* From the entry point's first instruction, before the command line imports JAX (about
+  2 s), :func:`exit_on_signals` makes each signal end the process at once: one line
+  (:data:`LINES`) and exit status ``128 + signal``.  Nothing has been written then, and an
+  exception raised inside those imports would end in a C++ ``terminate``, a
+  ``KeyboardInterrupt`` traceback, or be dropped by a callback (exit 0).
+* Inside :func:`signals_end_the_run` each signal raises :class:`Interrupted` in the main
+  thread, so that ``jaxplat run`` can record the run as ``interrupted`` in ``run.json`` and
+  exit with ``128 + signal`` (130, 143, 129, 131).
+
+A signal that the process inherited as *ignored* (``nohup`` ignores SIGHUP, a background
+job of a non-interactive shell ignores SIGINT) stays ignored in both stages.
 
 * A signal is raised until the CLI acknowledges its :class:`Interrupted`
   (:func:`acknowledge`); later ones are recorded and ignored (a second Ctrl-C cannot
@@ -39,9 +47,52 @@ from ..errors import (  # re-exported: the signals that end a run, their excepti
 )
 from ..errors import signal_reason as reason
 
-__all__ = ["Interrupted", "signals_end_the_run", "deferred", "check", "acknowledge", "unacknowledged", "received",
-           "bounded_call", "say", "SIGNALS", "REDELIVER_S", "reason"]
+__all__ = ["Interrupted", "signals_end_the_run", "exit_on_signals", "deferred", "check", "acknowledge",
+           "unacknowledged", "received", "bounded_call", "say", "line", "SIGNALS", "LINES", "REDELIVER_S", "reason"]
 
+
+
+#: What the command line says after ``jaxplat: `` when a signal ended a command, by :func:`reason`.
+LINES = {"SIGINT (Ctrl-C)": "interrupted", "SIGTERM": "terminated (SIGTERM)", "SIGHUP": "hung up (SIGHUP)",
+         "SIGQUIT": "quit (SIGQUIT)"}
+
+
+def line(signum: int) -> str:
+    """The one line on stderr for a command that signal ``signum`` ended (with its newline)."""
+    why = reason(signum)
+    return f"jaxplat: {LINES.get(why, why)}\n"
+
+
+def _exit_now(signum, frame):  # noqa: ARG001 - signal API
+    """End the process: one line, status ``128 + signum``, no interpreter teardown (nothing to save)."""
+    try:
+        sys.stdout.flush()
+    except BaseException:  # noqa: BLE001 - a closed pipe, or a write that the signal interrupted
+        pass
+    try:
+        os.write(2, line(signum).encode())
+    except OSError:
+        pass
+    os._exit(128 + signum)
+
+
+def exit_on_signals() -> None:
+    """Make each signal of :data:`SIGNALS` end the process at once: one line and ``128 + signal``.
+
+    For the console script's entry point only (:func:`jaxplat.__main__.main`), as its first
+    instruction: it stays for the life of the process, outside :func:`signals_end_the_run`
+    (before it, while the command line is imported, and after it, in the interpreter's
+    teardown).  A signal inherited as ignored stays ignored.  Does nothing outside the main
+    thread.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in SIGNALS:
+        try:
+            if signal.getsignal(sig) is not signal.SIG_IGN:
+                signal.signal(sig, _exit_now)
+        except (ValueError, OSError):  # pragma: no cover - not the main interpreter
+            continue
 
 
 #: Seconds after which a signal whose :class:`Interrupted` has not reached the CLI is raised again.
@@ -146,7 +197,7 @@ def _unraisable_hook(previous):
 
 @contextlib.contextmanager
 def signals_end_the_run():
-    """Install the handlers of :data:`SIGNALS` for the block; restore the previous ones after.
+    """Install the raising handlers of :data:`SIGNALS` for the block; restore the previous ones after.
 
     A watcher thread raises again a signal whose :class:`Interrupted` was lost
     (:func:`_redeliver`).  Does nothing outside the main thread (``signal.signal`` works

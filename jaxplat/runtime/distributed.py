@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
+import json
 import re
 import socket
 import threading
 
 from ..errors import ConfigError
 
-__all__ = ["ProcessGroup", "process_group", "check_coordinator", "join", "same_on_every_process", "is_writer"]
+__all__ = ["ProcessGroup", "process_group", "check_coordinator", "join", "agree", "same_on_every_process",
+           "is_writer"]
 
 #: Most CPU devices of one process, per CPU core of the machine (``--local-devices``): more
 #: only multiply XLA's threads and programs (512 devices on 2 cores: 13 s for one pmap).
@@ -224,6 +226,92 @@ def join(group: ProcessGroup | None, local_devices: int | None = None) -> None:
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator_address=group.coordinator, num_processes=group.num_processes,
                                process_id=group.process_id, initialization_timeout=group.timeout_s)
+
+
+#: Most differing keys that :func:`agree`'s message names.
+AGREE_NAMES = 3
+
+
+def _flat(record: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in record.items():
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+_MISSING = object()
+
+
+def _canonical(value) -> str:
+    return "\0missing" if value is _MISSING else json.dumps(value, sort_keys=True, default=str)
+
+
+def _short(value) -> str:
+    text = "not given" if value is _MISSING else _canonical(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _differences(records: list) -> str:
+    """The keys (at most :data:`AGREE_NAMES`) whose values differ between the processes, with
+    process 0's value and that of the first process that differs from it."""
+    flats = [_flat(r) for r in records]
+    parts = []
+    for k in sorted(set().union(*flats)):
+        values = [f.get(k, _MISSING) for f in flats]
+        canon = [_canonical(v) for v in values]
+        if len(set(canon)) > 1:
+            i = next(i for i, c in enumerate(canon) if c != canon[0])
+            parts.append(f"{k} is {_short(values[0])} on process 0 but {_short(values[i])} on process {i}")
+    more = f" (and {len(parts) - AGREE_NAMES} more)" if len(parts) > AGREE_NAMES else ""
+    return "; ".join(parts[:AGREE_NAMES]) + more
+
+
+def agree(record: dict) -> None:
+    """Check that every process of the run has the same ``record`` before it computes.
+
+    ``record`` is a JSON-able dict (the command and its resolved configuration); each
+    process contributes the SHA-256 of its canonical JSON (``process_allgather``), so every
+    process reaches the same verdict.  On a mismatch the records themselves are gathered so
+    that the error can name what differs.  Also checks that every process has the same
+    number of devices (the collectives need it).  Nothing in a one-process run.
+
+    Raises:
+        ConfigError: one line naming the first keys that differ (dotted, nested dicts
+            flattened) and their values on process 0 and another process; raised on every
+            process.
+    """
+    import jax
+
+    if jax.process_count() == 1:
+        return
+    import hashlib
+
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    per_process = {}
+    for d in jax.devices():
+        per_process[d.process_index] = per_process.get(d.process_index, 0) + 1
+    if len(set(per_process.values())) > 1:
+        counts = ", ".join(f"process {i} has {n}" for i, n in sorted(per_process.items()))
+        raise ConfigError(f"the processes of this run have different numbers of devices ({counts}; "
+                          "--local-devices): every process needs the same number")
+    raw = json.dumps(record, sort_keys=True, allow_nan=True, default=str).encode()
+    digest = np.frombuffer(hashlib.sha256(raw).digest(), dtype=np.uint8)
+    digests = np.asarray(multihost_utils.process_allgather(digest))
+    if (digests == digests[0]).all():
+        return
+    lengths = np.asarray(multihost_utils.process_allgather(np.int32(len(raw)))).reshape(-1)
+    buf = np.zeros(int(lengths.max()), dtype=np.uint8)
+    buf[:len(raw)] = np.frombuffer(raw, dtype=np.uint8)
+    texts = np.asarray(multihost_utils.process_allgather(buf))
+    records = [json.loads(bytes(texts[i, :int(n)]).decode()) for i, n in enumerate(lengths)]
+    what = _differences(records) or "their records differ"
+    raise ConfigError(f"the processes of this run differ: {what} (every process needs the same command, "
+                      "configuration and versions)")
 
 
 def same_on_every_process(tree):

@@ -37,12 +37,12 @@ import dataclasses
 import os
 import warnings
 
-from ..errors import XlaRuntimeError
+from ..errors import UserError, XlaRuntimeError
 from .process import blas_thread_counts
 
 __all__ = ["configure", "intra_op_threads", "deadlock_possible", "RuntimeStatus", "XlaRuntimeError", "POOL_ENV",
            "POOL_THREAD_NAME", "FAN_OUT_JAXLIB", "cpu_cores", "cpu_device_count", "FORCE_DEVICES_FLAG",
-           "runtime_record"]
+           "runtime_record", "check_environment", "start_backend"]
 
 #: Environment variable XLA's CPU client reads for its thread-pool size (before ``NPROC``).
 POOL_ENV = "PJRT_NPROC"
@@ -264,3 +264,46 @@ def runtime_record() -> dict:
     return dict(devices=len(jax.devices()), local_devices=len(jax.local_devices()), processes=jax.process_count(),
                 platform=jax.default_backend(), cpu_cores=cpu_cores(), xla_pool_threads=intra_op_threads(),
                 pjrt_nproc=os.environ.get(POOL_ENV), openblas_threads=blas_thread_counts())
+
+
+def check_environment() -> None:
+    """Refuse, before JAX's backend starts, an ``XLA_FLAGS`` CPU device count that XLA cannot
+    use (:data:`FORCE_DEVICES_FLAG` not a positive integer: XLA fails with an internal error or
+    aborts).  Starts nothing.
+
+    Raises:
+        UserError: one line naming the variable and the value.
+    """
+    for flag in os.environ.get("XLA_FLAGS", "").split():
+        if flag.startswith(FORCE_DEVICES_FLAG + "="):
+            value = flag.split("=", 1)[1]
+            try:
+                ok = int(value) >= 1
+            except ValueError:
+                ok = False
+            if not ok:
+                raise UserError(f"XLA_FLAGS {flag}: the CPU device count must be a positive integer")
+
+
+def start_backend() -> None:
+    """Start JAX's backend now, so that an environment in which it cannot start is one clear line.
+
+    Call it where the backend may start (after :func:`configure` and, in a multi-process
+    run, after :func:`jaxplat.runtime.distributed.join`).  ``JAX_PLATFORMS=cuda`` on a machine
+    without a GPU fails inside JAX with a bare ``AssertionError``, an unknown platform with a
+    ``RuntimeError``: both become a :class:`~jaxplat.errors.UserError` naming
+    ``JAX_PLATFORMS`` (and ``XLA_FLAGS`` when set).
+
+    Raises:
+        UserError: the backend cannot start (or :func:`check_environment` refuses ``XLA_FLAGS``).
+    """
+    check_environment()
+    import jax
+
+    try:
+        jax.devices()
+    except Exception as e:  # AssertionError (a platform without devices), RuntimeError (unknown, failing)
+        env = [f"{k}={os.environ[k]!r}" for k in ("JAX_PLATFORMS", "XLA_FLAGS") if os.environ.get(k)]
+        why = " ".join(str(e).split()) or "no device of that platform here"
+        raise UserError(f"JAX cannot start its backend{' with ' + ', '.join(env) if env else ''}: {why} "
+                        "(JAX_PLATFORMS=cpu runs on the CPU)") from None
