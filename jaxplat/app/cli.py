@@ -16,12 +16,8 @@ one line ``jaxplat: error: ...`` on stderr and exits with status 2.  Anything el
 an internal error: one line ``jaxplat: internal error: ...`` and status 1
 (``--debug`` prints the traceback).  SIGINT, SIGTERM, SIGHUP and SIGQUIT end a command
 with status 130, 143, 129 and 131; ``jaxplat run`` first records the run as ``interrupted``
-in ``run.json`` (:mod:`jaxplat.app.interrupts`, :mod:`jaxplat.app.rundir`).  The console
-script (:mod:`jaxplat.__main__`) handles them from its first instruction, before this module
-is imported.  An environment in which JAX cannot start (``JAX_PLATFORMS``, ``XLA_FLAGS``)
-is one line and status 2 before the command computes anything, and the processes of a
-multi-process run check that they run the same command and configuration before they
-compute (:func:`jaxplat.runtime.distributed.agree`).  ``-q/--quiet``
+in ``run.json`` (:mod:`jaxplat.app.interrupts`, :mod:`jaxplat.app.rundir`), from the
+console script's first instruction (:mod:`jaxplat.__main__`).  ``-q/--quiet``
 silences progress messages, ``-v/--verbose`` enables debug logging (logger ``"jaxplat"``).  The command line runs
 in float64 (``jax_enable_x64`` is switched on in :func:`main`; the library itself
 never does) and ends a batched run that hangs (:func:`jaxplat.runtime.exit_on_hang`).
@@ -269,22 +265,29 @@ def cmd_config(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from ..runtime import distributed
     from .studies import runner as study_runner
 
     group, given = _join_processes(args)  # before loading the configuration: validating it starts JAX
-    cfg = load_config(args.experiment)
-    overrides = list(args.set or [])
-    if getattr(args, "samples", None) is not None:
-        overrides.append(f"montecarlo.samples={args.samples}")
-    if getattr(args, "from_run", None) is not None:  # a JSON string is a TOML basic string
-        overrides.append("montecarlo.from_run=" + json.dumps(str(args.from_run)))
-    cfg = apply_overrides(cfg, overrides)
-    kind = get(cfg, "experiment.kind")
-    if given and kind != "montecarlo":
-        raise ConfigError(f"{', '.join(given)}: only for montecarlo experiments (this one is {kind!r})")
-    runner = study_runner(kind)
-    if group is not None:
-        _same_run_on_every_process(cfg, kind)
+    try:
+        cfg = load_config(args.experiment)
+        overrides = list(args.set or [])
+        if getattr(args, "samples", None) is not None:
+            overrides.append(f"montecarlo.samples={args.samples}")
+        if getattr(args, "from_run", None) is not None:  # a JSON string is a TOML basic string
+            overrides.append("montecarlo.from_run=" + json.dumps(str(args.from_run)))
+        cfg = apply_overrides(cfg, overrides)
+        kind = get(cfg, "experiment.kind")
+        if given and kind != "montecarlo":
+            raise ConfigError(f"{', '.join(given)}: only for montecarlo experiments (this one is {kind!r})")
+        runner = study_runner(kind)
+        record = {"command": f"jaxplat run {kind}", **resolved_config(cfg)} if group is not None else None
+    except Exception as e:
+        if group is not None:  # the other processes are told, and end with one line naming this error
+            distributed.agree({}, failed=_one_line(e))
+        raise
+    if group is not None:  # every process runs the same (process 0 alone writes [output] and simulates)
+        distributed.agree(record, ignore=("output.", "montecarlo.sim_samples"))
     if group is not None and group.process_id != 0:
         return _run_as_helper(runner, cfg, args, group)
     _use_agg()
@@ -404,34 +407,17 @@ def _join_processes(args):
     where = f"--coordinator {group.coordinator}: " if group is not None else "--local-devices: "
     local = None if opts["local_devices"] is None else int(opts["local_devices"])
     timeout_s = None if group is None else group.timeout_s
-    from ..runtime import xla as xla_runtime
-
-    def join():
-        distributed.join(group, local_devices=local)
-        xla_runtime.start_backend()  # every process starts it (XLA_FLAGS, JAX_PLATFORMS: one line)
+    from ..runtime.xla import start_backend  # after the join (XLA_FLAGS, JAX_PLATFORMS: one line)
 
     try:
-        interrupts.bounded_call(join, timeout_s, f"{where}could not join the run: not every process joined within "
-                                                 f"--join-timeout {timeout_s} s")
+        interrupts.bounded_call(lambda: (distributed.join(group, local_devices=local), start_backend()), timeout_s,
+                                f"{where}could not join the run: not every process joined within --join-timeout "
+                                f"{timeout_s} s")
     except UserError:
         raise
     except Exception as e:  # coordinator unreachable, JAX already started
         raise UserError(f"{where}could not join the run: {type(e).__name__}: {_one_line(e)}") from e
     return group, given
-
-
-def _same_run_on_every_process(cfg, kind) -> None:
-    """Every process of a multi-process run has the same command, configuration (but
-    ``[output]`` and ``montecarlo.sim_samples``, process 0's alone) and versions
-    (:func:`jaxplat.runtime.distributed.agree`): else one line naming what differs and
-    status 2, on every process, before any sample is computed."""
-    from ..runtime import distributed
-
-    resolved = resolved_config(cfg)
-    resolved.pop("output", None)
-    resolved.get("montecarlo", {}).pop("sim_samples", None)
-    versions = {k: v for k, v in run_metadata()["packages"].items() if k in ("jaxplat", "jax", "jaxlib")}
-    distributed.agree({"command": f"jaxplat run {kind}", "versions": versions, **resolved})
 
 
 def _run_as_helper(runner, cfg, args, group) -> int:

@@ -230,6 +230,7 @@ def join(group: ProcessGroup | None, local_devices: int | None = None) -> None:
 
 #: Most differing keys that :func:`agree`'s message names.
 AGREE_NAMES = 3
+_FAILED = "\0failed"  # the record of a process that cannot run (not a dotted key)
 
 
 def _flat(record: dict, prefix: str = "") -> dict:
@@ -265,23 +266,42 @@ def _differences(records: list) -> str:
         if len(set(canon)) > 1:
             i = next(i for i, c in enumerate(canon) if c != canon[0])
             parts.append(f"{k} is {_short(values[0])} on process 0 but {_short(values[i])} on process {i}")
-    more = f" (and {len(parts) - AGREE_NAMES} more)" if len(parts) > AGREE_NAMES else ""
+    n = len(parts) - AGREE_NAMES
+    more = f", and {n} more key{'s' if n > 1 else ''}" if n > 0 else ""
     return "; ".join(parts[:AGREE_NAMES]) + more
 
 
-def agree(record: dict) -> None:
+def _gather(what):
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    try:
+        return np.asarray(multihost_utils.process_allgather(what))
+    except Exception as e:  # a process that ended before the comparison: Gloo times out
+        raise ConfigError("a process of this run ended before the processes compared their configurations (its "
+                          f"own error line says why): {type(e).__name__}: {' '.join(str(e).split())[:160]}") from None
+
+
+def agree(record: dict, ignore=(), failed: str | None = None) -> None:
     """Check that every process of the run has the same ``record`` before it computes.
 
-    ``record`` is a JSON-able dict (the command and its resolved configuration); each
-    process contributes the SHA-256 of its canonical JSON (``process_allgather``), so every
-    process reaches the same verdict.  On a mismatch the records themselves are gathered so
-    that the error can name what differs.  Also checks that every process has the same
-    number of devices (the collectives need it).  Nothing in a one-process run.
+    ``record`` is a JSON-able dict (the command and its resolved configuration), to which
+    the versions of jaxplat, jax and jaxlib are added (``versions.jax``, ...); its keys are
+    flattened to dotted names, and those starting with a prefix in ``ignore`` are left out
+    (settings that may differ between the processes).  Each process contributes the SHA-256
+    of the canonical JSON (``process_allgather``), so every process reaches the same verdict;
+    on a mismatch the records themselves are gathered so that the error can name what
+    differs.  Also checks that every process has the same number of devices (the collectives
+    need it).  Nothing in a one-process run.
+
+    A process that cannot run (its configuration does not load) calls it with ``failed``,
+    its one-line error, instead of a record: the others raise, naming that process and its
+    error, and this call returns (the caller raises its own error).
 
     Raises:
-        ConfigError: one line naming the first keys that differ (dotted, nested dicts
-            flattened) and their values on process 0 and another process; raised on every
-            process.
+        ConfigError: on every process but those that ``failed``: one line naming the first
+            keys that differ (and their values on process 0 and on another process), the
+            error of a process that failed, or a process that ended before the comparison.
     """
     import jax
 
@@ -290,28 +310,44 @@ def agree(record: dict) -> None:
     import hashlib
 
     import numpy as np
-    from jax.experimental import multihost_utils
 
     per_process = {}
     for d in jax.devices():
         per_process[d.process_index] = per_process.get(d.process_index, 0) + 1
     if len(set(per_process.values())) > 1:
+        if failed is not None:
+            return
         counts = ", ".join(f"process {i} has {n}" for i, n in sorted(per_process.items()))
         raise ConfigError(f"the processes of this run have different numbers of devices ({counts}; "
                           "--local-devices): every process needs the same number")
-    raw = json.dumps(record, sort_keys=True, allow_nan=True, default=str).encode()
-    digest = np.frombuffer(hashlib.sha256(raw).digest(), dtype=np.uint8)
-    digests = np.asarray(multihost_utils.process_allgather(digest))
+    from importlib import metadata
+
+    versions = {}
+    for name in ("jaxplat", "jax", "jaxlib"):
+        try:
+            versions[f"versions.{name}"] = metadata.version(name)
+        except metadata.PackageNotFoundError:  # pragma: no cover - a source tree without install
+            versions[f"versions.{name}"] = None
+    flat = {k: v for k, v in {**_flat(record), **versions}.items() if not k.startswith(tuple(ignore))}
+    if failed is not None:
+        flat = {_FAILED: str(failed)}
+    raw = json.dumps(flat, sort_keys=True, allow_nan=True, default=str).encode()
+    digests = _gather(np.frombuffer(hashlib.sha256(raw).digest(), dtype=np.uint8))
     if (digests == digests[0]).all():
-        return
-    lengths = np.asarray(multihost_utils.process_allgather(np.int32(len(raw)))).reshape(-1)
+        return  # the same everywhere (if it is a failure, each process raises its own error)
+    lengths = _gather(np.int32(len(raw))).reshape(-1)
     buf = np.zeros(int(lengths.max()), dtype=np.uint8)
     buf[:len(raw)] = np.frombuffer(raw, dtype=np.uint8)
-    texts = np.asarray(multihost_utils.process_allgather(buf))
+    texts = _gather(buf)
+    if failed is not None:
+        return
     records = [json.loads(bytes(texts[i, :int(n)]).decode()) for i, n in enumerate(lengths)]
+    for i, r in enumerate(records):
+        if _FAILED in r:
+            raise ConfigError(f"process {i} of this run cannot run it: {r[_FAILED]}")
     what = _differences(records) or "their records differ"
-    raise ConfigError(f"the processes of this run differ: {what} (every process needs the same command, "
-                      "configuration and versions)")
+    raise ConfigError(f"the processes of this run differ: {what}; every process needs the same command, "
+                      "configuration and versions")
 
 
 def same_on_every_process(tree):
