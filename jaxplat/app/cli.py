@@ -407,10 +407,11 @@ def _join_processes(args):
     where = f"--coordinator {group.coordinator}: " if group is not None else "--local-devices: "
     local = None if opts["local_devices"] is None else int(opts["local_devices"])
     timeout_s = None if group is None else group.timeout_s
-    from ..runtime.xla import start_backend  # after the join (XLA_FLAGS, JAX_PLATFORMS: one line)
+    from ..runtime import xla  # XLA_FLAGS checked before the join, the backend started after it
 
     try:
-        interrupts.bounded_call(lambda: (distributed.join(group, local_devices=local), start_backend()), timeout_s,
+        interrupts.bounded_call(lambda: (xla.check_environment(), distributed.join(group, local_devices=local),
+                                         xla.start_backend()), timeout_s,
                                 f"{where}could not join the run: not every process joined within --join-timeout "
                                 f"{timeout_s} s")
     except UserError:
