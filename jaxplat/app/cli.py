@@ -284,7 +284,10 @@ def cmd_run(args) -> int:
         record = {"command": f"jaxplat run {kind}", **resolved_config(cfg)} if group is not None else None
     except Exception as e:
         if group is not None:  # the other processes are told, and end with one line naming this error
-            distributed.agree({}, failed=_one_line(e))
+            try:
+                distributed.agree({}, failed=_one_line(e))
+            except ConfigError:  # they are gone already: this process's own error is the one to say
+                pass
         raise
     if group is not None:  # every process runs the same (process 0 alone writes [output] and simulates)
         distributed.agree(record, ignore=("output.", "montecarlo.sim_samples"))
