@@ -6,7 +6,9 @@ every process (``multihost_utils.process_allgather``).  :func:`join` is the one 
 that starts such a run: it checks the settings (one-line
 :class:`~jaxplat.errors.ConfigError` naming the bad one), selects the CPU collectives
 (``gloo``: cross-process collectives of CPU devices), optionally sets the number of
-local CPU devices, and calls :func:`jax.distributed.initialize`.
+local CPU devices, and calls :func:`jax.distributed.initialize`.  Once joined,
+:func:`agree` checks that every process runs the same command and configuration (one
+line on every process naming what differs, before any sample is computed).
 
 Like :func:`jaxplat.runtime.xla.configure` it is process-wide, so the library never
 calls it itself: entry points (``jaxplat run montecarlo --coordinator ...``) and

@@ -29,6 +29,11 @@ thread per device, so ``run_batched`` runs batched LAPACK calls unbatched
 (``lax.map``, batch 1) there; a ``jit(vmap(...))`` of its own outside ``run_batched``
 is exposed to the deadlock again, which is why ``cpu_devices`` defaults to ``None``
 (one device) and the CLI asks for every core only for the Monte Carlo study.
+
+:func:`check_environment` and :func:`start_backend` turn an environment in which JAX
+cannot start (an ``XLA_FLAGS`` CPU device count that is not a positive integer,
+``JAX_PLATFORMS`` naming a platform without devices here) into one
+:class:`~jaxplat.errors.UserError` line; the CLI calls them before a command computes.
 """
 
 from __future__ import annotations
