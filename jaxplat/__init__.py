@@ -46,8 +46,7 @@ The library never switches float64 on; do it at your entry point::
 from __future__ import annotations
 
 import importlib
-import importlib.abc
-import importlib.util
+import importlib.machinery  # not importlib.abc or .util: "import jaxplat" stays a few ms (jaxplat.__main__)
 import sys
 
 __version__ = "0.1.0"
@@ -140,8 +139,10 @@ def _current_name(fullname: str) -> str | None:
     return ".".join([LEGACY_MODULES[prefix]] + parts[2:])
 
 
-class _LegacyAlias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
-    """Imports a legacy path as the module object of its current path (one object, two names)."""
+class _LegacyAlias:
+    """Imports a legacy path as the module object of its current path (one object, two names):
+    a meta path finder and its loader (the protocol of ``importlib.abc.MetaPathFinder`` and
+    ``Loader``)."""
 
     def find_spec(self, fullname, path=None, target=None):
         if not fullname.startswith("jaxplat."):
@@ -149,7 +150,7 @@ class _LegacyAlias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
         current = _current_name(fullname)
         if current is None:
             return None
-        return importlib.util.spec_from_loader(fullname, self)
+        return importlib.machinery.ModuleSpec(fullname, self)
 
     def create_module(self, spec):
         return importlib.import_module(_current_name(spec.name))

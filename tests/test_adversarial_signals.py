@@ -154,13 +154,13 @@ def test_an_ignored_sighup_stays_ignored_while_importing(tmp_path):
     assert (got, _single_line(err)) == (143, "jaxplat: terminated (SIGTERM)")
 
 
-@pytest.mark.slow  # ~40 s: two signals at each of 10 moments of the first 2.5 s (each start imports JAX)
+@pytest.mark.slow  # ~2 min: two signals at each of 12 moments of the first 7 s (each start imports JAX)
 @pytest.mark.timeout(900)
 def test_a_signal_at_any_moment_of_the_first_seconds_is_one_line(tmp_path):
-    """Ctrl-C and SIGTERM 0 .. 2.5 s after the handlers exist, through the imports, the
+    """Ctrl-C and SIGTERM 0 .. 7 s after the handlers exist, through the imports, the
     configuration and the first computation: always one line and ``128 + signal``."""
     seen = []
-    for i, delay in enumerate([0.0, 0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5]):
+    for i, delay in enumerate([0.0, 0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.5, 5.0, 7.0]):
         for sig, rc, line in ENDING[:2]:
             p = _start(_console_script("run", "paper", "--out", str(tmp_path / f"o{i}{sig.name}"), "-q"))
             t = _when_handled(p)
