@@ -268,8 +268,14 @@ def test_the_mismatch_line_names_the_keys_that_differ():
     assert distributed._differences([{"k": 1}, {"k": 1}]) == ""
 
 
-def test_agree_in_a_one_process_run_compares_nothing():
-    distributed.agree({"anything": object()})  # no collective, nothing serialised
+def test_agree_in_a_one_process_run_compares_nothing(monkeypatch):
+    from jax.experimental import multihost_utils
+
+    def no_collective(*a, **k):
+        raise AssertionError("a collective in a one-process run")
+
+    monkeypatch.setattr(multihost_utils, "process_allgather", no_collective)
+    distributed.agree({"anything": object()})
     distributed.agree({}, failed="not compared in a one-process run")
 
 
