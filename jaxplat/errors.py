@@ -18,7 +18,7 @@ from __future__ import annotations
 import signal
 
 __all__ = ["ConfigError", "DesignError", "SamplingError", "NonFiniteError", "UserError", "LyapunovInputError", "RiccatiInputError",
-           "XlaRuntimeError", "Interrupted", "RunConflict"]
+           "XlaRuntimeError", "Interrupted", "RunConflict", "ProcessLost"]
 
 
 class ConfigError(ValueError):
@@ -58,6 +58,13 @@ class NonFiniteError(ValueError):
 class UserError(Exception):
     """An error that is the user's to fix outside the configuration (an unknown export
     format, a multi-process run that cannot join): reported as one line, exit status 2."""
+
+
+class ProcessLost(UserError):
+    """A process of a multi-process run ended before the others could compare with it
+    (:func:`jaxplat.runtime.distributed.agree`): the run cannot go on.  The CLI leaves without
+    the interpreter's teardown, where JAX's shutdown barrier would wait for the lost process
+    and then abort with a C++ stack."""
 
 
 class LyapunovInputError(ValueError):

@@ -258,6 +258,33 @@ def test_a_process_that_cannot_load_its_configuration_ends_both(tmp_path):
     assert (rc0, rc1) == (2, 2) and l0 == l1 and "process 0 has 1, process 1 has 2" in l0
 
 
+@pytest.mark.slow  # ~45 s: Gloo gives up on the lost process after 30 s
+@pytest.mark.timeout(300)
+def test_a_process_that_ends_after_the_join_ends_the_other_with_one_line(tmp_path):
+    """Process 1 joins and vanishes (``os._exit``): process 0 says so in one line and exits 2,
+    without the C++ abort of JAX's shutdown barrier at exit (measured before: exit -6 after
+    ~100 s, the heartbeat timeout)."""
+    coord = f"127.0.0.1:{_free_port()}"
+    leaver = (f"import os\nfrom jaxplat.runtime import distributed\nimport jax\n"
+              f"distributed.join(distributed.process_group({coord!r}, 2, 1))\nprint(len(jax.devices()), flush=True)\n"
+              "os._exit(0)\n")
+    env = dict(_env())
+    env.pop("XLA_FLAGS", None)
+    p0 = subprocess.Popen(_console_script("run", "montecarlo", "-q", "--out", str(tmp_path / "p0"), "--coordinator",
+                                          coord, "--num-processes", "2", "--process-id", "0", "--samples", "4"),
+                          env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        p1 = subprocess.run([sys.executable, "-c", leaver], env=env, capture_output=True, text=True, timeout=200)
+        assert p1.returncode == 0 and p1.stdout.strip() == "2", p1.stderr[-2000:]
+        _, err = p0.communicate(timeout=200)
+    finally:
+        if p0.poll() is None:
+            p0.kill()
+            p0.wait()
+    assert p0.returncode == 2 and "a process of this run ended before" in _one_line(err)
+    assert not (tmp_path / "p0").exists()
+
+
 def test_the_mismatch_line_names_the_keys_that_differ():
     names = distributed._differences([
         {"montecarlo.samples": 4, "experiment.seed": 0, "a": [1, 2], "b": "x", "c": 1},

@@ -28,6 +28,7 @@ As the console script, ``jaxplat run montecarlo`` gets one CPU device per core
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -36,7 +37,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import ConfigError, DesignError, Interrupted, NonFiniteError, UserError
+from ..errors import ConfigError, DesignError, Interrupted, NonFiniteError, ProcessLost, UserError
 from . import interrupts
 from .config import (
     apply_overrides,
@@ -284,10 +285,8 @@ def cmd_run(args) -> int:
         record = {"command": f"jaxplat run {kind}", **resolved_config(cfg)} if group is not None else None
     except Exception as e:
         if group is not None:  # the other processes are told, and end with one line naming this error
-            try:
+            with contextlib.suppress(ProcessLost):  # (they are gone already: this process's own error stays)
                 distributed.agree({}, failed=_one_line(e))
-            except ConfigError:  # they are gone already: this process's own error is the one to say
-                pass
         raise
     if group is not None:  # every process runs the same (process 0 alone writes [output] and simulates)
         distributed.agree(record, ignore=("output.", "montecarlo.sim_samples"))
@@ -395,7 +394,7 @@ def _join_processes(args):
     Returns ``(group, given)``: the :class:`~jaxplat.runtime.distributed.ProcessGroup` (or None)
     and the process options given.
     """
-    from ..runtime import distributed
+    from ..runtime import distributed, xla  # xla: XLA_FLAGS before the join, the backend after
 
     opts = {k: getattr(args, k, None) for k in _PROCESS_OPTIONS}
     timeout = getattr(args, "join_timeout", None)
@@ -410,8 +409,6 @@ def _join_processes(args):
     where = f"--coordinator {group.coordinator}: " if group is not None else "--local-devices: "
     local = None if opts["local_devices"] is None else int(opts["local_devices"])
     timeout_s = None if group is None else group.timeout_s
-    from ..runtime import xla  # XLA_FLAGS checked before the join, the backend started after it
-
     try:
         interrupts.bounded_call(lambda: (xla.check_environment(), distributed.join(group, local_devices=local),
                                          xla.start_backend()), timeout_s,
@@ -621,7 +618,10 @@ def _main(args, owns_process: bool = False) -> int:
         with exit_on_hang():
             return int(args.func(args) or 0)
     except BaseException as e:
-        return _report(e, args)
+        code = _report(e, args)
+        if owns_process and isinstance(e, ProcessLost):  # (its line is flushed) JAX's shutdown would abort
+            os._exit(code)
+        return code
 
 
 def _report(e: BaseException, args) -> int:

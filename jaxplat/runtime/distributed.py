@@ -26,7 +26,7 @@ import re
 import socket
 import threading
 
-from ..errors import ConfigError
+from ..errors import ConfigError, ProcessLost
 
 __all__ = ["ProcessGroup", "process_group", "check_coordinator", "join", "agree", "same_on_every_process",
            "is_writer"]
@@ -280,8 +280,9 @@ def _gather(what):
     try:
         return np.asarray(multihost_utils.process_allgather(what))
     except Exception as e:  # a process that ended before the comparison: Gloo times out
-        raise ConfigError("a process of this run ended before the processes compared their configurations (its "
-                          f"own error line says why): {type(e).__name__}: {' '.join(str(e).split())[:160]}") from None
+        raise ProcessLost("a process of this run ended before the processes compared their configurations "
+                          f"(killed, or see its own error line): {type(e).__name__}: "
+                          f"{' '.join(str(e).split())[:160]}") from None
 
 
 def agree(record: dict, ignore=(), failed: str | None = None) -> None:
@@ -303,7 +304,8 @@ def agree(record: dict, ignore=(), failed: str | None = None) -> None:
     Raises:
         ConfigError: on every process but those that ``failed``: one line naming the first
             keys that differ (and their values on process 0 and on another process), the
-            error of a process that failed, or a process that ended before the comparison.
+            error of a process that failed.
+        ProcessLost: a process ended before the comparison (Gloo gives up after 30 s).
     """
     import jax
 
