@@ -135,5 +135,6 @@ nav:
           - jaxplat.app.config: api/app/config.md
           - jaxplat.app.schema: api/app/schema.md
           - jaxplat.app.rundir: api/app/rundir.md
+          - jaxplat.app.runcmd: api/app/runcmd.md
           - jaxplat.app.interrupts: api/app/interrupts.md
           - jaxplat.app.studies: api/app/studies.md

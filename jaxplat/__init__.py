@@ -27,7 +27,7 @@ The layers, lowest first (docs/module_map.py writes this block)::
     files       io/ (apdl, arrays, atomic, design_json, files, model_json, opensees, runfiles);
                 plot/ (base, studies)
                 -- file formats and figures (outside the numerical core)
-    app         app/ (cli, config, interrupts, rundir, schema, studies); __main__
+    app         app/ (cli, config, interrupts, runcmd, rundir, schema, studies); __main__
                 -- the command line, configurations, run directories and studies
 
 The numerical core (every layer before ``io``) imports none of ``io``, ``plot`` or ``app``.  Names

@@ -18,7 +18,7 @@ from __future__ import annotations
 import signal
 
 __all__ = ["ConfigError", "DesignError", "SamplingError", "NonFiniteError", "UserError", "LyapunovInputError", "RiccatiInputError",
-           "XlaRuntimeError", "Interrupted", "RunConflict"]
+           "XlaRuntimeError", "Interrupted", "RunConflict", "ProcessLost"]
 
 
 class ConfigError(ValueError):
@@ -60,6 +60,13 @@ class UserError(Exception):
     format, a multi-process run that cannot join): reported as one line, exit status 2."""
 
 
+class ProcessLost(UserError):
+    """A process of a multi-process run ended before the others could compare with it
+    (:func:`jaxplat.runtime.distributed.agree`): the run cannot go on.  The CLI leaves without
+    the interpreter's teardown, where JAX's shutdown barrier would wait for the lost process
+    and then abort with a C++ stack."""
+
+
 class LyapunovInputError(ValueError):
     """A Lyapunov solver was given arrays of the wrong shape."""
 
@@ -73,7 +80,7 @@ class XlaRuntimeError(ValueError):
 
 
 #: The signals that end a run (:mod:`jaxplat.app.interrupts`), with what ``run.json`` records.
-SIGNALS = {signal.SIGINT: "SIGINT (Ctrl-C)", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
+SIGNALS = {signal.SIGINT: "SIGINT (Ctrl-C)", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP", signal.SIGQUIT: "SIGQUIT"}
 
 
 def signal_reason(signum: int) -> str:
@@ -95,7 +102,7 @@ class Interrupted(BaseException):
 
     @property
     def exit_status(self) -> int:
-        """``128 + signal``: 130 (SIGINT), 143 (SIGTERM), 129 (SIGHUP)."""
+        """``128 + signal``: 130 (SIGINT), 143 (SIGTERM), 129 (SIGHUP), 131 (SIGQUIT)."""
         return 128 + self.signum
 
     @property

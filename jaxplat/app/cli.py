@@ -14,9 +14,10 @@ Every user error (bad configuration or design: :class:`~jaxplat.errors.ConfigErr
 :class:`~jaxplat.errors.DesignError`; a file that cannot be read or written) prints
 one line ``jaxplat: error: ...`` on stderr and exits with status 2.  Anything else is
 an internal error: one line ``jaxplat: internal error: ...`` and status 1
-(``--debug`` prints the traceback).  SIGINT, SIGTERM and SIGHUP end a command with
-status 130, 143 and 129; ``jaxplat run`` first records the run as ``interrupted`` in
-``run.json`` (:mod:`jaxplat.app.interrupts`, :mod:`jaxplat.app.rundir`).  ``-q/--quiet``
+(``--debug`` prints the traceback).  SIGINT, SIGTERM, SIGHUP and SIGQUIT end a command
+with status 130, 143, 129 and 131; ``jaxplat run`` first records the run as ``interrupted``
+in ``run.json`` (:mod:`jaxplat.app.interrupts`, :mod:`jaxplat.app.rundir`), from the
+console script's first instruction (:mod:`jaxplat.__main__`).  ``-q/--quiet``
 silences progress messages, ``-v/--verbose`` enables debug logging (logger ``"jaxplat"``).  The command line runs
 in float64 (``jax_enable_x64`` is switched on in :func:`main`; the library itself
 never does) and ends a batched run that hangs (:func:`jaxplat.runtime.process.exit_on_hang`).
@@ -30,12 +31,10 @@ import argparse
 import json
 import logging
 import os
-import signal
 import sys
-import time
 from pathlib import Path
 
-from ..errors import ConfigError, DesignError, Interrupted, NonFiniteError, UserError
+from ..errors import ConfigError, DesignError, Interrupted, NonFiniteError, ProcessLost, UserError
 from . import interrupts
 from .config import (
     apply_overrides,
@@ -43,20 +42,13 @@ from .config import (
     get,
     load_config,
     resolved_config,
-    run_metadata,
     validate_config,
 )
-from .rundir import RunDirectory
+from .runcmd import PROCESS_OPTIONS, cmd_run, one_line, use_agg
 
 __all__ = ["main", "build_parser", "UserError"]
 
 log = logging.getLogger("jaxplat")
-
-
-def io_strict(obj, name):
-    from ..io import strict_json
-
-    return strict_json(obj, name=name)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -68,13 +60,6 @@ class _Parser(argparse.ArgumentParser):
 
 
 # --------------------------------------------------------------------------- helpers
-def _one_line(e: BaseException) -> str:
-    msg = str(e) or type(e).__name__
-    if isinstance(e, OSError) and e.filename:
-        msg = f"{e.filename}: {e.strerror or type(e).__name__}"
-    return " ".join(msg.split())
-
-
 def _setup_logging(args) -> None:
     level = logging.INFO
     if getattr(args, "quiet", False):
@@ -109,13 +94,6 @@ def _modes(design, n):
     from ..structure.modal import checked_modes
 
     return checked_modes(design, n)
-
-
-def _use_agg() -> None:
-    """Non-interactive matplotlib backend for the command line (the library never sets one)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
 
 
 def _int_arg(name: str, value, lo: int, hi: int) -> int:
@@ -258,7 +236,7 @@ def cmd_plot(args) -> int:
     if taken and not args.overwrite:
         raise UserError(f"--out {args.out}: {', '.join(taken)} already there; pass --overwrite to replace "
                         f"{'it' if len(taken) == 1 else 'them'}")
-    _use_agg()
+    use_agg()
     cfg = _config_from_args(args)
     design = _design(cfg)
     dpi = _int_arg("--dpi", args.dpi, 10, 1200) if args.dpi is not None else int(get(cfg, "output.dpi"))
@@ -295,214 +273,6 @@ def cmd_config(args) -> int:
         print(schema_table(kind_of(cfg) if args.experiment else None))
         return 0
     print(json.dumps(resolved_config(cfg), indent=1, allow_nan=False))
-    return 0
-
-
-def cmd_run(args) -> int:
-    from .studies import runner as study_runner
-
-    group, given = _join_processes(args)  # before loading the configuration: validating it starts JAX
-    cfg = load_config(args.experiment)
-    overrides = list(args.set or [])
-    if getattr(args, "samples", None) is not None:
-        overrides.append(f"montecarlo.samples={args.samples}")
-    if getattr(args, "from_run", None) is not None:  # a JSON string is a TOML basic string
-        if not str(args.from_run).strip():
-            raise ConfigError("--from '': empty run directory name (leave --from out for the paper's POF)")
-        overrides.append("montecarlo.from_run=" + json.dumps(str(args.from_run)))
-    cfg = apply_overrides(cfg, overrides)
-    kind = get(cfg, "experiment.kind")
-    if given and kind != "montecarlo":
-        raise ConfigError(f"{', '.join(given)}: only for montecarlo experiments (this one is {kind!r})")
-    if kind == "montecarlo" and get(cfg, "montecarlo.from_run"):
-        _check_out_apart(args.out, str(get(cfg, "montecarlo.from_run")))
-    runner = study_runner(kind)
-    if group is not None and group.process_id != 0:
-        return _run_as_helper(runner, cfg, args, group)
-    _use_agg()
-    resolved = resolved_config(cfg)
-    run = {
-        "experiment": {"kind": kind, "name": get(resolved, "experiment.name"), "source": str(args.experiment),
-                       "overrides": overrides},
-        "seeds": {"experiment": get(resolved, "experiment.seed"), "disturbance": get(resolved, "disturbance.seed")},
-        "status": "running",
-        "output": str(Path(args.out)),
-        **run_metadata(),
-    }
-    if group is not None:
-        import jax
-
-        run["processes"] = dict(count=group.num_processes, devices=len(jax.devices()), coordinator=group.coordinator)
-    rd = None
-    status, result = "failed", None
-    t0 = time.perf_counter()
-    try:
-        with interrupts.deferred():  # a signal waits until run.json exists, then ends the run
-            rd = RunDirectory(args.out, overwrite=bool(getattr(args, "overwrite", False)))
-            rd.write_json("config.json", resolved)
-            rd.write_json("run.json", run)
-        log.info("running %s experiment %r -> %s", kind, run["experiment"]["name"], args.out)
-        result = runner(resolved, rd.stage, quiet=bool(args.quiet))
-        status = "ok"
-    except (Interrupted, KeyboardInterrupt) as e:
-        interrupts.acknowledge()
-        status = "interrupted"
-        run["reason"] = e.reason if isinstance(e, Interrupted) else interrupts.reason(signal.SIGINT)
-        raise
-    except BaseException as e:
-        sig = interrupts.unacknowledged()
-        if sig is not None:  # the signal's exception was turned into this one (raised inside a callback)
-            interrupts.acknowledge()
-            status = "interrupted"
-            run["reason"] = interrupts.reason(sig)
-            raise Interrupted(sig) from e
-        if rd is not None and isinstance(e, OSError):  # name the file as the user will find it
-            e.filename = rd.where(e.filename) if e.filename else e.filename
-            e.filename2 = rd.where(e.filename2) if e.filename2 else e.filename2
-        run["reason"] = f"{type(e).__name__}: {_one_line(e)}"
-        raise
-    finally:
-        if rd is not None:
-            with interrupts.deferred(raise_after=False):  # nothing interrupts the writing of run.json
-                _finish_run(rd, run, status, result, t0)
-    log.info("done in %.1f s", run["wall_time_s"])
-    return 0
-
-
-def _check_out_apart(out, source) -> None:
-    """Refuse an ``--out`` equal to, inside or containing the run ``--from`` reads (its files
-    would be replaced or removed by the run that reads them)."""
-    o, f = Path(os.path.realpath(out)), Path(os.path.realpath(source))
-    if o == f or f in o.parents or o in f.parents:
-        how = "is" if o == f else ("is inside" if f in o.parents else "contains")
-        raise ConfigError(f"--out {out}: {how} the run that --from {source} reads; choose another --out")
-
-
-def _finish_run(rd: RunDirectory, run: dict, status: str, result, t0: float) -> None:
-    """Write the final ``run.json`` and move the run into ``--out`` (:meth:`RunDirectory.commit`).
-
-    A commit that cannot be done after a failed or interrupted run is logged (the
-    run's own error is what the user sees); after a successful one it is the error.
-    """
-    run["status"] = status
-    run["wall_time_s"] = round(time.perf_counter() - t0, 3)
-    run["finished"] = run_metadata()["timestamp"]
-    try:
-        names, sums = rd.manifest()
-    except OSError:
-        names, sums = sorted(p.name for p in rd.stage.iterdir()), {}
-    run["files"] = [n for n in names if n != "run.json"] + ["run.json"]
-    run["checksums"] = sums
-    if status == "ok" and isinstance(result, dict):
-        try:
-            run["result"] = json.loads(json.dumps(io_strict(result, name="result"), allow_nan=False))
-        except (TypeError, ValueError):  # undefined entries: the summary as written (nulls and reasons)
-            try:
-                run["result"] = json.loads((rd.stage / "summary.json").read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                pass
-    stray = rd.unowned(run["experiment"]["kind"])
-    if stray:  # a study writing a name outside its manifest (tests check none does): --overwrite keeps it
-        log.debug("%s: not in the %s study's output manifest (jaxplat.app.studies.outputs): %s",
-                    rd.target, run["experiment"]["kind"], ", ".join(stray[:5]))
-    staged = os.path.join(str(rd.target), rd.stage.name)
-    try:
-        rd.write_json("run.json", run)
-    except ConfigError as e:  # e.g. a full disk: the final status in place of the staged record
-        _final_status_in_place(rd, run, staged)
-        msg = f"{_one_line(e)}; the {status} run was not moved into --out: it is in {staged}"
-        if status == "ok":
-            raise ConfigError(msg) from None
-        log.error("%s", msg)
-        return
-    try:
-        where = rd.commit(status)
-    except (OSError, ConfigError) as e:
-        if status == "ok":
-            if isinstance(e, OSError):
-                raise ConfigError(f"--out {rd.target}: cannot move the finished run into place: "
-                                  f"{_one_line(e)}; it is in {staged}") from None
-            raise
-        log.error("%s", _one_line(e))
-        return
-    if status != "ok":
-        log.info("run %s; its run.json is in %s", status, where)
-
-
-def _final_status_in_place(rd: RunDirectory, run: dict, staged: str) -> None:
-    """Make the staged ``run.json`` final when a new one cannot be written (a full disk).
-
-    The compact record (status, reason, where the run lies) is written over the staged
-    ``run.json`` in place: it is shorter than the record written at the start, so it needs
-    no new block of the file system.
-    """
-    rec = {"status": run["status"], "reason": run.get("reason", "the final run.json could not be written"),
-           "experiment": run["experiment"], "finished": run.get("finished"), "moved_into_out": False,
-           "lies_in": staged}
-    data = json.dumps(rec, separators=(",", ":"), default=str).encode("utf-8")
-    try:
-        fd = os.open(rd.stage / "run.json", os.O_WRONLY | getattr(os, "O_NOFOLLOW", 0))
-        try:
-            if os.fstat(fd).st_size >= len(data):
-                os.write(fd, data)
-                os.ftruncate(fd, len(data))
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
-
-
-_PROCESS_OPTIONS = ("coordinator", "num_processes", "process_id", "local_devices")
-
-
-def _join_processes(args):
-    """Join a multi-process run (``--coordinator``, ...) before any JAX computation.
-
-    The options are checked first (the coordinator's address, that it resolves, that
-    process 0 can listen on its port); the join then waits at most ``--join-timeout``
-    seconds (a watcher thread ends the process with one line and status 2 past that,
-    or at once on a signal: XLA's own timeout aborts the process with a C++ stack).
-
-    Returns ``(group, given)``: the :class:`~jaxplat.runtime.distributed.ProcessGroup` (or None)
-    and the process options given.
-    """
-    from ..runtime import distributed
-
-    opts = {k: getattr(args, k, None) for k in _PROCESS_OPTIONS}
-    timeout = getattr(args, "join_timeout", None)
-    group = distributed.process_group(**opts, prefix="--", **({} if timeout is None else {"timeout_s": timeout}))
-    given = [f"--{k.replace('_', '-')}" for k, v in opts.items() if v is not None]
-    if timeout is not None and group is None:
-        raise ConfigError("--join-timeout: only with --coordinator, --num-processes and --process-id")
-    if not given:
-        return None, given
-    if group is not None:
-        distributed.check_coordinator(group)
-    where = f"--coordinator {group.coordinator}: " if group is not None else "--local-devices: "
-    local = None if opts["local_devices"] is None else int(opts["local_devices"])
-    timeout_s = None if group is None else group.timeout_s
-    try:
-        interrupts.bounded_call(lambda: distributed.join(group, local_devices=local), timeout_s,
-                                f"{where}could not join the run: not every process joined within --join-timeout "
-                                f"{timeout_s} s")
-    except Exception as e:  # coordinator unreachable, JAX already started
-        raise UserError(f"{where}could not join the run: {type(e).__name__}: {_one_line(e)}") from e
-    return group, given
-
-
-def _run_as_helper(runner, cfg, args, group) -> int:
-    """Process ``I > 0`` of a multi-process run: compute its share of the samples, write nothing.
-
-    Process 0 writes ``--out``; this one runs the same study (the collectives need every
-    process) into a temporary directory that is then deleted, without plots or the time
-    simulation check (process 0's summary has them).
-    """
-    import tempfile
-
-    cfg = apply_overrides(cfg, ["output.plots=false", "montecarlo.sim_samples=0"])
-    with tempfile.TemporaryDirectory(prefix="jaxplat-helper-") as tmp:
-        runner(resolved_config(cfg), Path(tmp), quiet=True)
-    log.info("process %d of %d done; process 0 writes %s", group.process_id, group.num_processes, args.out)
     return 0
 
 
@@ -587,10 +357,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-#: What :func:`main` says on stderr when a signal ended the command.
-_SIGNAL_LINES = {"SIGINT (Ctrl-C)": "interrupted", "SIGTERM": "terminated (SIGTERM)", "SIGHUP": "hung up (SIGHUP)"}
-
-
 def main(argv=None) -> int:
     """Entry point of the ``jaxplat`` console script; returns the exit status.
 
@@ -610,7 +376,7 @@ def main(argv=None) -> int:
         except (Interrupted, KeyboardInterrupt) as e:  # a signal while an error was being reported
             interrupts.acknowledge()
             code = _interrupted(e)
-        if argv is None and interrupts.received() is not None and code in (129, 130, 143):
+        if argv is None and interrupts.received() is not None and code - 128 in interrupts.SIGNALS:
             for stream in (sys.stdout, sys.stderr):
                 try:
                     stream.flush()
@@ -622,7 +388,7 @@ def main(argv=None) -> int:
 
 def _interrupted(e: BaseException) -> int:
     if isinstance(e, Interrupted):
-        interrupts.say(f"jaxplat: {_SIGNAL_LINES.get(e.reason, e.reason)}\n")
+        interrupts.say(f"jaxplat: {interrupts.LINES.get(e.reason, e.reason)}\n")
         return e.exit_status
     interrupts.say("jaxplat: interrupted\n")
     return 130
@@ -662,7 +428,7 @@ def _cpu_devices_for(args) -> str | None:
     """``"cores"`` for a single-process ``jaxplat run`` of an :data:`EVERY_CORE_KINDS` experiment
     without ``--local-devices`` (which chooses the count itself; ``--local-devices 1``: one device)."""
     if getattr(args, "func", None) is not cmd_run or any(getattr(args, k, None) is not None
-                                                         for k in _PROCESS_OPTIONS):
+                                                         for k in PROCESS_OPTIONS):
         return None
     return "cores" if _peek_kind(args.experiment) in EVERY_CORE_KINDS else None
 
@@ -682,10 +448,15 @@ def _main(args, owns_process: bool = False) -> int:
     from ..runtime.process import exit_on_hang
 
     try:
+        if not any(getattr(args, k, None) is not None for k in PROCESS_OPTIONS):
+            xla_runtime.start_backend()  # JAX_PLATFORMS, XLA_FLAGS: one line (a run that joins starts it there)
         with exit_on_hang():
             return int(args.func(args) or 0)
     except BaseException as e:
-        return _report(e, args)
+        code = _report(e, args)
+        if owns_process and isinstance(e, ProcessLost):  # (its line is flushed) JAX's shutdown would abort
+            os._exit(code)
+        return code
 
 
 def _report(e: BaseException, args) -> int:
@@ -697,7 +468,7 @@ def _report(e: BaseException, args) -> int:
     if isinstance(e, (ConfigError, DesignError, NonFiniteError, UserError, OSError)):
         if getattr(args, "verbose", 0) or getattr(args, "debug", False):
             log.debug("traceback", exc_info=True)
-        interrupts.say(f"jaxplat: error: {_one_line(e)}\n")
+        interrupts.say(f"jaxplat: error: {one_line(e)}\n")
         return 2
     if not isinstance(e, Exception):  # SystemExit, GeneratorExit
         raise e
@@ -705,7 +476,7 @@ def _report(e: BaseException, args) -> int:
         import traceback
 
         traceback.print_exception(e)
-    interrupts.say(f"jaxplat: internal error: {type(e).__name__}: {_one_line(e)} "
+    interrupts.say(f"jaxplat: internal error: {type(e).__name__}: {one_line(e)} "
                    "(please report it; --debug shows the traceback)\n")
     return 1
 

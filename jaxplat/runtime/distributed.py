@@ -6,7 +6,9 @@ every process (``multihost_utils.process_allgather``).  :func:`join` is the one 
 that starts such a run: it checks the settings (one-line
 :class:`~jaxplat.errors.ConfigError` naming the bad one), selects the CPU collectives
 (``gloo``: cross-process collectives of CPU devices), optionally sets the number of
-local CPU devices, and calls :func:`jax.distributed.initialize`.
+local CPU devices, and calls :func:`jax.distributed.initialize`.  Once joined,
+:func:`agree` checks that every process runs the same command and configuration (one
+line on every process naming what differs, before any sample is computed).
 
 Like :func:`jaxplat.runtime.xla.configure` it is process-wide, so the library never
 calls it itself: entry points (``jaxplat run montecarlo --coordinator ...``) and
@@ -19,13 +21,15 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
+import json
 import re
 import socket
 import threading
 
-from ..errors import ConfigError
+from ..errors import ConfigError, ProcessLost
 
-__all__ = ["ProcessGroup", "process_group", "check_coordinator", "join", "same_on_every_process", "is_writer"]
+__all__ = ["ProcessGroup", "process_group", "check_coordinator", "join", "agree", "same_on_every_process",
+           "is_writer"]
 
 #: Most CPU devices of one process, per CPU core of the machine (``--local-devices``): more
 #: only multiply XLA's threads and programs (512 devices on 2 cores: 13 s for one pmap).
@@ -224,6 +228,130 @@ def join(group: ProcessGroup | None, local_devices: int | None = None) -> None:
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator_address=group.coordinator, num_processes=group.num_processes,
                                process_id=group.process_id, initialization_timeout=group.timeout_s)
+
+
+#: Most differing keys that :func:`agree`'s message names.
+AGREE_NAMES = 3
+_FAILED = "\0failed"  # the record of a process that cannot run (not a dotted key)
+
+
+def _flat(record: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in record.items():
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+_MISSING = object()
+
+
+def _canonical(value) -> str:
+    return "\0missing" if value is _MISSING else json.dumps(value, sort_keys=True, default=str)
+
+
+def _short(value) -> str:
+    text = "not given" if value is _MISSING else _canonical(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _differences(records: list) -> str:
+    """The keys (at most :data:`AGREE_NAMES`) whose values differ between the processes, with
+    process 0's value and that of the first process that differs from it."""
+    flats = [_flat(r) for r in records]
+    parts = []
+    for k in sorted(set().union(*flats)):
+        values = [f.get(k, _MISSING) for f in flats]
+        canon = [_canonical(v) for v in values]
+        if len(set(canon)) > 1:
+            i = next(i for i, c in enumerate(canon) if c != canon[0])
+            parts.append(f"{k} is {_short(values[0])} on process 0 but {_short(values[i])} on process {i}")
+    n = len(parts) - AGREE_NAMES
+    more = f", and {n} more key{'s' if n > 1 else ''}" if n > 0 else ""
+    return "; ".join(parts[:AGREE_NAMES]) + more
+
+
+def _gather(what):
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    try:
+        return np.asarray(multihost_utils.process_allgather(what))
+    except Exception as e:  # a process that ended before the comparison: Gloo times out
+        raise ProcessLost("a process of this run ended before the processes compared their configurations "
+                          f"(killed, or see its own error line): {type(e).__name__}: "
+                          f"{' '.join(str(e).split())[:160]}") from None
+
+
+def agree(record: dict, ignore=(), failed: str | None = None) -> None:
+    """Check that every process of the run has the same ``record`` before it computes.
+
+    ``record`` is a JSON-able dict (the command and its resolved configuration), to which
+    the versions of jaxplat, jax and jaxlib are added (``versions.jax``, ...); its keys are
+    flattened to dotted names, and those starting with a prefix in ``ignore`` are left out
+    (settings that may differ between the processes).  Each process contributes the SHA-256
+    of the canonical JSON (``process_allgather``), so every process reaches the same verdict;
+    on a mismatch the records themselves are gathered so that the error can name what
+    differs.  Also checks that every process has the same number of devices (the collectives
+    need it).  Nothing in a one-process run.
+
+    A process that cannot run (its configuration does not load) calls it with ``failed``,
+    its one-line error, instead of a record: the others raise, naming that process and its
+    error, and this call returns (the caller raises its own error).
+
+    Raises:
+        ConfigError: on every process but those that ``failed``: one line naming the first
+            keys that differ (and their values on process 0 and on another process), the
+            error of a process that failed.
+        ProcessLost: a process ended before the comparison (Gloo gives up after 30 s).
+    """
+    import jax
+
+    if jax.process_count() == 1:
+        return
+    import hashlib
+
+    import numpy as np
+
+    per_process = {}
+    for d in jax.devices():
+        per_process[d.process_index] = per_process.get(d.process_index, 0) + 1
+    if len(set(per_process.values())) > 1:
+        if failed is not None:
+            return
+        counts = ", ".join(f"process {i} has {n}" for i, n in sorted(per_process.items()))
+        raise ConfigError(f"the processes of this run have different numbers of devices ({counts}; "
+                          "--local-devices): every process needs the same number")
+    from importlib import metadata
+
+    versions = {}
+    for name in ("jaxplat", "jax", "jaxlib"):
+        try:
+            versions[f"versions.{name}"] = metadata.version(name)
+        except metadata.PackageNotFoundError:  # pragma: no cover - a source tree without install
+            versions[f"versions.{name}"] = None
+    flat = {k: v for k, v in {**_flat(record), **versions}.items() if not k.startswith(tuple(ignore))}
+    if failed is not None:
+        flat = {_FAILED: str(failed)}
+    raw = json.dumps(flat, sort_keys=True, allow_nan=True, default=str).encode()
+    digests = _gather(np.frombuffer(hashlib.sha256(raw).digest(), dtype=np.uint8))
+    if (digests == digests[0]).all():
+        return  # the same everywhere (if it is a failure, each process raises its own error)
+    lengths = _gather(np.int32(len(raw))).reshape(-1)
+    buf = np.zeros(int(lengths.max()), dtype=np.uint8)
+    buf[:len(raw)] = np.frombuffer(raw, dtype=np.uint8)
+    texts = _gather(buf)
+    if failed is not None:
+        return
+    records = [json.loads(bytes(texts[i, :int(n)]).decode()) for i, n in enumerate(lengths)]
+    for i, r in enumerate(records):
+        if _FAILED in r:
+            raise ConfigError(f"process {i} of this run cannot run it: {r[_FAILED]}")
+    what = _differences(records) or "their records differ"
+    raise ConfigError(f"the processes of this run differ: {what}; every process needs the same command, "
+                      "configuration and versions")
 
 
 def same_on_every_process(tree):
