@@ -579,3 +579,24 @@ def test_a_mat_that_is_not_one_is_one_line(tmp_path):
     path.write_bytes(b"MATLAB 5.0 but not really" * 10)
     with pytest.raises(ConfigError, match="p.mat"):
         io.load_statespace(path)
+
+
+def test_plot_overwrite_never_writes_into_a_planted_fifo_or_through_a_link_to_a_device(capsys, tmp_path):
+    """A FIFO would block the writer forever; a link to a device would overwrite it."""
+    out = tmp_path / "figs"
+    out.mkdir()
+    os.mkfifo(out / "geometry.png")
+    rc, err = _run(capsys, "plot", "geometry", "--out", str(out), "--overwrite", "-q")
+    assert rc == 2 and "not a regular file" in _one_line(err)
+    (out / "geometry.png").unlink()
+    (out / "geometry.png").symlink_to("/dev/null")
+    assert _run(capsys, "plot", "geometry", "--out", str(out), "--overwrite", "-q")[0] == 0
+    assert (out / "geometry.png").is_file() and not (out / "geometry.png").is_symlink()
+    assert os.path.exists("/dev/null") and not Path("/dev/null").is_file()
+
+
+def test_export_to_stdout_and_dev_null_still_streams(tmp_path):
+    env = {**os.environ, "JAXPLAT_NO_GIT": "1"}
+    p = subprocess.run([sys.executable, "-m", "jaxplat", "export", "json", "--out", "/dev/stdout", "-q"], env=env,
+                       capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0 and json.loads(p.stdout)["schema_version"] == 1, p.stderr[-1000:]

@@ -9,10 +9,11 @@ loads.  What it does with the target:
 * a symbolic link is never written through: the *link* is replaced by the new file (the
   file it pointed to, wherever it is, is left as it was), so a link planted in an output
   directory cannot make jaxplat write outside it;
-* a target that is not a regular file (a FIFO, a character device such as ``/dev/null``,
-  or a link to one) and the process's own descriptors (``/dev/stdout``, ``/dev/fd/N``,
-  ``/proc/self/fd/N``) cannot be replaced atomically: the bytes are written into it, as a
-  shell's ``>`` would;
+* a character device (``/dev/null``, a terminal) and the process's own descriptors
+  (``/dev/stdout``, ``/dev/fd/N``, ``/proc/self/fd/N``) cannot be replaced atomically: the
+  bytes are written into it, as a shell's ``>`` would;
+* a FIFO, a socket or a block device is refused (``OSError`` naming the target): writing
+  would block forever or overwrite a disk, whoever planted it;
 * a directory is refused (``IsADirectoryError`` naming the target);
 * a new file gets the mode ``0666 & ~umask`` (the user's umask, as ``open`` would
   give it), a replaced file keeps its mode;
@@ -67,18 +68,24 @@ def _target(path: Path):
     """``(kind, path to replace, stat of what is replaced or None)``: kind ``"replace"`` or
     ``"stream"`` (module docstring)."""
     try:
-        st = os.stat(path)  # follows symbolic links
+        lst = os.lstat(path)  # the entry itself: a link is not followed
     except FileNotFoundError:
+        lst = None
+    try:
+        st = os.stat(path)  # what a link names (for a link to a directory)
+    except (FileNotFoundError, NotADirectoryError):
         st = None
     if st is not None and stat.S_ISDIR(st.st_mode):
         raise IsADirectoryError(errno.EISDIR, "Is a directory", str(path))
-    if st is not None and not stat.S_ISREG(st.st_mode):
-        return "stream", path, st
-    if path.is_symlink():
+    if lst is not None and stat.S_ISLNK(lst.st_mode):
         if str(path.absolute()).startswith(_DESCRIPTORS):
             return "stream", path, st
         return "replace", path, None  # the link itself is replaced (a new file: the umask's mode)
-    return "replace", path, st
+    if lst is not None and stat.S_ISCHR(lst.st_mode):
+        return "stream", path, lst
+    if lst is not None and not stat.S_ISREG(lst.st_mode):  # a FIFO would block, a block device be overwritten
+        raise OSError(errno.EINVAL, "not a regular file (a FIFO, socket or block device is never written)", str(path))
+    return "replace", path, lst
 
 
 @contextlib.contextmanager
