@@ -600,3 +600,15 @@ def test_export_to_stdout_and_dev_null_still_streams(tmp_path):
     p = subprocess.run([sys.executable, "-m", "jaxplat", "export", "json", "--out", "/dev/stdout", "-q"], env=env,
                        capture_output=True, text=True, timeout=240)
     assert p.returncode == 0 and json.loads(p.stdout)["schema_version"] == 1, p.stderr[-1000:]
+
+
+def test_read_json_depth_limit_counts_brackets_outside_strings_only(tmp_path):
+    p = tmp_path / "x.json"
+    limit = io.runfiles.MAX_JSON_DEPTH
+    p.write_text("[" * limit + "]" * limit)
+    assert io.read_json(p) is not None
+    p.write_text("[" * (limit + 1) + "]" * (limit + 1))
+    with pytest.raises(ConfigError, match=f"nested more than {limit} levels"):
+        io.read_json(p)
+    p.write_text(json.dumps({"a": "[" * 1000 + '\\"{' * 100}))
+    assert io.read_json(p)["a"].startswith("[[[")

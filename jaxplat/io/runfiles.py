@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import stat
 import struct
 import zipfile
@@ -73,25 +74,15 @@ def regular_file(path: Path, what: str, limit: int) -> int:
     return st.st_size
 
 
+_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
 def _depth(text: str) -> int:
     """Deepest nesting of ``[``/``{`` outside JSON strings."""
     depth = best = 0
-    in_str = esc = False
-    for ch in text:
-        if in_str:
-            if esc:
-                esc = False
-            elif ch == "\\":
-                esc = True
-            elif ch == '"':
-                in_str = False
-        elif ch == '"':
-            in_str = True
-        elif ch in "[{":
-            depth += 1
-            best = max(best, depth)
-        elif ch in "]}":
-            depth -= 1
+    for ch in re.findall(r"[\[\]{}]", _STRING.sub("", text)):
+        depth += 1 if ch in "[{" else -1
+        best = max(best, depth)
     return best
 
 
