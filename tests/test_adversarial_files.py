@@ -28,6 +28,7 @@ from test_adversarial_runs import _fake, _run, _stages, _writes
 
 from jaxplat import io
 from jaxplat.app import config as cfgmod
+from jaxplat.app.cli import main
 from jaxplat.app.studies.outputs import OUTPUTS, owned_name
 from jaxplat.design import paper_design
 from jaxplat.errors import ConfigError, DesignError
@@ -306,6 +307,20 @@ BAD_CONTROLLERS = [
 
 
 @pytest.mark.parametrize("arrays,needle", [(a, n) for _, a, n in BAD_CONTROLLERS], ids=[i for i, _, _ in BAD_CONTROLLERS])
+def test_a_bad_controller_npz_is_refused_by_the_reader(tmp_path, arrays, needle):
+    """The readers ``load_run_controller`` calls (the end-to-end cases below go through the CLI)."""
+    p = tmp_path / "controller.npz"
+    p.write_bytes(_npz_bytes(**arrays))
+    with pytest.raises(ConfigError) as e:
+        io.controller_from_arrays(io.read_npz(p, io.CONTROLLER_SPEC, "controller.npz"), 8, "controller.npz")
+    assert needle in str(e.value) and "controller.npz" in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
+_END_TO_END = ("tau_huge", "delay_fraction", "Bc_4_pairs", "Ac_complex")
+
+
+@pytest.mark.parametrize("arrays,needle", [(a, n) for i, a, n in BAD_CONTROLLERS if i in _END_TO_END],
+                         ids=[i for i, _, _ in BAD_CONTROLLERS if i in _END_TO_END])
 def test_a_bad_controller_npz_is_one_line_before_any_work(capsys, tmp_path, arrays, needle):
     src = _controllers_run(tmp_path)
     (src / "controller.npz").write_bytes(_npz_bytes(**arrays))
@@ -422,7 +437,22 @@ BAD_DESIGNS = [
 ]
 
 
-@pytest.mark.parametrize("make,needle", [(m, n) for _, m, n in BAD_DESIGNS], ids=[i for i, _, _ in BAD_DESIGNS])
+@pytest.mark.parametrize("make,needle", [(m, n) for i, m, n in BAD_DESIGNS if i != "four_pairs"],
+                         ids=[i for i, _, _ in BAD_DESIGNS if i != "four_pairs"])
+def test_a_bad_design_json_is_refused_by_its_reader(tmp_path, make, needle):
+    p = tmp_path / "design.json"
+    v = make()
+    p.write_text(v if isinstance(v, str) else json.dumps(v))
+    with pytest.raises(ConfigError) as e:
+        io.load_design(p)
+    assert needle in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
+_DESIGN_END_TO_END = ("deep", "four_pairs", "radius_1e-9")
+
+
+@pytest.mark.parametrize("make,needle", [(m, n) for i, m, n in BAD_DESIGNS if i in _DESIGN_END_TO_END],
+                         ids=[i for i, _, _ in BAD_DESIGNS if i in _DESIGN_END_TO_END])
 def test_a_bad_design_json_of_a_robust_run_is_one_line(capsys, tmp_path, make, needle):
     src = _robust_run(tmp_path, make())
     rc, err = _run(capsys, "run", "montecarlo", "--from", str(src), "--out", str(tmp_path / "mc"), "-q")
@@ -595,11 +625,10 @@ def test_plot_overwrite_never_writes_into_a_planted_fifo_or_through_a_link_to_a_
     assert os.path.exists("/dev/null") and not Path("/dev/null").is_file()
 
 
-def test_export_to_stdout_and_dev_null_still_streams(tmp_path):
-    env = {**os.environ, "JAXPLAT_NO_GIT": "1"}
-    p = subprocess.run([sys.executable, "-m", "jaxplat", "export", "json", "--out", "/dev/stdout", "-q"], env=env,
-                       capture_output=True, text=True, timeout=240)
-    assert p.returncode == 0 and json.loads(p.stdout)["schema_version"] == 1, p.stderr[-1000:]
+def test_export_to_stdout_and_dev_null_still_streams(capfd):
+    assert main(["export", "json", "--out", "/dev/stdout", "-q"]) == 0
+    assert json.loads(capfd.readouterr().out)["schema_version"] == 1
+    assert main(["export", "json", "--out", "/dev/null", "-q"]) == 0 and not Path("/dev/null").is_file()
 
 
 def test_read_json_depth_limit_counts_brackets_outside_strings_only(tmp_path):
