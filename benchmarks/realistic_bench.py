@@ -124,12 +124,8 @@ def _bench_plant(f_max_hz: float, repeats: int) -> dict:
     from run import interleaved  # the harness's timing loop
 
     from jaxplat.control.compensator import delay_compensator, scale_compensator
-    from jaxplat.control.loop import (
-        balanced_monodromy,
-        closed_loop_periodic,
-        loop_response,
-        sample_fast,
-    )
+    from jaxplat.control.loop import closed_loop_periodic, loop_response, sample_fast
+    from jaxplat.control.sampling import balanced_monodromy
     from jaxplat.kernels.numerics import decay_rates
     from jaxplat.plant.evalplant import evaluation_plant_from_model
     from jaxplat.plant.statespace import projected_plant

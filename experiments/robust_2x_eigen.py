@@ -23,7 +23,8 @@ jax.config.update("jax_enable_x64", True)
 
 from jaxplat.app.studies.robust import load_run  # noqa: E402
 from jaxplat.control.compensator import delay_compensator, scale_compensator  # noqa: E402
-from jaxplat.control.loop import balanced_monodromy, closed_loop_periodic, sample_fast  # noqa: E402
+from jaxplat.control.loop import closed_loop_periodic, sample_fast  # noqa: E402
+from jaxplat.control.sampling import balanced_monodromy  # noqa: E402
 from jaxplat.optim.robust import controller_of  # noqa: E402
 from jaxplat.plant.evalplant import evaluation_plant_from_model  # noqa: E402
 from jaxplat.plant.scatter import sample_design, sample_key  # noqa: E402

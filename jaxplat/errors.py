@@ -10,7 +10,7 @@ The others are raised by the library for a programming error of its caller
 (:class:`LyapunovInputError`, :class:`XlaRuntimeError`) or are control flow of the
 command line (:class:`Interrupted`).  The modules that raise them re-export them
 (``jaxplat.kernels.linalg.LyapunovInputError``, ``jaxplat.runtime.xla.XlaRuntimeError``,
-``jaxplat.control.loop.SamplingError``, ``jaxplat.app.cli.UserError``).
+``jaxplat.app.cli.UserError``).
 """
 
 from __future__ import annotations

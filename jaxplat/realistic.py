@@ -27,15 +27,8 @@ import numpy as np
 
 from .control.compensator import Compensator, delay_compensator, scale_compensator
 from .control.controllers import dvf_compensator
-from .control.loop import (
-    FastSystem,
-    LoopResult,
-    balanced_monodromy,
-    closed_loop_periodic,
-    loop_response,
-    sample_fast,
-    squarings_for,
-)
+from .control.loop import LoopResult, closed_loop_periodic, loop_response, sample_fast
+from .control.sampling import FastSystem, balanced_monodromy, squarings_for
 from .design import static_field
 from .kernels.numerics import decay_rates
 from .plant.evalplant import (  # noqa: F401 - realistic_design re-exported (public since 0.1)
@@ -121,7 +114,7 @@ class RealisticPlant(NamedTuple):
 def realistic_plant(design, loop: RealisticLoop, noise: str = "continuous") -> RealisticPlant:
     """``design``'s realistic plant: every mode, the evaluation plant of ``loop``, sampled at ``tau / N``.
 
-    The one chain from a design to the :class:`~jaxplat.control.loop.FastSystem` that
+    The one chain from a design to the :class:`~jaxplat.control.sampling.FastSystem` that
     :func:`realistic_response`, :func:`realistic_margins` and the synthesis in the robust
     problem (:func:`jaxplat.optim.robust.h2_compensator`) evaluate or design on.
     ``noise``: as :func:`jaxplat.control.loop.sample_fast` (``"none"``: the dynamics only).

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
+from jaxplat.control.compensator import delay_compensator
 from jaxplat.control.controllers import (
     controller_arrays,
     design_dynamic,
@@ -16,9 +17,10 @@ from jaxplat.control.controllers import (
     pof_compensator,
     ppf_compensator,
 )
-from jaxplat.control.loop import EvalPlant, closed_loop_periodic, delay_compensator, sample_fast
+from jaxplat.control.loop import closed_loop_periodic, sample_fast
 from jaxplat.control.pof import closed_loop
 from jaxplat.control.sampling import sample
+from jaxplat.plant.evalplant import EvalPlant
 from jaxplat.plant.statespace import modal_plant
 
 TAU, N = 5e-4, 4

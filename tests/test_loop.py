@@ -9,19 +9,12 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
+from jaxplat.control.compensator import Compensator, delay_compensator, scale_compensator
 from jaxplat.control.controllers import dvf_compensator, pof_compensator, ppf_compensator
-from jaxplat.control.loop import (
-    Compensator,
-    EvalPlant,
-    SamplingError,
-    closed_loop_periodic,
-    delay_compensator,
-    loop_frf,
-    loop_response,
-    sample_fast,
-    scale_compensator,
-)
+from jaxplat.control.loop import closed_loop_periodic, loop_frf, loop_response, sample_fast
 from jaxplat.control.response import steady_state_covariance
+from jaxplat.errors import SamplingError
+from jaxplat.plant.evalplant import EvalPlant
 from jaxplat.plant.statespace import Plant, modal_plant
 
 TAU, N = 5e-4, 4
@@ -266,7 +259,7 @@ def _dc(A, B, C, D):
 
 
 def test_static_correction_restores_the_dc_gain_of_the_full_plant(paper_full):
-    from jaxplat.control.loop import evaluation_plant
+    from jaxplat.plant.evalplant import evaluation_plant
 
     d, full = paper_full
     ref = evaluation_plant(d, full=full)  # every mode, nothing to correct
@@ -287,7 +280,7 @@ def test_static_correction_restores_the_dc_gain_of_the_full_plant(paper_full):
 
 
 def test_aa_filter_and_export_arrays(paper_full):
-    from jaxplat.control.loop import aa_filter, evaluation_plant, plant_eval_arrays
+    from jaxplat.plant.evalplant import aa_filter, evaluation_plant, plant_eval_arrays
 
     a, b, c = aa_filter(2, 2000.0)
     h = lambda f: (c @ np.linalg.solve(2j * np.pi * f * np.eye(2) - a, b)).item()  # noqa: E731

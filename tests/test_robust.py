@@ -1,7 +1,7 @@
 """The robust joint problem (jaxplat.optim.robust, robust_check) and its study.
 
 Oracles: the nominal realistic loop built through the package's other path
-(:func:`jaxplat.control.loop.evaluation_plant` on the modal-form plant, concrete squarings),
+(:func:`jaxplat.plant.evalplant.evaluation_plant` on the modal-form plant, concrete squarings),
 Richardson-extrapolated finite differences, a brute-force NumPy clearance, and the
 samples a run wrote (the report must never call a violated constraint satisfied).
 """
@@ -20,7 +20,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from jaxplat.app.studies.robust import robust_problem_from_config
-from jaxplat.control.loop import delay_compensator, evaluation_plant, loop_response, sample_fast
+from jaxplat.control.compensator import delay_compensator
+from jaxplat.control.loop import loop_response, sample_fast
 from jaxplat.design import paper_design
 from jaxplat.optim import init_params, to_design
 from jaxplat.optim.robust import (
@@ -29,6 +30,7 @@ from jaxplat.optim.robust import (
     ppf_theta,
     robust_evaluate,
 )
+from jaxplat.plant.evalplant import evaluation_plant
 from jaxplat.plant.scatter import Scatter
 from jaxplat.plant.statespace import reduced_plant
 from jaxplat.structure.clearance import beam_clearance, clearance_points

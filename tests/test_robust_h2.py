@@ -1,7 +1,7 @@
 """Co-design through the synthesis: ``robust.controller = "h2"`` (jaxplat.optim.robust).
 
 Oracles: the nominal loop built through the package's other path (the modal-form plant,
-:func:`jaxplat.control.loop.evaluation_plant`, concrete squarings) with a compensator
+:func:`jaxplat.plant.evalplant.evaluation_plant`, concrete squarings) with a compensator
 synthesised on that plant, Richardson-extrapolated finite differences through the two
 Riccati solutions, and the samples a run wrote.
 """
@@ -62,8 +62,10 @@ def h2_nominal():
 
 @pytest.mark.slow  # ~3 min: the synthesis and the loop compiled twice
 def test_h2_one_sample_without_scatter_is_the_nominal_objective(h2_nominal):
-    from jaxplat.control.loop import delay_compensator, evaluation_plant, loop_response, sample_fast
+    from jaxplat.control.compensator import delay_compensator
+    from jaxplat.control.loop import loop_response, sample_fast
     from jaxplat.control.synthesis import lqg_compensator
+    from jaxplat.plant.evalplant import evaluation_plant
     from jaxplat.plant.statespace import reduced_plant
 
     prob, lim, params = h2_nominal

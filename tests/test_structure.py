@@ -224,8 +224,7 @@ def test_every_exception_class_is_defined_in_errors():
                  and _is_exception_class(c)] for n, p in _modules().items()}
     assert {n: c for n, c in where.items() if c and n != "jaxplat.errors"} == {}
     assert set(where["jaxplat.errors"]) == set(errors.__all__)
-    # the one SamplingError, a ConfigError (exit status 2), re-exported where it is raised
-    assert jaxplat.control.loop.SamplingError is errors.SamplingError
+    # the one SamplingError, a ConfigError (exit status 2)
     assert issubclass(errors.SamplingError, errors.ConfigError)
     assert jaxplat.kernels.linalg.LyapunovInputError is errors.LyapunovInputError
     assert jaxplat.runtime.xla.XlaRuntimeError is errors.XlaRuntimeError

@@ -3,7 +3,7 @@
 Every controller here is returned as ``Compensator(Ac, Bc, Cc, Dc, tau)`` with
 ``u_j = Cc[l] xc_j + Dc[l] y(j Delta)``, ``xc_{j+1} = Ac[l] xc_j + Bc[l] y(j Delta)``,
 ``l = j mod N``, ``Delta = tau / N`` (docs/realistic_loop.md).  A computation delay
-is added afterwards with :func:`jaxplat.control.loop.delay_compensator`.
+is added afterwards with :func:`jaxplat.control.compensator.delay_compensator`.
 
 * :func:`pof_compensator` -- the paper's periodic output feedback (gains ``K (N, m, p)``
   from :func:`jaxplat.control.pof.design_pof`): a p-state register holds ``y(k tau)``.
@@ -32,8 +32,8 @@ import numpy as np
 import optax
 
 from .compensator import Compensator, delay_compensator, scale_compensator
-from .loop import FastSystem, closed_loop_periodic, loop_response, periodic_covariance
-from .sampling import zoh
+from .loop import closed_loop_periodic, loop_response, periodic_covariance
+from .sampling import FastSystem, zoh
 
 __all__ = [
     "assess",
@@ -189,7 +189,7 @@ def h2_cost(fs: FastSystem, comp: Compensator, Q, R):
     with :func:`jaxplat.control.loop.periodic_covariance` (doubling Lyapunov solve).  ``+inf`` when the monodromy matrix is not Schur stable.
 
     Args:
-        fs: :class:`~jaxplat.control.loop.FastSystem` (design model); comp: compensator.
+        fs: :class:`~jaxplat.control.sampling.FastSystem` (design model); comp: compensator.
         Q: (n, n) weight on the plant state; R: (m, m) on the actuator voltages.
     """
     xs, _, stable = periodic_covariance(fs, comp)

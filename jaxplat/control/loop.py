@@ -20,14 +20,15 @@ docs/realistic_loop.md has the physics and the measured table.  Conventions:
 * **Compensator** (:class:`Compensator`): one N-periodic form at the fast rate,
   ``u_j = Cc[l] xc_j + Dc[l] y_j``, ``xc_{j+1} = Ac[l] xc_j + Bc[l] y_j``, ``l = j mod N``,
   ``y_j = y(j Delta)``.  A computation delay of d fast steps is a shift register in
-  front of the output (:func:`delay_compensator`), which makes ``Dc = 0``.
+  front of the output (:func:`jaxplat.control.compensator.delay_compensator`), which makes ``Dc = 0``.
 * **Closed loop** (:func:`closed_loop_periodic`, :func:`loop_response`): the monodromy
   matrix over one ``tau``, its spectral radius, the stationary periodic covariance
   and the RMS / 3 sigma statistics over the fast instants, and the gain margin test
   (spectral radius with the compensator's output scaled by 2).
 
 The evaluation plant itself (incl. the sensor type, current or charge amplifier) is
-:mod:`jaxplat.plant.evalplant`; its names are re-exported here.
+:mod:`jaxplat.plant.evalplant`, the compensators :mod:`jaxplat.control.compensator`, the
+sampled system :mod:`jaxplat.control.sampling`: import their names from there.
 
 Everything numerical is pure JAX (``jit``/``grad``/``vmap``); the mode count and the
 number of squarings are static and are chosen from concrete values by the builders.
@@ -44,50 +45,21 @@ import numpy as np
 from ..errors import SamplingError
 from ..kernels.linalg import dlyap
 from ..plant.disturbance import band_limit_filter, shaped_output, shaped_plant
-from ..plant.evalplant import (
-    CHARGE_GAIN,
-    SENSORS,
-    Z_NAMES,
-    EvalPlant,
-    aa_filter,
-    charge_ratio,
-    evaluation_plant,
-    evaluation_plant_from_model,
-    plant_eval_arrays,
-    realistic_design,
-    static_correction,
-)
+from ..plant.evalplant import EvalPlant, evaluation_plant, realistic_design
 from ..plant.statespace import reduced_plant
-from .compensator import Compensator, delay_compensator, scale_compensator
+from .compensator import Compensator
 from .sampling import FastSystem, balanced_monodromy, fast_rate_args, fast_system, squarings_for
 
 __all__ = [
-    "SamplingError",
-    "EvalPlant",
-    "aa_filter",
-    "evaluation_plant",
-    "evaluation_plant_from_model",
-    "static_correction",
-    "SENSORS",
-    "CHARGE_GAIN",
-    "charge_ratio",
-    "FastSystem",
     "sample_fast",
-    "squarings_for",
-    "Compensator",
-    "delay_compensator",
-    "scale_compensator",
     "closed_loop_periodic",
-    "balanced_monodromy",
     "LoopResult",
     "periodic_covariance",
     "output_rows",
     "loop_response",
-    "plant_eval_arrays",
     "realistic_evaluation_plant",
     "REALISTIC",
     "loop_frf",
-    "Z_NAMES",
 ]
 
 

@@ -218,7 +218,8 @@ def margins(fs, comp: Compensator, delay: int = 1, scales=(0.5, 0.71, 1.0, 1.41,
         ``-ln(max radius) / tau`` over every loop checked; None unless ``stable_all``).
     """
     from .compensator import delay_compensator, scale_compensator
-    from .loop import balanced_monodromy, closed_loop_periodic
+    from .loop import closed_loop_periodic
+    from .sampling import balanced_monodromy
 
     def rho(c):
         mono = closed_loop_periodic(fs, c)[1]

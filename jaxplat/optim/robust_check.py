@@ -23,8 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..control.loop import evaluation_plant_from_model, squarings_for
-from ..plant.evalplant import charge_ratio, z_slices
+from ..control.sampling import squarings_for
+from ..plant.evalplant import charge_ratio, evaluation_plant_from_model, z_slices
 from ..plant.scatter import sample_design, sample_key
 from ..plant.statespace import projected_plant
 from ..runtime.batching import run_batched

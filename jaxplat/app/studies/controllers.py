@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ... import io, plot
+from ...control.compensator import delay_compensator
 from ...control.controllers import (
     assess,
     controller_arrays,
@@ -43,16 +44,10 @@ from ...control.controllers import (
     pof_compensator,
     ppf_compensator,
 )
-from ...control.loop import (
-    delay_compensator,
-    evaluation_plant,
-    loop_frf,
-    loop_response,
-    plant_eval_arrays,
-    sample_fast,
-)
+from ...control.loop import loop_frf, loop_response, sample_fast
 from ...control.synthesis import MARGIN_SCALES, gain_margin_of, margins
 from ...plant.disturbance import band_limit_filter
+from ...plant.evalplant import evaluation_plant, plant_eval_arrays
 from ...plant.statespace import reduced_plant
 from .. import config as cfgmod
 from .common import log, paper_controller, problem_from_config, write_json

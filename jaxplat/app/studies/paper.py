@@ -14,16 +14,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ... import io, plot
+from ...control.compensator import delay_compensator
 from ...control.controllers import assess, controller_arrays, dvf_compensator, pof_compensator
-from ...control.loop import (
-    REALISTIC,
-    delay_compensator,
-    evaluation_plant,
-    loop_response,
-    plant_eval_arrays,
-    realistic_evaluation_plant,
-    sample_fast,
-)
+from ...control.loop import REALISTIC, loop_response, realistic_evaluation_plant, sample_fast
 from ...control.pof import best_dvf_gain, state_feedback_lqr
 from ...control.response import attenuation_db, pof_frf, steady_state_covariance
 from ...paper import (
@@ -36,6 +29,7 @@ from ...paper import (
     voltage_limited_design,
 )
 from ...plant.disturbance import band_limited_white_noise
+from ...plant.evalplant import evaluation_plant, plant_eval_arrays
 from ...plant.statespace import Plant
 from ...structure.modal import (
     PAPER_MODE_KINDS,

@@ -23,15 +23,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ... import io, plot
+from ...control.compensator import delay_compensator, scale_compensator
 from ...control.controllers import controller_arrays
-from ...control.loop import (
-    delay_compensator,
-    evaluation_plant,
-    loop_frf,
-    plant_eval_arrays,
-    sample_fast,
-    scale_compensator,
-)
+from ...control.loop import loop_frf, sample_fast
 from ...control.synthesis import MARGIN_SCALES, gain_margin_of, lqr_bound, margins
 from ...design import PIEZO_BEAMS, paper_design
 from ...optim import init_params, optimize, pareto, stack_limits
@@ -49,7 +43,7 @@ from ...optim.robust import (
 )
 from ...optim.robust_check import constraint_table, gradient_check, statistics, validate
 from ...plant.disturbance import band_limit_filter
-from ...plant.evalplant import z_slices
+from ...plant.evalplant import evaluation_plant, plant_eval_arrays, z_slices
 from ...plant.scatter import Scatter
 from ...plant.statespace import reduced_plant
 from ...realistic import realistic_design, realistic_response
