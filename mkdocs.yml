@@ -121,6 +121,7 @@ nav:
           - jaxplat.control.response: api/control/response.md
           - jaxplat.control.riccati: api/control/riccati.md
           - jaxplat.control.synthesis: api/control/synthesis.md
+          - jaxplat.control.structured: api/control/structured.md
       - analyses:
           - jaxplat.paper: api/paper.md
           - jaxplat.realistic: api/realistic.md

@@ -7,6 +7,10 @@
   convention) by the squared Smith (doubling) iteration, matrix products only,
   ``O(n^3)``, with an adjoint-equation custom VJP that reuses the forward's
   solution and doubling count.
+* :func:`dlyap_spectral` -- the same equation through the eigendecomposition of ``A``,
+  returning also ``ln|lambda_i(A)|`` (one ``eig`` for the solution, its adjoint and the
+  eigenvalue derivatives; custom VJP; falls back to the doubling where the eigenvectors
+  are ill-conditioned).
 * :func:`clyap` -- continuous Lyapunov equation ``A X + X A^T + Q = 0`` by a
   Cayley transform to :func:`dlyap`.
 * :func:`spectral_radius`.
@@ -24,8 +28,8 @@ import jax.scipy.linalg as jsl
 
 from ..errors import LyapunovInputError
 
-__all__ = ["expm_small", "sym_eigh", "generalized_eigh", "generalized_eigh_lowest", "dlyap", "clyap", "spectral_radius",
-           "DEGENERACY_RTOL", "LyapunovInputError"]
+__all__ = ["expm_small", "sym_eigh", "generalized_eigh", "generalized_eigh_lowest", "dlyap", "dlyap_spectral", "clyap",
+           "spectral_radius", "DEGENERACY_RTOL", "EIG_RESIDUAL_TOL", "LyapunovInputError"]
 
 #: Relative gap below which two eigenvalues are treated as one cluster.
 DEGENERACY_RTOL = 1e-8
@@ -332,6 +336,101 @@ def _dlyap_bwd(res, xbar):
 
 
 dlyap.defvjp(_dlyap_fwd, _dlyap_bwd)
+
+
+#: Relative residual ``||a X a^T - X + q||_F / ||X||_F`` above which :func:`dlyap_spectral`
+#: rejects its eigendecomposition solution and solves by doubling instead.
+EIG_RESIDUAL_TOL = 1e-9
+
+
+def _eig_parts(a):
+    """``(lam, V, Vi)`` of ``a = V diag(lam) Vi`` (complex)."""
+    lam, v = jnp.linalg.eig(a)
+    return lam, v, jnp.linalg.inv(v)
+
+
+def _eig_solve(lam, v, vi, q):
+    """``X = V [(Vi q Vi^H) / (1 - lam_i conj(lam_j))] V^H`` (real part): ``a X a^T - X + q = 0``."""
+    qt = vi @ q.astype(vi.dtype) @ jnp.conj(vi).T
+    xt = qt / (1.0 - lam[:, None] * jnp.conj(lam)[None, :])
+    return jnp.real(v @ xt @ jnp.conj(v).T)
+
+
+@jax.custom_vjp
+def dlyap_spectral(a, q):
+    """``a X a^T - X + q = 0`` by the eigendecomposition of ``a``, and ``ln|lambda_i(a)|``.
+
+    With ``a = V diag(lam) V^-1`` (LAPACK ``geev``; complex), ``Qt = V^-1 q V^-H`` and
+    ``X = V [Qt_ij / (1 - lam_i conj(lam_j))] V^H``: one ``eig``, one inverse and a few
+    complex products, against :func:`dlyap`'s ``log2(1 / (1 - rho))`` doublings of three
+    products each.  The same decomposition gives the adjoint solve and the eigenvalue
+    derivatives, so a loop's H2 cost and its decay rates cost one ``eig`` together.
+
+    Guard: if the relative residual ``||a X a^T - X + q||_F / ||X||_F`` exceeds
+    :data:`EIG_RESIDUAL_TOL` (ill-conditioned eigenvectors: near-defective ``a``) or is not
+    finite, ``X`` is solved by :func:`dlyap`'s doubling instead (and its adjoint likewise).
+    ``rho(a) >= 1``: ``X`` is NaN, as :func:`dlyap`.
+
+    Args:
+        a: (n, n) real; q: (n, n) real.
+
+    Returns:
+        ``(X (n, n), log_modulus (n,))``, ``log_modulus_i = ln|lambda_i(a)|`` in LAPACK's order
+        (floored at ``ln(tiny)``; ``-ln|lambda| / Delta`` is the decay rate of a loop sampled at
+        ``Delta``).
+
+    Gradient (custom VJP).  ``X``: as :func:`dlyap` -- the adjoint ``P`` solves
+    ``a^T P a - P + Xbar = 0``; since ``a^T = U diag(lam) U^-1`` with ``U = V^-T``,
+    ``P = U [(U^-1 Xbar U^-H)_ij / (1 - lam_i conj(lam_j))] U^H``, and
+    ``abar = P a X^T + P^T a X``, ``qbar = P``.  ``log_modulus``: first-order perturbation
+    ``d lam_i = (V^-1 da V)_ii`` (simple eigenvalues), ``d ln|lam_i| = Re(d lam_i / lam_i)``,
+    so a cotangent ``g`` adds ``Re(V diag(g / lam) V^-1)^T`` to ``abar``.  Eigenvalues at
+    ``|lam| <= tiny`` (a delay register's exact zeros) contribute nothing.
+    """
+    return _dlyap_spectral_fwd(a, q)[0]
+
+
+def _dlyap_spectral_fwd(a, q):
+    a = jnp.asarray(a)
+    q = jnp.asarray(q)
+    _check_square("a", a)
+    _check_square("q", q, a.shape[0])
+    dtype = jnp.result_type(a, q, jnp.float32)
+    a, q = a.astype(dtype), q.astype(dtype)
+    lam, v, vi = _eig_parts(a)
+    mod = jnp.abs(lam)
+    tiny = jnp.finfo(dtype).tiny
+    logmod = jnp.log(jnp.maximum(mod, tiny))
+    stable = jnp.max(mod) < 1.0
+    xe = _eig_solve(lam, v, vi, q)
+    nx = jnp.sqrt(jnp.sum(xe * xe))
+    res = a @ xe @ a.T - xe + q
+    ok = jnp.isfinite(nx) & (jnp.sqrt(jnp.sum(res * res)) <= EIG_RESIDUAL_TOL * jnp.maximum(nx, tiny))
+
+    def doubling(_):
+        x, k, conv = _smith_doubling(a, q)
+        return jnp.where(conv, x, jnp.nan), k
+
+    x, k = jax.lax.cond(ok, lambda _: (xe, jnp.asarray(0, jnp.int32)), doubling, None)
+    x = jnp.where(stable, x, jnp.nan)
+    return (x, logmod), (a, x, lam, v, vi, ok, k)
+
+
+def _dlyap_spectral_bwd(res, cts):
+    a, x, lam, v, vi, ok, k = res
+    xbar, gbar = cts
+    xbar = xbar.astype(a.dtype)
+    # adjoint solve with the transposed decomposition (U = Vi^T, U^-1 = V^T)
+    p = jax.lax.cond(ok, lambda _: _eig_solve(lam, vi.T, v.T, xbar), lambda _: _smith_adjoint(a, k, xbar), None)
+    abar = p @ a @ x.T + p.T @ a @ x
+    tiny = jnp.finfo(a.dtype).tiny
+    pos = jnp.abs(lam) > tiny
+    coef = jnp.where(pos, gbar.astype(lam.dtype) / jnp.where(pos, lam, 1.0), 0.0)
+    abar = abar + jnp.real((v * coef[None, :]) @ vi).T
+    return abar, p
+
+
+dlyap_spectral.defvjp(_dlyap_spectral_fwd, _dlyap_spectral_bwd)
 
 
 def clyap(a, q):

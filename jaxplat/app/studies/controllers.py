@@ -51,13 +51,22 @@ from ...control.loop import (
     plant_eval_arrays,
     sample_fast,
 )
-from ...control.synthesis import MARGIN_SCALES, gain_margin_of, margins
+from ...control.structured import StructuredSettings
+from ...control.synthesis import MARGIN_SCALES, balanced_truncation, gain_margin_of, margins
 from ...plant.disturbance import band_limit_filter
+from ...plant.scatter import Scatter, sample_design, sample_key
 from ...plant.statespace import reduced_plant
 from .. import config as cfgmod
 from .common import log, paper_controller, problem_from_config, write_json
 from .fields import CONTROLLERS as FIELDS  # the study's own section (with its defaults)
-from .synthesis import TARGET_BASE_DB, TARGET_RWA_DB, TEXTBOOK_LQG, synthesis_rows, synthesis_score
+from .synthesis import (
+    TARGET_BASE_DB,
+    TARGET_RWA_DB,
+    TEXTBOOK_LQG,
+    structured_row,
+    synthesis_rows,
+    synthesis_score,
+)
 
 __all__ = ["FIELDS", "run"]
 
@@ -173,6 +182,14 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
             rows.append(dict(structure=name, **pt))
             best[name] = c
         log.info("controllers: synthesis done (%.1f s)", synth["timing_s"]["total"])
+    structured = None
+    if synth is not None and get("controllers.structured"):
+        structured = _structured(cfg, get, synth, fs, op, ev_eval, d_eval, prob, N, delay, v_lim, sk, aa_order, aa_cut)
+        if structured is not None:
+            name, c, pt = structured.pop("name"), structured.pop("compensator"), structured.pop("point")
+            sweeps[name] = [pt]
+            rows.append(dict(structure=name, **pt))
+            best[name] = c
     # margins of every row at the gain scales of the synthesis (all channels at once) and
     # with one extra fast step of delay
     for r in rows:
@@ -237,9 +254,48 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         lb = synth["lqr_bound"]["at_voltage_limit"]
         log.info("controllers: full-state LQR bound at %.3g V: base force %.2f dB, RWA %.2f dB (the physical limit)",
                  lb["voltage_3sigma_v"], lb["base_force_attenuation_db"], lb["rwa_attenuation_db"])
+    if structured is not None:
+        summary["structured"] = structured["report"]
     summary["wall_time_s"] = time.perf_counter() - t_start
     write_json(out / "summary.json", summary, indent=1)
     return summary
+
+
+def _structured(cfg, get, synth, fs, op, ev_eval, d_eval, prob, N, delay, v_lim, sk, aa_order, aa_cut):
+    """The row "structured robust (n states)" (:func:`.synthesis.structured_row`), or None when the
+    robust H2 cannot be reduced to the order."""
+    order = int(get("controllers.structured_order"))
+    fs_e, op_e = fs["evaluation_plant"], op["evaluation_plant"]
+    m = int(fs_e.Gamma.shape[1])
+    try:
+        start, _ = balanced_truncation(synth["compensators"]["robust H2"], order - m * delay)
+    except ValueError as exc:
+        log.warning("controllers: structured synthesis skipped: %s", exc)
+        return None
+    settings = StructuredSettings(
+        steps=int(get("controllers.structured_steps")), max_seconds=float(get("controllers.structured_seconds")),
+        scales=tuple(float(x) for x in np.ravel(get("controllers.structured_scales"))),
+        extra_delay=int(get("controllers.structured_extra_delay")),
+        model_weight=float(get("controllers.structured_model_weight")), v_limit=v_lim)
+    platforms = []
+    seed = int(get("controllers.structured_seed"))
+    for i in range(int(get("controllers.structured_platforms"))):
+        d_i = sample_design(d_eval, sample_key(seed, i), Scatter())
+        ev_i = evaluation_plant(d_i, aa_order=aa_order, aa_cut_hz=aa_cut, full=reduced_plant(d_i, f_max_hz=np.inf),
+                                **sk)
+        fs_i = sample_fast(ev_i, prob.tau, N, prob.W)
+        platforms.append((fs_i, loop_response(fs_i, dvf_compensator(0.0, prob.tau, N))))
+    res = structured_row(fs_e, op_e, ev_eval, prob.W, prob.f_max, N, delay, v_lim, start, settings,
+                         n_modes=int(get("controllers.structured_modes")), platforms=platforms, log=log.info)
+    comp = res["compensator"]
+    name = f"structured robust ({comp.n_states + m * delay} states)"  # as it runs, the register included
+    pt = dict(gain=1.0, design_model=assess(fs["design_model"], comp, op["design_model"], v_lim),  # no delay there
+              evaluation_plant=res["row"])
+    res["report"]["seed"] = seed
+    log.info("controllers: %s: base %.2f dB, RWA %.2f dB, %.2f V (%.1f s)", name,
+             res["row"].get("base_force_attenuation_db", np.nan), res["row"].get("rwa_attenuation_db", np.nan),
+             res["row"].get("voltage_3sigma_v", np.nan), res["report"]["timing_s"]["total"])
+    return dict(name=name, compensator=comp, point=pt, report=res["report"])
 
 
 def plant_eval_arrays_of(ev, prob) -> dict:

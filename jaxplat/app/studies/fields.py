@@ -176,6 +176,28 @@ CONTROLLERS: dict[str, Field] = {
                                        doc="order of the reduced robust H2 compensator (balanced truncation)"),
     "controllers.sensor": Field("choice", "current", choices=("current", "charge"),
                                 doc="sensor amplifier: current (the paper's rate signal) or charge (strain signal)"),
+    # the structured multi-model synthesis (jaxplat.control.structured; defaults = StructuredSettings')
+    "controllers.structured": Field("bool", True, doc="the row 'structured robust': a fixed-order compensator "
+                                                      "refined by L-BFGS on a multi-model H2 cost (docs/synthesis.md)"),
+    "controllers.structured_order": Field("int", 48, lo=1, hi=10_000,
+                                          doc="states of the structured compensator, its delay register included "
+                                              "(started from the robust H2 reduced to this minus the register)"),
+    "controllers.structured_steps": Field("int", 300, lo=0, hi=100_000, doc="most L-BFGS iterations"),
+    "controllers.structured_seconds": Field("float", 420.0, lo=0.0, lo_open=True, unit="s",
+                                            doc="wall-time budget of the iterations (compilation excluded)"),
+    "controllers.structured_modes": Field("int", 66, lo=1, hi=10_000,
+                                          doc="modes of the design model (the most significant by Hankel measure; "
+                                              "AA and shaping filter kept); the result is judged on every mode"),
+    "controllers.structured_scales": Field("array", [0.5, 0.71, 1.41, 2.0], shape=(4,), lo=0.0, lo_open=True,
+                                           doc="off-nominal gain scales of the model set (1x is always in)"),
+    "controllers.structured_extra_delay": Field("int", 1, lo=0, hi=64,
+                                                doc="extra fast steps of delay of the delay model (0 = none)"),
+    "controllers.structured_model_weight": Field("float", 0.03, lo=0.0,
+                                                 doc="weight of each off-nominal model's normalised H2 cost"),
+    "controllers.structured_platforms": Field("int", 0, lo=0, hi=64,
+                                              doc="scattered platforms (montecarlo.scatter defaults) added to the "
+                                                  "model set, each at every scale and the extra delay"),
+    "controllers.structured_seed": Field("int", 7, lo=0, doc="seed of those platforms"),
     "controllers.charge_gain": Field("float", 1.0e6, lo=0.0, lo_open=True, unit="V/C",
                                      doc="charge-amplifier gain 1 / C_f (sensor = charge)"),
 }

@@ -28,7 +28,7 @@ from ...control.synthesis import (
     tune_robust,
 )
 
-__all__ = ["TEXTBOOK_LQG", "REDUCED_ORDERS", "synthesis_rows", "synthesis_score"]
+__all__ = ["TEXTBOOK_LQG", "REDUCED_ORDERS", "synthesis_rows", "synthesis_score", "structured_row", "unstable_poles"]
 
 #: The textbook digital LQG of the table: the base-force and RWA weights of the robust
 #: design, 10 % sensor noise, no input noise and no roll-off (docs/synthesis.md).
@@ -153,3 +153,60 @@ def _quick(fs, comp, op, delay) -> dict:
     p = fs.C.shape[0]
     return dict(stable=True, sensor_attenuation_db_min=float(att[:p].min()), rwa_attenuation_db=float(att[p:p + 3].min()),
                 base_force_attenuation_db=float(att[p + 3:p + 6].min()), voltage_3sigma_v=float(np.max(r.u_peak)))
+
+
+def unstable_poles(comp, delta: float) -> list:
+    """The compensator's poles outside the unit circle (time-invariant ``comp``): list of dicts
+    ``modulus`` and ``f_hz`` (``arg(z) / (2 pi Delta)``, one per conjugate pair)."""
+    lam = np.linalg.eigvals(np.asarray(comp.Ac[0]))
+    out = [dict(modulus=float(abs(z)), f_hz=float(abs(np.angle(z)) / (2 * np.pi * delta)))
+           for z in lam if abs(z) > 1.0 and z.imag >= 0]
+    return sorted(out, key=lambda d: -d["modulus"])
+
+
+def structured_row(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: float, start, settings, *,
+                   n_modes: int, platforms=(), log=None) -> dict:
+    """The structured multi-model synthesis row (:mod:`jaxplat.control.structured`; concrete).
+
+    Args:
+        fs_e, op_e, ev_eval, W, f_band, N, delay, v_lim: as :func:`synthesis_rows`.
+        start: the undelayed time-invariant start (the robust H2, reduced); settings:
+            :class:`~jaxplat.control.structured.StructuredSettings`; n_modes: modes of the
+            design model (:func:`~jaxplat.control.structured.truncate_loop`);
+            platforms: extra ``(FastSystem, open-loop LoopResult)`` of scattered platforms.
+
+    Returns:
+        dict ``row`` (evaluation-plant assessment with margins, every mode), ``compensator``
+        (undelayed, as the other rows), ``report`` (synthesis record for ``summary.json``:
+        settings, iterations, timing, design-model size, start and result, unstable poles,
+        the LQR bound at the row's voltage).
+    """
+    import dataclasses
+
+    from ...control import structured as st_mod
+
+    t0 = time.perf_counter()
+    n_all = int(ev_eval.n_modes)
+
+    def design(fs, op):
+        lp, kept = st_mod.truncate_loop(st_mod.design_loop(fs, op.z_rms), n_all, n_modes)
+        return lp, kept
+
+    nominal, kept = design(fs_e, op_e)
+    loops = st_mod.stack_loops([nominal] + [design(f, o)[0] for f, o in platforms])
+    p0 = st_mod.params_from_compensator(start)
+    res = st_mod.synthesize(p0, loops, dataclasses.replace(settings, delay=int(delay)), log=log)
+    comp = st_mod.to_compensator(res["params"], N, start.tau)
+    t1 = time.perf_counter()
+    m = _judge(fs_e, comp, op_e, delay, v_lim)
+    rep = dict(settings=dataclasses.asdict(settings), iterations=res["iterations"], rejected=res["rejected"],
+               design_model_modes=int(len(kept)), evaluation_plant_modes=n_all, platforms=1 + len(platforms),
+               start=res["start"], result=res["result"],
+               history={k: res["history"][k][-1:] for k in res["history"]},
+               unstable_poles=unstable_poles(comp, float(fs_e.delta)),
+               unstable_poles_start=unstable_poles(start, float(fs_e.delta)))
+    v = m.get("voltage_3sigma_v")
+    if v is not None and np.isfinite(v):
+        rep["lqr_bound_at_voltage"] = lqr_bound(ev_eval, W, f_band, v)
+    rep["timing_s"] = dict(synthesis=res["wall_time_s"], judge=time.perf_counter() - t1, total=time.perf_counter() - t0)
+    return dict(row=m, compensator=comp, report=rep)

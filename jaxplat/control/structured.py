@@ -1,0 +1,452 @@
+"""Structured multi-model H2 synthesis: a fixed-order discrete compensator refined by gradient.
+
+docs/synthesis.md has the method and the measured results.  Conventions:
+
+* **Compensator** (:class:`StructuredParams`): time-invariant at the fast rate and
+  undelayed, ``xc_{j+1} = Ac xc_j + Bc y_j``, ``v_j = Cc xc_j + Dc y_j``, followed in every
+  loop by a shift register of ``delay`` fast steps (the computation delay,
+  :func:`~jaxplat.control.compensator.delay_compensator`: what runs has ``nc + m delay``
+  states and ``Dc = 0``).  The four matrices are the design variables; the start
+  (:func:`params_from_compensator`) is the robust H2 LQG
+  (:func:`jaxplat.control.synthesis.lqg_compensator`), optionally reduced by
+  :func:`~jaxplat.control.synthesis.balanced_truncation`.
+* **Design loops** (:class:`DesignLoop`): the sampled plant (a
+  :class:`~jaxplat.control.sampling.FastSystem` with the shaped disturbance) in its
+  balanced modal coordinates, with the open-loop RMS of ``z``; a leading axis stacks
+  several platforms (nominal first, then e.g. scattered samples; same state count).
+* **Model set** (:class:`StructuredSettings`): every platform at every gain scale of
+  ``(1,) + scales`` (the compensator's output scaled, all channels at once) and at 1x with
+  ``extra_delay`` more fast steps of delay (a longer register).
+* **Cost of one loop** (:func:`loop_terms`): the stationary covariance ``X = A X A^T + Q``
+  of the one-step closed loop ``A`` on ``[x; xc; register]`` (``Q = blkdiag(Qd, 0, 0)``),
+  solved with :func:`jaxplat.kernels.linalg.dlyap_spectral` (which gives the loop's
+  eigenvalue moduli too).  ``J = pmax(base ratios) + rwa_weight pmax(RWA ratios) +
+  u_weight mean(var_u) / (v_limit / 3)^2``, each ratio a closed- over open-loop variance and
+  ``pmax(r) = (sum r_i^p)^(1/p)`` the smooth worst axis (``p = smooth_max_p``).
+* **Objective** (:func:`objective`): ``J_nom / J_nom0 + model_weight sum_k J_k / J_k0``
+  (``0`` the start, ``k`` every other model), a barrier ``barrier_weight sum b(sigma_i /
+  barrier_decay)`` with ``b(x) = -ln x + x - 1`` for ``x < 1`` on every decay rate
+  ``sigma_i = -ln|lambda_i| / Delta`` of every model's loop, and the voltage limit as the
+  penalty ``voltage_weight max(0, (3 sigma_u / v_limit)^2 - 1)^2`` on the nominal loop's
+  smooth worst channel.  A point where any loop decays slower than ``decay_floor`` is
+  ``+inf``: the optimiser rejects it.
+* **Optimiser** (:func:`synthesize`): L-BFGS (``optax.lbfgs``, backtracking line search,
+  the same construction as :mod:`jaxplat.optim.solver`'s polish) on the matrices in units
+  of their starting scales, one jitted step per iteration driven from Python (a step count
+  and a wall-time budget); a step that reaches a non-finite objective is rejected and the
+  memory reset.
+
+Everything numerical is pure JAX (``jit``/``grad``/``vmap``); float64 is the caller's switch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import optax.tree_utils as otu
+
+from ..errors import DesignError
+from ..kernels.linalg import dlyap_spectral
+from .compensator import Compensator
+from .synthesis import DECAY_RATE_MIN, balanced
+
+__all__ = ["StructuredParams", "StructuredSettings", "DesignLoop", "design_loop", "mode_significance", "truncate_loop", "stack_loops",
+           "params_from_compensator", "to_compensator", "loop_matrices", "loop_terms", "model_terms", "objective",
+           "synthesize"]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class StructuredParams:
+    """An undelayed time-invariant compensator (module docstring).
+
+    Attributes:
+        Ac: (nc, nc);  Bc: (nc, p) (per sensor V);  Cc: (m, nc) (V);  Dc: (m, p) (V/V).
+    """
+
+    Ac: jax.Array
+    Bc: jax.Array
+    Cc: jax.Array
+    Dc: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class StructuredSettings:
+    """Settings of the structured synthesis (module docstring); static (hashable).
+
+    Attributes:
+        steps: most L-BFGS iterations; max_seconds: wall-time budget of the iterations, s.
+        delay: computation delay, fast steps (>= 1: the register after the compensator).
+        scales: off-nominal gain scales of the model set (the nominal 1 is always in).
+        extra_delay: fast steps of extra delay of the delay model (0: no delay model).
+        model_weight: weight of each off-nominal model's normalised cost.
+        decay_floor: slowest decay rate allowed on any model's loop, 1/s (hard).
+        barrier_decay: decay rate below which the barrier acts, 1/s (> decay_floor).
+        barrier_weight: weight of the barrier.
+        smooth_max_p: exponent of the smooth worst axis.
+        rwa_weight: weight of the RWA term relative to the base-force term.
+        u_weight: weight of the mean voltage variance over ``(v_limit / 3)^2``.
+        v_limit: 3-sigma voltage limit, V; voltage_weight: its penalty.
+        memory: L-BFGS memory.
+    """
+
+    steps: int = 300
+    max_seconds: float = 420.0
+    delay: int = 1
+    scales: tuple = (0.5, 0.71, 1.41, 2.0)
+    extra_delay: int = 1
+    model_weight: float = 0.03
+    decay_floor: float = DECAY_RATE_MIN
+    barrier_decay: float = 3.0
+    barrier_weight: float = 1e-2
+    smooth_max_p: float = 8.0
+    rwa_weight: float = 0.3
+    u_weight: float = 1e-3
+    v_limit: float = 50.0
+    voltage_weight: float = 10.0
+    memory: int = 20
+
+    def __post_init__(self):
+        if not 0.0 < self.decay_floor < self.barrier_decay:
+            raise DesignError(f"need 0 < decay_floor < barrier_decay, got {self.decay_floor}, {self.barrier_decay}")
+        if any(not float(k) > 0 for k in self.scales) or min(self.extra_delay, self.delay) < 0 or self.v_limit <= 0:
+            raise DesignError("scales must be > 0, delay >= 0, extra_delay >= 0 and v_limit > 0")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class DesignLoop:
+    """A sampled plant in balanced coordinates (optionally a stack of platforms, leading axis).
+
+    Attributes:
+        phi: (n, n); gam: (n, m); qd: (n, n) per-step noise covariance; c: (p, n) sensor
+        rows; cz: (r, n) and dzu: (r, m) performance rows (sensors p, RWA 3, base 3);
+        z_open: (r,) open-loop RMS of ``z``; delta: () fast step, s.
+    """
+
+    phi: jax.Array
+    gam: jax.Array
+    qd: jax.Array
+    c: jax.Array
+    cz: jax.Array
+    dzu: jax.Array
+    z_open: jax.Array
+    delta: jax.Array
+
+
+def design_loop(fs, z_open) -> DesignLoop:
+    """:class:`DesignLoop` of a :class:`~jaxplat.control.sampling.FastSystem` (shaped disturbance,
+    ``noise="continuous"``) and its open-loop ``z`` RMS ((r,), e.g. ``loop_response`` of a zero
+    compensator)."""
+    phi, gam, qd, c, cz = balanced(fs)
+    return DesignLoop(phi=phi, gam=gam, qd=0.5 * (qd + qd.T), c=c, cz=cz, dzu=jnp.asarray(fs.Dzu),
+                      z_open=jnp.asarray(z_open), delta=jnp.asarray(fs.delta))
+
+
+def mode_significance(loop: DesignLoop, n_modes: int, u_ref: float = 1.0):
+    """Per-mode Hankel measure of a :class:`DesignLoop` whose first ``2 n_modes`` states are
+    ``[q; qdot]`` of ``n_modes`` modes (the evaluation plant's order; concrete).
+
+    Mode ``i`` is the 2-state block ``(i, n_modes + i)``: ``sqrt(lambda_max(P_i Q_i))`` of its
+    discrete gramians, inputs ``[u_ref Gamma_i, Qd_i^(1/2)]`` (the actuators at ``u_ref`` V per
+    step and the disturbance), outputs the ``z`` rows over their open-loop RMS and the sensor
+    rows over their largest ``Cz`` counterpart's RMS.
+
+    Returns:
+        (n_modes,) measures (dimensionless).
+    """
+    import scipy.linalg as sla
+
+    phi, gam, qd = (np.asarray(x) for x in (loop.phi, loop.gam, loop.qd))
+    cz, c, z0 = np.asarray(loop.cz), np.asarray(loop.c), np.asarray(loop.z_open)
+    p = c.shape[0]
+    r = int(n_modes)
+    out = np.zeros(r)
+    for i in range(r):
+        ix = [i, r + i]
+        a = phi[np.ix_(ix, ix)]
+        qb = float(u_ref) ** 2 * gam[ix] @ gam[ix].T + qd[np.ix_(ix, ix)]
+        rows = np.concatenate([cz[:, ix] / z0[:, None], c[:, ix] / z0[:p, None]], axis=0)
+        P = sla.solve_discrete_lyapunov(a, qb)
+        Q = sla.solve_discrete_lyapunov(a.T, rows.T @ rows)
+        out[i] = float(np.sqrt(np.max(np.abs(np.linalg.eigvals(P @ Q)))))
+    return out
+
+
+def truncate_loop(loop: DesignLoop, n_modes: int, keep: int, u_ref: float = 1.0):
+    """The design model: ``loop`` with only its ``keep`` most significant modes
+    (:func:`mode_significance`); the states after the modes (AA filter, shaping filter) are all
+    kept.  The principal sub-matrices of ``Phi``, ``Qd`` and the matching rows / columns are
+    taken (the dropped modes' one-step coupling of the kept filter states is neglected: the
+    result must be checked on the full loop).
+
+    Returns:
+        ``(DesignLoop, kept mode indices)``.
+    """
+    r = int(n_modes)
+    keep = int(keep)
+    if keep >= r:
+        return loop, np.arange(r)
+    if keep < 1:
+        raise DesignError(f"truncate_loop: keep must be >= 1, got {keep}")
+    hs = mode_significance(loop, r, u_ref)
+    modes = np.sort(np.argsort(-hs)[:keep])
+    n = loop.phi.shape[0]
+    idx = np.concatenate([modes, r + modes, np.arange(2 * r, n)])
+    return DesignLoop(phi=loop.phi[np.ix_(idx, idx)], gam=loop.gam[idx], qd=loop.qd[np.ix_(idx, idx)],
+                      c=loop.c[:, idx], cz=loop.cz[:, idx], dzu=loop.dzu, z_open=loop.z_open,
+                      delta=loop.delta), modes
+
+
+def stack_loops(loops) -> DesignLoop:
+    """One :class:`DesignLoop` with a leading platform axis (same state count each).
+
+    Raises:
+        DesignError: the loops' shapes differ.
+    """
+    shapes = {tuple(x.shape for x in jax.tree_util.tree_leaves(lp)) for lp in loops}
+    if len(shapes) != 1:
+        raise DesignError(f"stack_loops: the platforms' state counts differ ({sorted(shapes)})")
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *loops)
+
+
+def params_from_compensator(comp: Compensator) -> StructuredParams:
+    """The matrices of an undelayed time-invariant ``comp`` (its first copy).
+
+    Raises:
+        DesignError: a periodic compensator.
+    """
+    if np.asarray(comp.Ac).shape[0] > 1 and not all(np.allclose(np.asarray(x), np.asarray(x)[:1])
+                                                    for x in (comp.Ac, comp.Bc, comp.Cc, comp.Dc)):
+        raise DesignError("params_from_compensator: the compensator is periodic (needs the same matrices for every l)")
+    return StructuredParams(Ac=jnp.asarray(comp.Ac[0]), Bc=jnp.asarray(comp.Bc[0]), Cc=jnp.asarray(comp.Cc[0]),
+                            Dc=jnp.asarray(comp.Dc[0]))
+
+
+def to_compensator(params: StructuredParams, N: int, tau) -> Compensator:
+    """The undelayed :class:`~jaxplat.control.compensator.Compensator` (``N`` equal copies);
+    ``delay_compensator(result, delay)`` is what runs."""
+
+    def rep(x):
+        return jnp.broadcast_to(x, (int(N),) + x.shape)
+
+    return Compensator(Ac=rep(params.Ac), Bc=rep(params.Bc), Cc=rep(params.Cc), Dc=rep(params.Dc),
+                       tau=jnp.asarray(tau, params.Ac.dtype))
+
+
+def loop_matrices(loop: DesignLoop, params: StructuredParams, scale, steps: int):
+    """``(A, Q, gz, gu)`` of one loop: gain ``scale``, a register of ``steps`` fast steps (static).
+
+    ``A (nt, nt)`` the one-step closed loop on ``[x; xc; d^1 .. d^steps]`` (``d^1_{j+1} =
+    scale (Cc xc_j + Dc y_j)``, ``d^{i+1}_{j+1} = d^i_j``, ``u_j = d^steps_j``; without a
+    register ``u_j = scale (Cc xc_j + Dc y_j)``), ``Q`` its noise, ``gz (r, nt)`` and
+    ``gu (m, nt)`` the rows of ``z`` and of the applied voltage.
+    """
+    ac, bc, cc, dc = params.Ac, params.Bc, params.Cc * scale, params.Dc * scale
+    c = loop.c
+    n, nc, m = loop.phi.shape[0], ac.shape[0], cc.shape[0]
+    dt = ac.dtype
+    nd = m * int(steps)
+    nt = n + nc + nd
+    a = jnp.zeros((nt, nt), dt).at[:n, :n].set(loop.phi).at[n:n + nc, :n].set(bc @ c).at[n:n + nc, n:n + nc].set(ac)
+    if steps:
+        a = a.at[n + nc:n + nc + m, :n].set(dc @ c).at[n + nc:n + nc + m, n:n + nc].set(cc)
+        a = a.at[n + nc:, n + nc:].add(jnp.asarray(np.eye(nd, k=-m), dt))
+        gu = jnp.zeros((m, nt), dt).at[:, nt - m:].set(jnp.eye(m, dtype=dt))
+    else:
+        gu = jnp.concatenate([dc @ c, cc, jnp.zeros((m, 0), dt)], axis=1)
+    a = a.at[:n].add(loop.gam @ gu)
+    q = jnp.zeros((nt, nt), dt).at[:n, :n].set(loop.qd)
+    gz = jnp.concatenate([loop.cz, jnp.zeros((loop.cz.shape[0], nt - n), dt)], axis=1) + loop.dzu @ gu
+    return a, q, gz, gu
+
+
+def loop_terms(loop: DesignLoop, params: StructuredParams, scale, steps: int):
+    """``(var_z (r,), var_u (m,), sigma (nt,))`` of one loop: the stationary variances of ``z``
+    and of the applied voltages, and the decay rates ``-ln|lambda_i(A)| / Delta`` (1/s).
+    ``var_z`` is non-finite when the loop is unstable."""
+    a, q, gz, gu = loop_matrices(loop, params, scale, steps)
+    x, logmod = dlyap_spectral(a, q)
+    var_z = jnp.einsum("ri,ij,rj->r", gz, x, gz)
+    var_u = jnp.einsum("ri,ij,rj->r", gu, x, gu)
+    return var_z, var_u, -logmod / loop.delta
+
+
+def _pmax(r, p):
+    """Smooth maximum ``(sum r_i^p)^(1/p)`` of positive ``r`` (scaled by its max for range)."""
+    s = jax.lax.stop_gradient(jnp.max(r))
+    s = jnp.where(s > 0, s, 1.0)
+    return s * jnp.sum((r / s) ** p) ** (1.0 / p)
+
+
+def _cost(var_z, var_u, z_open, st: StructuredSettings):
+    p = var_z.shape[0] - 6
+    ratio = var_z / z_open**2
+    vu = (st.v_limit / 3.0) ** 2
+    return (_pmax(ratio[p + 3:p + 6], st.smooth_max_p) + st.rwa_weight * _pmax(ratio[p:p + 3], st.smooth_max_p)
+            + st.u_weight * jnp.mean(var_u) / vu)
+
+
+def model_terms(params: StructuredParams, loops: DesignLoop, st: StructuredSettings):
+    """Every model's cost and decay rates.
+
+    Returns:
+        dict ``J`` (P, 1 + S) at the scales ``(1,) + st.scales`` and ``J_delay`` (P,) (zeros when
+        ``extra_delay = 0``), ``sigma`` / ``sigma_delay`` the decay rates (same leading axes),
+        ``var_z`` / ``var_u`` of the nominal loop (platform 0, 1x), ``finite`` (every X finite).
+    """
+    dt = params.Ac.dtype
+    scales = jnp.asarray((1.0,) + tuple(float(k) for k in st.scales), dt)
+
+    def per_platform(lp):
+        vz, vu, sg = jax.vmap(lambda k: loop_terms(lp, params, k, st.delay))(scales)
+        j = jax.vmap(lambda a, b: _cost(a, b, lp.z_open, st))(vz, vu)
+        if st.extra_delay:
+            vzd, vud, sgd = loop_terms(lp, params, jnp.asarray(1.0, dt), st.delay + int(st.extra_delay))
+            jd = _cost(vzd, vud, lp.z_open, st)
+        else:
+            vzd, sgd, jd = vz[0], jnp.zeros((0,), dt), jnp.zeros((), dt)
+        return dict(J=j, J_delay=jd, sigma=sg, sigma_delay=sgd, var_z=vz[0], var_u=vu[0],
+                    finite=jnp.all(jnp.isfinite(vz)) & jnp.all(jnp.isfinite(vzd)))
+
+    out = jax.vmap(per_platform)(loops)
+    out["var_z"], out["var_u"] = out["var_z"][0], out["var_u"][0]
+    out["finite"] = jnp.all(out["finite"])
+    return out
+
+
+def _barrier(sigma, st: StructuredSettings):
+    x = sigma / st.barrier_decay
+    act = x < 1.0
+    xs = jnp.where(act, jnp.maximum(x, 1e-300), 1.0)
+    return jnp.sum(jnp.where(act, -jnp.log(xs) + xs - 1.0, 0.0))
+
+
+def objective(params: StructuredParams, loops: DesignLoop, st: StructuredSettings, j0):
+    """``(value, aux)`` of the structured synthesis (module docstring).
+
+    Args:
+        params: :class:`StructuredParams`; loops: :class:`DesignLoop` stack (P platforms,
+            nominal first); st: :class:`StructuredSettings`; j0: dict ``J`` (P, 1 + S) and
+            ``J_delay`` (P,) of the start (normalisers; :func:`model_terms` of the start).
+
+    Returns:
+        ``value`` (``+inf`` below the decay floor or on an unstable loop) and aux dict
+        ``J_nom`` (normalised nominal cost), ``barrier``, ``voltage_3sigma_v`` (nominal, worst
+        channel), ``decay_min`` (1/s, every model), ``terms`` (:func:`model_terms`).
+    """
+    t = model_terms(params, loops, st)
+    jn = t["J"] / j0["J"]
+    jd = t["J_delay"] / j0["J_delay"] if st.extra_delay else jnp.zeros((0,), params.Ac.dtype)
+    nominal = jn[0, 0]
+    others = jnp.sum(jn) - nominal + jnp.sum(jd)
+    sig = jnp.concatenate([jnp.ravel(t["sigma"]), jnp.ravel(t["sigma_delay"])])
+    decay_min = jnp.min(sig)
+    bar = _barrier(sig, st)
+    vu = (st.v_limit / 3.0) ** 2
+    u_ratio = _pmax(t["var_u"] / vu, st.smooth_max_p)
+    pen = st.voltage_weight * jnp.maximum(0.0, u_ratio - 1.0) ** 2
+    val = nominal + st.model_weight * others + st.barrier_weight * bar + pen
+    ok = t["finite"] & (decay_min > st.decay_floor) & jnp.isfinite(val)
+    val = jnp.where(ok, val, jnp.inf)
+    v3 = 3.0 * jnp.sqrt(jnp.max(jnp.maximum(t["var_u"], 0.0)))
+    return val, dict(J_nom=nominal, barrier=bar, voltage_3sigma_v=v3, decay_min=decay_min, terms=t)
+
+
+def _units(g0: StructuredParams):
+    """Units of the design variables: each matrix's in ``1 / rms`` of its starting gradient.
+
+    The loops are stiff in ``Ac`` (its lightly damped poles lie within ``1e-4`` of the unit
+    circle at the fast rate) and soft in ``Cc``: measured on the default plant, the gradient's
+    largest entries were 930 in ``Ac``, 2.4 in ``Bc`` and 0.17 in ``Cc`` per unit of each
+    matrix's largest entry (the strictly proper form).  Equal gradient RMS per matrix is the
+    diagonal preconditioning
+    L-BFGS starts from."""
+    def unit(g):
+        r = jnp.sqrt(jnp.mean(g * g))
+        return jnp.where(jnp.isfinite(r) & (r > 0), 1.0 / r, 1.0)
+
+    return jax.tree_util.tree_map(unit, g0)
+
+
+def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSettings, *, log=None) -> dict:
+    """Refine ``params0`` on the model set by L-BFGS (module docstring; concrete driver).
+
+    Args:
+        params0: the start (:func:`params_from_compensator`); it must give a finite objective.
+        loops: :class:`DesignLoop` stack (nominal platform first); st: settings;
+        log: optional ``log(fmt, *args)`` for progress.
+
+    Returns:
+        dict ``params`` (the best iterate), ``params0``, ``history`` (per iteration: ``value``,
+        ``J_nom``, ``voltage_3sigma_v``, ``decay_min``, ``wall_s``), ``iterations``,
+        ``rejected`` (steps rejected), ``wall_time_s`` and ``start`` / ``result`` (aux of the
+        start and of the result: ``J_nom``, ``voltage_3sigma_v``, ``decay_min``).
+
+    Raises:
+        DesignError: the start is unstable on a model or below the decay floor.
+    """
+    t_start = time.perf_counter()
+    terms0 = jax.jit(model_terms, static_argnums=2)(params0, loops, st)
+    j0 = {"J": terms0["J"], "J_delay": terms0["J_delay"]}
+    g0 = jax.jit(jax.grad(lambda p: objective(p, loops, st, j0)[0]))(params0)
+    sc = _units(g0)
+
+    def unpack(th):
+        return jax.tree_util.tree_map(lambda t, s: t * s, th, sc)
+
+    def fn(th):
+        return objective(unpack(th), loops, st, j0)[0]
+
+    ev = jax.jit(lambda th: objective(unpack(th), loops, st, j0))
+    th0 = jax.tree_util.tree_map(lambda x, s: x / s, params0, sc)
+    v0, aux0 = ev(th0)
+    if not math.isfinite(float(v0)):
+        raise DesignError(f"synthesize: the start is not admissible (slowest decay {float(aux0['decay_min']):.4g} 1/s "
+                          f"against the floor {st.decay_floor:g}, or an unstable model)")
+    opt = optax.lbfgs(memory_size=int(st.memory),
+                      linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=30, decrease_factor=0.5, store_grad=True))
+
+    @jax.jit
+    def step(th, state):
+        val, g = optax.value_and_grad_from_state(fn)(th, state=state)
+        upd, state = opt.update(g, state, th, value=val, grad=g, value_fn=fn)
+        return optax.apply_updates(th, upd), state
+
+    th, state = th0, opt.init(th0)
+    best, best_v = th0, float(v0)
+    hist = {k: [] for k in ("value", "J_nom", "voltage_3sigma_v", "decay_min", "wall_s")}
+    rejected, it, fails = 0, 0, 0
+    for it in range(1, int(st.steps) + 1):
+        cand, state_c = step(th, state)
+        v = float(otu.tree_get(state_c, "value"))
+        if math.isfinite(v) and v <= best_v:
+            th, state, best, best_v, fails = cand, state_c, cand, v, 0
+        else:  # not admissible (or not lower): stay, forget the curvature pairs
+            rejected += 1
+            fails += 1
+            state = opt.init(th)
+            if fails >= 3:
+                break
+        _v, aux = ev(th)
+        for k, x in (("value", best_v), ("J_nom", aux["J_nom"]), ("voltage_3sigma_v", aux["voltage_3sigma_v"]),
+                     ("decay_min", aux["decay_min"]), ("wall_s", time.perf_counter() - t_start)):
+            hist[k].append(float(x))
+        if log is not None and (it % 10 == 0 or it == 1):
+            log("structured synthesis: iteration %d, objective %.5f, nominal %.4f, %.2f V, slowest decay %.3g 1/s",
+                it, best_v, float(aux["J_nom"]), float(aux["voltage_3sigma_v"]), float(aux["decay_min"]))
+        if time.perf_counter() - t_start > st.max_seconds:
+            break
+    _v, aux_b = ev(best)
+
+    def brief(a):
+        return {k: float(a[k]) for k in ("J_nom", "voltage_3sigma_v", "decay_min", "barrier")}
+
+    return dict(params=unpack(best), params0=params0, history=hist, iterations=it, rejected=rejected,
+                wall_time_s=time.perf_counter() - t_start, start=brief(aux0), result=brief(aux_b))
