@@ -159,7 +159,7 @@ def test_one_loop_cost_gradient_against_finite_differences():
 
     def f(p):
         vz, vu, sigma = S.loop_terms(lp, p, 1.5, 1)
-        return S._cost(vz, vu, lp.z_open, st) + S._barrier(sigma, st)
+        return S.loop_cost(vz, vu, lp.z_open, st) + S.decay_barrier(sigma, st)
 
     g = jax.jit(jax.grad(f))(pr)
     d = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.standard_normal(x.shape)), pr)
@@ -167,7 +167,7 @@ def test_one_loop_cost_gradient_against_finite_differences():
                                                     strict=True))
     fj = jax.jit(lambda h: f(jax.tree_util.tree_map(lambda x, y: x + h * y, pr, d)))
     fd = (float(fj(1e-6)) - float(fj(-1e-6))) / 2e-6
-    assert float(S._barrier(S.loop_terms(lp, pr, 1.5, 1)[2], st)) > 0
+    assert float(S.decay_barrier(S.loop_terms(lp, pr, 1.5, 1)[2], st)) > 0
     assert abs(ad - fd) <= 1e-6 * max(abs(fd), 1e-3)
 
 
@@ -265,3 +265,22 @@ def test_truncate_loop_keeps_the_most_significant_modes_and_the_filter_states():
     tl, kept = S.truncate_loop(lp, r, 2)
     assert list(kept) == [0, 2] and tl.phi.shape == (6, 6)
     np.testing.assert_array_equal(np.asarray(tl.phi)[4:, 4:], 0.5 * np.eye(2))
+
+
+def test_disk_margin_of_one_loop_against_python_control():
+    control = pytest.importorskip("control")
+    from jaxplat.control.synthesis import disk_margin_of_loop
+
+    dt = 1e-3
+    a_p = np.array([[1.0, dt], [-0.4 * dt * 1e3, 1.0 - 0.02]])  # a lightly damped discrete mode
+    b_p, c_p = np.array([[0.0], [dt]]), np.array([[30.0, 5.0]])
+    a_k, b_k, c_k, d_k = np.array([[0.6]]), np.array([[1.0]]), np.array([[-0.5]]), np.array([[-0.2]])
+    freqs = np.linspace(0.5, 0.49 / dt, 1000)
+    mine = disk_margin_of_loop(a_p, b_p, c_p, a_k, b_k, c_k, d_k, dt, freqs)
+    P = control.ss(a_p, b_p, c_p, 0, dt)
+    K = control.ss(a_k, b_k, c_k, d_k, dt)
+    assert np.all(np.abs(np.linalg.eigvals(control.feedback(P, K, sign=1).A)) < 1)  # the loop is stable
+    dm, dgm, dpm = control.disk_margins(-K * P, 2 * np.pi * freqs, skew=0.0, returnall=True)
+    np.testing.assert_allclose(mine["alpha_per_frequency"], dm, rtol=1e-9)
+    assert mine["alpha"] == pytest.approx(float(np.min(dm)), rel=1e-9)
+    assert mine["phase_margin_deg"] == pytest.approx(float(np.min(dpm)), rel=1e-6)

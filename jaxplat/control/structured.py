@@ -32,9 +32,9 @@ docs/synthesis.md has the method and the measured results.  Conventions:
   ``+inf``: the optimiser rejects it.
 * **Optimiser** (:func:`synthesize`): L-BFGS (``optax.lbfgs``, backtracking line search,
   the same construction as :mod:`jaxplat.optim.solver`'s polish) on the matrices in units
-  of their starting scales, one jitted step per iteration driven from Python (a step count
-  and a wall-time budget); a step that reaches a non-finite objective is rejected and the
-  memory reset.
+  of ``1 / rms`` of their starting gradients, one jitted step per iteration driven from
+  Python (a step count and a wall-time budget, counted from the start, compilation
+  included); a step that reaches a non-finite objective is rejected and the memory reset.
 
 Everything numerical is pure JAX (``jit``/``grad``/``vmap``); float64 is the caller's switch.
 """
@@ -57,7 +57,8 @@ from .compensator import Compensator
 from .synthesis import DECAY_RATE_MIN, balanced
 
 __all__ = ["StructuredParams", "StructuredSettings", "DesignLoop", "design_loop", "mode_significance", "truncate_loop", "stack_loops",
-           "params_from_compensator", "to_compensator", "loop_matrices", "loop_terms", "model_terms", "objective",
+           "params_from_compensator", "to_compensator", "loop_matrices", "loop_terms", "loop_cost", "decay_barrier", "model_terms",
+           "objective",
            "synthesize"]
 
 
@@ -81,7 +82,7 @@ class StructuredSettings:
     """Settings of the structured synthesis (module docstring); static (hashable).
 
     Attributes:
-        steps: most L-BFGS iterations; max_seconds: wall-time budget of the iterations, s.
+        steps: most L-BFGS iterations; max_seconds: wall-time budget, s (compilation included).
         delay: computation delay, fast steps (>= 1: the register after the compensator).
         scales: off-nominal gain scales of the model set (the nominal 1 is always in).
         extra_delay: fast steps of extra delay of the delay model (0: no delay model).
@@ -285,7 +286,8 @@ def _pmax(r, p):
     return s * jnp.sum((r / s) ** p) ** (1.0 / p)
 
 
-def _cost(var_z, var_u, z_open, st: StructuredSettings):
+def loop_cost(var_z, var_u, z_open, st: StructuredSettings):
+    """``J`` of one loop from its variances (module docstring; ``z`` = sensors p, RWA 3, base 3)."""
     p = var_z.shape[0] - 6
     ratio = var_z / z_open**2
     vu = (st.v_limit / 3.0) ** 2
@@ -306,10 +308,10 @@ def model_terms(params: StructuredParams, loops: DesignLoop, st: StructuredSetti
 
     def per_platform(lp):
         vz, vu, sg = jax.vmap(lambda k: loop_terms(lp, params, k, st.delay))(scales)
-        j = jax.vmap(lambda a, b: _cost(a, b, lp.z_open, st))(vz, vu)
+        j = jax.vmap(lambda a, b: loop_cost(a, b, lp.z_open, st))(vz, vu)
         if st.extra_delay:
             vzd, vud, sgd = loop_terms(lp, params, jnp.asarray(1.0, dt), st.delay + int(st.extra_delay))
-            jd = _cost(vzd, vud, lp.z_open, st)
+            jd = loop_cost(vzd, vud, lp.z_open, st)
         else:
             vzd, sgd, jd = vz[0], jnp.zeros((0,), dt), jnp.zeros((), dt)
         return dict(J=j, J_delay=jd, sigma=sg, sigma_delay=sgd, var_z=vz[0], var_u=vu[0],
@@ -321,7 +323,8 @@ def model_terms(params: StructuredParams, loops: DesignLoop, st: StructuredSetti
     return out
 
 
-def _barrier(sigma, st: StructuredSettings):
+def decay_barrier(sigma, st: StructuredSettings):
+    """``sum_i b(sigma_i / barrier_decay)``, ``b(x) = -ln x + x - 1`` for ``x < 1`` (0 above), unweighted."""
     x = sigma / st.barrier_decay
     act = x < 1.0
     xs = jnp.where(act, jnp.maximum(x, 1e-300), 1.0)
@@ -348,7 +351,7 @@ def objective(params: StructuredParams, loops: DesignLoop, st: StructuredSetting
     others = jnp.sum(jn) - nominal + jnp.sum(jd)
     sig = jnp.concatenate([jnp.ravel(t["sigma"]), jnp.ravel(t["sigma_delay"])])
     decay_min = jnp.min(sig)
-    bar = _barrier(sig, st)
+    bar = decay_barrier(sig, st)
     vu = (st.v_limit / 3.0) ** 2
     u_ratio = _pmax(t["var_u"] / vu, st.smooth_max_p)
     pen = st.voltage_weight * jnp.maximum(0.0, u_ratio - 1.0) ** 2
@@ -384,8 +387,8 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
         log: optional ``log(fmt, *args)`` for progress.
 
     Returns:
-        dict ``params`` (the best iterate), ``params0``, ``history`` (per iteration: ``value``,
-        ``J_nom``, ``voltage_3sigma_v``, ``decay_min``, ``wall_s``), ``iterations``,
+        dict ``params`` (the best iterate), ``params0``, ``history`` (per iteration: ``value``
+        and ``wall_s``, s since the start, compilation included), ``iterations``,
         ``rejected`` (steps rejected), ``wall_time_s`` and ``start`` / ``result`` (aux of the
         start and of the result: ``J_nom``, ``voltage_3sigma_v``, ``decay_min``).
 
@@ -393,38 +396,47 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
         DesignError: the start is unstable on a model or below the decay floor.
     """
     t_start = time.perf_counter()
-    terms0 = jax.jit(model_terms, static_argnums=2)(params0, loops, st)
-    j0 = {"J": terms0["J"], "J_delay": terms0["J_delay"]}
-    g0 = jax.jit(jax.grad(lambda p: objective(p, loops, st, j0)[0]))(params0)
-    sc = _units(g0)
 
-    def unpack(th):
+    def unpack(th, sc):
         return jax.tree_util.tree_map(lambda t, s: t * s, th, sc)
 
-    def fn(th):
-        return objective(unpack(th), loops, st, j0)[0]
+    def obj(th, sc, j0):
+        return objective(unpack(th, sc), loops, st, j0)
 
-    ev = jax.jit(lambda th: objective(unpack(th), loops, st, j0))
+    # three compiled programs: the objective with its aux, its gradient, the L-BFGS step (the
+    # units and the normalisers are arguments, so that none is compiled twice)
+    ev = jax.jit(obj)
+    grad = jax.jit(jax.grad(lambda th, sc, j0: obj(th, sc, j0)[0]))
+    ones = jax.tree_util.tree_map(jnp.ones_like, jax.tree_util.tree_map(lambda x: x[0, 0], params0))
+    dt = params0.Ac.dtype
+    n_p = loops.phi.shape[0]
+    unit_j = {"J": jnp.ones((n_p, 1 + len(st.scales)), dt), "J_delay": jnp.ones((n_p,), dt)}
+    _, aux = ev(params0, ones, unit_j)
+    j0 = {"J": aux["terms"]["J"], "J_delay": aux["terms"]["J_delay"]}
+    sc = _units(grad(params0, ones, j0))
     th0 = jax.tree_util.tree_map(lambda x, s: x / s, params0, sc)
-    v0, aux0 = ev(th0)
+    v0, aux0 = ev(th0, sc, j0)
     if not math.isfinite(float(v0)):
         raise DesignError(f"synthesize: the start is not admissible (slowest decay {float(aux0['decay_min']):.4g} 1/s "
                           f"against the floor {st.decay_floor:g}, or an unstable model)")
-    opt = optax.lbfgs(memory_size=int(st.memory),
-                      linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=30, decrease_factor=0.5, store_grad=True))
+    opt = optax.lbfgs(memory_size=int(st.memory), linesearch=optax.scale_by_backtracking_linesearch(
+        max_backtracking_steps=30, decrease_factor=0.5, store_grad=True))
 
     @jax.jit
-    def step(th, state):
+    def step(th, state, sc, j0):
+        def fn(t):
+            return obj(t, sc, j0)[0]
+
         val, g = optax.value_and_grad_from_state(fn)(th, state=state)
         upd, state = opt.update(g, state, th, value=val, grad=g, value_fn=fn)
         return optax.apply_updates(th, upd), state
 
     th, state = th0, opt.init(th0)
     best, best_v = th0, float(v0)
-    hist = {k: [] for k in ("value", "J_nom", "voltage_3sigma_v", "decay_min", "wall_s")}
+    hist = {k: [] for k in ("value", "wall_s")}
     rejected, it, fails = 0, 0, 0
     for it in range(1, int(st.steps) + 1):
-        cand, state_c = step(th, state)
+        cand, state_c = step(th, state, sc, j0)
         v = float(otu.tree_get(state_c, "value"))
         if math.isfinite(v) and v <= best_v:
             th, state, best, best_v, fails = cand, state_c, cand, v, 0
@@ -434,19 +446,18 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
             state = opt.init(th)
             if fails >= 3:
                 break
-        _v, aux = ev(th)
-        for k, x in (("value", best_v), ("J_nom", aux["J_nom"]), ("voltage_3sigma_v", aux["voltage_3sigma_v"]),
-                     ("decay_min", aux["decay_min"]), ("wall_s", time.perf_counter() - t_start)):
-            hist[k].append(float(x))
+        hist["value"].append(best_v)
+        hist["wall_s"].append(time.perf_counter() - t_start)
         if log is not None and (it % 10 == 0 or it == 1):
+            _v, aux = ev(th, sc, j0)
             log("structured synthesis: iteration %d, objective %.5f, nominal %.4f, %.2f V, slowest decay %.3g 1/s",
                 it, best_v, float(aux["J_nom"]), float(aux["voltage_3sigma_v"]), float(aux["decay_min"]))
         if time.perf_counter() - t_start > st.max_seconds:
             break
-    _v, aux_b = ev(best)
+    _v, aux_b = ev(best, sc, j0)
 
     def brief(a):
         return {k: float(a[k]) for k in ("J_nom", "voltage_3sigma_v", "decay_min", "barrier")}
 
-    return dict(params=unpack(best), params0=params0, history=hist, iterations=it, rejected=rejected,
+    return dict(params=unpack(best, sc), params0=params0, history=hist, iterations=it, rejected=rejected,
                 wall_time_s=time.perf_counter() - t_start, start=brief(aux0), result=brief(aux_b))

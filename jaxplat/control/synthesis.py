@@ -49,7 +49,7 @@ from .riccati import care, care_gain, dare, dare_gain
 
 __all__ = ["H2Weights", "balanced", "lqg_compensator", "margins", "lqr_gain_response", "lqr_bound",
            "balanced_truncation", "rolloff_filter", "z_weights", "tune_robust", "gain_margin_of",
-           "MARGIN_SCALES", "ROBUST_FAMILY", "DECAY_RATE_MIN"]
+           "MARGIN_SCALES", "ROBUST_FAMILY", "DECAY_RATE_MIN", "disk_margin", "disk_margin_of_loop"]
 
 
 @jax.tree_util.register_dataclass
@@ -244,6 +244,65 @@ def margins(fs, comp: Compensator, delay: int = 1, scales=(0.5, 0.71, 1.0, 1.41,
     clean = [r if np.isfinite(r) else None for r in radii]
     return dict(scales=scales, spectral_radius=clean, spectral_radius_extra_delay=rx if np.isfinite(rx) else None,
                 extra_delay_steps=int(extra_delay), stable_all=bool(ok), decay_rate_min=decay)
+
+
+def disk_margin_of_loop(a_p, b_p, c_p, a_k, b_k, c_k, d_k, delta: float, freqs_hz) -> dict:
+    """Balanced disk margin (skew 0) of the discrete loop broken at the plant input (concrete).
+
+    Plant ``x+ = a_p x + b_p u``, ``y = c_p x``; compensator ``u = K(z) y`` (positive feedback, as
+    every compensator of the package), so the loop is ``L = -K P`` and ``S = (I + L)^-1``.  The
+    margin is the unstructured bound ``alpha = 1 / max_w sigma_max(S - I / 2)`` over the grid:
+    the loop stays stable for every simultaneous perturbation of the inputs inside the disk of
+    that size (each channel independently, or coupled), which bounds the multi-loop (mu) disk
+    margin from below and equals it for one loop.  Disk-based gain margin
+    ``(1 + alpha / 2) / (1 - alpha / 2)`` (inf for ``alpha >= 2``), phase margin ``2 atan(alpha / 2)``.
+
+    Args:
+        a_p (n, n), b_p (n, m), c_p (p, n): the sampled plant; a_k (k, k), b_k (k, p), c_k (m, k),
+            d_k (m, p): the compensator as it runs; delta: sample time, s; freqs_hz: (F,) grid.
+
+    Returns:
+        dict ``alpha``, ``gain_margin`` (factor), ``gain_margin_db``, ``phase_margin_deg``, ``f_hz``
+        (where the minimum is), ``alpha_per_frequency`` (list).
+    """
+    a_p, b_p, c_p, a_k, b_k, c_k, d_k = (np.asarray(x) for x in (a_p, b_p, c_p, a_k, b_k, c_k, d_k))
+    m = b_p.shape[1]
+    eye_m = np.eye(m)
+    alpha = []
+    for f in np.asarray(freqs_hz, dtype=float):
+        z = np.exp(2j * np.pi * f * delta)
+        P = c_p @ np.linalg.solve(z * np.eye(a_p.shape[0]) - a_p, b_p)
+        K = (c_k @ np.linalg.solve(z * np.eye(a_k.shape[0]) - a_k, b_k) if a_k.shape[0] else 0.0) + d_k
+        S = np.linalg.inv(eye_m - K @ P)
+        alpha.append(1.0 / np.linalg.norm(S - 0.5 * eye_m, 2))
+    alpha = np.asarray(alpha)
+    i = int(np.argmin(alpha))
+    a = float(alpha[i])
+    gm = (1 + a / 2) / (1 - a / 2) if a < 2 else float("inf")
+    return dict(alpha=a, gain_margin=gm, gain_margin_db=float(20 * np.log10(gm)) if np.isfinite(gm) else None,
+                phase_margin_deg=float(np.degrees(2 * np.arctan(a / 2))), f_hz=float(np.asarray(freqs_hz)[i]),
+                alpha_per_frequency=alpha.tolist())
+
+
+def disk_margin(fs, comp: Compensator, delay: int = 1, n_freq: int = 600) -> dict:
+    """:func:`disk_margin_of_loop` of the undelayed time-invariant ``comp`` with ``delay`` steps on
+    the sampled plant ``fs`` (balanced coordinates), on a log grid from 1 Hz to 0.999 of the
+    Nyquist frequency plus every lightly damped plant pole's frequency (the peaks)."""
+    from .compensator import delay_compensator
+
+    phi, gam, _, c, _ = (np.asarray(x) for x in balanced(fs))
+    ck = delay_compensator(comp, delay)
+    d = float(fs.delta)
+    f_nyq = 0.5 / d
+    lam = np.linalg.eigvals(phi)
+    f_poles = np.abs(np.angle(lam)) / (2 * np.pi * d)
+    f_poles = f_poles[(f_poles > 1.0) & (f_poles < 0.999 * f_nyq)]
+    grid = np.unique(np.concatenate([np.logspace(0, np.log10(0.999 * f_nyq), int(n_freq)), f_poles]))
+    out = disk_margin_of_loop(phi, gam, c, np.asarray(ck.Ac[0]), np.asarray(ck.Bc[0]), np.asarray(ck.Cc[0]),
+                              np.asarray(ck.Dc[0]), d, grid)
+    out.pop("alpha_per_frequency")
+    out["n_frequencies"] = int(grid.size)
+    return out
 
 
 # ----------------------------------------------------------------------------- LQR bound

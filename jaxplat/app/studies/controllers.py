@@ -16,6 +16,11 @@ Disturbance: the paper run's (``disturbance.rms`` N RMS per axis, band-limited t
 is stable at 2x its gains with >= 20 dB on every sensor, >= 10 dB on RWA translation and
 on base force, at <= ``controller.voltage_limit`` 3-sigma.
 
+With ``controllers.synthesis`` the model-based rows follow (:mod:`.synthesis`): LQG, robust
+H2 and its reduction, the full-state LQR bound, and with ``controllers.structured`` the row
+"structured robust (n states)" (:mod:`jaxplat.control.structured`, settings
+``controllers.structured_*``; ``summary.json`` key ``structured``).
+
 Writes ``summary.json`` (every point of every sweep, the table rows, the target),
 ``table.md``, ``plant_eval.npz``, ``controller.npz`` (the best structure) and
 ``controllers/<name>.npz`` for every structure (docs/export.md), ``pareto.png`` and

@@ -21,6 +21,7 @@ from ...control.synthesis import (
     MARGIN_SCALES,
     H2Weights,
     balanced_truncation,
+    disk_margin,
     gain_margin_of,
     lqg_compensator,
     lqr_bound,
@@ -179,7 +180,8 @@ def structured_row(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: fl
         dict ``row`` (evaluation-plant assessment with margins, every mode), ``compensator``
         (undelayed, as the other rows), ``report`` (synthesis record for ``summary.json``:
         settings, iterations, timing, design-model size, start and result, unstable poles,
-        the LQR bound at the row's voltage).
+        the disk margin at the plant input of the result and of the start
+        (:func:`~jaxplat.control.synthesis.disk_margin`), the LQR bound at the row's voltage).
     """
     import dataclasses
 
@@ -205,6 +207,8 @@ def structured_row(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: fl
                history={k: res["history"][k][-1:] for k in res["history"]},
                unstable_poles=unstable_poles(comp, float(fs_e.delta)),
                unstable_poles_start=unstable_poles(start, float(fs_e.delta)))
+    rep["disk_margin_input"] = disk_margin(fs_e, comp, delay)
+    rep["disk_margin_input_start"] = disk_margin(fs_e, start, delay)
     v = m.get("voltage_3sigma_v")
     if v is not None and np.isfinite(v):
         rep["lqr_bound_at_voltage"] = lqr_bound(ev_eval, W, f_band, v)
