@@ -52,6 +52,21 @@ def test_rows_bound_and_strict_json(ctl_run):
     assert {r["order"] for r in red} >= {30, 40}
 
 
+def test_structured_row(ctl_run):
+    """The structured row: designed on a truncated model, judged on every mode, robust as required,
+    and reported beside the LQR bound at its own voltage and its disk margin."""
+    out, summary = ctl_run
+    rows = {r["structure"]: r["evaluation_plant"] for r in summary["rows"]}
+    name = next(n for n in rows if n.startswith("structured robust"))
+    m, rep = rows[name], summary["structured"]
+    assert m["margins"]["stable_all"] and m["margins"]["decay_rate_min"] >= 1.5
+    assert m["voltage_3sigma_v"] <= summary["voltage_limit_v"]
+    # the start is the 40-state robust H2: the refinement must not lose attenuation
+    assert m["base_force_attenuation_db"] >= rows["robust H2 (40 states)"]["base_force_attenuation_db"] - 1e-6
+    assert m["base_force_attenuation_db"] <= rep["lqr_bound_at_voltage"]["base_force_attenuation_db"] + 1e-6
+    assert 0 < rep["disk_margin_input"]["alpha"] < 2 and rep["design_model_modes"] < rep["evaluation_plant_modes"]
+
+
 @pytest.mark.xfail(strict=True, reason="open: the exported 40-state robust H2 controller re-analysed on a rebuilt "
                    "evaluation plant gives 9.8025 dB worst-axis base force, its summary row 9.7926 dB (measured "
                    "2026-12-19); the cause is not found yet")
