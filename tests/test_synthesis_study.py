@@ -17,7 +17,7 @@ from jaxplat.control.loop import loop_response
 
 jax.config.update("jax_enable_x64", True)
 
-# the fixture runs the whole default study (11-13 min on the loaded 2-core machine)
+# the fixture runs the whole default study (16 min on the loaded 2-core machine with the structured row)
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]
 
 

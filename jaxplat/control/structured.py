@@ -98,7 +98,7 @@ class StructuredSettings:
     """
 
     steps: int = 300
-    max_seconds: float = 420.0
+    max_seconds: float = 360.0
     delay: int = 1
     scales: tuple = (0.5, 0.71, 1.41, 2.0)
     extra_delay: int = 1
@@ -438,13 +438,13 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
     for it in range(1, int(st.steps) + 1):
         cand, state_c = step(th, state, sc, j0)
         v = float(otu.tree_get(state_c, "value"))
-        if math.isfinite(v) and v <= best_v:
+        if math.isfinite(v) and v < best_v:
             th, state, best, best_v, fails = cand, state_c, cand, v, 0
-        else:  # not admissible (or not lower): stay, forget the curvature pairs
+        else:  # not admissible or not lower: stay, forget the curvature pairs, retry once
             rejected += 1
             fails += 1
             state = opt.init(th)
-            if fails >= 3:
+            if fails >= 2:
                 break
         hist["value"].append(best_v)
         hist["wall_s"].append(time.perf_counter() - t_start)

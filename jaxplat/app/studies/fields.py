@@ -183,7 +183,7 @@ CONTROLLERS: dict[str, Field] = {
                                           doc="states of the structured compensator, its delay register included "
                                               "(started from the robust H2 reduced to this minus the register)"),
     "controllers.structured_steps": Field("int", 300, lo=0, hi=100_000, doc="most L-BFGS iterations"),
-    "controllers.structured_seconds": Field("float", 420.0, lo=0.0, lo_open=True, unit="s",
+    "controllers.structured_seconds": Field("float", 360.0, lo=0.0, lo_open=True, unit="s",
                                             doc="wall-time budget of the synthesis (compilation included)"),
     "controllers.structured_modes": Field("int", 66, lo=1, hi=10_000,
                                           doc="modes of the design model (the most significant by Hankel measure; "
