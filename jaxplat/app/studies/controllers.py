@@ -189,7 +189,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         log.info("controllers: synthesis done (%.1f s)", synth["timing_s"]["total"])
     structured = None
     if synth is not None and get("controllers.structured"):
-        structured = _structured(cfg, get, synth, fs, op, ev_eval, d_eval, prob, N, delay, v_lim, sk, aa_order, aa_cut)
+        structured = _structured(get, synth, fs, op, ev_eval, d_eval, prob, N, delay, v_lim, sk, aa_order, aa_cut)
         if structured is not None:
             name, c, pt = structured.pop("name"), structured.pop("compensator"), structured.pop("point")
             sweeps[name] = [pt]
@@ -266,7 +266,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     return summary
 
 
-def _structured(cfg, get, synth, fs, op, ev_eval, d_eval, prob, N, delay, v_lim, sk, aa_order, aa_cut):
+def _structured(get, synth, fs, op, ev_eval, d_eval, prob, N, delay, v_lim, sk, aa_order, aa_cut):
     """The row "structured robust (n states)" (:func:`.synthesis.structured_row`), or None when the
     robust H2 cannot be reduced to the order."""
     order = int(get("controllers.structured_order"))
