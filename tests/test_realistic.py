@@ -7,10 +7,16 @@ import numpy as np
 import pytest
 
 from jaxplat.control import loop as L
+from jaxplat.control.compensator import delay_compensator, scale_compensator
 from jaxplat.control.controllers import pof_compensator
 from jaxplat.design import paper_design
 from jaxplat.montecarlo import evaluate_realistic, make_realistic_sample_fn
-from jaxplat.plant.evalplant import CHARGE_GAIN, charge_ratio, evaluation_plant
+from jaxplat.plant.evalplant import (
+    CHARGE_GAIN,
+    charge_ratio,
+    evaluation_plant,
+    evaluation_plant_from_model,
+)
 from jaxplat.plant.scatter import Scatter
 from jaxplat.plant.statespace import reduced_plant
 from jaxplat.realistic import realistic_design, realistic_loop
@@ -110,7 +116,7 @@ def test_charge_sensor_errors(modal):
     with pytest.raises(ValueError, match="sensor"):
         evaluation_plant(d, n_modes=6, aa_order=2, full=full, sensor="voltage")
     with pytest.raises(ValueError, match="ratio"):
-        L.evaluation_plant_from_model(full, 6, 2, 2000.0, sensor="charge")
+        evaluation_plant_from_model(full, 6, 2, 2000.0, sensor="charge")
     # no truncated modes or no correction: fine without a filter
     evaluation_plant(d, n_modes=6, aa_order=0, full=full, sensor="charge", static=False)
 
@@ -130,10 +136,10 @@ def test_zero_scatter_equals_the_nominal_loop_built_directly(modal):
     ev = L.evaluation_plant(d, n_modes=lp.n_modes, aa_order=2, aa_cut_hz=2000.0,
                             full=reduced_plant(d, f_max_hz=np.inf))
     fs = L.sample_fast(ev, TAU, N, W)
-    comp = L.delay_compensator(pof_compensator(K, TAU), 1)
+    comp = delay_compensator(pof_compensator(K, TAU), 1)
     cl = L.loop_response(fs, comp)
-    op = L.loop_response(fs, L.scale_compensator(comp, 0.0))
-    cl2 = L.loop_response(fs, L.scale_compensator(comp, 2.0))
+    op = L.loop_response(fs, scale_compensator(comp, 0.0))
+    cl2 = L.loop_response(fs, scale_compensator(comp, 2.0))
     assert bool(cl.stable) and bool(out["stable"]) and bool(out["valid"])
     # different eigenvector bases (projected form vs eigh) and squarings: round-off only
     np.testing.assert_allclose(np.asarray(out["z_rms_closed"]), np.asarray(cl.z_rms), rtol=1e-8)
