@@ -625,6 +625,7 @@ def test_plot_overwrite_never_writes_into_a_planted_fifo_or_through_a_link_to_a_
     assert os.path.exists("/dev/null") and not Path("/dev/null").is_file()
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_export_to_stdout_and_dev_null_still_streams(capfd):
     assert main(["export", "json", "--out", "/dev/stdout", "-q"]) == 0
     assert json.loads(capfd.readouterr().out)["schema_version"] == 1

@@ -79,6 +79,7 @@ def _no_git(monkeypatch):
 
 
 # =========================================================================== 1. --overwrite
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_overwrite_exploit_keeps_the_victim_dir_and_the_absolute_file(capsys, tmp_path, monkeypatch):
     """The exploit of issue 23: a run.json whose ``files`` names ../victim_dir and an absolute path."""
     victim = tmp_path / "victim_dir"
@@ -580,6 +581,7 @@ def _free_port():
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_a_join_that_never_completes_is_one_line_and_exit_2(tmp_path):
     t0 = time.time()
     p = subprocess.run([sys.executable, "-m", "jaxplat", "run", "montecarlo", "--out", str(tmp_path / "mc"), "-q",
@@ -591,6 +593,7 @@ def test_a_join_that_never_completes_is_one_line_and_exit_2(tmp_path):
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (6 s on the 2-core machine)
 def test_sigterm_while_joining_ends_at_once(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "jaxplat", "run", "montecarlo", "--out", str(tmp_path / "mc"), "-q",
                           "--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2", "--process-id", "0"],
@@ -865,6 +868,7 @@ def test_bad_config_files_are_one_line_and_quick(capsys, tmp_path, make, needle)
     assert time.time() - t0 < 30
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_tiny_tau_in_the_library_names_the_right_problem():
     from jaxplat.control.sampling_rule import check_sampling
     from jaxplat.design import paper_design

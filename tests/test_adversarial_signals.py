@@ -235,6 +235,7 @@ def _together(args0, args1, tmp_path, timeout=240):
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (22 s on the 2-core machine)
 def test_processes_with_different_samples_and_seed_both_end_with_one_line(tmp_path):
     """Different ``--samples`` (before: a Gloo C++ abort on both) and a different
     ``experiment.seed`` (before: accepted, half the samples from another seed): exit 2 on

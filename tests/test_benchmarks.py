@@ -137,6 +137,7 @@ def test_config_env_pins_or_clears_the_pools(monkeypatch):
         bench.config_env("two_threads")
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (5 s on the 2-core machine)
 def test_gpu_request_without_accelerator_exits_cleanly():
     if jax.default_backend() != "cpu":
         pytest.skip("an accelerator is visible")

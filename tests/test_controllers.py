@@ -90,6 +90,7 @@ def test_dvf_compensator_is_static_gain():
 # SciPy's direct solve reports a tiny rcond: the state units span 1e-9 .. 1e-3 (a scaling,
 # not a near-singular equation); the result agrees with linalg.dlyap (doubling) to 1e-10.
 @pytest.mark.filterwarnings("ignore::scipy.linalg.LinAlgWarning")
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (8 s on the 2-core machine)
 def test_h2_cost_matches_scipy_lyapunov(toy):
     _, fs = toy
     comp = delay_compensator(lowpass_dvf_compensator(0.01, 300.0, 0.7, TAU, N, p=2), 1)

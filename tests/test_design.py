@@ -66,6 +66,7 @@ def test_n_sub_and_piezo_beams_are_static():
     assert frame.mesh(d2.n_sub).n_elements == 2 * N_ELEMENTS
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (9 s on the 2-core machine)
 def test_dtype_argument():
     d32 = paper_design(dtype=jnp.float32)
     assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves(d32))

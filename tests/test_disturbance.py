@@ -102,6 +102,7 @@ def test_single_harmonic_hand_computed():
     assert ft.shape == (0,)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (6 s on the 2-core machine)
 def test_radial_force_rotates_and_phases_are_random():
     wheel = ithaco_e_wheel()
     t = jnp.linspace(0.0, 0.2, 801)
@@ -142,6 +143,7 @@ def test_imbalance_force_at_3000_rpm_by_hand():
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (10 s on the 2-core machine)
 def test_ithaco_table_and_pytree():
     wheel = ithaco_e_wheel()
     assert wheel.radial_force_h.shape == wheel.radial_force_c.shape == (10,)

@@ -311,6 +311,7 @@ def _stepped_tip_exact(EI1, EI2, frac, length=LENGTH):
     return (length**3 - (length - a) ** 3) / (3 * EI1) + (length - a) ** 3 / (3 * EI2)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (6 s on the 2-core machine)
 def test_patch_boundary_at_node_is_exact_and_partial_element_converges():
     EI1 = float(SEC.EIy + PATCH.EIy)
     EI2 = float(SEC.EIy)

@@ -31,6 +31,7 @@ def full_models():
     return out
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (12 s on the 2-core machine)
 def test_default_layout_is_bit_identical_to_explicit_opposite_face():
     d = paper_design()
     a0, s0 = piezo_vectors(d)

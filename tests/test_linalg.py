@@ -156,6 +156,7 @@ def test_dlyap_vjp_matches_kronecker_formula(rho):
     np.testing.assert_allclose(gq, kq, rtol=1e-8, atol=1e-8 * float(jnp.abs(kq).max()))
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (8 s on the 2-core machine)
 def test_dlyap_jit_vmap_grad():
     rng = np.random.default_rng(8)
     n, batch = 9, 5
@@ -238,6 +239,7 @@ def test_clyap_vs_scipy_and_kronecker(case):
     np.testing.assert_allclose(x, xs, rtol=0, atol=1e-9 * np.abs(xs).max())
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_clyap_grad_and_unstable():
     rng = np.random.default_rng(10)
     a = rng.standard_normal((4, 4))

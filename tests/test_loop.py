@@ -141,6 +141,7 @@ def test_monodromy_matches_direct_time_simulation(toy, delay):
         assert np.all(np.asarray(comp.Dc) == 0)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (6 s on the 2-core machine)
 def test_delay_shifts_the_output_by_whole_steps(toy):
     plant, omega = toy
     fs = sample_fast(_ev(plant, omega), TAU, N, 1.0, shaped=False)
@@ -154,6 +155,7 @@ def test_delay_shifts_the_output_by_whole_steps(toy):
     assert np.all(u2[:2] == 0)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (10 s on the 2-core machine)
 def test_pof_special_case_matches_response_module(toy):
     # zero latency, held noise, unshaped: the same model as response.steady_state_covariance
     plant, omega = toy
@@ -258,6 +260,7 @@ def _dc(A, B, C, D):
     return -np.asarray(C) @ np.linalg.solve(np.asarray(A), np.asarray(B)) + np.asarray(D)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_static_correction_restores_the_dc_gain_of_the_full_plant(paper_full):
     from jaxplat.plant.evalplant import evaluation_plant
 

@@ -104,6 +104,7 @@ def _stiff_verticals():
     return dataclasses.replace(d, sections=dataclasses.replace(d.sections, width=w, thickness=t), pzt=pzt)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (8 s on the 2-core machine)
 def test_static_response_vs_folded_guided_beam():
     """Vertical load on four folded beams whose vertical segments are rigid.
 

@@ -45,6 +45,7 @@ def _cantilever(n, a_frac, b_frac):
     return q
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_cantilever_full_layer_tip_slope_and_deflection():
     """One actuated layer over the whole cantilever: a pure end moment M_p = b E_p d31 z_p V.
 

@@ -268,6 +268,7 @@ def test_design_pof_invariant_to_weight_scale(setup):
     np.testing.assert_allclose(b.cost * 1e12, a.cost, rtol=1e-8)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (10 s on the 2-core machine)
 def test_design_pof_stabilises_an_unstable_start(setup):
     """A reference gain of the wrong sign makes K0 destabilising; phase 0 recovers."""
     plant, sys, F, _ = setup

@@ -79,6 +79,7 @@ def test_charge_static_correction_restores_the_dc_gain_of_the_full_plant(modal):
     assert np.all(np.asarray(ev_i.Dzu[:8]) == 0.0)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (11 s on the 2-core machine)
 def test_rate_sensor_static_correction_enters_the_loop_through_the_aa_filter(modal):
     """The truncated modes' quasi-static rate signal D_r v' is realised through the AA filter.
 

@@ -70,6 +70,7 @@ def test_open_loop_simulation_matches_dlsim(toy_plant):
     np.testing.assert_allclose(np.asarray(sim.t), DT * np.arange(n_steps), rtol=1e-14)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (8 s on the 2-core machine)
 def test_closed_loop_simulation_matches_numpy_loop(toy_plant):
     n_periods = 300
     k = dvf_gain(30.0)
@@ -177,6 +178,7 @@ def test_covariance_open_loop_continuous_limit_and_h2(toy_plant):
     assert bool(cov.stable)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (8 s on the 2-core machine)
 def test_covariance_output_matrix(toy_plant):
     k = dvf_gain(30.0)
     cov = steady_state_covariance(toy_plant, k, TAU, W)
@@ -199,6 +201,7 @@ def test_covariance_output_matrix(toy_plant):
     assert np.all(np.asarray(att) > 5.0)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_unstable_gain_flagged_not_silent(toy_plant):
     k = dvf_gain(1e3)
     cov = steady_state_covariance(toy_plant, k, TAU, W)
@@ -331,6 +334,7 @@ def test_pof_frf_open_loop_equals_zoh_discrete_frf(toy_plant):
     np.testing.assert_allclose(h[:2], hc, rtol=2e-2, atol=2e-2 * np.abs(hc).max())
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (8 s on the 2-core machine)
 def test_pof_frf_closed_loop_matches_simulated_sinusoid(toy_plant):
     """Drive the closed loop with a held cosine on disturbance 0, start in the
     periodic steady state (computed independently in NumPy), and project the fast

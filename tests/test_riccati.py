@@ -46,6 +46,7 @@ SHAPES = st.sampled_from([(1, 1), (4, 2), (12, 3)])
 
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 10_000), shape=SHAPES)
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (11 s on the 2-core machine)
 def test_dare_matches_scipy_random(seed, shape):
     n, m = shape
     A, B, Q, R, S = _system(seed, n, m, True)
@@ -70,6 +71,7 @@ def test_care_matches_scipy_random(seed, shape):
     assert np.max(np.real(np.linalg.eigvals(A - B @ K))) < 0.0
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_lightly_damped_modal_plant():
     """Modes spread over three decades with 0.5 % damping, in the balanced form the synthesis uses."""
     w = 2 * np.pi * np.array([46.0, 200.0, 1500.0, 20e3, 150e3])
@@ -112,11 +114,13 @@ def _fd_check(f, args, seed):
 
 
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_dare_gradient_finite_differences(seed):
     _fd_check(dare, _system(seed, 5, 2, True), seed)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (8 s on the 2-core machine)
 def test_care_gradient_finite_differences(seed):
     _fd_check(care, _system(seed, 5, 2, False), seed)
 

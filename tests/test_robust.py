@@ -120,6 +120,7 @@ def _segment_distance(p0, p1, q0, q1, n=101):
     return float(np.sqrt(d2))
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (7 s on the 2-core machine)
 def test_clearance_against_brute_force_segments():
     d = paper_design()
     c = float(beam_clearance(d, n=65))

@@ -41,6 +41,7 @@ def test_matrices_against_direct_projection():
     np.testing.assert_allclose(np.asarray(r.plant.E)[6:], phi[:3].T, rtol=1e-12)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (15 s on the 2-core machine)
 def test_transfer_function_invariant_to_pair_basis():
     """G(s) = C (sI - A)^-1 E of the 12-state model does not depend on the basis inside a pair."""
     d = paper_design()
@@ -66,6 +67,7 @@ def test_transfer_function_invariant_to_pair_basis():
         np.testing.assert_allclose(G1, G2, rtol=1e-9, atol=1e-12 * np.abs(G1).max())
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (10 s on the 2-core machine)
 def test_paper_pair_combination_gives_8_states():
     d = paper_design()
     rc = reduced_plant(d, combine=True)
@@ -75,6 +77,7 @@ def test_paper_pair_combination_gives_8_states():
     np.testing.assert_allclose(np.asarray(rc.omega), w_all[[0, 2, 3, 4]], rtol=1e-8)  # pairs split ~1e-9
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (8 s on the 2-core machine)
 def test_full_order_plant_keeps_every_mode_below_2khz():
     d = paper_design()
     rf = reduced_plant(d, f_max_hz=2000.0)

@@ -47,6 +47,7 @@ def test_dlyap_spectral_matches_scipy_and_numpy():
     np.testing.assert_allclose(np.sort(np.asarray(lm)), np.sort(np.log(np.abs(np.linalg.eigvals(a)))), atol=1e-12)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (6 s on the 2-core machine)
 def test_dlyap_spectral_gradient_against_finite_differences():
     rng = np.random.default_rng(1)
     n = 7
@@ -152,6 +153,7 @@ def _settings(**kw):
     return S.StructuredSettings(**base)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (12 s on the 2-core machine)
 def test_one_loop_cost_gradient_against_finite_differences():
     rng = np.random.default_rng(9)
     lp, pr = _loop(rng), _params(rng)

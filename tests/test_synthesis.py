@@ -115,6 +115,7 @@ def _lti_closed_loop(fs, Ac, Bc, Cc, Dc):
 W_SMALL = H2Weights(base=1.0, rwa=1.0, sensors=0.0, r=1e-2, noise=0.3, input_noise=1.0)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (16 s on the 2-core machine)
 def test_lqg_matches_independent_scipy(small):
     ev, fs, op = small
     z_open, y_open = np.asarray(op.z_rms), np.asarray(op.y_rms)

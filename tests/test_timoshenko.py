@@ -521,6 +521,7 @@ def test_section_data_for_exports():
         np.testing.assert_allclose(np.asarray(s["torsion_constant_laminate"]), gj / G_AL, rtol=1e-14)
 
 
+@pytest.mark.slow  # moved out of the default tier: the 5-minute budget (10 s on the 2-core machine)
 def test_timoshenko_platform_under_jit_vmap():
     d = paper_design(beam_theory="timoshenko")
     radii = jnp.asarray([0.048, 0.05, 0.052])
