@@ -14,7 +14,6 @@ float64 only.
 from .gradcheck import gradient_check
 from .model import (
     STANDARD_GRAVITY,
-    DesignModel,
     design_model,
     design_model_jit,
     platform_mass,
@@ -40,7 +39,7 @@ from .solver import PARETO_BATCHING, OptResult, merit, optimize, pareto, run_al,
 
 __all__ = [
     "Bounds", "Params", "default_bounds", "gains_of", "init_params", "to_design",
-    "DesignModel", "design_model", "design_model_jit", "platform_mass", "shaped_covariance",
+    "design_model", "design_model_jit", "platform_mass", "shaped_covariance",
     "static_response", "truncate", "STANDARD_GRAVITY",
     "CONSTRAINT_NAMES", "Limits", "Problem", "constraint_report", "control_part", "design_part",
     "evaluate", "evaluate_jit", "exact_values", "make_problem", "paper_sampling",

@@ -22,17 +22,14 @@ from ..plant.statespace import Plant, ReducedModel, projected_plant
 from ..structure.constraints import constraint_map
 from ..structure.frame import element_data, element_matrices, mesh, transform
 
-__all__ = ["DesignModel", "design_model", "design_model_jit", "truncate", "platform_mass", "static_response",
+__all__ = ["design_model", "design_model_jit", "truncate", "platform_mass", "static_response",
            "shaped_covariance", "STANDARD_GRAVITY"]
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
 
-#: The design model is a :class:`~jaxplat.plant.statespace.ReducedModel` (``fe`` holds the
-#: constrained stiffness, the constraint map and the element data).
-DesignModel = ReducedModel
 
 
-def design_model(design: Design, n_modes: int = 14) -> DesignModel:
+def design_model(design: Design, n_modes: int = 14) -> ReducedModel:
     """FE assembly, modes and the Rayleigh-Ritz reduced plant (:func:`~jaxplat.plant.statespace.projected_plant`)."""
     return projected_plant(design, n_modes)
 
@@ -56,7 +53,7 @@ def shaped_covariance(plant: Plant, K, tau, W, Cz, filt: ShapingFilter | None):
     return steady_state_covariance(plant, K, tau, W, Cz)
 
 
-def truncate(model: DesignModel, r: int):
+def truncate(model: ReducedModel, r: int):
     """The first ``r`` modal coordinates of a design model: ``(plant, Cz_rwa, Cz_base)``.
 
     Exact at the current design (the projected matrices are diagonal there); keep
@@ -91,7 +88,7 @@ def _smabs(x, eps):
     return jnp.sqrt(x * x + eps * eps)
 
 
-def static_response(design: Design, load, model: DesignModel | None = None, stress_eps: float = 1e5):
+def static_response(design: Design, load, model: ReducedModel | None = None, stress_eps: float = 1e5):
     """Quasi-static response to a force ``load`` (N) at the RWA centroid along x, y and z.
 
     Solves ``K q = f`` on the constrained model (the rigid links carry the load from

@@ -30,11 +30,10 @@ from ..design import Design, paper_design, static_field
 from ..errors import ConfigError
 from ..kernels.numerics import decay_rates, ks_max, soft_min
 from ..plant.disturbance import ShapingFilter, band_limit_filter, white_noise_intensity
-from ..plant.statespace import reduced_plant
+from ..plant.statespace import ReducedModel, reduced_plant
 from ..structure.clearance import beam_clearance
 from .model import (
     STANDARD_GRAVITY,
-    DesignModel,
     design_model,
     platform_mass,
     shaped_covariance,
@@ -186,8 +185,7 @@ def design_constraints(design: Design, load, model, limits: Limits, *, ks: float
 
     Args:
         design: the platform.  load: quasi-static launch force on the RWA, N.
-        model: its :class:`~jaxplat.optim.model.DesignModel` or
-            :class:`~jaxplat.plant.statespace.ReducedModel` (``fe``, ``omega2``).
+        model: its :class:`~jaxplat.plant.statespace.ReducedModel` (``fe``, ``omega2``).
         limits: :class:`Limits`; ``pzt_stress`` / ``clearance`` None leave those out.
         ks: KS sharpness of the maxima over elements and load cases.
         f_soft: softness (Hz) of the soft minimum over the lowest 6 frequencies.
@@ -228,7 +226,7 @@ def design_part(design: Design, prob: Problem, limits: Limits):
     return model, jnp.stack([g[k] for k in names]), aux
 
 
-def control_part(model: DesignModel, design: Design, K, prob: Problem, limits: Limits):
+def control_part(model: ReducedModel, design: Design, K, prob: Problem, limits: Limits):
     """The closed-loop part of :func:`evaluate` on a given model.
 
     Returns:

@@ -68,7 +68,7 @@ from .model import STANDARD_GRAVITY, platform_mass
 from .params import Params, design_of
 from .problem import Limits, check_limits, design_constraints
 
-__all__ = ["ROBUST_CONSTRAINTS", "RobustLimits", "RobustProblem", "make_robust_problem", "ppf_theta",
+__all__ = ["ROBUST_CONSTRAINTS", "RobustProblem", "make_robust_problem", "ppf_theta",
            "controller_of", "compensator_of", "h2_theta", "h2_values", "h2_weights", "h2_compensator", "CONTROLLERS",
            "H2_REF", "sample_evaluate", "robust_evaluate", "full_plant_margins", "cvar", "realistic_design", "n_dof"]
 
@@ -114,10 +114,6 @@ H2_REF = dict(r=3e-3, noise=3.0, input_noise=3.0, rolloff_hz=250.0)
 H2_Z_WEIGHTS = dict(base=1.0, rwa=1.0, r_command=1.0)
 
 
-
-#: The constraint levels of the robust problem: :class:`jaxplat.optim.problem.Limits` with
-#: every level set (the name is kept for the robust problem's signatures).
-RobustLimits = Limits
 
 
 @jax.tree_util.register_dataclass
@@ -170,7 +166,7 @@ class RobustProblem:
         """The problem of optimiser step ``count``: fresh samples, ``fold_in(key, count)``."""
         return dataclasses.replace(self, key=jax.random.fold_in(self.key, count))
 
-    def evaluate_params(self, params: Params, limits: RobustLimits):
+    def evaluate_params(self, params: Params, limits: Limits):
         """``(J, g, aux)`` of :func:`robust_evaluate` (the solver's hook)."""
         return robust_evaluate(params, self, limits)
 
@@ -249,7 +245,7 @@ def compensator_of(theta, design: Design, prob: RobustProblem) -> Compensator:
 
 # ----------------------------------------------------------------------------- one platform
 
-def sample_evaluate(design: Design, comp: Compensator, prob: RobustProblem, limits: RobustLimits,
+def sample_evaluate(design: Design, comp: Compensator, prob: RobustProblem, limits: Limits,
                     with_open: bool = False):
     """Objective term, normalised constraints and raw values of one platform (pure, vmappable).
 
@@ -308,7 +304,7 @@ def cvar(x, alpha: float):
     return jnp.sum(jnp.asarray(w, dtype=x.dtype) * xs) / m
 
 
-def robust_evaluate(params: Params, prob: RobustProblem, limits: RobustLimits):
+def robust_evaluate(params: Params, prob: RobustProblem, limits: Limits):
     """Robust objective, KS-aggregated constraints and per-sample raw values (module docstring).
 
     Returns:
@@ -361,8 +357,8 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, mod
                         voltage_limit: float, field_limit: float, deflection_limit: float, allowable_stress: float,
                         pzt_stress_limit: float, mass_ratio: float, f1_min: float, clearance_min: float,
                         decay_rate_min: float, decay_rate_2x_min: float, controller: str,
-                        gain_margin: float = 2.0) -> tuple[RobustProblem, RobustLimits]:
-    """Build the :class:`RobustProblem` and its :class:`RobustLimits` (concrete set-up).
+                        gain_margin: float = 2.0) -> tuple[RobustProblem, Limits]:
+    """Build the :class:`RobustProblem` and its :class:`Limits` (concrete set-up).
 
     Every setting is a required keyword: their defaults live once, in the configuration
     schema (``[robust]``), and ``jaxplat.app.studies.robust.robust_problem_from_config``
@@ -410,7 +406,7 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, mod
     ref = dict(z_reference(rr.open.z_rms, rr.ev.plant.C.shape[0]), y=rr.open.y_rms)
     prob = dataclasses.replace(prob, ref=ref)
     mass = float(platform_mass(paper))
-    limits = RobustLimits(voltage=a(voltage_limit), field=a(field_limit), deflection=a(deflection_limit),
+    limits = Limits(voltage=a(voltage_limit), field=a(field_limit), deflection=a(deflection_limit),
                           stress=a(allowable_stress), pzt_stress=a(pzt_stress_limit), mass=a(mass_ratio * mass),
                           f1_min=a(f1_min), clearance=a(clearance_min), decay_min=a(decay_rate_min),
                           decay_2x_min=a(decay_rate_2x_min))

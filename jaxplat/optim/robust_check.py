@@ -29,9 +29,9 @@ from ..plant.scatter import sample_design, sample_key
 from ..plant.statespace import projected_plant
 from ..runtime.batching import run_batched
 from .params import Params, to_design
+from .problem import Limits
 from .robust import (
     ROBUST_CONSTRAINTS,
-    RobustLimits,
     RobustProblem,
     compensator_of,
     robust_evaluate,
@@ -40,7 +40,7 @@ from .robust import (
 
 __all__ = ["full_plant_problem", "validate", "statistics", "constraint_table", "gradient_check", "LIMIT_FIELDS"]
 
-#: The :class:`RobustLimits` field of each constraint, and whether it is a lower bound.
+#: The :class:`Limits` field of each constraint, and whether it is a lower bound.
 LIMIT_FIELDS = dict(actuator_voltage_3sigma=("voltage", False), pzt_field=("field", False),
                     static_deflection=("deflection", False), beam_stress=("stress", False),
                     pzt_layer_stress=("pzt_stress", False), platform_mass=("mass", False),
@@ -79,7 +79,7 @@ def _validate_one(i, comp, params, prob, limits, seed):
                 **_exact(aux))
 
 
-def validate(params: Params, prob: RobustProblem, limits: RobustLimits, n: int, *, seed: int = 1_000_003,
+def validate(params: Params, prob: RobustProblem, limits: Limits, n: int, *, seed: int = 1_000_003,
              full: bool = False, chunk: int = 64, strategy: str = "vmap", progress: bool = False):
     """Evaluate ``n`` fresh platforms around the design of ``params`` (module docstring).
 
@@ -103,7 +103,7 @@ def validate(params: Params, prob: RobustProblem, limits: RobustLimits, n: int, 
     return out, timing
 
 
-def _satisfied(samples: dict, limits: RobustLimits) -> np.ndarray:
+def _satisfied(samples: dict, limits: Limits) -> np.ndarray:
     ok = np.ones(np.asarray(samples["J"]).shape[0], dtype=bool)
     for name, (field, lower) in LIMIT_FIELDS.items():
         v, lim = np.asarray(samples[name]), float(np.asarray(getattr(limits, field)))
@@ -111,7 +111,7 @@ def _satisfied(samples: dict, limits: RobustLimits) -> np.ndarray:
     return ok
 
 
-def statistics(samples: dict, limits: RobustLimits, ref: dict, p: int = 8, qs=(5, 50, 95)) -> dict:
+def statistics(samples: dict, limits: Limits, ref: dict, p: int = 8, qs=(5, 50, 95)) -> dict:
     """Fractions and quantiles of a :func:`validate` run (quantiles over the stable samples).
 
     Attenuations (dB, worst axis / sensor): ``*_own`` = the sample's own open / closed
@@ -151,7 +151,7 @@ def statistics(samples: dict, limits: RobustLimits, ref: dict, p: int = 8, qs=(5
     return out
 
 
-def constraint_table(samples: dict, limits: RobustLimits) -> dict:
+def constraint_table(samples: dict, limits: Limits) -> dict:
     """``{name: {value, limit, kind, satisfied, satisfied_fraction}}`` over the samples (worst value)."""
     out = {}
     for name, (field, lower) in LIMIT_FIELDS.items():
@@ -164,7 +164,7 @@ def constraint_table(samples: dict, limits: RobustLimits) -> dict:
     return out
 
 
-def gradient_check(params: Params, prob: RobustProblem, limits: RobustLimits, *, rel_step: float = 1e-3) -> dict:
+def gradient_check(params: Params, prob: RobustProblem, limits: Limits, *, rel_step: float = 1e-3) -> dict:
     """Reverse-mode Jacobian of ``F = [log J, g_1 .. g_10]`` against finite differences.
 
     On the fixed draw ``prob.key`` (no resampling).  Every scalar entry ``x_j`` of every
