@@ -315,14 +315,18 @@ def dlyap(a, q):
     return x
 
 
-def _dlyap_fwd(a, q):
+def _lyapunov_inputs(a, q):
+    """``(a, q, dtype)``: both checked square (``q`` of ``a``'s size) and cast to one float dtype."""
     a = jnp.asarray(a)
     q = jnp.asarray(q)
     _check_square("a", a)
     _check_square("q", q, a.shape[0])
     dtype = jnp.result_type(a, q, jnp.float32)
-    a = a.astype(dtype)
-    q = q.astype(dtype)
+    return a.astype(dtype), q.astype(dtype), dtype
+
+
+def _dlyap_fwd(a, q):
+    a, q, dtype = _lyapunov_inputs(a, q)
     x, k, ok = _smith_doubling(a, q)
     x = jnp.where(ok, x, jnp.nan)
     return x, (a, x, k)
@@ -391,12 +395,7 @@ def dlyap_spectral(a, q):
 
 
 def _dlyap_spectral_fwd(a, q):
-    a = jnp.asarray(a)
-    q = jnp.asarray(q)
-    _check_square("a", a)
-    _check_square("q", q, a.shape[0])
-    dtype = jnp.result_type(a, q, jnp.float32)
-    a, q = a.astype(dtype), q.astype(dtype)
+    a, q, dtype = _lyapunov_inputs(a, q)
     lam, v, vi = _eig_parts(a)
     mod = jnp.abs(lam)
     tiny = jnp.finfo(dtype).tiny
