@@ -77,7 +77,8 @@ def _run(cfg, out, quiet, s, wd, t_start):
         raise cfgmod.ConfigError("montecarlo.plant = 'evaluation' needs montecarlo.controller = 'fixed' "
                                  "(set montecarlo.plant=design for a per-sample re-design)")
     design, prob = problem_from_config(cfg)
-    if int(s["montecarlo.sim_samples"]) > 0 and s["montecarlo.controller"] == "fixed" and s["montecarlo.plant"] == "design":
+    simulates = s["montecarlo.controller"] == "fixed" and s["montecarlo.plant"] == "design"  # the design model
+    if simulates and int(s["montecarlo.sim_samples"]) > 0:
         check_simulation_length(s["montecarlo.sim_seconds"], prob.tau, "montecarlo.sim_seconds")  # before the work
     res = paper_controller(cfg, prob)
     if not bool(res.stable):
@@ -116,7 +117,7 @@ def _run(cfg, out, quiet, s, wd, t_start):
              stats["stable_fraction"], stats["attenuation_db_quantiles"])
     sim = None
     ns = min(int(s["montecarlo.sim_samples"]), n)
-    if ns > 0 and study.controller == "fixed" and plant == "design":  # simulates the design model
+    if ns > 0 and simulates:
         sim = time_simulation_check(study, range(ns), float(s["montecarlo.sim_seconds"]),
                                     int(get("disturbance.seed")))
     summary = dict(
