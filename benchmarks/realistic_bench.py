@@ -47,7 +47,8 @@ def workload(n_sub: int = 1, f_max_hz: float = PLANTS["evaluation_8khz"]):
     from jaxplat.design import paper_design
     from jaxplat.optim.problem import paper_sampling
     from jaxplat.optim.robust import PPF_REF
-    from jaxplat.realistic import realistic_design, realistic_loop, realistic_response
+    from jaxplat.plant.evalplant import realistic_design
+    from jaxplat.realistic import realistic_loop, realistic_response
 
     paper = paper_design(n_sub, beam_theory="euler_bernoulli")  # the beam theory of scipy_reference
     tau, N, W = paper_sampling(paper)

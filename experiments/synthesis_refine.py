@@ -35,9 +35,8 @@ from jaxplat.control.synthesis import (  # noqa: E402
     margins,
     z_weights,
 )
-from jaxplat.plant.evalplant import evaluation_plant  # noqa: E402
+from jaxplat.plant.evalplant import evaluation_plant, realistic_design  # noqa: E402
 from jaxplat.plant.statespace import reduced_plant  # noqa: E402
-from jaxplat.realistic import realistic_design  # noqa: E402
 
 
 def report(tag, fs, comp, op, delay):

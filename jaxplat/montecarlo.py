@@ -140,7 +140,7 @@ def evaluate_realistic(design: Design, K, loop: RealisticLoop) -> dict:
     """The POF gains ``K`` (N, m, p), or any undelayed :class:`~jaxplat.control.compensator.Compensator`,
     on ``design``'s realistic plant (pure JAX, vmappable).
 
-    ``design`` carries the damping to evaluate with (modal, :func:`jaxplat.realistic.realistic_design`);
+    ``design`` carries the damping to evaluate with (modal, :func:`jaxplat.plant.evalplant.realistic_design`);
     the gains act at period ``loop.tau`` after ``loop.delay_steps`` fast steps of delay.
 
     Returns:
@@ -305,7 +305,7 @@ class MonteCarloStudy:
 
     ``plant``: ``"design"`` (:func:`evaluate_design` on the ``n_modes`` design model) or
     ``"evaluation"`` (:func:`evaluate_realistic` with the settings ``loop``; ``nominal``
-    then carries the evaluation damping, :func:`jaxplat.realistic.realistic_design`).
+    then carries the evaluation damping, :func:`jaxplat.plant.evalplant.realistic_design`).
 
     ``W`` is the (3, 3) disturbance intensity (N^2 s); ``K`` (N, m, p) POF gains at
     period ``tau`` or, on the evaluation plant, any undelayed compensator (``jaxplat run

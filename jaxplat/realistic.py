@@ -31,12 +31,11 @@ from .control.loop import LoopResult, closed_loop_periodic, loop_response, sampl
 from .control.sampling import FastSystem, balanced_monodromy, squarings_for
 from .design import static_field
 from .kernels.numerics import decay_rates
-from .plant.evalplant import (  # noqa: F401 - realistic_design re-exported (public since 0.1)
+from .plant.evalplant import (
     CHARGE_GAIN,
     EvalPlant,
     charge_ratio,
     evaluation_plant_from_model,
-    realistic_design,
 )
 from .plant.statespace import ReducedModel, projected_plant
 from .structure.constraints import constraint_map
@@ -44,7 +43,7 @@ from .structure.frame import mesh
 from .structure.modal import cluster_safe_count
 
 __all__ = ["RealisticLoop", "RealisticResponse", "RealisticPlant", "realistic_loop", "realistic_plant",
-           "realistic_response", "realistic_margins", "wide_margin_decays", "loop_decay", "realistic_design", "n_dof"]
+           "realistic_response", "realistic_margins", "wide_margin_decays", "loop_decay", "n_dof"]
 
 
 
@@ -131,7 +130,7 @@ def realistic_response(design, comp: Compensator, loop: RealisticLoop, with_open
     """Evaluate the (undelayed) compensator ``comp`` on ``design``'s realistic plant (module docstring).
 
     Pure and vmappable over ``design`` (the damping model is ``design.damping``: pass a
-    modal-damping design, e.g. :func:`jaxplat.optim.robust.realistic_design`).
+    modal-damping design, e.g. :func:`jaxplat.plant.evalplant.realistic_design`).
     """
     full, ev, fs = realistic_plant(design, loop)
     c = delay_compensator(comp, loop.delay_steps)

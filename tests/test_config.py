@@ -142,7 +142,7 @@ def test_builtin_configs_load_and_resolve():
         r = resolved_config(cfg)
         # the base sections and the experiment's own section, nothing else
         own = {name} - {"paper"}
-        assert set(r) == {"experiment", "design", "controller", "disturbance", "output"} | own
+        assert set(r) == {"experiment", "design", "controller", "disturbance", "launch", "output"} | own
         json.dumps(r)  # serialisable
     r = resolved_config(load_config("paper"))
     c = r["controller"]

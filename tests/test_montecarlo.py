@@ -248,6 +248,8 @@ def test_run_montecarlo_cli_nominal_reproduces_paper_attenuation(tmp_path):
     assert_owned(out)  # every file is in the study's output manifest (--overwrite ownership)
     s = json.loads((out / "summary.json").read_text())
     assert s["plant"] == "design_model"
+    assert next(iter(s)) == "verdict" and s["verdict"]["stable_fraction"] == 1.0 and s["verdict"]["ok"]
+    assert s["verdict"]["attenuation_db"] == pytest.approx(s["attenuation_db_quantiles"]["p50"], rel=1e-12)
     for k in ("samples", "devices", "attenuation_db_quantiles", "stable_fraction", "throughput_samples_per_s"):
         assert k in s
     assert s["samples"] == 3 and s["devices"] == len(jax.devices()) and s["stable_fraction"] == 1.0
@@ -274,6 +276,9 @@ def test_run_montecarlo_on_the_evaluation_plant(tmp_path):
     assert rc == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["plant"] == "evaluation_plant" and "realistic" in s["plant_description"]
+    v = s["verdict"]
+    assert next(iter(s)) == "verdict" and v["metric"].startswith("base force")
+    assert v["attenuation_db"] == pytest.approx(s["realistic"]["base_attenuation_db_quantiles"]["p50"], rel=1e-12)
     for k in ("samples", "stable_fraction", "attenuation_db_quantiles", "counts", "batching", "statistics",
               "nominal", "settings", "scatter", "timing"):
         assert k in s, k

@@ -325,5 +325,40 @@ def test_one_mapping_from_the_configuration_covers_every_setting_of_the_nominal_
     from jaxplat.app.studies.optimize import PROBLEM_KEYS
 
     sig = inspect.signature(opt.make_problem).parameters
-    assert {k for k, p in sig.items() if p.kind is p.KEYWORD_ONLY and p.default is p.empty} == set(PROBLEM_KEYS)
+    # launch_lock is read from launch.lock ("auto": the study's own default), the rest one key each
+    assert {k for k, p in sig.items() if p.kind is p.KEYWORD_ONLY and p.default is p.empty} == \
+        set(PROBLEM_KEYS) | {"launch_lock"}
     assert all(key in schema_for("optimize") for key in PROBLEM_KEYS.values())
+
+
+def test_launch_lock_takes_the_launch_load_off_the_flexures():
+    """With ``launch.lock`` the flexures carry no launch load: zero deflection and stress, the
+    three launch constraints at their constant -1 (and so without gradient); unlocked, the
+    paper design's 20 g deflection is the known 0.85 mm.  ``auto`` is false for optimize, true
+    for robust."""
+    from jaxplat.app.studies.common import launch_lock
+    from jaxplat.optim.model import design_model
+    from jaxplat.optim.problem import design_constraints
+
+    assert opt.launch_load(10.0, 20.0, False) == pytest.approx(10.0 * 20.0 * 9.80665, rel=1e-15)
+    assert opt.launch_load(10.0, 20.0, True) == 0.0
+    for v, auto, want in (("auto", False, False), ("auto", True, True), (True, False, True), (False, True, False)):
+        assert launch_lock({"experiment": {"kind": "optimize"}, "launch": {"lock": v}}, auto) is want
+    assert launch_lock({"experiment": {"kind": "optimize"}}, False) is False  # default "auto"
+    d = paper_design()
+    model = design_model(d, 6)
+    lim = opt.Limits(voltage=50.0, field=3e5, deflection=1e-3, stress=276e6, pzt_stress=50e6, mass=10.0,
+                     f1_min=40.0, decay_min=5.0)
+    kw = dict(ks=100.0, f_soft=0.5)
+    g_free, aux_free = design_constraints(d, opt.launch_load(d.rwa.mass, 20.0, False), model, lim, **kw)
+    g_lock, aux_lock = design_constraints(d, opt.launch_load(d.rwa.mass, 20.0, True), model, lim, **kw)
+    assert float(np.max(aux_free["deflection"])) == pytest.approx(0.846e-3, rel=2e-3)
+    assert float(np.max(aux_free["pzt_stress"])) > 50e6  # the paper design breaks the PZT limit unlocked
+    assert float(np.max(np.abs(aux_lock["deflection"]))) == 0.0
+    for k in ("stress", "pzt_stress"):  # zero up to the smoothing of |x| (sqrt(x^2 + (0.1 MPa)^2))
+        assert float(np.max(aux_lock[k])) < 0.5e6, k
+    for k in ("static_deflection", "beam_stress", "pzt_layer_stress"):
+        # the KS aggregate of (near) zeros: about ln(n) / ks - 1, whatever the design
+        assert float(g_lock[k]) < -0.9 and float(g_free[k]) > float(g_lock[k]) + 0.1, k
+    for k in ("platform_mass", "first_frequency"):  # the rest does not depend on the lock
+        assert float(g_lock[k]) == float(g_free[k])

@@ -16,10 +16,11 @@ from jaxplat.plant.evalplant import (
     charge_ratio,
     evaluation_plant,
     evaluation_plant_from_model,
+    realistic_design,
 )
 from jaxplat.plant.scatter import Scatter
 from jaxplat.plant.statespace import reduced_plant
-from jaxplat.realistic import realistic_design, realistic_loop
+from jaxplat.realistic import realistic_loop
 
 TAU, N = 127.3e-6, 4
 

@@ -209,8 +209,7 @@ def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path)
                "--set", "robust.f_obj_hz=5000"])
     assert rc == 0
     s = summary_consistent_with_samples(out)
-    # the start violates the PZT stress limit (147 MPa > 50 MPa): four steps cannot fix it,
-    # and the target flag must say so
+    # whatever four steps reach, the target flag must agree with the samples
     assert not s["targets"]["at_least_99pct_feasible_and_2x_stable"] or s["montecarlo"]["all_constraints_fraction"] >= 0.99
     for f in ("design.json", "model.json", "plant_eval.npz", "controller.npz", "samples.npz", "history.json"):
         assert (out / f).exists(), f
@@ -229,6 +228,17 @@ def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path)
     np.testing.assert_allclose(f, c["f_hz"], rtol=1e-12)
     np.testing.assert_allclose(z, c["zeta"], rtol=1e-12)
     assert float(np.asarray(d2.piezo.split)) == pytest.approx(s["split_final"], rel=1e-12)
+    # launch.lock = "auto" is a locked launch for the co-design; a run written before the key
+    # existed (no "launch" section in its config.json) flew unlocked and is read back so
+    assert s["launch"] == dict(lock=True, load_factor_g=20.0, force_on_flexures_n=0.0)
+    assert float(prob2.load) == 0.0
+    import json
+
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg.pop("launch") == {"lock": "auto"}
+    (out / "config.json").write_text(json.dumps(cfg))
+    prob3 = load_run(out)[0]
+    assert float(prob3.load) == pytest.approx(10.0 * 20.0 * 9.80665, rel=1e-12)
 
 
 def test_one_mapping_from_the_configuration_covers_every_setting_of_the_problem():
@@ -240,7 +250,7 @@ def test_one_mapping_from_the_configuration_covers_every_setting_of_the_problem(
 
     sig = inspect.signature(make_robust_problem).parameters
     required = {k for k, p in sig.items() if p.kind is p.KEYWORD_ONLY and p.default is p.empty}
-    derived = {"tau", "N", "W", "scatter", "groups"}
+    derived = {"tau", "N", "W", "scatter", "groups", "launch_lock"}
     # every setting without a library default comes from the configuration, once
     assert required == set(PROBLEM_KEYS) | derived
     assert not set(PROBLEM_KEYS) & derived

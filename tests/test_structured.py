@@ -15,7 +15,7 @@ import pytest
 import scipy.linalg
 
 from jaxplat.control import structured as S
-from jaxplat.control.compensator import Compensator
+from jaxplat.control.compensator import Compensator, delay_compensator
 from jaxplat.errors import DesignError
 from jaxplat.kernels.linalg import dlyap, dlyap_spectral
 
@@ -148,7 +148,7 @@ def test_loop_terms_against_an_independent_scipy_loop(scale, steps):
 
 def _settings(**kw):
     base = dict(steps=4, max_seconds=60.0, scales=(0.5, 2.0), extra_delay=1, decay_floor=30.0, barrier_decay=200.0,
-                barrier_weight=0.05, v_limit=1.0)
+                barrier_weight=0.05, v_limit=1.0, form="register")
     base.update(kw)
     return S.StructuredSettings(**base)
 
@@ -221,6 +221,72 @@ def test_synthesize_lowers_the_objective_and_keeps_every_model_above_the_floor()
     assert sig.min() > st.decay_floor and len(res["history"]["value"]) == res["iterations"]
 
 
+def _tf(comp, z):
+    """Transfer matrix ``Dc + Cc (z I - Ac)^-1 Bc`` of the first copy of ``comp`` at ``z``."""
+    ac, bc, cc, dc = (np.asarray(x[0]) for x in (comp.Ac, comp.Bc, comp.Cc, comp.Dc))
+    return dc + cc @ np.linalg.solve(z * np.eye(ac.shape[0]) - ac, bc)
+
+
+@pytest.mark.parametrize("delay", [1, 2])
+def test_the_proper_form_runs_what_its_undelayed_equivalent_runs_delayed(delay):
+    """A proper compensator (Dc = 0, ``delay - 1`` register steps) and ``to_compensator``'s
+    undelayed equivalent behind the full ``delay`` register give the same loop (variances to
+    1e-10; the equivalent adds only poles at 0), and ``running_compensator`` is the minimal
+    realisation of that delayed equivalent (same transfer matrix, ``nc + m (delay - 1)`` states)."""
+    rng = np.random.default_rng(11)
+    lp, pr = _loop(rng), _params(rng)
+    pr = dataclasses.replace(pr, Dc=jnp.zeros_like(pr.Dc))
+    N, tau = 2, 2e-3
+    eq = S.to_compensator(pr, N, tau, "proper")
+    eq_params = S.params_from_compensator(eq, "register")
+    for scale in (1.0, 1.7):
+        vz, vu, sig = S.loop_terms(lp, pr, scale, delay - 1)
+        vz2, vu2, sig2 = S.loop_terms(lp, eq_params, scale, delay)
+        np.testing.assert_allclose(np.asarray(vz), np.asarray(vz2), rtol=1e-10)
+        np.testing.assert_allclose(np.asarray(vu), np.asarray(vu2), rtol=1e-10)
+        s1, s2 = np.sort(np.asarray(sig)), np.sort(np.asarray(sig2))
+        np.testing.assert_allclose(s1, s2[:s1.size], rtol=1e-8)
+        assert s2.size == s1.size + M_ and s2[s1.size:].min() > 3e4  # |lambda| < 1e-13: the poles at 0
+    run = S.running_compensator(pr, N, tau, delay, "proper")
+    full = delay_compensator(eq, delay)
+    m = pr.Cc.shape[0]
+    assert run.n_states == pr.Ac.shape[0] + m * (delay - 1) and full.n_states == run.n_states + m
+    assert float(np.max(np.abs(np.asarray(run.Dc)))) == 0.0
+    for z in (np.exp(0.3j), np.exp(2.1j), 0.7 + 0.2j):
+        np.testing.assert_allclose(_tf(run, z), _tf(full, z), rtol=1e-10, atol=1e-14)
+
+
+def test_the_proper_start_is_the_delayed_start():
+    """``params_from_compensator(comp, "proper")`` is ``comp`` one step late: its transfer matrix
+    is ``z^-1 K(z)`` and back through ``to_compensator`` it is ``K(z)`` again."""
+    rng = np.random.default_rng(12)
+    pr = _params(rng)
+    comp = S.to_compensator(pr, 2, 1e-3)
+    pp = S.params_from_compensator(comp, "proper")
+    assert float(np.max(np.abs(np.asarray(pp.Dc)))) == 0.0 and pp.Ac.shape[0] == pr.Ac.shape[0] + M_
+    back = S.to_compensator(pp, 2, 1e-3, "proper")
+    for z in (np.exp(0.4j), 1.3 + 0.1j):
+        np.testing.assert_allclose(_tf(S.to_compensator(pp, 2, 1e-3), z), _tf(comp, z) / z, rtol=1e-10)
+        np.testing.assert_allclose(_tf(back, z), _tf(comp, z), rtol=1e-10)
+    with pytest.raises(DesignError, match="form"):
+        S.params_from_compensator(comp, "delayed")
+    with pytest.raises(DesignError, match="delay must be >= 1"):
+        S.StructuredSettings(form="proper", delay=0)
+
+
+@pytest.mark.slow(reason="compiles the L-BFGS step (about 30 s)")
+def test_synthesize_in_the_proper_form_keeps_dc_zero():
+    rng = np.random.default_rng(6)
+    loops = S.stack_loops([_loop(rng)])
+    pr = S.params_from_compensator(S.to_compensator(_params(rng), 1, 1e-3), "proper")
+    st = _settings(steps=8, form="proper")
+    res = S.synthesize(pr, loops, st)
+    assert res["result"]["J_nom"] < res["start"]["J_nom"]
+    assert float(np.max(np.abs(np.asarray(res["params"].Dc)))) == 0.0
+    with pytest.raises(DesignError, match="Dc = 0"):
+        S.synthesize(_params(rng), loops, st)
+
+
 def test_params_and_compensator_round_trip():
     rng = np.random.default_rng(7)
     nc, N = 3, 4
@@ -247,6 +313,7 @@ def test_settings_are_checked_and_the_study_defaults_are_the_library_defaults():
          if k.startswith("controllers.structured_")}
     assert f["steps"] == d.steps and f["seconds"] == d.max_seconds and tuple(f["scales"]) == d.scales
     assert f["extra_delay"] == d.extra_delay and f["model_weight"] == d.model_weight
+    assert f["form"] == d.form and f["smooth_max_p"] == d.smooth_max_p
     assert {fl.name for fl in dataclasses.fields(d)} >= {"steps", "max_seconds", "scales", "extra_delay"}
 
 

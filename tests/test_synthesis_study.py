@@ -53,7 +53,7 @@ def test_rows_bound_and_strict_json(ctl_run):
 
 
 def test_structured_row(ctl_run):
-    """The structured row: designed on a truncated model, judged on every mode, robust as required,
+    """The structured row: designed on the model set (every mode by default), judged on every mode, robust as required,
     and reported beside the LQR bound at its own voltage and its disk margin."""
     out, summary = ctl_run
     rows = {r["structure"]: r["evaluation_plant"] for r in summary["rows"]}
@@ -64,7 +64,7 @@ def test_structured_row(ctl_run):
     # the start is the 40-state robust H2: the refinement must not lose attenuation
     assert m["base_force_attenuation_db"] >= rows["robust H2 (40 states)"]["base_force_attenuation_db"] - 1e-6
     assert m["base_force_attenuation_db"] <= rep["lqr_bound_at_voltage"]["base_force_attenuation_db"] + 1e-6
-    assert 0 < rep["disk_margin_input"]["alpha"] < 2 and rep["design_model_modes"] < rep["evaluation_plant_modes"]
+    assert 0 < rep["disk_margin_input"]["alpha"] < 2 and rep["design_model_modes"] <= rep["evaluation_plant_modes"]
 
 
 @pytest.mark.xfail(strict=True, reason="open: the exported 40-state robust H2 controller re-analysed on a rebuilt "
@@ -82,9 +82,8 @@ def test_exported_controller_reanalysed(ctl_run):
     # rebuild the evaluation plant as the study does and analyse the file's compensator on it
     from jaxplat.app.studies.common import problem_from_config
     from jaxplat.control.loop import sample_fast
-    from jaxplat.plant.evalplant import evaluation_plant
+    from jaxplat.plant.evalplant import evaluation_plant, realistic_design
     from jaxplat.plant.statespace import reduced_plant
-    from jaxplat.realistic import realistic_design
 
     cfg = cfgmod.load_config(str(out / "config.json"))
     d = cfgmod.design_from_config(cfg)

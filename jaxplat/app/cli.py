@@ -72,9 +72,17 @@ def _setup_logging(args) -> None:
             log.removeHandler(h)
     h = logging.StreamHandler(sys.stderr)
     h._jaxplat_cli = True  # type: ignore[attr-defined]
-    h.setFormatter(logging.Formatter("jaxplat: %(message)s"))
+    h.setFormatter(_Lines())
     log.addHandler(h)
     log.propagate = False
+
+
+class _Lines(logging.Formatter):
+    """``jaxplat: message``; a warning reads ``jaxplat: warning: message`` (told apart from progress)."""
+
+    def format(self, record):
+        tag = "warning: " if logging.WARNING <= record.levelno < logging.ERROR else ""
+        return f"jaxplat: {tag}{record.getMessage()}"
 
 
 def _config_from_args(args) -> dict:

@@ -125,6 +125,9 @@ def cmd_run(args) -> int:
             with interrupts.deferred(raise_after=False):  # nothing interrupts the writing of run.json
                 _finish_run(rd, run, status, result, t0)
     log.info("done in %.1f s", run["wall_time_s"])
+    v = result.get("verdict") if isinstance(result, dict) else None
+    if isinstance(v, dict) and v.get("line"):  # the last line: what the run says, in one sentence
+        (log.info if v.get("ok") else log.warning)("verdict: %s", v["line"])
     return 0
 
 

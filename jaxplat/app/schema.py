@@ -160,6 +160,12 @@ BASE: dict[str, Field] = {
     "disturbance.f_max": Field("float", 1000.0, lo=0.0, lo_open=True, hi=1e6, unit="Hz", doc="band edge of the white noise"),
     "disturbance.duration": Field("float", 1.0, lo=0.0, lo_open=True, hi=100.0, unit="s", doc="simulated time"),
     "disturbance.seed": Field("int", 0, lo=0, hi=MAX_INT, doc="seed of the disturbance realisation"),
+    # -- launch
+    "launch.lock": Field("bool", "auto", auto=True,
+                         doc="launch lock: true: the quasi-static launch load goes through a lock and the flexures "
+                             "and PZT layers carry none of it (the launch deflection and stress constraints hold by "
+                             "construction); false: the flexures carry load_factor g; auto: true for robust (the "
+                             "co-design), false for optimize (docs/robust.md, Launch)"),
     # -- output
     "output.plots": Field("bool", True, doc="write PNG figures"),
     "output.dpi": Field("int", 120, lo=10, hi=1200, doc="resolution of the PNG figures"),

@@ -2,14 +2,22 @@
 
 docs/synthesis.md has the method and the measured results.  Conventions:
 
-* **Compensator** (:class:`StructuredParams`): time-invariant at the fast rate and
-  undelayed, ``xc_{j+1} = Ac xc_j + Bc y_j``, ``v_j = Cc xc_j + Dc y_j``, followed in every
-  loop by a shift register of ``delay`` fast steps (the computation delay,
-  :func:`~jaxplat.control.compensator.delay_compensator`: what runs has ``nc + m delay``
-  states and ``Dc = 0``).  The four matrices are the design variables; the start
-  (:func:`params_from_compensator`) is the robust H2 LQG
+* **Compensator** (:class:`StructuredParams`), time-invariant at the fast rate, in one of two
+  forms (:attr:`StructuredSettings.form`):
+
+  - ``"proper"`` (the default): the compensator **as it runs**, strictly proper,
+    ``xc_{j+1} = Ac xc_j + Bc y_j``, ``v_j = Cc xc_j`` (``Dc = 0``, not a design variable): one
+    fast step of the computation delay is its own, the other ``delay - 1`` a shift register.
+    Every state is free, the delay line included.
+  - ``"register"``: undelayed, ``v_j = Cc xc_j + Dc y_j``, followed by a fixed shift register
+    of ``delay`` fast steps (:func:`~jaxplat.control.compensator.delay_compensator`).
+
+  The start (:func:`params_from_compensator`) is the robust H2 LQG
   (:func:`jaxplat.control.synthesis.lqg_compensator`), optionally reduced by
-  :func:`~jaxplat.control.synthesis.balanced_truncation`.
+  :func:`~jaxplat.control.synthesis.balanced_truncation`: in the proper form the start's own
+  delayed realisation (``nc + m`` states).  :func:`to_compensator` gives back, in both forms,
+  the undelayed compensator that ``delay_compensator(result, delay)`` runs exactly
+  (:func:`running_compensator`: the proper form's minimal realisation).
 * **Design loops** (:class:`DesignLoop`): the sampled plant (a
   :class:`~jaxplat.control.sampling.FastSystem` with the shaped disturbance) in its
   balanced modal coordinates, with the open-loop RMS of ``z``; a leading axis stacks
@@ -53,19 +61,24 @@ import optax.tree_utils as otu
 
 from ..errors import DesignError
 from ..kernels.linalg import dlyap_spectral
-from .compensator import Compensator
+from .compensator import Compensator, delay_compensator
 from .synthesis import DECAY_RATE_MIN, balanced
 
-__all__ = ["StructuredParams", "StructuredSettings", "DesignLoop", "design_loop", "mode_significance", "truncate_loop", "stack_loops",
-           "params_from_compensator", "to_compensator", "loop_matrices", "loop_terms", "loop_cost", "decay_barrier", "model_terms",
+__all__ = ["FORMS", "StructuredParams", "StructuredSettings", "DesignLoop", "design_loop", "mode_significance", "truncate_loop",
+           "stack_loops", "params_from_compensator", "to_compensator", "running_compensator", "register_steps", "loop_matrices", "loop_terms", "loop_cost", "decay_barrier", "model_terms",
            "objective",
            "synthesize"]
+
+
+#: Forms of the design variables (module docstring).
+FORMS = ("proper", "register")
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class StructuredParams:
-    """An undelayed time-invariant compensator (module docstring).
+    """A time-invariant compensator in one of :data:`FORMS` (module docstring; ``Dc`` is zero
+    and frozen in the proper form).
 
     Attributes:
         Ac: (nc, nc);  Bc: (nc, p) (per sensor V);  Cc: (m, nc) (V);  Dc: (m, p) (V/V).
@@ -83,14 +96,16 @@ class StructuredSettings:
 
     Attributes:
         steps: most L-BFGS iterations; max_seconds: wall-time budget, s (compilation included).
-        delay: computation delay, fast steps (>= 1: the register after the compensator).
+        form: one of :data:`FORMS`.
+        delay: computation delay, fast steps (>= 1 in the proper form, whose compensator
+            carries one of them).
         scales: off-nominal gain scales of the model set (the nominal 1 is always in).
         extra_delay: fast steps of extra delay of the delay model (0: no delay model).
         model_weight: weight of each off-nominal model's normalised cost.
         decay_floor: slowest decay rate allowed on any model's loop, 1/s (hard).
         barrier_decay: decay rate below which the barrier acts, 1/s (> decay_floor).
         barrier_weight: weight of the barrier.
-        smooth_max_p: exponent of the smooth worst axis.
+        smooth_max_p: exponent of the smooth worst axis (1: the sum over the axes).
         rwa_weight: weight of the RWA term relative to the base-force term.
         u_weight: weight of the mean voltage variance over ``(v_limit / 3)^2``.
         v_limit: 3-sigma voltage limit, V; voltage_weight: its penalty.
@@ -99,6 +114,7 @@ class StructuredSettings:
 
     steps: int = 300
     max_seconds: float = 360.0
+    form: str = "proper"
     delay: int = 1
     scales: tuple = (0.5, 0.71, 1.41, 2.0)
     extra_delay: int = 1
@@ -106,7 +122,7 @@ class StructuredSettings:
     decay_floor: float = DECAY_RATE_MIN
     barrier_decay: float = 3.0
     barrier_weight: float = 1e-2
-    smooth_max_p: float = 8.0
+    smooth_max_p: float = 1.0
     rwa_weight: float = 0.3
     u_weight: float = 1e-3
     v_limit: float = 50.0
@@ -118,6 +134,12 @@ class StructuredSettings:
             raise DesignError(f"need 0 < decay_floor < barrier_decay, got {self.decay_floor}, {self.barrier_decay}")
         if any(not float(k) > 0 for k in self.scales) or min(self.extra_delay, self.delay) < 0 or self.v_limit <= 0:
             raise DesignError("scales must be > 0, delay >= 0, extra_delay >= 0 and v_limit > 0")
+        if self.form not in FORMS:
+            raise DesignError(f"form must be one of {FORMS}, got {self.form!r}")
+        if self.form == "proper" and self.delay < 1:
+            raise DesignError(f"the proper form carries one step of delay itself: delay must be >= 1, got {self.delay}")
+        if not self.smooth_max_p >= 1.0:
+            raise DesignError(f"smooth_max_p must be >= 1, got {self.smooth_max_p}")
 
 
 @jax.tree_util.register_dataclass
@@ -217,28 +239,58 @@ def stack_loops(loops) -> DesignLoop:
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *loops)
 
 
-def params_from_compensator(comp: Compensator) -> StructuredParams:
-    """The matrices of an undelayed time-invariant ``comp`` (its first copy).
+def register_steps(st: StructuredSettings) -> int:
+    """Fast steps of the shift register after the compensator of the nominal model:
+    ``delay`` (register form) or ``delay - 1`` (proper form)."""
+    return int(st.delay) - (1 if st.form == "proper" else 0)
+
+
+def params_from_compensator(comp: Compensator, form: str = "register") -> StructuredParams:
+    """The design variables of an undelayed time-invariant ``comp`` (its first copy): its
+    matrices (``"register"``) or those of its one-step-delayed realisation ``nc + m`` states,
+    ``Dc = 0`` (``"proper"``).
 
     Raises:
-        DesignError: a periodic compensator.
+        DesignError: a periodic compensator, or an unknown form.
     """
+    if form not in FORMS:
+        raise DesignError(f"form must be one of {FORMS}, got {form!r}")
     if np.asarray(comp.Ac).shape[0] > 1 and not all(np.allclose(np.asarray(x), np.asarray(x)[:1])
                                                     for x in (comp.Ac, comp.Bc, comp.Cc, comp.Dc)):
         raise DesignError("params_from_compensator: the compensator is periodic (needs the same matrices for every l)")
-    return StructuredParams(Ac=jnp.asarray(comp.Ac[0]), Bc=jnp.asarray(comp.Bc[0]), Cc=jnp.asarray(comp.Cc[0]),
-                            Dc=jnp.asarray(comp.Dc[0]))
+    c = delay_compensator(comp, 1) if form == "proper" else comp
+    return StructuredParams(Ac=jnp.asarray(c.Ac[0]), Bc=jnp.asarray(c.Bc[0]), Cc=jnp.asarray(c.Cc[0]),
+                            Dc=jnp.asarray(c.Dc[0]))
 
 
-def to_compensator(params: StructuredParams, N: int, tau) -> Compensator:
-    """The undelayed :class:`~jaxplat.control.compensator.Compensator` (``N`` equal copies);
-    ``delay_compensator(result, delay)`` is what runs."""
-
+def _repeat(params: StructuredParams, N: int, tau) -> Compensator:
     def rep(x):
         return jnp.broadcast_to(x, (int(N),) + x.shape)
 
     return Compensator(Ac=rep(params.Ac), Bc=rep(params.Bc), Cc=rep(params.Cc), Dc=rep(params.Dc),
                        tau=jnp.asarray(tau, params.Ac.dtype))
+
+
+def to_compensator(params: StructuredParams, N: int, tau, form: str = "register") -> Compensator:
+    """The undelayed :class:`~jaxplat.control.compensator.Compensator` (``N`` equal copies) that
+    ``delay_compensator(result, delay)`` runs exactly.
+
+    In the proper form that is ``(Ac, Bc, Cc Ac, Cc Bc)``: its output one step later is
+    ``Cc Ac xc_j + Cc Bc y_j = Cc xc_{j+1}``, the proper compensator's.  Delayed, that
+    realisation carries ``m`` redundant states (closed-loop poles at 0, d = Cc xc):
+    :func:`running_compensator` is the minimal one.
+    """
+    if form == "proper":
+        params = StructuredParams(Ac=params.Ac, Bc=params.Bc, Cc=params.Cc @ params.Ac, Dc=params.Cc @ params.Bc)
+    return _repeat(params, N, tau)
+
+
+def running_compensator(params: StructuredParams, N: int, tau, delay: int, form: str = "register") -> Compensator:
+    """The compensator as it runs, ``delay`` fast steps of computation delay inside (``Dc = 0``),
+    minimal in the proper form (``nc + m (delay - 1)`` states)."""
+    if form == "proper":
+        return delay_compensator(_repeat(params, N, tau), int(delay) - 1)
+    return delay_compensator(_repeat(params, N, tau), int(delay))
 
 
 def loop_matrices(loop: DesignLoop, params: StructuredParams, scale, steps: int):
@@ -305,12 +357,13 @@ def model_terms(params: StructuredParams, loops: DesignLoop, st: StructuredSetti
     """
     dt = params.Ac.dtype
     scales = jnp.asarray((1.0,) + tuple(float(k) for k in st.scales), dt)
+    steps = register_steps(st)
 
     def per_platform(lp):
-        vz, vu, sg = jax.vmap(lambda k: loop_terms(lp, params, k, st.delay))(scales)
+        vz, vu, sg = jax.vmap(lambda k: loop_terms(lp, params, k, steps))(scales)
         j = jax.vmap(lambda a, b: loop_cost(a, b, lp.z_open, st))(vz, vu)
         if st.extra_delay:
-            vzd, vud, sgd = loop_terms(lp, params, jnp.asarray(1.0, dt), st.delay + int(st.extra_delay))
+            vzd, vud, sgd = loop_terms(lp, params, jnp.asarray(1.0, dt), steps + int(st.extra_delay))
             jd = loop_cost(vzd, vud, lp.z_open, st)
         else:
             vzd, sgd, jd = vz[0], jnp.zeros((0,), dt), jnp.zeros((), dt)
@@ -414,7 +467,11 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
     _, aux = ev(params0, ones, unit_j)
     j0 = {"J": aux["terms"]["J"], "J_delay": aux["terms"]["J_delay"]}
     sc = _units(grad(params0, ones, j0))
-    th0 = jax.tree_util.tree_map(lambda x, s: x / s, params0, sc)
+    if st.form == "proper":  # Dc stays 0 (the computation delay): a unit of 0 freezes it
+        if float(jnp.max(jnp.abs(params0.Dc))) != 0.0:
+            raise DesignError("synthesize: the proper form needs Dc = 0 (params_from_compensator(comp, 'proper'))")
+        sc = dataclasses.replace(sc, Dc=jnp.zeros_like(sc.Dc))
+    th0 = jax.tree_util.tree_map(lambda x, s: jnp.where(s == 0, 0.0, x / jnp.where(s == 0, 1.0, s)), params0, sc)
     v0, aux0 = ev(th0, sc, j0)
     if not math.isfinite(float(v0)):
         raise DesignError(f"synthesize: the start is not admissible (slowest decay {float(aux0['decay_min']):.4g} 1/s "

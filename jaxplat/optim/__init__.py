@@ -32,6 +32,7 @@ from .problem import (
     evaluate,
     evaluate_jit,
     exact_values,
+    launch_load,
     make_problem,
     paper_sampling,
 )
@@ -42,7 +43,7 @@ __all__ = [
     "design_model", "design_model_jit", "platform_mass", "shaped_covariance",
     "static_response", "truncate", "STANDARD_GRAVITY",
     "CONSTRAINT_NAMES", "Limits", "Problem", "constraint_report", "control_part", "design_part",
-    "evaluate", "evaluate_jit", "exact_values", "make_problem", "paper_sampling",
+    "evaluate", "evaluate_jit", "exact_values", "launch_load", "make_problem", "paper_sampling",
     "OptResult", "merit", "optimize", "pareto", "run_al", "stack_limits", "PARETO_BATCHING",
     "gradient_check",
 ]

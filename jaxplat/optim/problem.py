@@ -44,7 +44,7 @@ from .params import Params, design_of, gains_of
 
 __all__ = ["CONSTRAINT_NAMES", "Limits", "OptimisationProblem", "Problem", "design_constraints", "design_part", "control_part", "evaluate", "evaluate_jit",
            "check_limits",
-           "constraint_report", "exact_values", "paper_sampling", "make_problem", "decay_rates"]
+           "constraint_report", "exact_values", "paper_sampling", "make_problem", "launch_load", "decay_rates"]
 
 #: Constraint order in every vector ``g`` (``g <= 0`` is feasible; each normalised by its limit).
 CONSTRAINT_NAMES = (
@@ -377,8 +377,17 @@ def check_limits(**limits) -> None:
             raise ConfigError(f"{name} = {v!r}: must be a finite number > 0 (the constraint is normalised by it)")
 
 
+def launch_load(rwa_mass, load_factor: float, lock: bool) -> float:
+    """The quasi-static launch force the flexures carry, N: ``rwa_mass * load_factor * g``,
+    or 0 with a launch lock (the lock clamps the load board to the base, so the load goes
+    through it and the folded beams and their PZT layers see none of it; docs/robust.md,
+    "Launch").  The one rule of both problems."""
+    return 0.0 if bool(lock) else float(np.asarray(rwa_mass)) * float(load_factor) * STANDARD_GRAVITY
+
+
 def make_problem(base: Design, *, objective: str, n_modes: int, stability_modes: int, tau, N, sampling_modes: int,
-                 samples_per_period: float, rms: float, f_max: float, load_factor: float, voltage_limit: float,
+                 samples_per_period: float, rms: float, f_max: float, load_factor: float, launch_lock: bool,
+                 voltage_limit: float,
                  field_limit: float, deflection_limit: float, allowable_stress: float, mass_ratio: float,
                  f1_min: float, decay_rate_min: float) -> tuple[Problem, Limits]:
     """Build the :class:`Problem` and the :class:`Limits`.
@@ -392,7 +401,8 @@ def make_problem(base: Design, *, objective: str, n_modes: int, stability_modes:
     of :func:`jaxplat.control.sampling_rule.resolve_sampling` on the paper design's ``sampling_modes``
     plant), the disturbance to ``rms`` N RMS over ``f_max`` Hz per axis, band-limited by
     the paper run's shaping filter.  Limits in SI units; ``mass_ratio`` multiplies the
-    paper design's platform mass; ``load_factor`` (g) the RWA mass.
+    paper design's platform mass; ``load_factor`` (g) the RWA mass, carried by the flexures
+    unless ``launch_lock`` (:func:`launch_load`).
     """
     check_limits(voltage_limit=voltage_limit, field_limit=field_limit, deflection_limit=deflection_limit,
                  allowable_stress=allowable_stress, mass_ratio=mass_ratio, f1_min=f1_min,
@@ -405,7 +415,7 @@ def make_problem(base: Design, *, objective: str, n_modes: int, stability_modes:
     s_rms, r_rms, b_rms, mass = _open_loop_reference(paper, n_modes, tau, N, W, filt)
     dt = base.geometry.radius.dtype
     a = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
-    load = float(np.asarray(base.rwa.mass)) * float(load_factor) * STANDARD_GRAVITY
+    load = launch_load(base.rwa.mass, load_factor, launch_lock)
     n_stab = int(stability_modes)
     orders = tuple(sorted({r for r in range(6, n_stab + 1, 4)} | {n_stab}))
     prob = Problem(base=base, paper=paper, tau=float(tau), N=int(N), W=W, filt=filt, n_modes=n_modes,

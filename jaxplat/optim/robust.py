@@ -52,25 +52,24 @@ from ..control.controllers import ppf_compensator
 from ..control.synthesis import H2Weights, lqg_compensator
 from ..design import Design, paper_design, static_field
 from ..kernels.numerics import ks_max, soft_min
-from ..plant.evalplant import z_reference, z_slices
+from ..plant.evalplant import realistic_design, z_reference, z_slices
 from ..plant.scatter import Scatter, sample_design
 from ..realistic import (
     RealisticLoop,
     n_dof,
-    realistic_design,
     realistic_loop,
     realistic_margins,
     realistic_plant,
     realistic_response,
     wide_margin_decays,
 )
-from .model import STANDARD_GRAVITY, platform_mass
+from .model import platform_mass
 from .params import Params, design_of
-from .problem import Limits, check_limits, design_constraints
+from .problem import Limits, check_limits, design_constraints, launch_load
 
 __all__ = ["ROBUST_CONSTRAINTS", "RobustProblem", "make_robust_problem", "ppf_theta",
            "controller_of", "compensator_of", "h2_theta", "h2_values", "h2_weights", "h2_compensator", "CONTROLLERS",
-           "H2_REF", "sample_evaluate", "robust_evaluate", "full_plant_margins", "cvar", "realistic_design", "n_dof"]
+           "H2_REF", "sample_evaluate", "robust_evaluate", "full_plant_margins", "cvar", "n_dof"]
 
 #: Constraint order of the robust ``g`` vector (``g <= 0`` feasible, normalised by the limit).
 ROBUST_CONSTRAINTS = (
@@ -354,7 +353,7 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, mod
                         aa_order: int, aa_cut_hz: float, delay_steps: int, f_band: float, sensor: str,
                         charge_gain: float, samples: int, risk: str, alpha: float, objective: str,
                         scatter: Scatter, seed: int, groups, full_plant_guard: bool, load_factor: float,
-                        voltage_limit: float, field_limit: float, deflection_limit: float, allowable_stress: float,
+                        launch_lock: bool, voltage_limit: float, field_limit: float, deflection_limit: float, allowable_stress: float,
                         pzt_stress_limit: float, mass_ratio: float, f1_min: float, clearance_min: float,
                         decay_rate_min: float, decay_rate_2x_min: float, controller: str,
                         gain_margin: float = 2.0) -> tuple[RobustProblem, Limits]:
@@ -371,7 +370,9 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, mod
     shape changes move the highest mode), the sensor amplifier is ``sensor``
     ("current" | "charge", ``charge_gain`` V/C), and the reference RMS is the paper
     design's open loop on that plant, with the same layout, damping and loop.  Limits in
-    SI units; ``mass_ratio`` multiplies the paper design's platform mass.
+    SI units; ``mass_ratio`` multiplies the paper design's platform mass; the launch load
+    (``load_factor`` g on the RWA) is carried by the flexures unless ``launch_lock``
+    (:func:`jaxplat.optim.problem.launch_load`).
     """
     if controller not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
@@ -393,7 +394,7 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, mod
                  charge_gain=charge_gain)
     loop = realistic_loop(paper, f_max_hz=f_obj_hz, **plant)
     a = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
-    load = float(np.asarray(base.rwa.mass)) * float(load_factor) * STANDARD_GRAVITY
+    load = launch_load(base.rwa.mass, load_factor, launch_lock)
     prob = RobustProblem(base=base, ref={}, load=a(load), key=jax.random.PRNGKey(int(seed)), loop=loop,
                          squarings_full=realistic_loop(paper, f_max_hz=np.inf, **plant).squarings,
                          samples=int(samples), risk=str(risk), alpha=float(alpha), objective=str(objective),

@@ -495,7 +495,21 @@ def element_data(design: Design, msh: Mesh | None = None):
         ``base`` and ``patch`` (:class:`SectionProps`, (n_el,) each), patch ends ``a``, ``b``
         (n_el,) in m from node i, and the mesh.
     """
-    msh = msh or mesh(design.n_sub)
+    if msh is None:
+        # the design's own mesh: one compiled program (called eagerly, e.g. by the geometry
+        # checks, the hundred small operations below would each compile on their own)
+        return dict(_element_arrays(design), mesh=mesh(design.n_sub))
+    return _element_data(design, msh)
+
+
+@jax.jit
+def _element_arrays(design: Design):
+    out = _element_data(design, mesh(design.n_sub))
+    del out["mesh"]
+    return out
+
+
+def _element_data(design: Design, msh: Mesh):
     xyz = node_coordinates(design, msh)
     _, fold = _fold_directions(design)
     ez = jnp.array([0.0, 0.0, 1.0], dtype=xyz.dtype)

@@ -13,10 +13,16 @@ from ...paper import PaperProblem, paper_pof_design, paper_problem
 from .. import config as cfgmod
 
 __all__ = ["problem_from_config", "paper_controller", "write_json", "log", "timed", "checked_gradient", "study_output",
-           "check_simulation_length", "history_undefined"]
+           "check_simulation_length", "history_undefined", "launch_lock"]
 
 #: The package's logger (the CLI configures its handler).
 log = logging.getLogger("jaxplat")
+
+
+def launch_lock(cfg: dict, auto: bool) -> bool:
+    """``launch.lock`` of a configuration, ``auto`` standing for the study's own default."""
+    v = cfgmod.get(cfg, "launch.lock")
+    return bool(auto) if v == "auto" else bool(v)
 
 
 def problem_from_config(cfg: dict, design=None) -> tuple:

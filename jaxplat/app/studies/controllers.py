@@ -67,6 +67,7 @@ from .synthesis import (
     synthesis_rows,
     synthesis_score,
 )
+from .verdict import with_verdict
 
 __all__ = ["FIELDS", "run"]
 
@@ -183,6 +184,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
             best[name] = c
         log.info("controllers: synthesis done (%.1f s)", synth["timing_s"]["total"])
     structured = None
+    running = {}  # a row's compensator as it runs, where it is not delay_compensator(best[name], delay)
     if synth is not None and get("controllers.structured"):
         structured = _structured(get, synth, fs, op, ev_eval, d_eval, prob, N, delay, v_lim, sk, aa_order, aa_cut)
         if structured is not None:
@@ -190,6 +192,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
             sweeps[name] = [pt]
             rows.append(dict(structure=name, **pt))
             best[name] = c
+            running[name] = structured.pop("running")
     # margins of every row at the gain scales of the synthesis (all channels at once) and
     # with one extra fast step of delay
     for r in rows:
@@ -212,12 +215,13 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     top = sorted(rows, key=rank)[0]["structure"]
     (out / "controllers").mkdir(exist_ok=True)
     # every file holds the compensator as it runs: the computation delay inside (Dc = 0)
-    for name, comp in best.items():
+    def runs(name):
+        return running[name] if name in running else delay_compensator(best[name], delay)
+
+    for name in best:
         io.save_npz(out / "controllers" / f"{_slug(name)}.npz",
-                    **controller_arrays(delay_compensator(comp, delay), K if name.startswith("POF") else None),
-                    delay_steps_inside=delay)
-    io.save_npz(out / "controller.npz", **controller_arrays(delay_compensator(best[top], delay),
-                                                             K if top.startswith("POF") else None),
+                    **controller_arrays(runs(name), K if name.startswith("POF") else None), delay_steps_inside=delay)
+    io.save_npz(out / "controller.npz", **controller_arrays(runs(top), K if top.startswith("POF") else None),
                 delay_steps_inside=delay)
     arrs = plant_eval_arrays_of(ev_eval, prob)
     io.save_npz(out / "plant_eval.npz", **arrs)
@@ -257,6 +261,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     if structured is not None:
         summary["structured"] = structured["report"]
     summary["wall_time_s"] = time.perf_counter() - t_start
+    summary = with_verdict("controllers", summary)
     write_json(out / "summary.json", summary, indent=1)
     return summary
 
@@ -276,7 +281,8 @@ def _structured(get, synth, fs, op, ev_eval, d_eval, prob, N, delay, v_lim, sk, 
         steps=int(get("controllers.structured_steps")), max_seconds=float(get("controllers.structured_seconds")),
         scales=tuple(float(x) for x in np.ravel(get("controllers.structured_scales"))),
         extra_delay=int(get("controllers.structured_extra_delay")),
-        model_weight=float(get("controllers.structured_model_weight")), v_limit=v_lim)
+        model_weight=float(get("controllers.structured_model_weight")), v_limit=v_lim,
+        form=str(get("controllers.structured_form")), smooth_max_p=float(get("controllers.structured_smooth_max_p")))
     platforms = []
     seed = int(get("controllers.structured_seed"))
     for i in range(int(get("controllers.structured_platforms"))):
@@ -286,16 +292,17 @@ def _structured(get, synth, fs, op, ev_eval, d_eval, prob, N, delay, v_lim, sk, 
         fs_i = sample_fast(ev_i, prob.tau, N, prob.W)
         platforms.append((fs_i, loop_response(fs_i, dvf_compensator(0.0, prob.tau, N))))
     res = structured_row(fs_e, op_e, ev_eval, prob.W, prob.f_max, N, delay, v_lim, start, settings,
-                         n_modes=int(get("controllers.structured_modes")), platforms=platforms, log=log.info)
+                         n_modes=int(get("controllers.structured_modes")) or int(ev_eval.n_modes), platforms=platforms,
+                         log=log.info)
+    name = f"structured robust ({res['running'].n_states} states)"  # as it runs, the delay included
     comp = res["compensator"]
-    name = f"structured robust ({comp.n_states + m * delay} states)"  # as it runs, the register included
     pt = dict(gain=1.0, design_model=assess(fs["design_model"], comp, op["design_model"], v_lim),  # no delay there
               evaluation_plant=res["row"])
     res["report"]["seed"] = seed
     log.info("controllers: %s: base %.2f dB, RWA %.2f dB, %.2f V (%.1f s)", name,
              res["row"].get("base_force_attenuation_db", np.nan), res["row"].get("rwa_attenuation_db", np.nan),
              res["row"].get("voltage_3sigma_v", np.nan), res["report"]["timing_s"]["total"])
-    return dict(name=name, compensator=comp, point=pt, report=res["report"])
+    return dict(name=name, compensator=comp, running=res["running"], point=pt, report=res["report"])
 
 
 def plant_eval_arrays_of(ev, prob) -> dict:

@@ -180,14 +180,22 @@ CONTROLLERS: dict[str, Field] = {
     "controllers.structured": Field("bool", True, doc="the row 'structured robust': a fixed-order compensator "
                                                       "refined by L-BFGS on a multi-model H2 cost (docs/synthesis.md)"),
     "controllers.structured_order": Field("int", 48, lo=1, hi=10_000,
-                                          doc="states of the structured compensator, its delay register included "
+                                          doc="states of the structured compensator as it runs, its delay included "
                                               "(started from the robust H2 reduced to this minus the register)"),
+    "controllers.structured_form": Field("choice", "proper", choices=("proper", "register"),
+                                         doc="design variables: proper: every state of the running (strictly "
+                                             "proper) compensator free, the delay line included; register: an "
+                                             "undelayed compensator before a fixed delay register"),
+    "controllers.structured_smooth_max_p": Field("float", 1.0, lo=1.0, hi=64.0,
+                                                 doc="exponent of the smooth worst axis of the cost, "
+                                                     "(sum r^p)^(1/p) (1: the sum over the axes)"),
     "controllers.structured_steps": Field("int", 300, lo=0, hi=100_000, doc="most L-BFGS iterations"),
     "controllers.structured_seconds": Field("float", 360.0, lo=0.0, lo_open=True, unit="s",
                                             doc="wall-time budget of the synthesis (compilation included)"),
-    "controllers.structured_modes": Field("int", 66, lo=1, hi=10_000,
-                                          doc="modes of the design model (the most significant by Hankel measure; "
-                                              "AA and shaping filter kept); the result is judged on every mode"),
+    "controllers.structured_modes": Field("int", 0, lo=0, hi=10_000,
+                                          doc="modes of the design model (0: every mode; else the most significant "
+                                              "by Hankel measure, AA and shaping filter kept); the result is judged "
+                                              "on every mode"),
     "controllers.structured_scales": Field("array", [0.5, 0.71, 1.41, 2.0], shape=(4,), lo=0.0, lo_open=True,
                                            doc="off-nominal gain scales of the model set (1x is always in)"),
     "controllers.structured_extra_delay": Field("int", 1, lo=0, hi=64,

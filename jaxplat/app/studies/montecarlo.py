@@ -25,8 +25,9 @@ from ...montecarlo import (
     time_simulation_check,
 )
 from ...paper import evaluate_controller
+from ...plant.evalplant import realistic_design
 from ...plant.scatter import Scatter
-from ...realistic import realistic_design, realistic_loop
+from ...realistic import realistic_loop
 from ...runtime.batching import fallback_record
 from ...runtime.distributed import same_on_every_process
 from ...runtime.process import Watchdog, blas_threads
@@ -34,6 +35,7 @@ from ...runtime.xla import runtime_record
 from .. import config as cfgmod
 from .common import check_simulation_length, log, paper_controller, problem_from_config, write_json
 from .fields import MONTECARLO as FIELDS  # the study's own section (with its defaults)
+from .verdict import with_verdict
 
 __all__ = ["FIELDS", "run", "settings_from_config", "scatter_from_config", "load_run_controller"]
 
@@ -168,6 +170,7 @@ def _run(cfg, out, quiet, s, wd, t_start):
         figs = plot.plot_montecarlo_histograms(samples, stats, float(min(ev["attenuation_db"])))
         for stem, fig in figs.items():
             plot.save(fig, out / f"{stem}.png", int(get("output.dpi")))
+    summary = with_verdict("montecarlo", summary)
     write_json(out / "summary.json", summary, indent=1)
     return summary
 
@@ -281,5 +284,6 @@ def _run_from(cfg, out, quiet, s, wd, t_start):
                                                                                     or 0.0)))
         for stem, fig in figs.items():
             plot.save(fig, out / f"{stem}.png", int(get("output.dpi")))
+    summary = with_verdict("montecarlo", summary)
     write_json(out / "summary.json", summary, indent=1)
     return summary

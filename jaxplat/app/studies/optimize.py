@@ -42,8 +42,17 @@ from ...optim.baseline import scipy_baseline
 from ...paper import paper_problem, voltage_limited_design
 from ...plant.statespace import reduced_plant
 from .. import config as cfgmod
-from .common import checked_gradient, history_undefined, log, study_output, timed, write_json
+from .common import (
+    checked_gradient,
+    history_undefined,
+    launch_lock,
+    log,
+    study_output,
+    timed,
+    write_json,
+)
 from .fields import OPTIMIZE as FIELDS  # the study's own section (with its defaults)
+from .verdict import with_verdict
 
 __all__ = ["FIELDS", "run", "problem_from_config"]
 
@@ -68,6 +77,7 @@ def problem_from_config(cfg: dict, base: Design | None = None, **overrides):
     (:data:`PROBLEM_KEYS`); ``overrides`` replace what the configuration gives."""
     base = base if base is not None else cfgmod.design_from_config(cfg)
     kw = {arg: cfgmod.get(cfg, key) for arg, key in PROBLEM_KEYS.items()}
+    kw["launch_lock"] = launch_lock(cfg, auto=False)  # the paper comparison keeps the flexures' 20 g case
     return make_problem(base, **{**kw, **overrides})
 
 
@@ -322,11 +332,13 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         frequencies_hz_initial=_tolist(aux0["f_hz"]), frequencies_hz_final=_tolist(aux1["f_hz"]),
         tau=prob.tau, N=prob.N, n_modes_design_model=prob.n_modes,
         load_case=dict(load_factor_g=float(get("optimize.load_factor")), force_n=float(prob.load),
+                       launch_lock=launch_lock(cfg, auto=False),
                        directions=["x", "y", "z"], applied_at="node 1 (RWA centroid)"),
         mass_paper_kg=float(prob.mass_paper),
         steps=dict(adam=len(res.history["objective"]) - 0, outer=get("optimize.outer"),
                    lbfgs=get("optimize.lbfgs_steps")),
         timings=timings)
     summary["wall_time_s"] = time.perf_counter() - t_start
+    summary = with_verdict("optimize", summary)
     write_json(out / "summary.json", summary)
     return summary

@@ -41,6 +41,7 @@ from ...structure.modal import (
 from .. import config as cfgmod
 from .common import check_simulation_length, log, problem_from_config, write_json
 from .fields import PAPER as FIELDS  # the study's own section (with its defaults)
+from .verdict import with_verdict
 
 __all__ = ["FIELDS", "run"]
 
@@ -246,5 +247,6 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     if not ev_s_red["stable"]:
         undefined["spillover_aware.attenuation_db_design_model"] = unstable
     summary["wall_time_s"] = time.perf_counter() - t_start
+    summary = with_verdict("paper", summary)
     write_json(out / "summary.json", summary, undefined=undefined)
     return summary

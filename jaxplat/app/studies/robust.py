@@ -43,15 +43,24 @@ from ...optim.robust import (
 )
 from ...optim.robust_check import constraint_table, gradient_check, statistics, validate
 from ...plant.disturbance import band_limit_filter
-from ...plant.evalplant import evaluation_plant, plant_eval_arrays, z_slices
+from ...plant.evalplant import evaluation_plant, plant_eval_arrays, realistic_design, z_slices
 from ...plant.scatter import Scatter
 from ...plant.statespace import reduced_plant
-from ...realistic import realistic_design, realistic_response
+from ...realistic import realistic_response
 from ...runtime.batching import fallback_record
 from .. import config as cfgmod
-from .common import checked_gradient, history_undefined, log, study_output, timed, write_json
+from .common import (
+    checked_gradient,
+    history_undefined,
+    launch_lock,
+    log,
+    study_output,
+    timed,
+    write_json,
+)
 from .fields import ROBUST as FIELDS  # the study's own section (with its defaults)
 from .montecarlo import scatter_from_config
+from .verdict import with_verdict
 
 __all__ = ["FIELDS", "run", "robust_problem_from_config", "load_run"]
 
@@ -92,7 +101,7 @@ def robust_problem_from_config(cfg: dict, base=None, **overrides):
                                n_modes=get("controller.n_modes"), samples_per_period=get("controller.samples_per_period"),
                                rms=get("disturbance.rms"), f_max=get("disturbance.f_max"))
     kw = {arg: get(key) for arg, key in PROBLEM_KEYS.items()}
-    kw.update(tau=tau, N=N, W=W, scatter=scatter_from_config(cfg),
+    kw.update(tau=tau, N=N, W=W, scatter=scatter_from_config(cfg), launch_lock=launch_lock(cfg, auto=True),
               groups=(0, 0, 0, 0, 1, 1, 1, 1) if get("robust.groups") == "pairs" else tuple(range(8)))
     return make_robust_problem(base, **{**kw, **overrides})
 
@@ -117,6 +126,8 @@ def load_run(run_dir):
     if cfgmod.get(cfg, "experiment.kind") != "robust":
         raise cfgmod.ConfigError(f"{run / 'config.json'}: a {cfgmod.get(cfg, 'experiment.kind')!r} run, not a "
                                  "'robust' one")
+    if "launch" not in cfg:  # written before launch.lock existed: those runs' flexures carried the launch load
+        cfg = {**cfg, "launch": {"lock": False}}
     design = realistic_design(io.load_design(run / "design.json"), float(cfgmod.get(cfg, "robust.modal_zeta")))
     summary = io.read_json(run / "summary.json")
     c = summary.get("controller_final") if isinstance(summary, dict) else None
@@ -390,7 +401,10 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         multipliers={k: float(v) for k, v in zip(ROBUST_CONSTRAINTS, res.lam, strict=True)}, penalty=res.mu,
         layout=prob.base.piezo.layout, tau=prob.loop.tau, N=prob.loop.N, n_modes_objective_plant=prob.loop.n_modes,
         full_plant_guard=prob.full_plant_guard,
+        launch=dict(lock=launch_lock(cfg, auto=True), load_factor_g=float(get("robust.load_factor")),
+                    force_on_flexures_n=float(prob.load)),
         n_modes_all=prob.loop.n_all, squarings=prob.loop.squarings, constraints_worst_sample=cons, timings=timings)
     summary["wall_time_s"] = time.perf_counter() - t_start
+    summary = with_verdict("robust", summary)
     write_json(out / "summary.json", summary, undefined={"pareto": "unstable points"})
     return summary

@@ -35,6 +35,7 @@ from ...rwa import (
 from .. import config as cfgmod
 from .common import check_simulation_length, log, paper_controller, problem_from_config, write_json
 from .fields import RWA as FIELDS  # the study's own section (with its defaults)
+from .verdict import with_verdict
 
 __all__ = ["FIELDS", "run", "wheel_from_config", "attenuation"]
 
@@ -211,6 +212,7 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
             "RWA centroid translation": (rss(sw_o["rms"], slice(8, 11)), rss(sw_c["rms"], slice(8, 11)), "m"),
             "force transmitted to the base": (rss(sw_o["rms"], BASE_FORCE), rss(sw_c["rms"], BASE_FORCE), "N"),
         }), out / "sweep_rms.png", dpi)
+    summary = with_verdict("rwa", summary, float(get("controller.voltage_limit")))
     write_json(out / "summary.json", summary, indent=1, undefined=undefined)
     if not quiet:
         wc = worst_case["sensor_rss_v"]

@@ -178,7 +178,8 @@ def structured_row(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: fl
 
     Returns:
         dict ``row`` (evaluation-plant assessment with margins, every mode), ``compensator``
-        (undelayed, as the other rows), ``report`` (synthesis record for ``summary.json``:
+        (undelayed, as the other rows: ``delay_compensator(compensator, delay)`` runs exactly
+        what ``running`` runs), ``running`` (the compensator as it runs, minimal), ``report`` (synthesis record for ``summary.json``:
         settings, iterations, timing, design-model size, start and result, unstable poles,
         the disk margin at the plant input of the result and of the start
         (:func:`~jaxplat.control.synthesis.disk_margin`), the LQR bound at the row's voltage).
@@ -196,9 +197,11 @@ def structured_row(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: fl
 
     nominal, kept = design(fs_e, op_e)
     loops = st_mod.stack_loops([nominal] + [design(f, o)[0] for f, o in platforms])
-    p0 = st_mod.params_from_compensator(start)
-    res = st_mod.synthesize(p0, loops, dataclasses.replace(settings, delay=int(delay)), log=log)
-    comp = st_mod.to_compensator(res["params"], N, start.tau)
+    settings = dataclasses.replace(settings, delay=int(delay))
+    p0 = st_mod.params_from_compensator(start, settings.form)
+    res = st_mod.synthesize(p0, loops, settings, log=log)
+    comp = st_mod.to_compensator(res["params"], N, start.tau, settings.form)
+    running = st_mod.running_compensator(res["params"], N, start.tau, delay, settings.form)
     t1 = time.perf_counter()
     m = _judge(fs_e, comp, op_e, delay, v_lim)
     rep = dict(settings=dataclasses.asdict(settings), iterations=res["iterations"], rejected=res["rejected"],
@@ -213,4 +216,4 @@ def structured_row(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: fl
     if v is not None and np.isfinite(v):
         rep["lqr_bound_at_voltage"] = lqr_bound(ev_eval, W, f_band, v)
     rep["timing_s"] = dict(synthesis=res["wall_time_s"], judge=time.perf_counter() - t1, total=time.perf_counter() - t0)
-    return dict(row=m, compensator=comp, report=rep)
+    return dict(row=m, compensator=comp, running=running, report=rep)
