@@ -300,11 +300,11 @@ def paper_design(n_sub: int = 1, dtype=None, beam_theory: str = "timoshenko", **
             ``vertical_lengths`` (3-tuple: top, middle, bottom).
     """
     if beam_theory not in BEAM_THEORIES:
-        raise ValueError(f"paper_design: beam_theory must be one of {BEAM_THEORIES}, got {beam_theory!r}")
+        raise DesignError(f"paper_design: beam_theory must be one of {BEAM_THEORIES}, got {beam_theory!r}")
     calibrated = _CALIBRATED_TIMOSHENKO if beam_theory == "timoshenko" else _CALIBRATED
     unknown = set(overrides) - set(calibrated)
     if unknown:
-        raise ValueError(f"paper_design: unknown override(s) {sorted(unknown)}; valid: {sorted(calibrated)}")
+        raise DesignError(f"paper_design: unknown override(s) {sorted(unknown)}; valid: {sorted(calibrated)}")
     g = {**calibrated, **overrides}
     dt = dtype or jnp.zeros(()).dtype
 

@@ -48,6 +48,7 @@ from .control.pof import design_pof
 from .control.response import attenuation_db, simulate_pof, steady_state_covariance
 from .control.sampling import lifted_noise_covariance, sample
 from .design import Design
+from .errors import ConfigError
 from .plant.disturbance import band_limited_white_noise, shaped_output, shaped_plant
 from .plant.evalplant import z_slices
 from .plant.scatter import Scatter, sample_design, sample_key
@@ -103,7 +104,7 @@ def evaluate_design(design: Design, K, tau, W, n_modes: int = 6, eigensolver: st
         K = design_pof(sys_, plant.C, Q, R, X0=lifted_noise_covariance(sys_, W), steps=redesign_steps,
                        lbfgs_steps=redesign_lbfgs_steps, check=False).K
     elif controller != "fixed":
-        raise ValueError(f"controller must be 'fixed' or 'redesign', got {controller!r}")
+        raise ConfigError(f"controller must be 'fixed' or 'redesign', got {controller!r}")
     Cz3 = Cz[:3]
     op = steady_state_covariance(plant, jnp.zeros_like(K), tau, W, Cz3)
     cl = steady_state_covariance(plant, K, tau, W, Cz3)
@@ -332,10 +333,10 @@ class MonteCarloStudy:
     def sample_fn(self):
         if self.plant == "evaluation":
             if self.controller != "fixed" or self.loop is None:
-                raise ValueError("plant='evaluation' needs controller='fixed' and the RealisticLoop settings (loop)")
+                raise ConfigError("plant='evaluation' needs controller='fixed' and the RealisticLoop settings (loop)")
             return make_realistic_sample_fn(self.nominal, self.K, self.loop, self.scatter, self.seed)
         if self.plant != "design":
-            raise ValueError(f"plant must be one of {tuple(PLANTS)}, got {self.plant!r}")
+            raise ConfigError(f"plant must be one of {tuple(PLANTS)}, got {self.plant!r}")
         kw = dict(n_modes=self.n_modes, eigensolver=self.eigensolver, controller=self.controller, filt=self.filt)
         if self.controller == "redesign":
             kw.update(Q=self.Q, R=self.R, redesign_steps=self.redesign_steps,

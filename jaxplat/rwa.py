@@ -55,6 +55,7 @@ import numpy as np
 
 from .control.response import simulate_pof
 from .control.sampling import zoh
+from .errors import ConfigError
 from .plant.disturbance import HarmonicWheel
 from .plant.statespace import Plant
 from .structure.constraints import constraint_map
@@ -215,7 +216,7 @@ def harmonic_response(plant: Plant, K, tau, freqs_hz, w_hat, Cz, input: str = "c
         ``Re(y[:, l] e^{j w k tau})``.
     """
     if input not in ("continuous", "held"):
-        raise ValueError(f"input must be 'continuous' or 'held', got {input!r}")
+        raise ConfigError(f"input must be 'continuous' or 'held', got {input!r}")
     f = jnp.asarray(freqs_hz)
     return _harmonic_core(plant.A, plant.B, plant.C, plant.E, jnp.asarray(K), jnp.asarray(tau, dtype=plant.A.dtype),
                           f.astype(plant.A.dtype), jnp.asarray(w_hat), jnp.asarray(Cz), input == "held")

@@ -15,16 +15,21 @@ jax.config.update("jax_enable_x64", True)
 # One JAX compilation cache per test session, shared by the pytest-xdist workers (they
 # inherit the variable from the controller, which creates the directory): a program that
 # several test modules compile (the paper plant, the realistic loop) is compiled once.
-# Set JAXPLAT_TEST_JAX_CACHE to keep a cache between sessions; "off" disables it.
+# Set JAXPLAT_TEST_JAX_CACHE to keep a cache between sessions; "off" disables it (and the
+# command line's own cache, jaxplat.runtime.cache, of the console scripts the tests start).
 _CACHE_ENV = "JAXPLAT_TEST_JAX_CACHE"
 _OWN_CACHE = None
 if _CACHE_ENV not in os.environ:
     _OWN_CACHE = tempfile.mkdtemp(prefix="jaxplat-test-jax-cache-")
     os.environ[_CACHE_ENV] = _OWN_CACHE
 if os.environ[_CACHE_ENV] != "off":
+    # the console scripts the tests start keep theirs there too, never in the user's cache
+    os.environ.setdefault("JAXPLAT_CACHE_DIR", os.path.join(os.environ[_CACHE_ENV], "cli"))
     jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE_ENV])
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+else:
+    os.environ["JAXPLAT_NO_CACHE"] = "1"
 
 
 def pytest_unconfigure(config):

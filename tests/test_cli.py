@@ -192,3 +192,28 @@ def test_modal_compares_with_table_3_only_for_the_paper_design(capsys):
     assert [r[0] for r in rows] == ["1", "2", "3"] and float(rows[0][2]) > 40.0
     rc, out, _ = _run(capsys, "modal", "--json", "--n-modes", "2", "--set", "design.piezo.thickness=0.0012")
     assert rc == 0 and json.loads(out)["paper_design"] is False
+
+
+def test_the_command_line_keeps_its_compiled_programs_and_no_cache_keeps_none(tmp_path):
+    """Two console-script calls: with the cache (JAXPLAT_CACHE_DIR) the first leaves compiled
+    programs behind and the second reads them and answers the same; ``--no-cache`` writes nothing."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "JAXPLAT_NO_CACHE")}
+    env.update(JAX_PLATFORMS="cpu", PYTHONPATH=str(root), JAXPLAT_CACHE_DIR=str(tmp_path / "c"))
+
+    def modal(*extra):
+        p = subprocess.run([sys.executable, "-m", "jaxplat", "modal", "--json", *extra], env=env,
+                           capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0 and p.stderr == "", p.stderr[-2000:]
+        return json.loads(p.stdout)
+
+    first = modal()
+    entries = [f for f in (tmp_path / "c").rglob("*") if f.is_file()]
+    assert len(entries) >= 2, entries  # the element data and the modal solve at least
+    assert modal() == first
+    env["JAXPLAT_CACHE_DIR"] = str(tmp_path / "none")
+    assert modal("--no-cache") == first and not (tmp_path / "none").exists()

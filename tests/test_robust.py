@@ -36,7 +36,7 @@ from jaxplat.plant.statespace import reduced_plant
 from jaxplat.structure.clearance import beam_clearance, clearance_points
 
 #: Every default of ``jaxplat run robust`` (the schema's).
-ROBUST_DEFAULTS = {"experiment": {"kind": "robust"}}
+ROBUST_DEFAULTS = {"experiment": {"kind": "robust"}, "launch": {"lock": False}}  # the launch stresses in the tests
 
 
 @pytest.fixture(scope="module")

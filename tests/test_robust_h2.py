@@ -27,7 +27,7 @@ from jaxplat.optim.robust import (
 )
 from jaxplat.plant.scatter import Scatter
 
-DEFAULTS = {"experiment": {"kind": "robust"}}
+DEFAULTS = {"experiment": {"kind": "robust"}, "launch": {"lock": False}}  # the launch stresses in the tests
 
 
 def test_h2_parameters_round_trip_and_theta_zero_is_the_reference():

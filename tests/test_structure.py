@@ -230,6 +230,19 @@ def test_every_exception_class_is_defined_in_errors():
     assert jaxplat.runtime.xla.XlaRuntimeError is errors.XlaRuntimeError
 
 
+def test_no_bare_value_error_is_raised_in_the_library():
+    """A user reaches the library through typed errors (ConfigError, DesignError, ...: one line and
+    exit 2 on the command line), never a bare ValueError; the schema's own consistency check is
+    a programming error of the package."""
+    bare = []
+    for name, path in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call) and \
+                    isinstance(node.exc.func, ast.Name) and node.exc.func.id == "ValueError":
+                bare.append(f"{name}:{node.lineno}")
+    assert [b for b in bare if not b.startswith("jaxplat.app.schema:")] == [], bare
+
+
 def test_no_module_over_about_600_lines():
     long = {n: len(p.read_text().splitlines()) for n, p in _modules().items()}
     assert all(v <= 650 for v in long.values()), {n: v for n, v in long.items() if v > 650}

@@ -313,7 +313,7 @@ def test_settings_are_checked_and_the_study_defaults_are_the_library_defaults():
          if k.startswith("controllers.structured_")}
     assert f["steps"] == d.steps and f["seconds"] == d.max_seconds and tuple(f["scales"]) == d.scales
     assert f["extra_delay"] == d.extra_delay and f["model_weight"] == d.model_weight
-    assert f["form"] == d.form and f["smooth_max_p"] == d.smooth_max_p
+    assert f["form"] == d.form and f["smooth_max_p"] == d.smooth_max_p and f["barrier_decay"] == d.barrier_decay
     assert {fl.name for fl in dataclasses.fields(d)} >= {"steps", "max_seconds", "scales", "extra_delay"}
 
 

@@ -297,6 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     common.add_argument("-v", "--verbose", action="count", default=0, help="debug logging")
     common.add_argument("--debug", action="store_true", help="print the traceback of an internal error")
+    common.add_argument("--no-cache", action="store_true",
+                        help="do not keep compiled programs between calls (also JAXPLAT_NO_CACHE=1)")
     cfgopts = argparse.ArgumentParser(add_help=False)
     cfgopts.add_argument("--config", metavar="FILE", help="experiment TOML file or built-in name (design, ...)")
     cfgopts.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
@@ -453,12 +455,13 @@ def _main(args, owns_process: bool = False) -> int:
     if xla_runtime.intra_op_threads() is None:  # before JAX's CPU backend starts (docs/batching.md)
         xla_runtime.configure(cpu_devices=_cpu_devices_for(args) if owns_process else None)
     _setup_logging(args)
+    from ..runtime.cache import compilation_cache
     from ..runtime.process import exit_on_hang
 
     try:
         if not any(getattr(args, k, None) is not None for k in PROCESS_OPTIONS):
             xla_runtime.start_backend()  # JAX_PLATFORMS, XLA_FLAGS: one line (a run that joins starts it there)
-        with exit_on_hang():
+        with exit_on_hang(), compilation_cache(not getattr(args, "no_cache", False)):
             return int(args.func(args) or 0)
     except BaseException as e:
         code = _report(e, args)

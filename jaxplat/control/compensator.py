@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import ConfigError
+
 __all__ = ["Compensator", "delay_compensator", "scale_compensator"]
 
 
@@ -53,7 +55,7 @@ def delay_compensator(comp: Compensator, steps: int = 1) -> Compensator:
     """
     steps = int(steps)
     if steps < 0:
-        raise ValueError(f"steps must be >= 0, got {steps}")
+        raise ConfigError(f"steps must be >= 0, got {steps}")
     if steps == 0:
         return comp
     N, nc, p = comp.Bc.shape

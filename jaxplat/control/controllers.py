@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ..errors import DesignError
 from .compensator import Compensator, delay_compensator, scale_compensator
 from .loop import closed_loop_periodic, loop_response, periodic_covariance
 from .sampling import FastSystem, zoh
@@ -231,7 +232,7 @@ def design_dynamic(fs: FastSystem, comp0: Compensator, Q, R, *, steps: int = 200
 
     j0 = [float(j) for j in costs(comp0)]
     if not all(np.isfinite(j0)):
-        raise ValueError("design_dynamic: comp0 is not stabilising on the design system (cost inf) for model(s) "
+        raise DesignError("design_dynamic: comp0 is not stabilising on the design system (cost inf) for model(s) "
                          f"{[m for m, j in zip(models, j0, strict=True) if not np.isfinite(j)]}")
     leaves0, treedef = jax.tree_util.tree_flatten(comp0)
     train = [x.ndim > 0 for x in leaves0]
@@ -283,7 +284,7 @@ def design_dynamic(fs: FastSystem, comp0: Compensator, Q, R, *, steps: int = 200
         mono = closed_loop_periodic(fs, scale_compensator(delay_compensator(res, delay + e), k))[1]
         rho = float(jnp.max(jnp.abs(jnp.linalg.eigvals(mono))))
         if not rho < rho_max:  # pragma: no cover - the accepted iterates are all stable
-            raise ValueError(f"design_dynamic: result not stable at scale {k}, extra delay {e} (rho={rho})")
+            raise DesignError(f"design_dynamic: result not stable at scale {k}, extra delay {e} (rho={rho})")
     return res, np.asarray(hist)
 
 

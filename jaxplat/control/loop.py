@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import SamplingError
+from ..errors import ConfigError, SamplingError
 from ..kernels.linalg import dlyap
 from ..plant.disturbance import band_limit_filter, shaped_output, shaped_plant
 from ..plant.evalplant import EvalPlant, evaluation_plant, realistic_design
@@ -265,7 +265,7 @@ def loop_frf(fs: FastSystem, comp: Compensator, freqs_hz):
     if not isinstance(comp.Ac, jax.core.Tracer):
         for x in (comp.Ac, comp.Bc, comp.Cc, comp.Dc):
             if np.asarray(x).shape[0] > 1 and not np.allclose(np.asarray(x), np.asarray(x)[:1]):
-                raise ValueError("loop_frf needs a time-invariant compensator (same matrices for every l)")
+                raise ConfigError("loop_frf needs a time-invariant compensator (same matrices for every l)")
     a_l, _ = closed_loop_periodic(fs, comp)
     a = a_l[0]
     n, nt = fs.Phi.shape[0], a.shape[0]

@@ -37,6 +37,8 @@ from jaxplat.kernels.linalg import dlyap, spectral_radius
 from jaxplat.kernels.numerics import accept_or_backtrack, ks_max, tree_select
 from jaxplat.plant.statespace import Plant
 
+from ..errors import ConfigError, DesignError
+
 __all__ = [
     "closed_loop",
     "dlqr",
@@ -164,7 +166,7 @@ def _period_weight(K, sys: SampledSystem, C, Q, R, F, P_dev):
     (a_cl, W), _ = jax.lax.scan(body, init, K)
     if P_dev is not None:
         if F is None:
-            raise ValueError("the deviation term (P_dev) needs the state feedback F")
+            raise ConfigError("the deviation term (P_dev) needs the state feedback F")
         D = a_cl - (sys.Phi_tau - sys.Gamma_tau @ F)  # = Gamma_lift K C + Gamma_tau F
         W = W + D.T @ P_dev @ D
     return a_cl, 0.5 * (W + W.T)
@@ -453,7 +455,7 @@ def design_pof(
         (outside ``jit``); the returned ``K`` must then not be used as a controller.
     """
     if Q is None or R is None:
-        raise ValueError("design_pof needs the weights Q (n, n) and R (m, m)")
+        raise ConfigError("design_pof needs the weights Q (n, n) and R (m, m)")
     if isinstance(system, Plant):
         plant = system
         C = plant.C if C is None else C
@@ -471,7 +473,7 @@ def design_pof(
     elif isinstance(system, SampledSystem):
         sys = system
         if C is None:
-            raise ValueError("design_pof with a SampledSystem needs C")
+            raise ConfigError("design_pof with a SampledSystem needs C")
     else:
         raise TypeError(f"system must be a Plant or SampledSystem, got {type(system).__name__}")
     C = jnp.asarray(C)
@@ -518,7 +520,7 @@ def dvf_gains(N: int, m: int, p: int, g):
         K, (N, m, p).
     """
     if m != p:
-        raise ValueError(f"direct velocity feedback needs collocated pairs: m={m} != p={p}")
+        raise DesignError(f"direct velocity feedback needs collocated pairs: m={m} != p={p}")
     g = jnp.asarray(g)
     k = -jnp.eye(m, dtype=jnp.result_type(g, float)) * g
     return jnp.broadcast_to(k, (N, m, p))

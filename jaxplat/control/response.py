@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import ConfigError
 from ..kernels.linalg import clyap, dlyap
 from ..plant.statespace import Plant
 from .controllers import pof_compensator
@@ -153,7 +154,7 @@ def simulate_pof(plant: Plant, K, tau, w, x0=None, store_states: bool = True) ->
     n_sub = K.shape[0]
     w = jnp.asarray(w)
     if w.ndim != 2 or w.shape[0] % n_sub != 0:
-        raise ValueError(f"w must have shape (n_periods * N, q) with N = {n_sub}; got {w.shape}")
+        raise ConfigError(f"w must have shape (n_periods * N, q) with N = {n_sub}; got {w.shape}")
     n_periods = w.shape[0] // n_sub
     dt = tau / n_sub
     phi, gu, gw = _fast_system(plant, tau, n_sub)
@@ -336,7 +337,7 @@ def _input_matrix(plant: Plant, inputs: str):
         return plant.E
     if inputs == "u":
         return plant.B
-    raise ValueError(f"inputs must be 'w' or 'u'; got {inputs!r}")
+    raise ConfigError(f"inputs must be 'w' or 'u'; got {inputs!r}")
 
 
 @functools.partial(jax.jit, static_argnames=("inputs",))

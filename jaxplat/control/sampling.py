@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
+from ..errors import ConfigError
 from ..kernels.linalg import expm_small
 from ..plant.statespace import Plant
 
@@ -285,10 +286,10 @@ def _sample_pade(A, B, E, W, dt, noise):
 def fast_rate_args(N, noise: str) -> int:
     """``int(N)`` after checking ``N >= 1`` and the noise model (ValueError otherwise)."""
     if noise not in ("continuous", "held", "none"):
-        raise ValueError(f"noise must be 'continuous', 'held' or 'none', got {noise!r}")
+        raise ConfigError(f"noise must be 'continuous', 'held' or 'none', got {noise!r}")
     N = int(N)
     if N < 1:
-        raise ValueError(f"N must be a positive integer, got {N}")
+        raise ConfigError(f"N must be a positive integer, got {N}")
     return N
 
 
@@ -425,7 +426,7 @@ def sample(plant: Plant, tau, N: int) -> SampledSystem:
     """
     N = int(N)
     if N < 1:
-        raise ValueError(f"N must be a positive integer, got N={N}")
+        raise ConfigError(f"N must be a positive integer, got N={N}")
     return _sample(plant, tau, N)
 
 

@@ -112,15 +112,15 @@ class StructuredSettings:
         memory: L-BFGS memory.
     """
 
-    steps: int = 300
-    max_seconds: float = 360.0
+    steps: int = 1000
+    max_seconds: float = 900.0
     form: str = "proper"
     delay: int = 1
     scales: tuple = (0.5, 0.71, 1.41, 2.0)
     extra_delay: int = 1
     model_weight: float = 0.03
     decay_floor: float = DECAY_RATE_MIN
-    barrier_decay: float = 3.0
+    barrier_decay: float = 8.0
     barrier_weight: float = 1e-2
     smooth_max_p: float = 1.0
     rwa_weight: float = 0.3

@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import ConfigError, DesignError
 from ..kernels.linalg import clyap, dlyap
 from ..plant.disturbance import band_limit_filter, shaped_plant
 from .compensator import Compensator
@@ -152,7 +153,7 @@ def lqg_compensator(fs, w: H2Weights, z_open, y_open, N: int, delay: int = 1) ->
     """
     delay = int(delay)
     if delay < 0:
-        raise ValueError(f"delay must be >= 0, got {delay}")
+        raise ConfigError(f"delay must be >= 0, got {delay}")
     phi, gam, qd, c, cz = balanced(fs)
     n, m = gam.shape
     p = c.shape[0]
@@ -457,7 +458,7 @@ def balanced_truncation(comp: Compensator, order: int) -> tuple[Compensator, np.
 
     Ac, Bc, Cc, Dc = (np.asarray(x) for x in (comp.Ac, comp.Bc, comp.Cc, comp.Dc))
     if Ac.shape[0] > 1 and not all(np.allclose(x, x[:1]) for x in (Ac, Bc, Cc, Dc)):
-        raise ValueError("balanced_truncation needs a time-invariant compensator (same matrices for every l)")
+        raise ConfigError("balanced_truncation needs a time-invariant compensator (same matrices for every l)")
     a, b, c, d = Ac[0], Bc[0], Cc[0], Dc[0]
     nc = a.shape[0]
     # diagonal similarity first (LAPACK's balancing): the LQG realisation inherits the
@@ -470,7 +471,7 @@ def balanced_truncation(comp: Compensator, order: int) -> tuple[Compensator, np.
     t, z, nu = sla.schur(a, output="real", sort=lambda re, im: re * re + im * im > (1.0 + 1e-6) ** 2)
     order = int(order)
     if not nu <= order <= nc:
-        raise ValueError(f"order must be in {nu}..{nc} (the compensator has {nu} unstable states), got {order}")
+        raise DesignError(f"order must be in {nu}..{nc} (the compensator has {nu} unstable states), got {order}")
     # block-diagonalise: [[I, X], [0, I]]^-1 t [[I, X], [0, I]] = blkdiag(t11, t22) for t11 X - X t22 = -t12
     x = sla.solve_sylvester(t[:nu, :nu], -t[nu:, nu:], -t[:nu, nu:]) if 0 < nu < nc else np.zeros((nu, nc - nu))
     tr = np.eye(nc)

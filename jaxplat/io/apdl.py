@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import ConfigError
 from .files import write_text
 from .model_json import SECTION_KEYS, model_dict, uniform_pieces
 
@@ -23,7 +24,7 @@ def apdl_input(design_or_model, n_modes: int = 6, element: str = "BEAM188") -> s
     model = design_or_model if isinstance(design_or_model, dict) else model_dict(design_or_model, n_modes)
     element = element.upper()
     if element not in ("BEAM188", "BEAM4"):
-        raise ValueError(f"export_apdl: element must be 'BEAM188' or 'BEAM4', got {element!r}")
+        raise ConfigError(f"export_apdl: element must be 'BEAM188' or 'BEAM4', got {element!r}")
     nodes, elements = uniform_pieces(model)
     al = model.get("design", {}).get("aluminium", {})
     e_ref = float(al.get("E", 73.1e9))

@@ -24,7 +24,7 @@ def save_npz(path, **arrays) -> Path:
     for k, v in arrays.items():
         a = np.asarray(v)
         if a.dtype == object:
-            raise ValueError(f"save_npz: array {k!r} has dtype=object (would need pickle); "
+            raise ConfigError(f"save_npz: array {k!r} has dtype=object (would need pickle); "
                              "convert it to a numeric or string array")
         out[k] = a
     path = Path(path)

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..control.response import steady_state_covariance
 from ..design import PIEZO_BEAMS, Design
+from ..errors import DesignError
 from ..plant.disturbance import ShapingFilter, shaped_output, shaped_plant
 from ..plant.statespace import Plant, ReducedModel, projected_plant
 from ..structure.constraints import constraint_map
@@ -66,7 +67,7 @@ def truncate(model: ReducedModel, r: int):
     """
     n = model.plant.A.shape[0] // 2
     if r > n:
-        raise ValueError(f"truncate: the model has {n} modes, asked for {r}")
+        raise DesignError(f"truncate: the model has {n} modes, asked for {r}")
     idx = np.r_[0:r, n:n + r]
     p = model.plant
     w = jnp.sqrt(jnp.maximum(model.omega2[:r], 1e-30))

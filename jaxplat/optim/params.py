@@ -23,7 +23,7 @@ from ..design import (
     static_field,
     validate_design,
 )
-from ..errors import DesignError
+from ..errors import ConfigError, DesignError
 
 __all__ = ["Bounds", "Params", "default_bounds", "to_design", "design_of", "gains_of", "init_params"]
 
@@ -220,7 +220,7 @@ def init_params(design: Design, K, mode: str = "symmetric", bounds: Bounds | Non
             differ (it would otherwise be averaged: use ``mode="free"``).
     """
     if mode not in ("symmetric", "free"):
-        raise ValueError(f"mode must be 'symmetric' or 'free', got {mode!r}")
+        raise ConfigError(f"mode must be 'symmetric' or 'free', got {mode!r}")
     b = bounds or Bounds()
     validate_design(design)
     dt = design.geometry.radius.dtype

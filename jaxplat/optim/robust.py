@@ -51,6 +51,7 @@ from ..control.compensator import Compensator
 from ..control.controllers import ppf_compensator
 from ..control.synthesis import H2Weights, lqg_compensator
 from ..design import Design, paper_design, static_field
+from ..errors import ConfigError
 from ..kernels.numerics import ks_max, soft_min
 from ..plant.evalplant import realistic_design, z_reference, z_slices
 from ..plant.scatter import Scatter, sample_design
@@ -239,7 +240,7 @@ def compensator_of(theta, design: Design, prob: RobustProblem) -> Compensator:
         return controller_of(theta, prob)
     if prob.controller == "h2":
         return h2_compensator(theta, design, prob)
-    raise ValueError(f"controller must be one of {CONTROLLERS}, got {prob.controller!r}")
+    raise ConfigError(f"controller must be one of {CONTROLLERS}, got {prob.controller!r}")
 
 
 # ----------------------------------------------------------------------------- one platform
@@ -263,7 +264,7 @@ def sample_evaluate(design: Design, comp: Compensator, prob: RobustProblem, limi
     if prob.objective in ("base", "rwa"):
         ratio = z[getattr(z_slices(p), prob.objective)] / prob.ref[prob.objective]
     else:
-        raise ValueError(f"objective must be 'base' or 'rwa', got {prob.objective!r}")
+        raise ConfigError(f"objective must be 'base' or 'rwa', got {prob.objective!r}")
     J = jnp.mean(ratio**2)
     dr1, dr2 = rr.decay, rr.decay_2x
     dr_half, dr_late = wide_margin_decays(rr.fs, comp, prob.loop)
@@ -375,13 +376,13 @@ def make_robust_problem(base: Design, *, tau: float, N: int, W, layout: str, mod
     (:func:`jaxplat.optim.problem.launch_load`).
     """
     if controller not in CONTROLLERS:
-        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+        raise ConfigError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
     if risk not in ("mean", "cvar"):
-        raise ValueError(f"risk must be 'mean' or 'cvar', got {risk!r}")
+        raise ConfigError(f"risk must be 'mean' or 'cvar', got {risk!r}")
     if not 0.0 <= alpha < 1.0:
-        raise ValueError(f"alpha must be in [0, 1), got {alpha!r}")
+        raise ConfigError(f"alpha must be in [0, 1), got {alpha!r}")
     if int(samples) < 1:
-        raise ValueError(f"samples must be >= 1, got {samples!r}")
+        raise ConfigError(f"samples must be >= 1, got {samples!r}")
     check_limits(voltage_limit=voltage_limit, field_limit=field_limit, deflection_limit=deflection_limit,
                  allowable_stress=allowable_stress, pzt_stress_limit=pzt_stress_limit, mass_ratio=mass_ratio,
                  f1_min=f1_min, clearance_min=clearance_min, decay_rate_min=decay_rate_min,

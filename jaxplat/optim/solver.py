@@ -37,6 +37,7 @@ import numpy as np
 import optax
 
 from ..design import Design
+from ..errors import ConfigError
 from ..kernels.numerics import accept_or_backtrack, tree_all_finite, tree_select
 from ..runtime.process import Progress
 from .params import Params, gains_of, to_design
@@ -383,7 +384,7 @@ def stack_limits(limits: Limits, field: str, values, scale_field: bool = False) 
     d[field] = v
     if scale_field:
         if field != "voltage":
-            raise ValueError(f"scale_field applies to the voltage level only, got field={field!r}")
+            raise ConfigError(f"scale_field applies to the voltage level only, got field={field!r}")
         d["field"] = limits.field * v / limits.voltage
     return type(limits)(**d)
 
@@ -408,7 +409,7 @@ def pareto(prob: OptimisationProblem, params0: Params, limits: Limits, field: st
                       gain_lr=gain_lr, lam0=lam0, mu0=mu0)
 
     if batch not in PARETO_BATCHING:
-        raise ValueError(f"batch must be one of {PARETO_BATCHING}, got {batch!r}")
+        raise ConfigError(f"batch must be one of {PARETO_BATCHING}, got {batch!r}")
     stacked = stack_limits(limits, field, values, scale_field)
     if batch in ("vmap", "lax_map"):
         if batch == "vmap":

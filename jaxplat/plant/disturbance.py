@@ -38,6 +38,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import ConfigError
+
 __all__ = [
     "white_noise_intensity",
     "band_limited_white_noise",
@@ -81,12 +83,12 @@ def _intensity_matrix(intensity, dtype=None):
     """``(q,)`` diagonal or ``(q, q)`` full intensity -> ``(q, q)`` matrix."""
     w = jnp.asarray(intensity, dtype=dtype)
     if w.ndim == 0:
-        raise ValueError("intensity must have shape (q,) or (q, q); got a scalar")
+        raise ConfigError("intensity must have shape (q,) or (q, q); got a scalar")
     if w.ndim == 1:
         return jnp.diag(w)
     if w.ndim == 2 and w.shape[0] == w.shape[1]:
         return w
-    raise ValueError(f"intensity must have shape (q,) or (q, q); got {w.shape}")
+    raise ConfigError(f"intensity must have shape (q,) or (q, q); got {w.shape}")
 
 
 def band_limited_white_noise(key, n_steps, dt, intensity):
@@ -305,7 +307,7 @@ def wheel_disturbance(wheel: HarmonicWheel, rpm, t, key=None, phases=None):
     rpm = jnp.asarray(rpm, dtype=t.dtype)
     if phases is None:
         if key is None:
-            raise ValueError("give a jax.random key or explicit phases")
+            raise ConfigError("give a jax.random key or explicit phases")
         kr, ka, kt = jax.random.split(key, 3)
 
         def draw(k, h):

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import ConfigError, DesignError
 from .disturbance import band_limit_filter
 from .statespace import Plant, ReducedModel, modal_plant, reduced_plant
 
@@ -119,11 +120,11 @@ def aa_filter(order: int, f_cut_hz: float):
 
     order = int(order)
     if order < 0:
-        raise ValueError(f"aa order must be >= 0, got {order}")
+        raise ConfigError(f"aa order must be >= 0, got {order}")
     if order == 0:
         return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0))
     if not (f_cut_hz > 0 and math.isfinite(f_cut_hz)):
-        raise ValueError(f"aa f_cut_hz must be a positive frequency, got {f_cut_hz!r}")
+        raise ConfigError(f"aa f_cut_hz must be a positive frequency, got {f_cut_hz!r}")
     z, p, k = ss.buttap(order)
     a, b, c, d = ss.zpk2ss(z, p, k)
     wc = 2 * np.pi * float(f_cut_hz)
@@ -219,12 +220,12 @@ def evaluation_plant_from_model(full: ReducedModel, r: int, aa_order: int = 0, a
     """
     n_all = full.n_modes
     if not 1 <= r <= n_all:
-        raise ValueError(f"r must be in 1..{n_all}, got {r}")
+        raise DesignError(f"r must be in 1..{n_all}, got {r}")
     if sensor not in SENSORS:
-        raise ValueError(f"sensor must be one of {SENSORS}, got {sensor!r}")
+        raise ConfigError(f"sensor must be one of {SENSORS}, got {sensor!r}")
     charge = sensor == "charge"
     if charge and ratio is None:
-        raise ValueError("sensor='charge' needs ratio = G_q / G_c (charge_ratio(design, charge_gain))")
+        raise ConfigError("sensor='charge' needs ratio = G_q / G_c (charge_ratio(design, charge_gain))")
     sl = np.r_[0:r, n_all:n_all + r]
     pl = full.plant
     om, ze = full.omega[:r], full.zeta[:r]
@@ -238,7 +239,7 @@ def evaluation_plant_from_model(full: ReducedModel, r: int, aa_order: int = 0, a
         cq = charge_rows(full, ratio)
         base = dataclasses.replace(base, C=jnp.concatenate([cq[:, :r], jnp.zeros((p, r), dtype=dt)], axis=1))
         if corrected and not na:
-            raise ValueError("a charge sensor with the static correction needs an AA filter (aa_order >= 1): its "
+            raise ConfigError("a charge sensor with the static correction needs an AA filter (aa_order >= 1): its "
                              "residual-mode feed-through enters the loop through the filter's input")
         dyu, dyw = residual_feedthrough(cq, full, r) if corrected else (jnp.zeros((p, m), dtype=dt),
                                                                         jnp.zeros((p, q), dtype=dt))
@@ -314,13 +315,13 @@ def evaluation_plant(design, *, n_modes: int | None = None, f_max_hz: float | No
     if full is None:
         full = reduced_plant(design, f_max_hz=np.inf)
     if n_modes is not None and f_max_hz is not None:
-        raise ValueError("give n_modes or f_max_hz, not both")
+        raise ConfigError("give n_modes or f_max_hz, not both")
     if f_max_hz is not None:
         r = int(np.sum(np.asarray(full.omega) / (2 * np.pi) < f_max_hz))
     else:
         r = full.n_modes if n_modes is None else int(n_modes)
     if r < 1:
-        raise ValueError(f"no mode retained (n_modes={n_modes!r}, f_max_hz={f_max_hz!r})")
+        raise DesignError(f"no mode retained (n_modes={n_modes!r}, f_max_hz={f_max_hz!r})")
     ratio = charge_ratio(design, charge_gain) if sensor == "charge" else None
     return evaluation_plant_from_model(full, r, aa_order, aa_cut_hz, static, sensor, ratio)
 

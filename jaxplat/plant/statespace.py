@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..design import validate_design
+from ..errors import ConfigError, DesignError
 from ..kernels.linalg import generalized_eigh_lowest
 from ..kernels.subspace import subspace_eigh
 from ..structure.constraints import fe_model
@@ -146,9 +147,9 @@ def damping_zeta(omega, damping):
         if z.ndim == 0:
             return jnp.broadcast_to(z, omega.shape)
         if z.shape[0] < omega.shape[0]:
-            raise ValueError(f"damping.modal_zeta has {z.shape[0]} entries for {omega.shape[0]} modes")
+            raise DesignError(f"damping.modal_zeta has {z.shape[0]} entries for {omega.shape[0]} modes")
         return z[: omega.shape[0]]
-    raise ValueError(f"damping.model must be 'rayleigh' or 'modal', got {damping.model!r}")
+    raise DesignError(f"damping.model must be 'rayleigh' or 'modal', got {damping.model!r}")
 
 
 def combine_pairs(phi, groups):
@@ -216,11 +217,11 @@ def projected_plant(design, n_modes: int, eigensolver: str = "full", groups=None
     elif eigensolver == "subspace":
         lam, V = subspace_eigh(K, M, n_modes)
     else:
-        raise ValueError(f"eigensolver must be one of {EIGENSOLVERS}, got {eigensolver!r}")
+        raise ConfigError(f"eigensolver must be one of {EIGENSOLVERS}, got {eigensolver!r}")
     if groups is not None:
         V = combine_pairs(V, groups)
     if form not in FORMS:
-        raise ValueError(f"form must be one of {FORMS}, got {form!r}")
+        raise ConfigError(f"form must be one of {FORMS}, got {form!r}")
     h, P = piezo_maps(design, T, moment_arm, fe.data)  # the element data fe_model built
     node1 = cmap.master_dofs
     Bf = jnp.zeros((cmap.n_dof, 3), dtype=V.dtype).at[node1[:3], np.arange(3)].set(1.0)
@@ -290,7 +291,7 @@ def reduced_plant(design, n_modes: int = 6, f_max_hz: float | None = None, combi
     omega2 = eigenvalues(design)
     if f_max_hz is not None:
         if isinstance(omega2, jax.core.Tracer):
-            raise ValueError("reduced_plant: f_max_hz needs a concrete design (not under jit/grad)")
+            raise ConfigError("reduced_plant: f_max_hz needs a concrete design (not under jit/grad)")
         f = np.sqrt(np.maximum(np.asarray(omega2), 0)) / (2 * np.pi)
         n_modes = int(np.sum(f < f_max_hz))
     groups = None
@@ -307,7 +308,7 @@ def reduced_plant(design, n_modes: int = 6, f_max_hz: float | None = None, combi
                 i = j
             groups = tuple(groups)
     elif combine:
-        raise ValueError("reduced_plant: combine=True needs a concrete design (pair detection)")
+        raise ConfigError("reduced_plant: combine=True needs a concrete design (pair detection)")
     return projected_plant(design, int(n_modes), eigensolver, groups, moment_arm, form)
 
 

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import ConfigError
+
 __all__ = [
     "STYLE",
     "style",
@@ -425,7 +427,7 @@ def plot_history(history: dict, title: str | None = None, xlabel: str = "iterati
         if a.ndim in (1, 2) and a.shape[0] > 0:
             series[k] = a
     if not series:
-        raise ValueError("plot_history: no numeric series in history "
+        raise ConfigError("plot_history: no numeric series in history "
                          f"(keys: {sorted(history)})")
     with style():
         fig, axes, _ = _grid_figure(len(series), 2.0, 0.6, sharex=False)

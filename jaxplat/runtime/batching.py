@@ -26,6 +26,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from ..errors import ConfigError
 from .process import Progress, Watchdog
 from .xla import deadlock_possible, intra_op_threads
 
@@ -125,7 +126,7 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
     """
     n = int(n)
     if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
+        raise ConfigError(f"n must be >= 1, got {n}")
     # the devices first: listing them starts the CPU backend, whose pool size the check reads
     devices = list(jax.devices() if devices is None else devices)
     nd = len(devices)
@@ -222,7 +223,7 @@ def run_batched(fn, n: int, *, chunk: int = 64, strategy: str = "map", batch_siz
             run_s = time.perf_counter() - t1
             nd_used = nd
         else:
-            raise ValueError(f"strategy must be 'map', 'vmap' or 'loop', got {strategy!r}")
+            raise ConfigError(f"strategy must be 'map', 'vmap' or 'loop', got {strategy!r}")
     finally:
         wd.phase(None)
         if own_wd:

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..design import CLAMPED_NODES, LINKED_NODES, RWA_NODE, Design, validate_design
+from ..errors import DesignError
 from .frame import Mesh, assemble_elements, element_data, mesh, node_coordinates, scatter
 
 __all__ = ["ConstraintMap", "FEModel", "constraint_map", "link_transformation", "constrain",
@@ -66,7 +67,7 @@ class ConstraintMap:
         """Position of a retained full-model DOF in the reduced vector."""
         hit = np.nonzero(self.free_dofs == full_dof)[0]
         if hit.size == 0:
-            raise ValueError(f"DOF {full_dof} is not retained (clamped or slave)")
+            raise DesignError(f"DOF {full_dof} is not retained (clamped or slave)")
         return int(hit[0])
 
 
@@ -79,13 +80,13 @@ def constraint_map(msh: Mesh, clamped=CLAMPED_NODES, slaves=LINKED_NODES, master
     """
     clamped = tuple(clamped)
     if len(clamped) == 0:
-        raise ValueError("supports: no clamped node given; the platform would keep 6 rigid-body modes")
+        raise DesignError("supports: no clamped node given; the platform would keep 6 rigid-body modes")
     for name, nodes in (("supports", clamped), ("rigid_links.slaves", tuple(slaves)), ("rigid_links.master", (master,))):
         for n in nodes:
             if not (1 <= int(n) <= msh.n_nodes):
-                raise ValueError(f"{name}: node {n} does not exist (1..{msh.n_nodes})")
+                raise DesignError(f"{name}: node {n} does not exist (1..{msh.n_nodes})")
     if master in slaves:
-        raise ValueError(f"rigid_links: master node {master} is also a slave")
+        raise DesignError(f"rigid_links: master node {master} is also a slave")
     removed = {int(n) - 1 for n in clamped} | {int(n) - 1 for n in slaves}
     free_nodes = [n for n in range(msh.n_nodes) if n not in removed]
     free = np.array([6 * n + d for n in free_nodes for d in range(6)], dtype=np.int64)

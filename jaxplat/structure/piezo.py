@@ -66,6 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..design import PIEZO_LAYOUTS as LAYOUTS
+from ..errors import ConfigError, DesignError
 from .frame import element_data, mesh, patch_end_vectors, transform
 
 __all__ = ["actuator_matrix", "sensor_matrix", "piezo_maps", "piezo_vectors", "element_piezo_vectors", "LAYOUTS"]
@@ -94,7 +95,7 @@ def piezo_vectors(design, moment_arm: str = "centroid", data: dict | None = None
         ``sen[:, i]`` maps nodal displacements to sensor i's (sign-reversed) charge (C/m, C/rad).
     """
     if moment_arm not in ("centroid", "paper"):
-        raise ValueError(f"moment_arm must be 'centroid' or 'paper', got {moment_arm!r}")
+        raise ConfigError(f"moment_arm must be 'centroid' or 'paper', got {moment_arm!r}")
     data = element_data(design) if data is None else data
     msh = data["mesh"] if "mesh" in data else mesh(design.n_sub)
     pz = design.pzt
@@ -112,7 +113,7 @@ def piezo_vectors(design, moment_arm: str = "centroid", data: dict | None = None
 
     layout = design.piezo.layout
     if layout not in LAYOUTS:
-        raise ValueError(f"design.piezo.layout must be one of {LAYOUTS}, got {layout!r}")
+        raise DesignError(f"design.piezo.layout must be one of {LAYOUTS}, got {layout!r}")
     s = design.piezo.split
 
     def one(L, base, patch, a, b, R, zp_, Np_, bw_):

@@ -282,7 +282,8 @@ def _structured(get, synth, fs, op, ev_eval, d_eval, prob, N, delay, v_lim, sk, 
         scales=tuple(float(x) for x in np.ravel(get("controllers.structured_scales"))),
         extra_delay=int(get("controllers.structured_extra_delay")),
         model_weight=float(get("controllers.structured_model_weight")), v_limit=v_lim,
-        form=str(get("controllers.structured_form")), smooth_max_p=float(get("controllers.structured_smooth_max_p")))
+        form=str(get("controllers.structured_form")), smooth_max_p=float(get("controllers.structured_smooth_max_p")),
+        barrier_decay=float(get("controllers.structured_barrier_decay")))
     platforms = []
     seed = int(get("controllers.structured_seed"))
     for i in range(int(get("controllers.structured_platforms"))):

@@ -186,11 +186,14 @@ CONTROLLERS: dict[str, Field] = {
                                          doc="design variables: proper: every state of the running (strictly "
                                              "proper) compensator free, the delay line included; register: an "
                                              "undelayed compensator before a fixed delay register"),
+    "controllers.structured_barrier_decay": Field("float", 8.0, lo=1.5, lo_open=True, unit="1/s",
+                                                  doc="decay rate below which the log barrier acts on every "
+                                                      "model's loop (the hard floor is 1.5 1/s)"),
     "controllers.structured_smooth_max_p": Field("float", 1.0, lo=1.0, hi=64.0,
                                                  doc="exponent of the smooth worst axis of the cost, "
                                                      "(sum r^p)^(1/p) (1: the sum over the axes)"),
-    "controllers.structured_steps": Field("int", 300, lo=0, hi=100_000, doc="most L-BFGS iterations"),
-    "controllers.structured_seconds": Field("float", 360.0, lo=0.0, lo_open=True, unit="s",
+    "controllers.structured_steps": Field("int", 1000, lo=0, hi=100_000, doc="most L-BFGS iterations"),
+    "controllers.structured_seconds": Field("float", 900.0, lo=0.0, lo_open=True, unit="s",
                                             doc="wall-time budget of the synthesis (compilation included)"),
     "controllers.structured_modes": Field("int", 0, lo=0, hi=10_000,
                                           doc="modes of the design model (0: every mode; else the most significant "
