@@ -84,3 +84,24 @@ def test_no_pyplot_state():
     import sys
 
     assert "matplotlib.pyplot" not in sys.modules or not __import__("matplotlib.pyplot").pyplot.get_fignums()
+
+
+def test_frf_leaves_out_the_round_off_floor_of_a_zero_cross_term():
+    """A cross term at 1e-17 (-340 dB: zero up to round-off) beside a direct term near 0 dB: the
+    panel's scale follows the direct term and the floor is not drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from jaxplat.plot.base import plot_frf
+
+    f = np.logspace(0, 3, 50)
+    h = np.zeros((50, 2, 1), complex)
+    h[:, 0, 0] = 1.0 / (1.0 + 1j * f / 100.0)
+    h[:, 1, 0] = 1e-17 * (1 + 0.5j)
+    fig = plot_frf(f, h, phase=True)
+    ax_mag = fig.axes[0]
+    lo, hi = ax_mag.get_ylim()
+    assert lo > -200.0 and hi < 20.0, (lo, hi)
+    y_cross = ax_mag.get_lines()[1].get_ydata()
+    assert np.all(np.isnan(y_cross)) and np.all(np.isfinite(ax_mag.get_lines()[0].get_ydata()))
+    assert np.all(np.isnan(fig.axes[1].get_lines()[1].get_ydata()))  # its phase neither

@@ -262,7 +262,8 @@ def _db(h):
 
 
 def plot_frf(freqs_hz, H_open, H_closed=None, labels=None, *, input_labels=None, title: str | None = None,
-             ylabel: str = "|H| (dB)", legend=("open loop", "closed loop"), phase: bool = True):
+             ylabel: str = "|H| (dB)", legend=("open loop", "closed loop"), phase: bool = True,
+             dynamic_range_db: float = 160.0):
     """Bode plot of frequency responses: magnitude (dB) and, with ``phase``, phase (deg), per input.
 
     Every output gets its own colour (a qualitative colour map) and marker-free line
@@ -278,6 +279,9 @@ def plot_frf(freqs_hz, H_open, H_closed=None, labels=None, *, input_labels=None,
         title: figure title.  ylabel: magnitude axis label (give the units).
         legend: names of the two sets.
         phase: add a phase panel under each magnitude panel.
+        dynamic_range_db: points more than this below the panel's largest magnitude are not
+            drawn (magnitude and phase): the round-off floor of a cross term that is zero in
+            exact arithmetic (-300 dB and below) would otherwise set the scale.
     """
     from matplotlib import colormaps
 
@@ -295,17 +299,27 @@ def plot_frf(freqs_hz, H_open, H_closed=None, labels=None, *, input_labels=None,
         for j in range(q):
             am = axes[j * (2 if phase else 1)]
             ap = axes[j * 2 + 1] if phase else None
+            top = max(float(np.max(_db(x[:, :, j]))) for x in ((ho,) if hc is None else (ho, hc)))
+            floor = top - float(dynamic_range_db)
+
+            def masked(h, floor=floor):
+                db, ph = _db(h), np.degrees(np.unwrap(np.angle(h)))
+                keep = db >= floor
+                return np.where(keep, db, np.nan), np.where(keep, ph, np.nan)
+
             for i in range(p):
                 c = cmap(i % cmap.N)
                 ls = styles[(i // 10) % len(styles)]
                 tag = f" ({legend[0]})" if hc is not None else ""
-                am.semilogx(f, _db(ho[:, i, j]), color=c, ls=ls, lw=1.3, label=f"{labels[i]}{tag}")
+                mo, po = masked(ho[:, i, j])
+                am.semilogx(f, mo, color=c, ls=ls, lw=1.3, label=f"{labels[i]}{tag}")
                 if ap is not None:
-                    ap.semilogx(f, np.degrees(np.unwrap(np.angle(ho[:, i, j]))), color=c, ls=ls, lw=1.0)
+                    ap.semilogx(f, po, color=c, ls=ls, lw=1.0)
                 if hc is not None:
-                    am.semilogx(f, _db(hc[:, i, j]), ls="--", lw=0.9, color=c, label=f"{labels[i]} ({legend[1]})")
+                    mc, pc = masked(hc[:, i, j])
+                    am.semilogx(f, mc, ls="--", lw=0.9, color=c, label=f"{labels[i]} ({legend[1]})")
                     if ap is not None:
-                        ap.semilogx(f, np.degrees(np.unwrap(np.angle(hc[:, i, j]))), ls="--", lw=0.8, color=c)
+                        ap.semilogx(f, pc, ls="--", lw=0.8, color=c)
             am.set_ylabel(ylabel)
             if ap is not None:
                 ap.set_ylabel("phase (deg)")

@@ -47,9 +47,15 @@ def plot_waterfall(sw_open: dict, sw_closed: dict | None, mode_freqs, *, group=S
 
 
 def plot_campbell(wheel: HarmonicWheel, rpm_max, mode_freqs, *, crossings=None, f_max=None, rpm_min=0.0):
-    """Campbell diagram: harmonic lines ``h rpm / 60`` vs the platform modes (dashed)."""
+    """Campbell diagram: harmonic lines ``h rpm / 60`` (one colour and line style per harmonic
+    family, each ratio labelled at the right edge) vs the platform modes (dashed, labelled with
+    their number and frequency at the left edge; a label closer than 3.5 % of the axis to one
+    already placed is left out), the crossings marked."""
     h, _, _, kind = harmonic_table(wheel)
     colours = {0: "#4c6a8a", 1: "#e07b1a", 2: "#2ca02c"}
+    # a ratio present in two families draws the same line twice: wide and solid under, thin and
+    # dashed over, so that both show
+    lines = {0: dict(lw=2.2, ls="-", alpha=0.55), 1: dict(lw=1.0, ls="--", alpha=0.9), 2: dict(lw=0.8, ls=":", alpha=1.0)}
     r = np.array([rpm_min, rpm_max], dtype=float)
     f_max = float(max(np.max(mode_freqs) * 1.1, np.max(h) * rpm_max / 60.0 * 0.5)) if f_max is None else f_max
     with style():
@@ -60,15 +66,23 @@ def plot_campbell(wheel: HarmonicWheel, rpm_max, mode_freqs, *, crossings=None, 
         for hi, ki in sorted(zip(h, kind, strict=True)):
             lab = TYPES[ki].replace("_", " ") if ki not in seen else None
             seen.add(ki)
-            ax.plot(r, hi * r / 60.0, color=colours[ki], lw=0.8, alpha=0.8, label=lab)
+            ax.plot(r, hi * r / 60.0, color=colours[ki], label=lab, **lines[ki])
             y_end = hi * r[1] / 60.0
             # one label per height band: close harmonics would print on top of each other
             if y_end <= f_max and all(abs(y_end - y0) > 0.035 * f_max for y0 in labelled):
                 labelled.append(y_end)
                 ax.annotate(f"{hi:g}", (r[1], y_end), fontsize=6, color=colours[ki],
                             xytext=(2, 0), textcoords="offset points", annotation_clip=False)
-        for j, fm in enumerate(np.unique(np.round(mode_freqs, 6))):
+        placed = []  # heights of the mode labels already placed at the left edge
+        uniq, first, count = np.unique(np.round(np.asarray(mode_freqs, dtype=float), 6), return_index=True,
+                                       return_counts=True)
+        for j, (fm, i0, c) in enumerate(zip(uniq, first, count, strict=True)):
             ax.axhline(fm, color="#b2182b", lw=0.8, ls="--", label="platform modes" if j == 0 else None)
+            if fm <= f_max and all(abs(fm - y0) > 0.035 * f_max for y0 in placed):
+                placed.append(fm)
+                name = f"mode {i0 + 1}" if c == 1 else f"modes {i0 + 1}-{i0 + c}"
+                ax.annotate(f"{name}: {fm:.4g} Hz", (rpm_min, fm), fontsize=6, color="#b2182b",
+                            xytext=(2, 1.5), textcoords="offset points", va="bottom")
         if crossings:
             ax.plot([c["rpm"] for c in crossings], [c["frequency_hz"] for c in crossings], "o", ms=3,
                     mfc="none", mec="k", label="crossings")
