@@ -216,6 +216,7 @@ def test_synthesize_lowers_the_objective_and_keeps_every_model_above_the_floor()
     st = _settings(steps=8)
     res = S.synthesize(pr, loops, st)
     assert res["result"]["J_nom"] < res["start"]["J_nom"]
+    assert res["check_decay_min"] > st.decay_floor and res["checked_iteration"] >= 1
     t = _terms(res["params"], loops, st)
     sig = np.concatenate([np.ravel(t["sigma"]), np.ravel(t["sigma_delay"])])
     assert sig.min() > st.decay_floor and len(res["history"]["value"]) == res["iterations"]
@@ -272,6 +273,20 @@ def test_the_proper_start_is_the_delayed_start():
         S.params_from_compensator(comp, "delayed")
     with pytest.raises(DesignError, match="delay must be >= 1"):
         S.StructuredSettings(form="proper", delay=0)
+
+
+def test_check_decay_is_the_slowest_eigenvalue_of_the_loops_at_the_check_scales():
+    rng = np.random.default_rng(13)
+    lps = [_loop(rng), _loop(np.random.default_rng(14))]
+    pr = _params(rng)
+    st = _settings(check_scales=(0.8, 1.5))
+    got = float(S.check_decay(pr, S.stack_loops(lps), st))
+    want = min(float(np.min(-np.log(np.abs(np.linalg.eigvals(_numpy_loop(lp, pr, k, 1)[2]))))) / 1e-3
+               for lp in lps for k in (0.8, 1.5))
+    assert got == pytest.approx(want, rel=1e-10)
+    assert float(S.check_decay(pr, S.stack_loops(lps), _settings(check_scales=()))) == np.inf
+    with pytest.raises(DesignError):
+        _settings(check_every=0)
 
 
 @pytest.mark.slow(reason="compiles the L-BFGS step (about 30 s)")

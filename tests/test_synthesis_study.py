@@ -65,6 +65,13 @@ def test_structured_row(ctl_run):
     assert m["base_force_attenuation_db"] >= rows["robust H2 (40 states)"]["base_force_attenuation_db"] - 1e-6
     assert m["base_force_attenuation_db"] <= rep["lqr_bound_at_voltage"]["base_force_attenuation_db"] + 1e-6
     assert 0 < rep["disk_margin_input"]["alpha"] < 2 and rep["design_model_modes"] <= rep["evaluation_plant_modes"]
+    # as robust as the start and at least as good by the synthesis score: it is the run's export
+    # (the ranking counts states as they run, the delay register included, for every row)
+    from jaxplat.app.studies.synthesis import synthesis_score
+
+    v = summary["voltage_limit_v"]
+    if synthesis_score(m, v) > synthesis_score(rows["robust H2 (40 states)"], v):
+        assert summary["best_structure"] == name
 
 
 @pytest.mark.xfail(strict=True, reason="open: the exported 40-state robust H2 controller re-analysed on a rebuilt "

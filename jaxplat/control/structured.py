@@ -24,7 +24,9 @@ docs/synthesis.md has the method and the measured results.  Conventions:
   several platforms (nominal first, then e.g. scattered samples; same state count).
 * **Model set** (:class:`StructuredSettings`): every platform at every gain scale of
   ``(1,) + scales`` (the compensator's output scaled, all channels at once) and at 1x with
-  ``extra_delay`` more fast steps of delay (a longer register).
+  ``extra_delay`` more fast steps of delay (a longer register); the loops at ``check_scales``
+  are checked, not optimised (:func:`check_decay`: the returned iterate is the last one
+  that decays faster than the floor there too).
 * **Cost of one loop** (:func:`loop_terms`): the stationary covariance ``X = A X A^T + Q``
   of the one-step closed loop ``A`` on ``[x; xc; register]`` (``Q = blkdiag(Qd, 0, 0)``),
   solved with :func:`jaxplat.kernels.linalg.dlyap_spectral` (which gives the loop's
@@ -65,7 +67,7 @@ from .compensator import Compensator, delay_compensator
 from .synthesis import DECAY_RATE_MIN, balanced
 
 __all__ = ["FORMS", "StructuredParams", "StructuredSettings", "DesignLoop", "design_loop", "mode_significance", "truncate_loop",
-           "stack_loops", "params_from_compensator", "to_compensator", "running_compensator", "register_steps", "loop_matrices", "loop_terms", "loop_cost", "decay_barrier", "model_terms",
+           "stack_loops", "params_from_compensator", "to_compensator", "running_compensator", "register_steps", "loop_matrices", "loop_terms", "loop_cost", "decay_barrier", "check_decay", "model_terms",
            "objective",
            "synthesize"]
 
@@ -101,6 +103,11 @@ class StructuredSettings:
             carries one of them).
         scales: off-nominal gain scales of the model set (the nominal 1 is always in).
         extra_delay: fast steps of extra delay of the delay model (0: no delay model).
+        check_scales: gain scales checked, not optimised: every ``check_every`` iterations
+            (and at the end) each platform's loop at these scales must decay faster than
+            ``decay_floor``; the result is the last iterate that passed (between the model
+            set's scales a loop can go unstable while every model stays stable).
+        check_every: iterations between those checks.
         model_weight: weight of each off-nominal model's normalised cost.
         decay_floor: slowest decay rate allowed on any model's loop, 1/s (hard).
         barrier_decay: decay rate below which the barrier acts, 1/s (> decay_floor).
@@ -118,6 +125,8 @@ class StructuredSettings:
     delay: int = 1
     scales: tuple = (0.5, 0.71, 1.41, 2.0)
     extra_delay: int = 1
+    check_scales: tuple = (0.667, 0.8, 1.25, 1.5)
+    check_every: int = 10
     model_weight: float = 0.03
     decay_floor: float = DECAY_RATE_MIN
     barrier_decay: float = 8.0
@@ -132,7 +141,9 @@ class StructuredSettings:
     def __post_init__(self):
         if not 0.0 < self.decay_floor < self.barrier_decay:
             raise DesignError(f"need 0 < decay_floor < barrier_decay, got {self.decay_floor}, {self.barrier_decay}")
-        if any(not float(k) > 0 for k in self.scales) or min(self.extra_delay, self.delay) < 0 or self.v_limit <= 0:
+        if int(self.check_every) < 1:
+            raise DesignError(f"check_every must be >= 1, got {self.check_every}")
+        if any(not float(k) > 0 for k in tuple(self.scales) + tuple(self.check_scales)) or min(self.extra_delay, self.delay) < 0 or self.v_limit <= 0:
             raise DesignError("scales must be > 0, delay >= 0, extra_delay >= 0 and v_limit > 0")
         if self.form not in FORMS:
             raise DesignError(f"form must be one of {FORMS}, got {self.form!r}")
@@ -376,6 +387,21 @@ def model_terms(params: StructuredParams, loops: DesignLoop, st: StructuredSetti
     return out
 
 
+def check_decay(params: StructuredParams, loops: DesignLoop, st: StructuredSettings):
+    """Slowest decay rate (1/s) over every platform's loop at ``st.check_scales`` (eigenvalues
+    only; ``inf`` without check scales)."""
+    if not st.check_scales:
+        return jnp.asarray(jnp.inf, params.Ac.dtype)
+    scales = jnp.asarray(tuple(float(k) for k in st.check_scales), params.Ac.dtype)
+    steps = register_steps(st)
+
+    def one(lp, k):
+        a = loop_matrices(lp, params, k, steps)[0]
+        return jnp.min(-jnp.log(jnp.abs(jnp.linalg.eigvals(a))) / lp.delta)
+
+    return jnp.min(jax.vmap(lambda lp: jax.vmap(lambda k: one(lp, k))(scales))(loops))
+
+
 def decay_barrier(sigma, st: StructuredSettings):
     """``sum_i b(sigma_i / barrier_decay)``, ``b(x) = -ln x + x - 1`` for ``x < 1`` (0 above), unweighted."""
     x = sigma / st.barrier_decay
@@ -440,13 +466,15 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
         log: optional ``log(fmt, *args)`` for progress.
 
     Returns:
-        dict ``params`` (the best iterate), ``params0``, ``history`` (per iteration: ``value``
+        dict ``params`` (the best iterate that passed the check scales, at iteration
+        ``checked_iteration``, its slowest decay there ``check_decay_min``), ``params0``, ``history`` (per iteration: ``value``
         and ``wall_s``, s since the start, compilation included), ``iterations``,
         ``rejected`` (steps rejected), ``wall_time_s`` and ``start`` / ``result`` (aux of the
         start and of the result: ``J_nom``, ``voltage_3sigma_v``, ``decay_min``).
 
     Raises:
-        DesignError: the start is unstable on a model or below the decay floor.
+        DesignError: the start is unstable on a model or below the decay floor (at a model or a
+            check scale).
     """
     t_start = time.perf_counter()
 
@@ -488,8 +516,13 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
         upd, state = opt.update(g, state, th, value=val, grad=g, value_fn=fn)
         return optax.apply_updates(th, upd), state
 
+    check = jax.jit(lambda th, sc: check_decay(unpack(th, sc), loops, st))
+    if not float(check(th0, sc)) > st.decay_floor:
+        raise DesignError(f"synthesize: the start decays slower than the floor {st.decay_floor:g} 1/s at a check "
+                          f"scale {st.check_scales}")
     th, state = th0, opt.init(th0)
     best, best_v = th0, float(v0)
+    passed, passed_it = th0, 0  # the last iterate stable at the check scales
     hist = {k: [] for k in ("value", "wall_s")}
     rejected, it, fails = 0, 0, 0
     for it in range(1, int(st.steps) + 1):
@@ -505,16 +538,21 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
                 break
         hist["value"].append(best_v)
         hist["wall_s"].append(time.perf_counter() - t_start)
+        if it % int(st.check_every) == 0 and float(check(best, sc)) > st.decay_floor:
+            passed, passed_it = best, it
         if log is not None and (it % 10 == 0 or it == 1):
             _v, aux = ev(th, sc, j0)
             log("structured synthesis: iteration %d, objective %.5f, nominal %.4f, %.2f V, slowest decay %.3g 1/s",
                 it, best_v, float(aux["J_nom"]), float(aux["voltage_3sigma_v"]), float(aux["decay_min"]))
         if time.perf_counter() - t_start > st.max_seconds:
             break
-    _v, aux_b = ev(best, sc, j0)
+    if passed_it != it and float(check(best, sc)) > st.decay_floor:
+        passed, passed_it = best, it
+    _v, aux_b = ev(passed, sc, j0)
 
     def brief(a):
         return {k: float(a[k]) for k in ("J_nom", "voltage_3sigma_v", "decay_min", "barrier")}
 
-    return dict(params=unpack(best, sc), params0=params0, history=hist, iterations=it, rejected=rejected,
+    return dict(params=unpack(passed, sc), params0=params0, history=hist, iterations=it, rejected=rejected,
+                checked_iteration=passed_it, check_decay_min=float(check(passed, sc)),
                 wall_time_s=time.perf_counter() - t_start, start=brief(aux0), result=brief(aux_b))

@@ -202,21 +202,23 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
             m["gain_margin"] = gain_margin_of(m["margins"]["scales"], m["margins"]["spectral_radius"])
             m["meets_synthesis_target"] = bool(synthesis_score(m, v_lim) >= 0)
 
+    # every file holds the compensator as it runs: the computation delay inside (Dc = 0)
+    def runs(name):
+        return running[name] if name in running else delay_compensator(best[name], delay)
+
     # the best row: robust on [0.5, 2] with the extra delay (synthesis_score), preferring what a
-    # flight computer runs (at most controllers.reduced_order states), then the old target's score
-    n_max = int(get("controllers.reduced_order"))
+    # flight computer runs (at most controllers.reduced_order states and the delay register, as
+    # it runs), then the old target's score
+    n_max = int(get("controllers.reduced_order")) + int(fs["evaluation_plant"].Gamma.shape[1]) * delay
 
     def rank(r):
         m = r["evaluation_plant"]
         a, b = synthesis_score(m, v_lim), _score(m, v_lim)
-        big = best[r["structure"]].n_states > n_max
+        big = runs(r["structure"]).n_states > n_max
         return (not np.isfinite(a), big, -a if np.isfinite(a) else 0.0, -b if np.isfinite(b) else np.inf)
 
     top = sorted(rows, key=rank)[0]["structure"]
     (out / "controllers").mkdir(exist_ok=True)
-    # every file holds the compensator as it runs: the computation delay inside (Dc = 0)
-    def runs(name):
-        return running[name] if name in running else delay_compensator(best[name], delay)
 
     for name in best:
         io.save_npz(out / "controllers" / f"{_slug(name)}.npz",

@@ -205,6 +205,7 @@ def structured_row(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: fl
     t1 = time.perf_counter()
     m = _judge(fs_e, comp, op_e, delay, v_lim)
     rep = dict(settings=dataclasses.asdict(settings), iterations=res["iterations"], rejected=res["rejected"],
+               checked_iteration=res["checked_iteration"], check_decay_min=res["check_decay_min"],
                design_model_modes=int(len(kept)), evaluation_plant_modes=n_all, platforms=1 + len(platforms),
                start=res["start"], result=res["result"],
                history={k: res["history"][k][-1:] for k in res["history"]},
