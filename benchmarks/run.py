@@ -50,6 +50,11 @@ Measured (keys of the last JSON line with ``--json``):
 
 * ``robust_step_s``, ``robust_compile_s``: one jitted value-and-gradient of the default
   ``jaxplat run robust`` merit (S = 16 sampled platforms, one thread) and its compile.
+* ``cli_modal_cold_s``, ``cli_modal_warm_s``: wall time of the command ``python -m jaxplat
+  modal`` in a fresh process, its compilation cache empty (cold) and filled by the first
+  call (warm, median of the repeats); ``--no-cache`` beside them.
+
+``--cli`` runs only the command-line section.
 
 ``--realistic`` runs only the realistic sections (the new keys; the others are None).
 
@@ -76,20 +81,23 @@ CONFIGS = ("one_thread", "default")
 TARGETS = dict(forward_speedup_vs_scipy=(">=", 2.0), montecarlo_speedup_vs_scipy=(">=", 5.0),
                ad_speedup_vs_fd=(">=", 100.0), optimize_step_ms=("<=", 30.0), grad_compile_s=("<=", 15.0),
                realistic_eval_speedup_vs_scipy=(">=", 10.0), montecarlo_core_scaling=(">=", 1.8),
-               robust_step_s=("<=", 0.5), robust_compile_s=("<=", 20.0))
+               robust_step_s=("<=", 0.5), robust_compile_s=("<=", 20.0), cli_modal_cold_s=("<=", 10.0),
+               cli_modal_warm_s=("<=", 3.0))
 MODES = dict(  # repeats, Monte Carlo samples, n_sub of the compile table, dlyap n, worker timeout (s)
     tiny=dict(repeats=2, mc=2, n_subs=(), dlyap_n=12, strategies=("loop",), timeout=300, gradient=False,
               sections=("forward", "montecarlo", "dlyap")),
     quick=dict(repeats=5, mc=16, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap",), timeout=900,
                default_sections=("forward", "dlyap"), realistic_mc=32,
                sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile", "realistic",
-                         "mc_cores", "robust")),
+                         "mc_cores", "robust", "cli")),
     full=dict(repeats=11, mc=32, n_subs=(1, 2, 4), dlyap_n=40, strategies=("vmap", "map", "loop"), timeout=1800,
               realistic_mc=64,
               sections=("forward", "fd", "stages", "montecarlo", "dlyap", "optimize", "compile", "realistic",
-                        "mc_cores", "robust")),
+                        "mc_cores", "robust", "cli")),
     realistic=dict(repeats=5, mc=0, n_subs=(), dlyap_n=0, strategies=(), timeout=900, default_sections=(),
                    realistic_mc=64, sections=("realistic", "mc_cores", "robust")),
+    cli=dict(repeats=5, mc=0, n_subs=(), dlyap_n=0, strategies=(), timeout=900, default_sections=(),
+             sections=("cli",)),
 )
 #: sections repeated at the default thread counts (the second table)
 DEFAULT_SECTIONS = ("forward", "montecarlo", "dlyap")
@@ -565,6 +573,34 @@ def bench_compile(n_subs, repeats: int) -> list:
     return rows
 
 
+def bench_cli(repeats: int) -> dict:
+    """Wall time of ``python -m jaxplat modal`` in fresh processes: the compilation cache empty
+    (cold), then filled by that call (warm), and with ``--no-cache``."""
+    import tempfile
+
+    import numpy as np
+
+    def once(env, *extra):
+        t0 = time.perf_counter()
+        p = subprocess.run([sys.executable, "-m", "jaxplat", "modal", *extra], capture_output=True, text=True,
+                           env=env, timeout=600)
+        dt = time.perf_counter() - t0
+        if p.returncode != 0:
+            raise RuntimeError(f"jaxplat modal exited {p.returncode}: {p.stderr.strip().splitlines()[-1:]}")
+        return dt
+
+    with tempfile.TemporaryDirectory(prefix="jaxplat-bench-cache-") as tmp:
+        env = dict(os.environ)
+        env.pop("JAXPLAT_NO_CACHE", None)
+        env["JAXPLAT_CACHE_DIR"] = tmp
+        cold = once(env)
+        warm = [once(env) for _ in range(repeats)]
+        nocache = [once(env, "--no-cache") for _ in range(max(1, repeats // 2))]
+        n_files = sum(len(f) for _, _, f in os.walk(tmp))
+    return dict(cli_modal_cold_s=cold, cli_modal_warm_s=float(np.median(warm)), warm=summary(warm),
+                no_cache=summary(nocache), cache_files=n_files)
+
+
 # --------------------------------------------------------------------------- worker / orchestrator
 def worker(config: str, mode: str, device: str, sections) -> dict:
     import jax
@@ -595,7 +631,8 @@ def worker(config: str, mode: str, device: str, sections) -> dict:
                  compile=lambda: bench_compile(m["n_subs"], r),
                  realistic=lambda: __import__("realistic_bench").bench_realistic(r),
                  mc_cores=lambda: bench_mc_cores(m.get("realistic_mc", 8), STRATEGY_TIMEOUT_S),
-                 robust=lambda: __import__("realistic_bench").bench_robust_step(max(2, r // 2)))
+                 robust=lambda: __import__("realistic_bench").bench_robust_step(max(2, r // 2)),
+                 cli=lambda: bench_cli(r))
     for name in sections:
         print(f"  [{config}] {name} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
@@ -641,6 +678,8 @@ def headline(one: dict) -> dict:
         montecarlo_core_scaling=one.get("mc_cores", {}).get("montecarlo_core_scaling"),
         robust_step_s=one.get("robust", {}).get("robust_step_s"),
         robust_compile_s=one.get("robust", {}).get("robust_compile_s"),
+        cli_modal_cold_s=one.get("cli", {}).get("cli_modal_cold_s"),
+        cli_modal_warm_s=one.get("cli", {}).get("cli_modal_warm_s"),
         realistic_samples_per_s=({k: one["mc_cores"][k].get("samples_per_s") for k in ("one_core", "all_cores")}
                                  if "mc_cores" in one else None),
     )
@@ -715,6 +754,7 @@ def main(argv=None) -> int:
     g.add_argument("--tiny", action="store_true", help="the harness only, one configuration (tests)")
     g.add_argument("--realistic", action="store_true",
                    help="only the realistic workload and the Monte Carlo core scaling (the new keys)")
+    g.add_argument("--cli", action="store_true", help="only the command line's start-up (jaxplat modal)")
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     ap.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
     ap.add_argument("--out", default=None, help="also write the JSON to this file")
@@ -740,7 +780,8 @@ def main(argv=None) -> int:
     if a._worker:
         print(json.dumps(worker(a._worker, a._mode, a.device, [s for s in a._sections.split(",") if s])))
         return 0
-    mode = "tiny" if a.tiny else "quick" if a.quick else "realistic" if a.realistic else "full"
+    mode = ("tiny" if a.tiny else "quick" if a.quick else "realistic" if a.realistic else "cli" if a.cli
+            else "full")
     if a.device == "gpu":
         probe = subprocess.run([sys.executable, "-c", "import jax; print(jax.default_backend())"],
                                capture_output=True, text=True, env=config_env("default", "gpu"))
@@ -750,7 +791,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     res = dict(machine=machine_info(), mode=mode, device=a.device, load_average_start=list(os.getloadavg()),
                started_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), configs={})
-    configs = ("one_thread",) if mode in ("tiny", "realistic") else CONFIGS
+    configs = ("one_thread",) if mode in ("tiny", "realistic", "cli") else CONFIGS
     for cfg in configs:
         secs = MODES[mode]["sections"] if cfg == "one_thread" else MODES[mode].get("default_sections",
                                                                                     DEFAULT_SECTIONS)

@@ -1,6 +1,7 @@
 """Experiment configuration: schema, error messages, overrides, resolution, provenance."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from jaxplat.app.config import (
     apply_overrides,
     design_from_config,
     load_config,
+    parse_config,
     parse_override,
     resolved_config,
     run_metadata,
@@ -250,3 +252,35 @@ def test_run_metadata(monkeypatch):
     assert m["git_revision"] is None
     assert m["python"] and m["platform"] and m["timestamp"]
     json.dumps(m)
+
+
+WHEEL_TOML = """
+[experiment]
+kind = "rwa"
+[rwa]
+wheel = "harmonics"
+[rwa.harmonics]
+ratio = [1.0, 2.5]
+radial_force_n = [0.5, 0.1]
+axial_force_n = 0.2
+reference_rpm = 3000.0
+"""
+
+
+def test_wheel_harmonics_from_toml_resolve_and_bad_tables_get_one_line():
+    cfg = parse_config(WHEEL_TOML, "wheel.toml")
+    r = resolved_config(cfg)["rwa"]["harmonics"]
+    assert r["ratio"] == [1.0, 2.5] and r["radial_force_n"] == [0.5, 0.1]
+    assert r["axial_force_n"] == [0.2] and r["radial_torque_nm"] == [0.0]  # a number is a list of one
+    bad = {
+        "rwa.harmonics.radial_force_n=[1, 2, 3]": "radial_force_n has 3 entries and rwa.harmonics.ratio 2",
+        "rwa.harmonics.ratio=[0, 1]": "rwa.harmonics.ratio = [0, 1]: must be > 0 (entry 0)",
+        "rwa.harmonics.ratio=[]": "rwa.harmonics.ratio = []: give at least one",
+        "rwa.harmonics.radial_force_n=[[1, 2]]": "flat, not nested",
+        "rwa.harmonics.radial_force_n=[1, \"x\"]": "found str",
+    }
+    for override, msg in bad.items():
+        with pytest.raises(ConfigError, match=re.escape(msg)):
+            apply_overrides(cfg, [override])
+    with pytest.raises(ConfigError, match="every amplitude zero: the wheel exerts no force"):
+        apply_overrides(cfg, ["rwa.harmonics.radial_force_n=0", "rwa.harmonics.axial_force_n=0"])

@@ -10,6 +10,7 @@ from jaxplat.plant.disturbance import (
     HarmonicWheel,
     band_limited_white_noise,
     harmonic_frequencies,
+    harmonic_wheel,
     imbalance_wheel,
     ithaco_e_wheel,
     wheel_disturbance,
@@ -175,3 +176,41 @@ def test_ithaco_table_and_pytree():
 def test_needs_key_or_phases():
     with pytest.raises(ValueError):
         wheel_disturbance(ithaco_e_wheel(), 1000.0, jnp.zeros(3))
+
+
+def test_harmonic_wheel_from_amplitudes_at_a_reference_speed():
+    # amplitudes at 3000 rpm scale with the speed squared: at 1500 rpm a quarter, at 6000 four times
+    w = harmonic_wheel([1.0, 2.5], radial_force_n=[0.5, 0.1], axial_force_n=[0.2, 0.0],
+                       radial_torque_nm=0.02, reference_rpm=3000.0)
+    np.testing.assert_allclose(np.asarray(w.radial_force_c), np.array([0.5, 0.1]) / 3000.0**2, rtol=1e-15)
+    np.testing.assert_array_equal(np.asarray(w.axial_force_h), [1.0])  # the zero amplitude is left out
+    np.testing.assert_allclose(np.asarray(w.radial_torque_c), [0.02 / 3000.0**2] * 2, rtol=1e-15)
+    t = jnp.linspace(0.0, 0.04, 801)
+    for rpm, scale in ((3000.0, 1.0), (1500.0, 0.25), (6000.0, 4.0)):
+        one = harmonic_wheel([2.5], radial_force_n=0.1, reference_rpm=3000.0)
+        u = np.asarray(wheel_disturbance(one, rpm, t, phases=(jnp.zeros(1), jnp.zeros(0), jnp.zeros(0))))
+        np.testing.assert_allclose(np.hypot(u[:, 0], u[:, 1]), 0.1 * scale, rtol=1e-12)  # rotating, constant
+    # the imbalance wheel is the fundamental with F = Us w^2, M = Ud w^2 at any reference speed
+    omega = 2 * np.pi * 2000.0 / 60
+    ref = imbalance_wheel(4.8, 15.4)
+    mine = harmonic_wheel([1.0], radial_force_n=4.8e-5 * omega**2, radial_torque_nm=1.54e-6 * omega**2,
+                          reference_rpm=2000.0)
+    for a, b in ((mine.radial_force_c, ref.radial_force_c), (mine.radial_torque_c, ref.radial_torque_c)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
+    assert mine.axial_force_h.size == 0
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(ratios=[0.0, 1.0], radial_force_n=1.0), "ratios"),
+    (dict(ratios=[], radial_force_n=1.0), "ratios"),
+    (dict(ratios=[1.0, 2.0], radial_force_n=[1.0, 2.0, 3.0]), "radial_force_n has 3 entries"),
+    (dict(ratios=[1.0], radial_force_n=-1.0), "radial_force_n must be finite and >= 0"),
+    (dict(ratios=[1.0], axial_force_n=float("nan")), "axial_force_n"),
+    (dict(ratios=[1.0]), "every amplitude is zero"),
+    (dict(ratios=[1.0], radial_force_n=1.0, reference_rpm=0.0), "reference_rpm"),
+])
+def test_harmonic_wheel_refuses_bad_tables(kw, match):
+    from jaxplat.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        harmonic_wheel(**kw)

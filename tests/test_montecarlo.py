@@ -350,6 +350,29 @@ def test_blas_threads_pins_and_restores_every_loaded_openblas():
     assert runtime.blas_thread_counts() == before
 
 
+def test_blas_threads_pins_scipys_openblas_even_before_it_is_loaded():
+    """In a fresh process that has not imported SciPy yet, the block still runs SciPy's OpenBLAS
+    (the one jaxlib's LAPACK kernels call) at the asked count: once it ran at the default count,
+    so the first run of a process differed at round-off from the later ones."""
+    code = ("import json, sys\n"
+            "import numpy\n"
+            "from jaxplat.runtime.process import blas_thread_counts, blas_threads\n"
+            "before = blas_thread_counts()\n"
+            "with blas_threads(1):\n"
+            "    inside = blas_thread_counts()\n"
+            "import scipy.linalg\n"
+            "print(json.dumps(dict(before=before, inside=inside, later=sorted(blas_thread_counts()))))\n")
+    e = dict(os.environ, PYTHONPATH=str(ROOT), OPENBLAS_NUM_THREADS="2")
+    p = subprocess.run([sys.executable, "-c", code], env=e, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    if not r["later"]:
+        pytest.skip("no OpenBLAS found in /proc/self/maps (not Linux, or another BLAS)")
+    assert sorted(r["inside"]) == r["later"], r  # every OpenBLAS SciPy uses was loaded, and pinned
+    assert set(r["inside"].values()) == {1}, r
+    assert set(r["before"].values()) <= {2}, r
+
+
 def _cli_montecarlo(out, *extra, env=None):
     """``python -m jaxplat run montecarlo`` (the console script: it owns its process) on the
     evaluation plant, small; returns the summary and samples."""

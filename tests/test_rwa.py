@@ -158,3 +158,36 @@ def test_run_rwa_cli(tmp_path):
     assert s["worst_case_speed"]["sensor_rss_v"]["open"]["rpm"] == pytest.approx(2750.0)  # rock-mode crossing
     for png in ("waterfall.png", "waterfall_base_force.png", "campbell.png", "sweep_rms.png"):
         assert (out / png).stat().st_size > 1000
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.slow  # two runs of the study
+def test_run_rwa_with_harmonics_from_toml_equals_the_same_wheel_as_imbalance(tmp_path):
+    """A wheel from TOML only: its harmonics at a reference speed give the imbalance wheel's sweep."""
+    from jaxplat.app.cli import main
+
+    omega = 2 * np.pi * 2000.0 / 60  # the amplitudes of Us = 4.8 g cm, Ud = 15.4 g cm^2 at 2000 rpm
+    toml = tmp_path / "wheel.toml"
+    toml.write_text(f"""[experiment]
+kind = "rwa"
+[rwa]
+wheel = "harmonics"
+rpm_min = 1000.0
+rpm_max = 4000.0
+n_rpm = 13
+check_seconds = 0.0
+[rwa.harmonics]
+ratio = [1.0]
+radial_force_n = [{4.8e-5 * omega**2!r}]
+radial_torque_nm = [{1.54e-6 * omega**2!r}]
+reference_rpm = 2000.0
+""")
+    common = ["-q", "--set", "controller.steps=30", "--set", "output.plots=false"]
+    assert main(["run", str(toml), "--out", str(tmp_path / "h"), *common]) == 0
+    assert main(["run", str(toml), "--out", str(tmp_path / "i"), *common, "--set", "rwa.wheel=imbalance",
+                 "--set", "rwa.Us_gcm=4.8", "--set", "rwa.Ud_gcm2=15.4"]) == 0
+    h, i = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("h", "i"))
+    assert h["wheel"]["kind"] == "harmonics" and "2000 rpm" in h["wheel"]["name"]
+    for k in ("open_base_force_rss_n", "closed_base_force_rss_n", "open_sensor_rss_v", "closed_rwa_translation_rss_m"):
+        np.testing.assert_allclose(h[k], i[k], rtol=1e-10)
+    assert h["verdict"]["line"].startswith("rwa:")

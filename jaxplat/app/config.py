@@ -70,7 +70,17 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 from ..errors import ConfigError, DesignError
 from ..runtime.provenance import run_metadata  # noqa: F401 - re-exported (public since 0.1)
-from .schema import BASE, KINDS, Field, as_array, bad_value, check_value, format_value, list_depth  # noqa: F401
+from .schema import (  # noqa: F401
+    BASE,
+    KINDS,
+    Field,
+    as_array,
+    as_list,
+    bad_value,
+    check_value,
+    format_value,
+    list_depth,
+)
 from .studies.fields import ALIASES, CROSS_CHECKS
 from .studies.fields import FIELDS as STUDY_FIELDS
 
@@ -553,6 +563,8 @@ def resolved_config(cfg: dict) -> dict:
             value = flat[key]
             if fld.kind == "array":
                 value = as_array(fld, key, value, "<config>")
+            elif fld.kind == "list":
+                value = as_list(fld, key, value, "<config>")
         elif key.startswith(_DESIGN_PREFIX) and fld.kind == "array":
             value = np.asarray(_design_leaf(design, key[len(_DESIGN_PREFIX):]), dtype=np.float64)
         elif fld.default is not None:

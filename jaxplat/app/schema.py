@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import ConfigError
 
 __all__ = ["Field", "BASE", "KINDS", "pos", "nonneg", "finite", "frac", "MAX_INT", "format_value", "bad_value",
-           "as_array", "check_value", "list_depth"]
+           "as_array", "as_list", "check_value", "list_depth"]
 
 #: The built-in experiment kinds (``experiment.kind``; ``jaxplat run NAME``).
 KINDS = ("paper", "optimize", "montecarlo", "rwa", "controllers", "robust")
@@ -34,8 +34,9 @@ class Field:
     """One valid configuration key.
 
     Attributes:
-        kind: ``"float"``, ``"int"``, ``"bool"``, ``"str"``, ``"choice"`` or ``"array"``
-            (a float array of ``shape``; scalars and nested lists broadcast to it).
+        kind: ``"float"``, ``"int"``, ``"bool"``, ``"str"``, ``"choice"``, ``"array"``
+            (a float array of ``shape``; scalars and nested lists broadcast to it) or
+            ``"list"`` (a flat list of numbers of any length; a number is a list of one).
         default: default value; ``None`` for design leaves means "from ``paper_design``"
             and otherwise "no default" (the key is then absent from the resolved config).
         shape: leaf shape for ``kind == "array"``.
@@ -63,7 +64,8 @@ class Field:
         if self.kind == "choice":
             return "one of " + ", ".join(f'"{c}"' for c in self.choices)
         base = {"float": "a number", "int": "an integer", "bool": "true or false",
-                "str": "a string", "array": "a number or a list of numbers"}[self.kind]
+                "str": "a string", "array": "a number or a list of numbers",
+                "list": "a list of numbers"}[self.kind]
         if self.kind == "array":
             base = (f"a number or a nested list broadcastable to shape {self.shape}"
                     if self.shape else "a number")
@@ -275,6 +277,24 @@ def as_array(fld: Field, key: str, value, source) -> np.ndarray:
     return np.array(out)
 
 
+def as_list(fld: Field, key: str, value, source) -> list:
+    """Validate a ``"list"`` leaf: a flat list of finite numbers in range (a number: a list of one)."""
+    items = value if isinstance(value, list) else [value]
+    for x in items:
+        if isinstance(x, list):
+            raise bad_value(source, key, value, f"expected {fld.describe()} (flat, not nested)")
+        if not _is_number(x):
+            raise bad_value(source, key, value, f"expected {fld.describe()}, found {type(x).__name__} {format_value(x)}")
+        if _too_large(x):
+            raise bad_value(source, key, value, "an integer too large for a float (at most about 1.8e308)")
+        if not math.isfinite(x):
+            raise bad_value(source, key, value, "must be finite (no nan or inf)")
+        msg = _check_range(fld, float(x))
+        if msg:
+            raise bad_value(source, key, value, msg + (f" (entry {format_value(x)})" if isinstance(value, list) else ""))
+    return [float(x) for x in items]
+
+
 def check_value(fld: Field, key: str, value, source):
     if isinstance(value, dict):
         raise bad_value(source, key, value, f"expected {fld.describe()}, got a table")
@@ -283,6 +303,8 @@ def check_value(fld: Field, key: str, value, source):
     kind = fld.kind
     if kind == "array":
         return as_array(fld, key, value, source)
+    if kind == "list":
+        return as_list(fld, key, value, source)
     if kind == "bool":
         if not isinstance(value, bool):
             raise bad_value(source, key, value, f"expected {fld.describe()}")

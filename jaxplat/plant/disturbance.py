@@ -46,6 +46,7 @@ __all__ = [
     "HarmonicWheel",
     "ithaco_e_wheel",
     "imbalance_wheel",
+    "harmonic_wheel",
     "harmonic_frequencies",
     "wheel_disturbance",
     "ITHACO_E_WHEEL_PROPERTIES",
@@ -222,6 +223,58 @@ def ithaco_e_wheel(dtype=None) -> HarmonicWheel:
         name="Ithaco E-wheel TW-50E300 (NEXUS nexus_rwa.m, de Weck 2001)",
         unverified=("axial_force_c[3]",),
     )
+
+
+def harmonic_wheel(ratios, radial_force_n=0.0, axial_force_n=0.0, radial_torque_nm=0.0,
+                   reference_rpm=3000.0, name: str = "harmonics", dtype=None) -> HarmonicWheel:
+    """A wheel from its harmonics' amplitudes at one reference speed (a measured table).
+
+    Harmonic ``i`` at ``h_i`` times the wheel speed has the amplitudes ``A_i`` (N or N m) at
+    ``reference_rpm``; the model of :class:`HarmonicWheel` scales them with the speed squared,
+    so ``C_i = A_i / reference_rpm^2`` (N/rpm^2 or N m/rpm^2).  A harmonic with a zero
+    amplitude of one type is left out of that type.
+
+    Args:
+        ratios: (H,) harmonic numbers ``h_i`` (> 0), multiples of the wheel speed.
+        radial_force_n, axial_force_n, radial_torque_nm: (H,) amplitudes at the reference
+            speed (N, N, N m; scalars broadcast); >= 0.
+        reference_rpm: speed at which the amplitudes hold, rpm (> 0).
+        name: label.
+        dtype: optional array dtype.
+
+    Returns:
+        A :class:`HarmonicWheel`.
+
+    Raises:
+        ConfigError: a ratio <= 0, a negative or non-finite amplitude, arrays of different
+            lengths, a reference speed <= 0, or every amplitude zero.
+    """
+    h = np.atleast_1d(np.asarray(ratios, dtype=np.float64))
+    if h.ndim != 1 or h.size == 0 or not np.all(np.isfinite(h)) or np.any(h <= 0):
+        raise ConfigError(f"harmonic_wheel: ratios must be a non-empty list of positive numbers, got {h.tolist()}")
+    ref = float(reference_rpm)
+    if not (np.isfinite(ref) and ref > 0):
+        raise ConfigError(f"harmonic_wheel: reference_rpm must be > 0, got {reference_rpm}")
+    types = {}
+    for key, amp in (("radial_force_n", radial_force_n), ("axial_force_n", axial_force_n),
+                     ("radial_torque_nm", radial_torque_nm)):
+        a = np.asarray(amp, dtype=np.float64)
+        try:
+            a = np.broadcast_to(a, h.shape)
+        except ValueError:
+            raise ConfigError(f"harmonic_wheel: {key} has {a.size} entries, ratios {h.size}: give one per "
+                              "harmonic") from None
+        if not np.all(np.isfinite(a)) or np.any(a < 0):
+            raise ConfigError(f"harmonic_wheel: {key} must be finite and >= 0, got {a.tolist()}")
+        keep = a > 0
+        types[key] = (jnp.asarray(h[keep], dtype=dtype), jnp.asarray(a[keep] / ref**2, dtype=dtype))
+    if all(c.size == 0 for _, c in types.values()):
+        raise ConfigError("harmonic_wheel: every amplitude is zero: the wheel would exert no force")
+    return HarmonicWheel(
+        radial_force_h=types["radial_force_n"][0], radial_force_c=types["radial_force_n"][1],
+        axial_force_h=types["axial_force_n"][0], axial_force_c=types["axial_force_n"][1],
+        radial_torque_h=types["radial_torque_nm"][0], radial_torque_c=types["radial_torque_nm"][1],
+        name=name)
 
 
 def imbalance_wheel(Us_gcm, Ud_gcm2, dtype=None) -> HarmonicWheel:

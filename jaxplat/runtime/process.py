@@ -116,6 +116,12 @@ def blas_threads(n: int | None):
     if not n:
         yield []
         return
+    # load the OpenBLAS builds the block will call before pinning them: NumPy's, and SciPy's
+    # (which jaxlib's CPU LAPACK kernels call too); one not yet mapped could not be pinned, and
+    # the block would run it with its default thread count (another summation order).
+    import numpy.linalg  # noqa: F401
+    import scipy.linalg  # noqa: F401
+
     before = []
     for _path, lib in _openblas_libraries():
         _, count = _call_first(lib, _BLAS_GETTERS)

@@ -152,8 +152,19 @@ RWA: dict[str, Field] = {
     "rwa.rpm_min": Field("float", 0.0, lo=0.0, hi=100_000.0, unit="rpm", doc="lowest wheel speed of the sweep"),
     "rwa.rpm_max": Field("float", 6000.0, lo=0.0, lo_open=True, hi=100_000.0, unit="rpm", doc="highest wheel speed"),
     "rwa.n_rpm": Field("int", 601, lo=2, hi=100_000, doc="speeds in the sweep"),
-    "rwa.wheel": Field("choice", "ithaco_e", choices=("ithaco_e", "imbalance"),
-                       doc="harmonic table (Ithaco E-wheel) or static/dynamic imbalance only"),
+    "rwa.wheel": Field("choice", "ithaco_e", choices=("ithaco_e", "imbalance", "harmonics"),
+                       doc="harmonic table of the Ithaco E-wheel, static/dynamic imbalance only, or your own "
+                           "harmonics (rwa.harmonics.*)"),
+    "rwa.harmonics.ratio": Field("list", [1.0], lo=0.0, lo_open=True,
+                                 doc="harmonic numbers: multiples of the wheel speed (wheel = harmonics)"),
+    "rwa.harmonics.radial_force_n": Field("list", [0.0], lo=0.0, unit="N",
+                                          doc="radial force amplitude of each harmonic at the reference speed"),
+    "rwa.harmonics.axial_force_n": Field("list", [0.0], lo=0.0, unit="N",
+                                         doc="axial force amplitude of each harmonic at the reference speed"),
+    "rwa.harmonics.radial_torque_nm": Field("list", [0.0], lo=0.0, unit="N m",
+                                            doc="radial torque amplitude of each harmonic at the reference speed"),
+    "rwa.harmonics.reference_rpm": Field("float", 3000.0, lo=0.0, lo_open=True, hi=100_000.0, unit="rpm",
+                                         doc="speed of those amplitudes (they scale with the speed squared)"),
     "rwa.Us_gcm": Field("float", 4.8, lo=0.0, unit="g cm", doc="static imbalance (wheel = imbalance)"),
     "rwa.Ud_gcm2": Field("float", 15.4, lo=0.0, unit="g cm^2", doc="dynamic imbalance (wheel = imbalance)"),
     "rwa.plant": Field("choice", "reduced", choices=("reduced", "full"),
@@ -320,9 +331,25 @@ def _simulation_check(get, seconds_key: str):
     return None
 
 
+def _as_list(v) -> list:
+    return list(v) if isinstance(v, (list, tuple)) else [v]
+
+
 def _rwa_checks(get):
     if get("rwa.rpm_min") >= get("rwa.rpm_max"):
         return f"rwa.rpm_min = {get('rwa.rpm_min'):g} must be below rwa.rpm_max = {get('rwa.rpm_max'):g}"
+    if get("rwa.wheel") == "harmonics":
+        n = len(_as_list(get("rwa.harmonics.ratio")))
+        if n == 0:
+            return "rwa.harmonics.ratio = []: give at least one harmonic number"
+        amps = {k: _as_list(get(f"rwa.harmonics.{k}")) for k in ("radial_force_n", "axial_force_n", "radial_torque_nm")}
+        for k, a in amps.items():
+            if len(a) not in (1, n):
+                return (f"rwa.harmonics.{k} has {len(a)} entries and rwa.harmonics.ratio {n}: give one amplitude "
+                        "per harmonic (or one for all)")
+        if not any(x > 0 for a in amps.values() for x in a):
+            return ("rwa.wheel = \"harmonics\" with every amplitude zero: the wheel exerts no force; give "
+                    "rwa.harmonics.radial_force_n, axial_force_n or radial_torque_nm")
     if get("rwa.wheel") == "imbalance" and get("rwa.Us_gcm") == 0 and get("rwa.Ud_gcm2") == 0:
         return ("rwa.wheel = \"imbalance\" with rwa.Us_gcm = rwa.Ud_gcm2 = 0: the wheel exerts no force, every "
                 "attenuation would be 0/0; give an imbalance")

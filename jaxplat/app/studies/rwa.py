@@ -17,7 +17,7 @@ from ... import io, plot
 from ...control.pof import closed_loop
 from ...control.sampling import sample
 from ...kernels.linalg import spectral_radius
-from ...plant.disturbance import HarmonicWheel, imbalance_wheel, ithaco_e_wheel
+from ...plant.disturbance import HarmonicWheel, harmonic_wheel, imbalance_wheel, ithaco_e_wheel
 from ...runtime.process import Watchdog, blas_threads
 from ...rwa import (
     BASE_FORCE,
@@ -47,7 +47,13 @@ def _get(cfg, key):
 
 
 def wheel_from_config(cfg) -> HarmonicWheel:
-    """The wheel disturbance model of a configuration (``rwa.wheel``)."""
+    """The wheel disturbance model of a configuration (``rwa.wheel``; ``harmonics``: ``rwa.harmonics.*``)."""
+    if _get(cfg, "rwa.wheel") == "harmonics":
+        h = {k: np.ravel(np.asarray(_get(cfg, f"rwa.harmonics.{k}"), dtype=float))
+             for k in ("ratio", "radial_force_n", "axial_force_n", "radial_torque_nm")}
+        return harmonic_wheel(h["ratio"], h["radial_force_n"], h["axial_force_n"], h["radial_torque_nm"],
+                              float(_get(cfg, "rwa.harmonics.reference_rpm")),
+                              name=f"harmonics at {float(_get(cfg, 'rwa.harmonics.reference_rpm')):g} rpm (rwa.harmonics)")
     if _get(cfg, "rwa.wheel") == "imbalance":
         return imbalance_wheel(float(_get(cfg, "rwa.Us_gcm")), float(_get(cfg, "rwa.Ud_gcm2")))
     return ithaco_e_wheel()

@@ -108,11 +108,12 @@ def _montecarlo(s):
 
 
 def _rwa(s):
-    att = s.get("attenuation_db") or {}
-    w = (s.get("worst_case_speed") or {}).get("base_force_rss_n") or {}
+    ws = s.get("worst_case_speed") or {}
+    w, sw = ws.get("base_force_rss_n") or {}, ws.get("sensor_rss_v") or {}
     vw = (s.get("closed_actuator_worst") or {}).get("peak_bound") or {}
     o, c = _num((w.get("open") or {}).get("value")), _num((w.get("closed") or {}).get("value"))
     red = 20 * math.log10(o / c) if o and c else None
+    so, sc = _num((sw.get("open") or {}).get("value")), _num((sw.get("closed") or {}).get("value"))
     rho = _num(s.get("closed_loop_spectral_radius"))
     return dict(metric="base force RSS at the worst speed, open against closed", attenuation_db=red,
                 reference="own open loop", plant=str(s.get("plant")), voltage_v=_num(vw.get("value")),
@@ -120,7 +121,7 @@ def _rwa(s):
                 voltage_limit_v=None,
                 stable_evaluation_plant=None, constraints_met=None,
                 **{f"stable_{s.get('plant')}_plant": bool(rho is not None and rho < 1.0)},
-                sensor_attenuation_db=att.get("sensor_rss") if isinstance(att, dict) else None)
+                sensor_rss_attenuation_db_worst_speed=20 * math.log10(so / sc) if so and sc else None)
 
 
 _KINDS = {"paper": _paper, "optimize": _optimize, "robust": _robust, "controllers": _controllers,
