@@ -30,6 +30,7 @@ from .control.controllers import dvf_compensator
 from .control.loop import LoopResult, closed_loop_periodic, loop_response, sample_fast
 from .control.sampling import FastSystem, balanced_monodromy, squarings_for
 from .design import static_field
+from .errors import ConfigError
 from .kernels.numerics import decay_rates
 from .plant.evalplant import (
     CHARGE_GAIN,
@@ -37,12 +38,12 @@ from .plant.evalplant import (
     charge_ratio,
     evaluation_plant_from_model,
 )
-from .plant.statespace import ReducedModel, projected_plant
+from .plant.statespace import ReducedModel, projected_plant, wheel_plant
 from .structure.constraints import constraint_map
 from .structure.frame import mesh
 from .structure.modal import cluster_safe_count
 
-__all__ = ["RealisticLoop", "RealisticResponse", "RealisticPlant", "realistic_loop", "realistic_plant",
+__all__ = ["INPUTS", "RealisticLoop", "RealisticResponse", "RealisticPlant", "realistic_loop", "realistic_plant",
            "realistic_response", "realistic_margins", "wide_margin_decays", "loop_decay", "n_dof"]
 
 
@@ -110,19 +111,36 @@ class RealisticPlant(NamedTuple):
     fs: FastSystem
 
 
-def realistic_plant(design, loop: RealisticLoop, noise: str = "continuous") -> RealisticPlant:
+#: Disturbance inputs of :func:`realistic_plant`: the band-limited random forces at node 1, or the
+#: six force and torque inputs at node 1 that a reaction wheel drives (harmonics, no shaping filter).
+INPUTS = ("forces", "wheel")
+
+
+def realistic_plant(design, loop: RealisticLoop, noise: str = "continuous", inputs: str = "forces") -> RealisticPlant:
     """``design``'s realistic plant: every mode, the evaluation plant of ``loop``, sampled at ``tau / N``.
 
     The one chain from a design to the :class:`~jaxplat.control.sampling.FastSystem` that
-    :func:`realistic_response`, :func:`realistic_margins` and the synthesis in the robust
-    problem (:func:`jaxplat.optim.robust.h2_compensator`) evaluate or design on.
+    :func:`realistic_response`, :func:`realistic_margins`, the synthesis in the robust
+    problem (:func:`jaxplat.optim.robust.h2_compensator`) and the wheel sweep
+    (:func:`jaxplat.rwa.loop_sweep`) evaluate or design on.
     ``noise``: as :func:`jaxplat.control.loop.sample_fast` (``"none"``: the dynamics only).
+    ``inputs``: one of :data:`INPUTS`; ``"wheel"``: ``E`` (n, 6) of
+    :func:`jaxplat.plant.statespace.wheel_plant`, sampled without the shaping filter and
+    without noise (the sweep's harmonics drive it).
     """
+    if inputs not in INPUTS:
+        raise ConfigError(f"inputs must be one of {INPUTS}, got {inputs!r}")
     full = projected_plant(design, loop.n_all, form="projected")
+    if inputs == "wheel":
+        full = dataclasses.replace(full, plant=wheel_plant(full, design.n_sub))
     ratio = charge_ratio(design, loop.charge_gain) if loop.sensor == "charge" else None
     ev = evaluation_plant_from_model(full, loop.n_modes, loop.aa_order, loop.aa_cut_hz, sensor=loop.sensor,
                                      ratio=ratio)
-    fs = sample_fast(ev, loop.tau, loop.N, loop.W, f_band=loop.f_band, k=loop.squarings, noise=noise)
+    if inputs == "wheel":
+        fs = sample_fast(ev, loop.tau, loop.N, jnp.zeros((6, 6), dtype=ev.plant.A.dtype), shaped=False,
+                         k=loop.squarings, noise="none")
+    else:
+        fs = sample_fast(ev, loop.tau, loop.N, loop.W, f_band=loop.f_band, k=loop.squarings, noise=noise)
     return RealisticPlant(full=full, ev=ev, fs=fs)
 
 

@@ -12,7 +12,7 @@ with ``a_i = C_i Omega^2``, ``w_i = 2 pi h_i Omega / 60`` and the direction
 Torques.  The plant's ``E`` (:func:`jaxplat.plant.statespace.reduced_plant`) holds unit
 *forces* at node 1 only; the torques enter through node 1's rotational rows of the
 mode shapes: ``E6 = [0; phi[node1, :]^T]`` for ``[Fx, Fy, Fz, Mx, My, Mz]``
-(:func:`disturbance_matrix`; node 1 is the master of the rigid links, reduced DOF
+(:func:`jaxplat.plant.statespace.disturbance_matrix`; node 1 is the master of the rigid links, reduced DOF
 0..5).
 
 Steady state of the sampled-data POF loop (:func:`harmonic_response`).  The
@@ -53,23 +53,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .control.loop import loop_harmonic
 from .control.response import simulate_pof
 from .control.sampling import zoh
 from .errors import ConfigError
 from .plant.disturbance import HarmonicWheel
 from .plant.statespace import Plant
-from .structure.constraints import constraint_map
-from .structure.frame import mesh
 
 __all__ = [
-    "node1_dofs",
-    "disturbance_matrix",
-    "wheel_plant",
     "output_matrix",
     "OUTPUT_LABELS",
     "harmonic_table",
     "harmonic_response",
     "sweep",
+    "loop_sweep",
     "simulate_wheel",
     "wheel_force_history",
     "rss",
@@ -96,29 +93,6 @@ TYPES = tuple(_DIRS)
 
 
 # --------------------------------------------------------------------------- model pieces
-
-
-def node1_dofs(n_sub: int = 1) -> np.ndarray:
-    """Reduced-DOF indices of node 1's [ux, uy, uz, rx, ry, rz] (0..5 for the platform)."""
-    cmap = constraint_map(mesh(int(n_sub)))
-    return cmap.master_dofs
-
-
-def disturbance_matrix(red, n_sub: int = 1):
-    """(2r, 6) input matrix of ``[Fx, Fy, Fz, Mx, My, Mz]`` at node 1: ``[0; phi[node1]^T]``.
-
-    Its first three columns equal the reduced plant's ``E`` (unit forces).
-    """
-    idx = node1_dofs(n_sub)
-    phi = red.phi
-    e = phi[idx, :].T
-    return jnp.concatenate([jnp.zeros_like(e), e], axis=0)
-
-
-def wheel_plant(red, n_sub: int = 1) -> Plant:
-    """The reduced plant with ``E`` replaced by the six node-1 force/torque inputs."""
-    p = red.plant
-    return Plant(A=p.A, B=p.B, C=p.C, E=disturbance_matrix(red, n_sub))
 
 
 def output_matrix(red):
@@ -251,7 +225,7 @@ def sweep(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, Cz, chunk: int = 4096
     """Wheel-speed sweep: per speed and harmonic, zeroth-harmonic amplitudes and mean squares.
 
     Args:
-        plant: plant whose ``E`` is (n, 6) (:func:`wheel_plant`).
+        plant: plant whose ``E`` is (n, 6) (:func:`jaxplat.plant.statespace.wheel_plant`).
         K: (N, m, p) gains (zeros: open loop).  tau: s.
         wheel: harmonic model.  rpm: (S,) speeds.  Cz: (r, n) outputs.
         chunk: frequencies per evaluation (memory bound).
@@ -265,36 +239,57 @@ def sweep(plant: Plant, K, tau, wheel: HarmonicWheel, rpm, Cz, chunk: int = 4096
         ``voltage_peak_bound`` (S, m), ``sum_H max_l |u_l|``, the peak when every
         harmonic's phase lines up (an upper bound on any phase draw).
     """
+    dt = plant.A.dtype
+
+    def one(fp, wp):
+        return _sweep_chunk(plant.A, plant.B, plant.C, plant.E, jnp.asarray(K), jnp.asarray(tau, dt),
+                            jnp.asarray(fp, dt), jnp.asarray(wp), jnp.asarray(Cz))
+
+    return _sweep(one, wheel, rpm, np.asarray(Cz).shape[0], np.asarray(K).shape[1], chunk)
+
+
+def loop_sweep(ev, fs, comp, wheel: HarmonicWheel, rpm, chunk: int = 2048) -> dict:
+    """:func:`sweep` of the realistic periodic loop (:func:`jaxplat.control.loop.loop_harmonic`).
+
+    Args:
+        ev: an evaluation plant whose ``E`` holds the six node-1 inputs (its model built from
+            :func:`jaxplat.plant.statespace.wheel_plant`); fs: ``ev`` sampled without the shaping
+            filter; comp: the compensator as it runs (delay inside).
+        wheel, rpm, chunk: as :func:`sweep`.
+
+    Returns:
+        :func:`sweep`'s dict, the outputs ``ev``'s ``z`` rows (sensors, RWA translation, base
+        force) and the voltages ``u_l`` of the compensator at the fast instants.
+    """
+
+    @jax.jit
+    def one(fp, wp):
+        z, u = loop_harmonic(ev, fs, comp, fp, wp)
+        return jnp.abs(zeroth_harmonic(z, fp, fs.delta * z.shape[1])), mean_square(z), mean_square(u), \
+            jnp.max(jnp.abs(u), axis=1)
+
+    return _sweep(one, wheel, rpm, int(ev.Cz.shape[0]), int(fs.Gamma.shape[1]), chunk)
+
+
+def _sweep(one, wheel, rpm, r: int, m_in: int, chunk: int) -> dict:
+    """The speeds x harmonics of ``wheel`` through ``one(freqs, w_hat) -> (h0, ms, ms_u, peak_u)``, in
+    padded chunks (one compilation for every chunk)."""
     h, c, d, kind = harmonic_table(wheel)
     rpm = np.asarray(rpm, dtype=np.float64)
     S, H = rpm.size, h.size
     f = (rpm[:, None] * h[None, :] / 60.0).ravel()
     a = (c[None, :] * rpm[:, None] ** 2).ravel()
     w = a[:, None] * np.tile(d, (S, 1))
-    r = np.asarray(Cz).shape[0]
-    h0 = np.empty((S * H, r))
-    ms = np.empty((S * H, r))
-    m_in = np.asarray(K).shape[1]
-    vms = np.empty((S * H, m_in))
-    vpk = np.empty((S * H, m_in))
+    outs = [np.empty((S * H, k)) for k in (r, r, m_in, m_in)]
     for s0 in range(0, S * H, chunk):
         sl = slice(s0, min(s0 + chunk, S * H))
         fi = f[sl]
-        # pad to a fixed chunk so one compilation serves every chunk
         m = fi.size
         fp = np.concatenate([fi, np.zeros(chunk - m)]) if m < chunk and S * H > chunk else fi
         wp = np.concatenate([w[sl], np.zeros((fp.size - m, 6))]) if fp.size > m else w[sl]
-        a0, b0, c0, d0 = _sweep_chunk(plant.A, plant.B, plant.C, plant.E, jnp.asarray(K),
-                                      jnp.asarray(tau, plant.A.dtype), jnp.asarray(fp, plant.A.dtype),
-                                      jnp.asarray(wp), jnp.asarray(Cz))
-        h0[sl] = np.asarray(a0)[:m]
-        ms[sl] = np.asarray(b0)[:m]
-        vms[sl] = np.asarray(c0)[:m]
-        vpk[sl] = np.asarray(d0)[:m]
-    h0 = h0.reshape(S, H, r)
-    ms = ms.reshape(S, H, r)
-    vms = vms.reshape(S, H, m_in)
-    vpk = vpk.reshape(S, H, m_in)
+        for o, x in zip(outs, one(fp, wp), strict=True):
+            o[sl] = np.asarray(x)[:m]
+    h0, ms, vms, vpk = (o.reshape(S, H, -1) for o in outs)
     return dict(rpm=rpm, freqs_hz=f.reshape(S, H), amplitude=a.reshape(S, H), h0_abs=h0, ms=ms,
                 rms=np.sqrt(ms.sum(axis=1)), h=h, kind=kind, voltage_rms=np.sqrt(vms.sum(axis=1)),
                 voltage_peak_bound=vpk.sum(axis=1))

@@ -393,7 +393,7 @@ def test_a_controller_npz_that_is_not_a_file(capsys, tmp_path, kind):
 
 
 def test_a_valid_crafted_controller_passes_the_reader(tmp_path):
-    from jaxplat.app.studies.montecarlo import load_run_controller
+    from jaxplat.app.studies.common import load_run_controller
 
     src = _controllers_run(tmp_path, delay_steps_inside=np.int64(0))
     r = load_run_controller(src)

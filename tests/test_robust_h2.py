@@ -146,7 +146,7 @@ def test_h2_study_reports_margins_and_the_lqr_bound_and_never_a_violated_constra
         assert float(v[k]) == pytest.approx(s["controller_final"][k], rel=1e-12)
     assert prob2.samples == 1
     # montecarlo --from reads the run: its optimised design and the controller as it runs
-    from jaxplat.app.studies.montecarlo import load_run_controller
+    from jaxplat.app.studies.common import load_run_controller
 
     src = load_run_controller(out)
     assert src["delay_inside"] == prob2.loop.delay_steps

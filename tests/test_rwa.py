@@ -1,5 +1,6 @@
 """Reaction-wheel harmonic response and wheel-speed sweep (jaxplat.rwa)."""
 
+import dataclasses
 import json
 
 import jax.numpy as jnp
@@ -12,6 +13,7 @@ from jaxplat.control.pof import closed_loop
 from jaxplat.control.response import frf, pof_frf
 from jaxplat.kernels.linalg import spectral_radius
 from jaxplat.plant.disturbance import HarmonicWheel, ithaco_e_wheel, wheel_disturbance
+from jaxplat.plant.statespace import node1_dofs, wheel_plant
 from jaxplat.runtime.process import set_blas_threads
 
 set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/performance.md)
@@ -21,13 +23,13 @@ set_blas_threads(1)  # OpenBLAS threads stall on a busy 2-core machine (docs/per
 def setup(paper_dvf):
     red, tau, N, s, K = (paper_dvf[k] for k in ("red", "tau", "N", "sys", "K"))
     assert float(spectral_radius(closed_loop(s, K, red.plant.C))) < 1.0
-    return dict(red=red, plant=rwa.wheel_plant(red), Cz=rwa.output_matrix(red), tau=tau, N=N, K=K)
+    return dict(red=red, plant=wheel_plant(red), Cz=rwa.output_matrix(red), tau=tau, N=N, K=K)
 
 
 def test_disturbance_matrix_forces_and_torques(setup):
     red, pl = setup["red"], setup["plant"]
     np.testing.assert_array_equal(np.asarray(pl.E[:, :3]), np.asarray(red.plant.E))
-    idx = rwa.node1_dofs(1)
+    idx = node1_dofs(1)
     assert idx.tolist() == [0, 1, 2, 3, 4, 5]
     np.testing.assert_array_equal(np.asarray(pl.E[6:, 3:]), np.asarray(red.phi[3:6, :].T))
     assert rwa.output_matrix(red).shape == (17, 12) and len(rwa.OUTPUT_LABELS) == 17
@@ -191,3 +193,74 @@ reference_rpm = 2000.0
     for k in ("open_base_force_rss_n", "closed_base_force_rss_n", "open_sensor_rss_v", "closed_rwa_translation_rss_m"):
         np.testing.assert_allclose(h[k], i[k], rtol=1e-10)
     assert h["verdict"]["line"].startswith("rwa:")
+
+
+def _ctl_run_with(tmp_path, comp):
+    """A directory shaped like a finished ``jaxplat run controllers`` holding ``comp`` as it runs."""
+    from jaxplat.app import config as cfgmod
+    from jaxplat.control.controllers import controller_arrays
+
+    d = tmp_path / "ctl"
+    d.mkdir(parents=True)
+    (d / "config.json").write_text(json.dumps(cfgmod.resolved_config(cfgmod.load_config("controllers"))))
+    np.savez(d / "controller.npz", **controller_arrays(comp), delay_steps_inside=np.int64(1))
+    return d
+
+
+def test_run_rwa_from_a_run_sweeps_its_loop_on_the_every_mode_plant(tmp_path):
+    """``jaxplat run rwa --from RUN``: the run's compensator (a delayed DVF here) on its every-mode evaluation
+    plant under the wheel, equal to the library's loop sweep of the same loop; the open loop is the plant's."""
+    import jax
+
+    from jaxplat.app.cli import main
+    from jaxplat.control.compensator import delay_compensator
+    from jaxplat.control.controllers import dvf_compensator
+    from jaxplat.design import paper_design
+    from jaxplat.plant.disturbance import harmonic_wheel
+    from jaxplat.plant.evalplant import realistic_design
+    from jaxplat.realistic import realistic_loop, realistic_plant
+
+    jax.config.update("jax_enable_x64", True)
+    tau, N = 1.27e-4, 4
+    args = ["-q", "--set", "rwa.wheel=harmonics", "--set", "rwa.harmonics.ratio=[1.0, 2.5]",
+            "--set", "rwa.harmonics.radial_force_n=[0.5, 0.1]", "--set", "rwa.harmonics.radial_torque_nm=0.02",
+            "--set", "rwa.rpm_min=1000.0", "--set", "rwa.rpm_max=4000.0", "--set", "rwa.n_rpm=7",
+            "--set", "output.plots=false"]
+    # a gain the every-mode loop does not hold (the delay and the bimorph layout): said, no closed-loop sweep
+    bad = _ctl_run_with(tmp_path / "bad", delay_compensator(dvf_compensator(0.5, tau, N), 1))
+    assert main(["run", "rwa", "--from", str(bad), "--out", str(tmp_path / "bad_rwa"), *args]) == 0
+    s = json.loads((tmp_path / "bad_rwa" / "summary.json").read_text())
+    assert s["closed_loop_spectral_radius"] > 1 and "closed_base_force_rss_n" not in s
+    assert "UNSTABLE" in s["verdict"]["line"] and s["verdict"]["ok"] is False
+    running = delay_compensator(dvf_compensator(0.08, tau, N), 1)
+    src = _ctl_run_with(tmp_path, running)
+    out = tmp_path / "rwa"
+    assert main(["run", "rwa", "--from", str(src), "--out", str(out), *args]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["plant"] == "evaluation" and s["from_run"] == str(src) and s["controller"]["delay_steps_inside"] == 1
+    assert s["verdict"]["stable_evaluation_plant"] is True and s["closed_loop_spectral_radius"] < 1
+    # the library on the same loop: the controllers run's evaluation (every mode, 0.5 %, AA 2 kHz, delay 1 inside)
+    d = realistic_design(dataclasses.replace(paper_design(), piezo=dataclasses.replace(
+        paper_design().piezo, layout="bimorph_differential")), 0.005)
+    loop = realistic_loop(d, tau=tau, N=N, W=np.eye(3), f_max_hz=np.inf, delay_steps=0)
+    rp = realistic_plant(d, loop, inputs="wheel")
+    wheel = harmonic_wheel([1.0, 2.5], [0.5, 0.1], 0.0, 0.02, 3000.0)
+    rpm = np.linspace(1000.0, 4000.0, 7)
+    ref_c = rwa.loop_sweep(rp.ev, rp.fs, running, wheel, rpm)
+    ref_o = rwa.loop_sweep(rp.ev, rp.fs, dvf_compensator(0.0, tau, N), wheel, rpm)
+    np.testing.assert_allclose(s["closed_base_force_rss_n"], rwa.rss(ref_c["rms"], slice(11, 14)), rtol=1e-9)
+    np.testing.assert_allclose(s["open_base_force_rss_n"], rwa.rss(ref_o["rms"], slice(11, 14)), rtol=1e-9)
+    np.testing.assert_allclose(s["closed_actuator_rms_v"], ref_c["voltage_rms"], rtol=1e-9)
+    assert s["output_labels"][11:14] == ["base_fx", "base_fy", "base_fz"]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["run", "paper", "--from", "X"], "--from: only for montecarlo and rwa experiments (this one is 'paper')"),
+    (["run", "rwa", "--from", "/nonexistent/run"], "rwa.from_run = '/nonexistent/run': no config.json there"),
+])
+def test_rwa_from_refusals_are_one_line(tmp_path, capsys, argv, needle):
+    from jaxplat.app.cli import main
+
+    rc = main(argv + ["--out", str(tmp_path / "o"), "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and needle in err[0], err

@@ -240,7 +240,7 @@ def test_montecarlo_from_refuses_bad_directories(tmp_path):
     import json
 
     from jaxplat.app import config as cfgmod
-    from jaxplat.app.studies.montecarlo import load_run_controller
+    from jaxplat.app.studies.common import load_run_controller
 
     with pytest.raises(cfgmod.ConfigError, match="config.json"):
         load_run_controller(tmp_path)

@@ -343,8 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--samples", type=int, metavar="N", default=None,
                    help="Monte Carlo samples (shorthand for --set montecarlo.samples=N)")
     r.add_argument("--from", dest="from_run", metavar="RUN", default=None,
-                   help="montecarlo: check a finished run's design and controller.npz over scatter "
-                        "(shorthand for --set montecarlo.from_run=RUN)")
+                   help="montecarlo: check a finished run's design and controller.npz over scatter; rwa: "
+                        "over the wheel-speed sweep (shorthand for --set montecarlo.from_run=RUN or "
+                        "rwa.from_run=RUN)")
     dist = r.add_argument_group("multi-process run (montecarlo; docs/montecarlo.md)")
     dist.add_argument("--coordinator", metavar="HOST:PORT", default=None,
                       help="join a jax.distributed run whose process 0 listens on HOST:PORT")

@@ -60,13 +60,16 @@ def cmd_run(args) -> int:
         if getattr(args, "from_run", None) is not None:  # a JSON string is a TOML basic string
             if not str(args.from_run).strip():
                 raise ConfigError("--from '': empty run directory name (leave --from out for the paper's POF)")
-            overrides.append("montecarlo.from_run=" + json.dumps(str(args.from_run)))
+            from_kind = get(cfg, "experiment.kind")
+            if from_kind not in FROM_KINDS:
+                raise ConfigError(f"--from: only for {' and '.join(FROM_KINDS)} experiments (this one is {from_kind!r})")
+            overrides.append(f"{from_kind}.from_run=" + json.dumps(str(args.from_run)))
         cfg = apply_overrides(cfg, overrides)
         kind = get(cfg, "experiment.kind")
         if given and kind != "montecarlo":
             raise ConfigError(f"{', '.join(given)}: only for montecarlo experiments (this one is {kind!r})")
-        if kind == "montecarlo" and get(cfg, "montecarlo.from_run"):
-            _check_out_apart(args.out, str(get(cfg, "montecarlo.from_run")))
+        if kind in FROM_KINDS and get(cfg, f"{kind}.from_run"):
+            _check_out_apart(args.out, str(get(cfg, f"{kind}.from_run")))
         runner = study_runner(kind)
         record = {"command": f"jaxplat run {kind}", **resolved_config(cfg)} if group is not None else None
     except Exception as e:
@@ -129,6 +132,10 @@ def cmd_run(args) -> int:
     if isinstance(v, dict) and v.get("line"):  # the last line: what the run says, in one sentence
         (log.info if v.get("ok") else log.warning)("verdict: %s", v["line"])
     return 0
+
+
+#: The experiments that read a finished run (``--from RUN``, the key ``<kind>.from_run``).
+FROM_KINDS = ("montecarlo", "rwa")
 
 
 def _check_out_apart(out, source) -> None:

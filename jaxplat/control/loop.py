@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import ConfigError, SamplingError
+from ..errors import ConfigError, DesignError, SamplingError
 from ..kernels.linalg import dlyap
 from ..plant.disturbance import band_limit_filter, shaped_output, shaped_plant
 from ..plant.evalplant import EvalPlant, evaluation_plant, realistic_design
@@ -60,6 +60,7 @@ __all__ = [
     "realistic_evaluation_plant",
     "REALISTIC",
     "loop_frf",
+    "loop_harmonic",
 ]
 
 
@@ -277,6 +278,147 @@ def loop_frf(fs: FastSystem, comp: Compensator, freqs_hz):
         return gz @ jnp.linalg.solve(z * jnp.eye(nt, dtype=a.dtype) - a, bw) + fs.Dzw
 
     return jax.vmap(one)(zs)
+
+
+def _modal_resolvent(A, r: int):
+    """``y -> (i w I - A)^-1 y`` for an evaluation plant's ``A`` (its structure, below), per frequency.
+
+    ``A = [[A_m, 0], [X, A_a]]`` with the modal block ``A_m = [[0, I], [-Omega^2, -D]]``
+    (``Omega^2``, ``D`` diagonal, ``r`` modes; :func:`jaxplat.plant.statespace.modal_plant`) and
+    the AA filter ``A_a`` driven by the modes (``X``).  Per mode the 2 x 2 block inverts in
+    closed form, ``[[i w, -1], [w_i^2, i w + d_i]]^-1 = [[i w + d_i, 1], [-w_i^2, i w]] / det``
+    with ``det = w_i^2 - w^2 + i w d_i``; then ``(i w I - A_a) c = y_a + X [a; b]`` (a small
+    dense solve).  O(n q) per frequency instead of a dense O(n^3) solve, and exact for the
+    stiff modes (no ``A`` entry of size ``omega^2`` enters a factorisation).
+    """
+    om2, d = -jnp.diagonal(A[r:2 * r, :r]), -jnp.diagonal(A[r:2 * r, r:2 * r])
+    x, aa = A[2 * r:, :2 * r], A[2 * r:, 2 * r:]
+    na = aa.shape[0]
+
+    def apply(om, y):
+        det = om2 - om**2 + 1j * om * d
+        a_, b_ = ((1j * om + d) * y[:r] + y[r:2 * r]) / det, (-om2 * y[:r] + 1j * om * y[r:2 * r]) / det
+        top = jnp.concatenate([a_, b_])
+        if na == 0:
+            return top
+        c = jnp.linalg.solve(1j * om * jnp.eye(na, dtype=top.dtype) - aa, y[2 * r:] + x @ top)
+        return jnp.concatenate([top, c])
+
+    return apply
+
+
+def _osborne(m, sweeps: int = 24):
+    """Diagonal ``d`` (powers of 2) balancing the rows and columns of ``d^-1 m d`` (Osborne's
+    iteration, every index at once; the diagonal left out).  Exact as a similarity."""
+    a = jnp.abs(m) * (1.0 - jnp.eye(m.shape[0], dtype=m.dtype))
+
+    def sweep(_, d):
+        b = a * d[None, :] / d[:, None]
+        r, c = jnp.sqrt(jnp.sum(b**2, axis=1)), jnp.sqrt(jnp.sum(b**2, axis=0))
+        ok = (r > 0) & (c > 0)
+        f = jnp.where(ok, jnp.sqrt(jnp.where(ok, r, 1.0) / jnp.where(ok, c, 1.0)), 1.0)
+        return d * 2.0 ** jnp.round(jnp.log2(f))
+
+    return jax.lax.fori_loop(0, sweeps, sweep, jnp.ones(m.shape[0], dtype=m.dtype))
+
+
+def loop_harmonic(ev: EvalPlant, fs: FastSystem, comp: Compensator, freqs_hz, w_hat):
+    """Steady state of the periodic loop under sinusoidal disturbances, exact at the fast instants.
+
+    The disturbance ``w(t) = Re(w_hat e^{i w t})`` drives the evaluation plant's ``E``
+    continuously (not held).  Over fast step ``j`` it adds ``G(w) w_hat e^{i w j Delta}`` with
+    ``G(w) = int_0^Delta e^{A (Delta - s)} e^{i w s} ds E = (i w I - A)^-1 (e^{i w Delta} I - Phi) E``
+    (``A`` commutes with ``e^{A s}``).  With ``b = [G w_hat; 0]`` on ``xi = [x; xc]`` the loop is
+    ``xi_{j+1} = A_l xi_j + b e^{i w j Delta}`` (:func:`closed_loop_periodic`), whose steady state
+    is ``xi_{k N + l} = e^{i w k tau} x_l``: over one period ``(e^{i w tau} I - M) x_0 = s_N``
+    (``s_0 = 0``, ``s_{l+1} = A_l s_l + b e^{i w l Delta}``, ``M`` the monodromy), solved by the
+    complex Schur form of ``M`` in the sampling's balanced coordinates, themselves balanced by a
+    diagonal similarity (one factorisation for every frequency, two steps of iterative refinement
+    per frequency), then ``x_{l+1} = A_l x_l + b e^{i w l Delta}``.  The outputs are
+    ``z_l = Gz_l x_l + Dzw w_hat e^{i w l Delta}`` and ``u_l = Gu_l x_l`` (:func:`output_rows`).
+    Valid for a Schur-stable loop (``M`` has no eigenvalue on the unit circle).
+
+    Args:
+        ev: the :class:`~jaxplat.plant.evalplant.EvalPlant` (``E`` (n, q) the disturbance inputs).
+        fs: ``ev`` sampled at ``Delta`` without the shaping filter
+            (``sample_fast(ev, tau, N, W, shaped=False, noise="none")``).
+        comp: the compensator as it runs (any delay inside, :func:`delay_compensator`).
+        freqs_hz: (F,) frequencies, Hz.  w_hat: (F, q) complex amplitudes of the inputs.
+
+    Returns:
+        ``(z, u)``: (F, N, r) and (F, N, m) complex; at ``t = k tau + l Delta`` the output is
+        ``Re(z[:, l] e^{i w k tau})`` (the convention of :func:`jaxplat.rwa.harmonic_response`,
+        so :func:`jaxplat.rwa.mean_square` and :func:`jaxplat.rwa.zeroth_harmonic` apply).
+    """
+    n, r = ev.plant.E.shape[0], int(ev.n_modes)
+    if fs.Phi.shape[0] != n:
+        raise ConfigError(f"loop_harmonic: fs has {fs.Phi.shape[0]} states, the evaluation plant {n}: sample it "
+                          "without the shaping filter (shaped=False)")
+    if not isinstance(ev.plant.A, jax.core.Tracer):
+        a = np.asarray(ev.plant.A)
+        want = np.block([[np.zeros((r, r)), np.eye(r)], [np.diag(np.diagonal(a[r:2 * r, :r])),
+                                                           np.diag(np.diagonal(a[r:2 * r, r:2 * r]))]])
+        if not np.array_equal(a[:2 * r, :2 * r], want) or np.any(a[:2 * r, 2 * r:] != 0):
+            raise DesignError("loop_harmonic needs an evaluation plant (modal block [[0, I], [-Omega^2, -D]] and the "
+                              "AA filter below it; jaxplat.plant.evalplant)")
+    return _loop_harmonic(ev, fs, comp, jnp.asarray(freqs_hz, dtype=ev.plant.A.dtype), jnp.asarray(w_hat))
+
+
+@jax.jit
+def _loop_harmonic(ev, fs, comp, freqs_hz, w_hat):
+    pl = ev.plant
+    n = pl.E.shape[0]
+    res = _modal_resolvent(pl.A, int(ev.n_modes))
+    a_l, mono = closed_loop_periodic(fs, comp)
+    N, nt = a_l.shape[0], a_l.shape[1]
+    cdt = jnp.result_type(a_l.dtype, jnp.complex64)
+    sc = jnp.ones(n, dtype=a_l.dtype) if fs.scale is None else fs.scale
+    # coordinates: the sampling's balanced ones (S), then a diagonal balancing D of the monodromy
+    # (Osborne).  With every mode and the AA filter the entries of S^-1 M S still reach ~1e12 and
+    # the Schur form's backward error eps ||M|| swamps the solution; D brings ||M|| to O(10).
+    # stop_gradient: any D is an exact similarity, a conditioning choice, not a function to differentiate
+    s0 = jnp.concatenate([sc, jnp.ones(nt - n, dtype=a_l.dtype)])
+    s = s0 * jax.lax.stop_gradient(_osborne(balanced_monodromy(fs, mono)))
+    a_b = (a_l * s[None, None, :] / s[None, :, None]).astype(cdt)  # (SD)^-1 A_l (SD)
+    m_b = (mono * s[None, :] / s[:, None]).astype(cdt)
+    t_m, q_m = jax.scipy.linalg.schur(m_b, output="complex")
+    _, gu, gz = output_rows(fs, comp)
+    gu_b, gz_b = (gu * s[None, None, :]).astype(cdt), (gz * s[None, None, :]).astype(cdt)
+    e, phi_e, dzw = pl.E.astype(cdt), (fs.Phi @ pl.E).astype(cdt), fs.Dzw.astype(cdt)
+    delta, tau = fs.delta, fs.delta * N
+    eye = jnp.eye(nt, dtype=cdt)
+
+    # one frequency at a time (lax.map, unbatched): a batched LAPACK call can deadlock on
+    # jaxlib 0.10's CPU pool (docs/montecarlo.md); inside, only matrix-vector products and
+    # one triangular solve per frequency
+    def one(args):
+        om, w = args
+        g = res(om, jnp.exp(1j * om * delta) * (e @ w) - phi_e @ w)
+        b = jnp.concatenate([g, jnp.zeros(nt - n, dtype=cdt)]) / s
+        rot = jnp.exp(1j * om * delta * jnp.arange(N))
+
+        def acc(x, al):
+            a, r_ = al
+            return a @ x + b * r_, x
+
+        s_n, _ = jax.lax.scan(acc, jnp.zeros(nt, dtype=cdt), (a_b, rot))
+        zt = jnp.exp(1j * om * tau)
+
+        def solve(r_):
+            return q_m @ jax.scipy.linalg.solve_triangular(zt * eye - t_m, q_m.conj().T @ r_, lower=False)
+
+        # two steps of iterative refinement: the Schur form is backward stable relative to
+        # ||M|| (~1e7 in these coordinates, the sensor rows scaled by omega), so a single solve
+        # leaves a residual ~1e-9; two corrections bring it to round-off (tests/test_loop_harmonic.py)
+        x0 = solve(s_n)
+        for _ in range(2):
+            x0 = x0 + solve(s_n - (zt * x0 - m_b @ x0))
+        _, xs = jax.lax.scan(acc, x0, (a_b, rot))  # xs[l] = x_l
+        z = jnp.einsum("lri,li->lr", gz_b, xs) + (dzw @ w)[None, :] * rot[:, None]
+        return z, jnp.einsum("lmi,li->lm", gu_b, xs)
+
+    om = 2.0 * jnp.pi * jnp.asarray(freqs_hz, dtype=a_l.dtype)
+    return jax.lax.map(one, (om, jnp.asarray(w_hat).astype(cdt)))
 
 
 #: The realistic evaluation of the acceptance tests (docs/realistic_loop.md): every mode,

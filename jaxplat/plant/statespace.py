@@ -19,7 +19,8 @@ from ..design import validate_design
 from ..errors import ConfigError, DesignError
 from ..kernels.linalg import generalized_eigh_lowest
 from ..kernels.subspace import subspace_eigh
-from ..structure.constraints import fe_model
+from ..structure.constraints import constraint_map, fe_model
+from ..structure.frame import mesh
 from ..structure.modal import cluster_safe_count, eigenvalues
 from ..structure.piezo import piezo_maps
 
@@ -312,5 +313,31 @@ def reduced_plant(design, n_modes: int = 6, f_max_hz: float | None = None, combi
     return projected_plant(design, int(n_modes), eigensolver, groups, moment_arm, form)
 
 
+# --------------------------------------------------------------------------- the wheel's inputs
+def node1_dofs(n_sub: int = 1) -> np.ndarray:
+    """Reduced-DOF indices of node 1's [ux, uy, uz, rx, ry, rz] (0..5 for the platform)."""
+    cmap = constraint_map(mesh(int(n_sub)))
+    return cmap.master_dofs
+
+
+def disturbance_matrix(red, n_sub: int = 1):
+    """(2r, 6) input matrix of ``[Fx, Fy, Fz, Mx, My, Mz]`` at node 1: ``[0; phi[node1]^T]``.
+
+    Its first three columns equal the reduced plant's ``E`` (unit forces).
+    """
+    idx = node1_dofs(n_sub)
+    phi = red.phi
+    e = phi[idx, :].T
+    return jnp.concatenate([jnp.zeros_like(e), e], axis=0)
+
+
+def wheel_plant(red, n_sub: int = 1) -> Plant:
+    """The reduced plant with ``E`` replaced by the six node-1 force/torque inputs."""
+    p = red.plant
+    return Plant(A=p.A, B=p.B, C=p.C, E=disturbance_matrix(red, n_sub))
+
+
+
+__all__ += ["node1_dofs", "disturbance_matrix", "wheel_plant"]
 __all__ += ["ReducedModel", "reduced_plant", "projected_plant", "rayleigh_zeta", "damping_zeta", "combine_pairs",
             "modal_plant", "EIGENSOLVERS", "FORMS"]

@@ -16,10 +16,11 @@ __all__ = ["plot_waterfall", "plot_campbell", "plot_sweep", "plot_montecarlo_his
 
 
 def plot_waterfall(sw_open: dict, sw_closed: dict | None, mode_freqs, *, group=SENSORS, f_max=None,
-                   title="Waterfall: sensor response to the wheel harmonics", unit="V"):
+                   title="Waterfall: sensor response to the wheel harmonics", unit="V",
+                   closed_label="closed loop (POF)"):
     """Response vs wheel speed and frequency: each harmonic at ``(h rpm/60, rpm)``, coloured
     by its amplitude (dB, root-sum-square over the ``group`` outputs), open | closed loop."""
-    sets = [("open loop", sw_open)] + ([("closed loop (POF)", sw_closed)] if sw_closed is not None else [])
+    sets = [("open loop", sw_open)] + ([(closed_label, sw_closed)] if sw_closed is not None else [])
     amps = [np.sqrt(np.sum(s["h0_abs"][..., group] ** 2, axis=-1)) for _, s in sets]
     db = [20 * np.log10(np.maximum(a, 1e-300)) for a in amps]
     pos = np.concatenate([x[np.isfinite(x) & (a > 0)] for x, a in zip(db, amps, strict=True)])
@@ -95,7 +96,7 @@ def plot_campbell(wheel: HarmonicWheel, rpm_max, mode_freqs, *, crossings=None, 
     return fig
 
 
-def plot_sweep(rpm, groups: dict):
+def plot_sweep(rpm, groups: dict, closed_label: str = "closed loop (POF)"):
     """RMS vs wheel speed, open vs closed: ``groups = {title: (open (S,), closed (S,), unit)}``."""
     with style():
         fig = figure((6.4, 2.2 * len(groups) + 0.4))
@@ -103,7 +104,7 @@ def plot_sweep(rpm, groups: dict):
         for ax, (name, (o, c, unit)) in zip(axs, groups.items(), strict=True):
             # zero RMS (the wheel at rest) has no place on a log axis: leave it out
             ax.semilogy(rpm, np.where(np.asarray(o) > 0, o, np.nan), label="open loop")
-            ax.semilogy(rpm, np.where(np.asarray(c) > 0, c, np.nan), ls="--", label="closed loop (POF)")
+            ax.semilogy(rpm, np.where(np.asarray(c) > 0, c, np.nan), ls="--", label=closed_label)
             ax.set_ylabel(f"RMS ({unit})")
             ax.set_title(name)
         axs[0].legend()

@@ -149,6 +149,9 @@ for _name, (_default, _doc) in SCATTER_DEFAULTS.items():
         "float", _default, lo=0.0, unit="m" if _name.endswith("_tol") else "", doc=_doc)
 
 RWA: dict[str, Field] = {
+    "rwa.from_run": Field("str", "", doc="a finished 'jaxplat run controllers' or 'robust' directory: sweep its design "
+                                        "and controller.npz on its every-mode evaluation plant (CLI: --from RUN; "
+                                        "empty: the paper's POF on the design model)"),
     "rwa.rpm_min": Field("float", 0.0, lo=0.0, hi=100_000.0, unit="rpm", doc="lowest wheel speed of the sweep"),
     "rwa.rpm_max": Field("float", 6000.0, lo=0.0, lo_open=True, hi=100_000.0, unit="rpm", doc="highest wheel speed"),
     "rwa.n_rpm": Field("int", 601, lo=2, hi=100_000, doc="speeds in the sweep"),

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from ... import io, plot
-from ...design import PIEZO_BEAMS
 from ...montecarlo import (
     PLANTS,
     MonteCarloStudy,
@@ -33,11 +32,18 @@ from ...runtime.distributed import same_on_every_process
 from ...runtime.process import Watchdog, blas_threads
 from ...runtime.xla import runtime_record
 from .. import config as cfgmod
-from .common import check_simulation_length, log, paper_controller, problem_from_config, write_json
+from .common import (
+    check_simulation_length,
+    load_run_controller,
+    log,
+    paper_controller,
+    problem_from_config,
+    write_json,
+)
 from .fields import MONTECARLO as FIELDS  # the study's own section (with its defaults)
 from .verdict import with_verdict
 
-__all__ = ["FIELDS", "run", "settings_from_config", "scatter_from_config", "load_run_controller"]
+__all__ = ["FIELDS", "run", "settings_from_config", "scatter_from_config"]
 
 
 
@@ -173,57 +179,6 @@ def _run(cfg, out, quiet, s, wd, t_start):
     summary = with_verdict("montecarlo", summary)
     write_json(out / "summary.json", summary, indent=1)
     return summary
-
-
-def load_run_controller(run_dir) -> dict:
-    """A finished ``jaxplat run controllers`` or ``jaxplat run robust`` directory: its configuration,
-    design and controller (a robust run: its optimised ``design.json``).
-
-    Returns:
-        dict ``cfg`` (the run's resolved configuration), ``design`` (with its layout and the
-        evaluation's modal damping), ``comp`` (``controller.npz`` as it runs: the delay
-        inside), ``delay_inside`` (fast steps), ``settings`` (the evaluation plant's
-        ``modal_zeta``, ``aa_order``, ``aa_cut_hz``, ``delay_steps``, ``sensor``, ``charge_gain``).
-
-    Raises:
-        ConfigError: not such a directory, another kind of run, or an unreadable controller.
-    """
-    import jax.numpy as jnp
-
-    from ...control.compensator import Compensator
-
-    rd = Path(run_dir)
-    where = f"montecarlo.from_run = {str(run_dir)!r}"
-    for name in ("config.json", "controller.npz"):
-        if not (rd / name).is_file():
-            raise cfgmod.ConfigError(f"{where}: no {name} there (expected a finished 'jaxplat run controllers' "
-                                     "directory)")
-    run_cfg = cfgmod.load_config(str(rd / "config.json"))
-    kind = cfgmod.get(run_cfg, "experiment.kind")
-    if kind not in ("controllers", "robust"):
-        raise cfgmod.ConfigError(f"{where}: a {kind!r} run; --from takes a 'controllers' or a 'robust' run")
-    if kind == "robust" and not (rd / "design.json").is_file():
-        raise cfgmod.ConfigError(f"{where}: no design.json there (a finished 'jaxplat run robust' writes one)")
-    rget = lambda k: cfgmod.get(run_cfg, k)  # noqa: E731
-    if kind == "robust":  # the optimised design (its layout inside), the robust problem's loop settings
-        d = io.load_design(rd / "design.json")
-    else:
-        d = cfgmod.design_from_config(run_cfg, str(rd / "config.json"))
-        d = dataclasses.replace(d, piezo=dataclasses.replace(d.piezo, layout=rget("controllers.layout")))
-    if tuple(d.piezo.beams) != PIEZO_BEAMS:
-        raise cfgmod.ConfigError(f"{where}: design.json: piezo.beams = {list(d.piezo.beams)}; a run's platform has "
-                                 f"the {len(PIEZO_BEAMS)} pairs on beams {list(PIEZO_BEAMS)}")
-    what = f"{where}: controller.npz"
-    arrs, inside = io.controller_from_arrays(io.read_npz(rd / "controller.npz", io.CONTROLLER_SPEC, what),
-                                             len(d.piezo.beams), what)
-    comp = Compensator(Ac=jnp.asarray(arrs["Ac"]), Bc=jnp.asarray(arrs["Bc"]), Cc=jnp.asarray(arrs["Cc"]),
-                       Dc=jnp.asarray(arrs["Dc"]), tau=jnp.asarray(arrs["tau"]))
-    sec = kind  # the two studies name the loop settings alike, each in its own section
-    settings = dict(modal_zeta=float(rget(f"{sec}.modal_zeta")), aa_order=int(rget(f"{sec}.aa_order")),
-                    aa_cut_hz=float(rget(f"{sec}.aa_cut_hz")), delay_steps=int(rget(f"{sec}.delay_steps")),
-                    sensor=rget(f"{sec}.sensor"), charge_gain=float(rget(f"{sec}.charge_gain")))
-    return dict(cfg=run_cfg, design=realistic_design(d, settings["modal_zeta"]), comp=comp, delay_inside=inside,
-                settings=settings)
 
 
 def _run_from(cfg, out, quiet, s, wd, t_start):

@@ -14,10 +14,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from ... import io, plot
+from ...control.compensator import delay_compensator
+from ...control.controllers import dvf_compensator
 from ...control.pof import closed_loop
 from ...control.sampling import sample
 from ...kernels.linalg import spectral_radius
 from ...plant.disturbance import HarmonicWheel, harmonic_wheel, imbalance_wheel, ithaco_e_wheel
+from ...plant.statespace import wheel_plant
+from ...realistic import loop_decay, realistic_loop, realistic_plant
 from ...runtime.process import Watchdog, blas_threads
 from ...rwa import (
     BASE_FORCE,
@@ -25,15 +29,22 @@ from ...rwa import (
     RWA_MOTION,
     SENSORS,
     harmonic_table,
+    loop_sweep,
     mode_crossings,
     output_matrix,
     rss,
     simulate_wheel,
     sweep,
-    wheel_plant,
 )
 from .. import config as cfgmod
-from .common import check_simulation_length, log, paper_controller, problem_from_config, write_json
+from .common import (
+    check_simulation_length,
+    load_run_controller,
+    log,
+    paper_controller,
+    problem_from_config,
+    write_json,
+)
 from .fields import RWA as FIELDS  # the study's own section (with its defaults)
 from .verdict import with_verdict
 
@@ -59,25 +70,37 @@ def wheel_from_config(cfg) -> HarmonicWheel:
     return ithaco_e_wheel()
 
 
-def _summary_block(sw, prefix):
+#: Output groups of the sweep: the 17 rows of :func:`jaxplat.rwa.output_matrix` (design model) and
+#: the 14 ``z`` rows of the evaluation plant (``--from RUN``: sensors, RWA translation, base force).
+GROUPS = dict(sensors=SENSORS, rwa_motion=RWA_MOTION, rwa_translation=slice(8, 11), rwa_rotation=slice(11, 14),
+              base_force=BASE_FORCE)
+EVAL_GROUPS = dict(sensors=slice(0, 8), rwa_translation=slice(8, 11), base_force=slice(11, 14))
+
+
+def _summary_block(sw, prefix, groups=None):
+    g = GROUPS if groups is None else groups
     rms = sw["rms"]
-    return {
-        f"{prefix}sensor_rms_v": rms[:, SENSORS].tolist(),
-        f"{prefix}sensor_rss_v": rss(rms, SENSORS).tolist(),
-        f"{prefix}rwa_motion_rms": rms[:, RWA_MOTION].tolist(),
-        f"{prefix}rwa_translation_rss_m": rss(rms, slice(8, 11)).tolist(),
-        f"{prefix}rwa_rotation_rss_rad": rss(rms, slice(11, 14)).tolist(),
-        f"{prefix}base_force_rms_n": rms[:, BASE_FORCE].tolist(),
-        f"{prefix}base_force_rss_n": rss(rms, BASE_FORCE).tolist(),
+    out = {
+        f"{prefix}sensor_rms_v": rms[:, g["sensors"]].tolist(),
+        f"{prefix}sensor_rss_v": rss(rms, g["sensors"]).tolist(),
     }
+    if "rwa_motion" in g:
+        out[f"{prefix}rwa_motion_rms"] = rms[:, g["rwa_motion"]].tolist()
+    out[f"{prefix}rwa_translation_rss_m"] = rss(rms, g["rwa_translation"]).tolist()
+    if "rwa_rotation" in g:
+        out[f"{prefix}rwa_rotation_rss_rad"] = rss(rms, g["rwa_rotation"]).tolist()
+    out[f"{prefix}base_force_rms_n"] = rms[:, g["base_force"]].tolist()
+    out[f"{prefix}base_force_rss_n"] = rss(rms, g["base_force"]).tolist()
+    return out
 
 
-def attenuation(rms_open, rms_closed, rpm) -> tuple[dict, dict]:
+def attenuation(rms_open, rms_closed, rpm, groups=None) -> tuple[dict, dict]:
     """Attenuation (dB) of each output group per speed, and the reason of every undefined one.
 
     Args:
         rms_open, rms_closed: (n_rpm, n_outputs) RMS over the sweep.
         rpm: (n_rpm,) speeds.
+        groups: the output groups (:data:`GROUPS`, the default, or :data:`EVAL_GROUPS`).
 
     Returns:
         ``({group: (n_rpm,) dB, NaN where undefined}, {"attenuation_db.GROUP[i]": reason})``:
@@ -85,8 +108,10 @@ def attenuation(rms_open, rms_closed, rpm) -> tuple[dict, dict]:
         0 rpm the wheel exerts no force, so both are 0); ``summary.json`` writes those
         entries as ``null`` and lists them under ``undefined``.
     """
+    g = GROUPS if groups is None else groups
     att, undefined = {}, {}
-    for name, sl in (("sensor_rss", SENSORS), ("rwa_translation_rss", slice(8, 11)), ("base_force_rss", BASE_FORCE)):
+    for name, sl in (("sensor_rss", g["sensors"]), ("rwa_translation_rss", g["rwa_translation"]),
+                     ("base_force_rss", g["base_force"])):
         o, c = rss(rms_open, sl), rss(rms_closed, sl)
         ok = (o > 0) & (c > 0) & np.isfinite(o) & np.isfinite(c)
         db = np.full(o.shape, np.nan)
@@ -109,16 +134,19 @@ def attenuation(rms_open, rms_closed, rpm) -> tuple[dict, dict]:
 def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     """``jaxplat run rwa``: wheel-speed sweep open vs closed loop with the paper's POF design.
 
-    The controller is designed as in ``jaxplat run paper`` (paper weights).  Writes
+    The controller is designed as in ``jaxplat run paper`` (paper weights); with ``rwa.from_run``
+    (``--from RUN``) it is a finished run's design and controller on its every-mode evaluation
+    plant (:func:`_run_from`).  Writes
     ``summary.json``, ``sweep.npz`` and ``waterfall.png``, ``waterfall_base_force.png``,
     ``campbell.png``, ``sweep_rms.png``.
     """
     t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    design = cfgmod.design_from_config(cfg)
     with blas_threads(int(_get(cfg, "rwa.blas_threads"))), Watchdog(300.0, None, "rwa") as wd:
-        return _run_rwa(cfg, out, quiet, design, wd, t_start)
+        if _get(cfg, "rwa.from_run"):
+            return _run_from(cfg, out, wd, t_start)
+        return _run_rwa(cfg, out, quiet, cfgmod.design_from_config(cfg), wd, t_start)
 
 
 def _run_rwa(cfg, out, quiet, design, wd, t_start):
@@ -225,3 +253,95 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
         log.info("rwa: worst sensor speed open %.0f rpm, closed %.0f rpm", wc["open"]["rpm"], wc["closed"]["rpm"])
     return summary
 
+
+def _run_from(cfg, out, wd, t_start):
+    """``--from RUN``: a finished run's design and controller (as it runs) over the sweep, on its
+    evaluation plant with every mode (the run's damping, AA filter, sensor and delay) driven by the
+    wheel's six inputs at node 1 (:func:`jaxplat.rwa.loop_sweep`)."""
+    get = lambda k: cfgmod.get(cfg, k)  # noqa: E731
+    wd.phase("the run's plant")
+    src = load_run_controller(get("rwa.from_run"), "rwa.from_run")
+    st, comp, d = src["settings"], src["comp"], src["design"]
+    tau, N = float(comp.tau), int(comp.N)
+    m = int(comp.Cc.shape[1])
+    loop = realistic_loop(d, tau=tau, N=N, W=np.eye(3), f_max_hz=np.inf, aa_order=st["aa_order"],
+                          aa_cut_hz=st["aa_cut_hz"], delay_steps=max(st["delay_steps"] - src["delay_inside"], 0),
+                          sensor=st["sensor"], charge_gain=st["charge_gain"])
+    rp = realistic_plant(d, loop, inputs="wheel")
+    running = delay_compensator(comp, loop.delay_steps)
+    decay = np.asarray(loop_decay(rp.fs, running, tau))
+    rho = float(np.exp(-np.min(decay) * tau))
+    log.info("rwa --from %s: %d-state controller on the %d-mode evaluation plant, spectral radius %.6g",
+             get("rwa.from_run"), int(running.n_states), loop.n_all, rho)
+    wheel = wheel_from_config(cfg)
+    rpm = np.linspace(float(get("rwa.rpm_min")), float(get("rwa.rpm_max")), int(get("rwa.n_rpm")))
+    wd.phase("sweep")
+    log.info("rwa: sweep of %d speeds x %d harmonics, open and closed loop", rpm.size, harmonic_table(wheel)[0].size)
+    sw_o = loop_sweep(rp.ev, rp.fs, dvf_compensator(0.0, tau, N, m=m), wheel, rpm)
+    sw_c = loop_sweep(rp.ev, rp.fs, running, wheel, rpm) if rho < 1.0 else None
+    fmax = float(get("rwa.f_max_plot"))
+    mode_f = np.asarray(rp.full.omega) / (2 * np.pi)
+    mode_f = mode_f[mode_f <= fmax] if np.any(mode_f <= fmax) else mode_f[:1]
+    cross = mode_crossings(mode_f, wheel, rpm[-1], rpm[0])
+    summary = dict(
+        wheel=dict(name=wheel.name, unverified=list(wheel.unverified), kind=get("rwa.wheel")),
+        plant="evaluation", from_run=str(get("rwa.from_run")),
+        controller=dict(n_states=int(running.n_states), delay_steps_inside=src["delay_inside"], N=N, tau=tau),
+        evaluation_plant=dict(n_modes=loop.n_all, modal_zeta=st["modal_zeta"], aa_order=loop.aa_order,
+                              aa_cut_hz=loop.aa_cut_hz, delay_steps=st["delay_steps"], sensor=st["sensor"]),
+        n_states=int(rp.fs.Phi.shape[0] + running.n_states), tau=tau, N=N,
+        closed_loop_spectral_radius=rho, slowest_decay_rate=float(np.min(decay)),
+        mode_frequencies_hz=mode_f.tolist(), rpm=rpm.tolist(), output_labels=list(rp.ev.z_names),
+        **_summary_block(sw_o, "open_", EVAL_GROUPS), crossings=cross, time_simulation_check=None,
+        notes=("The run's compensator as it runs (its delay inside) on its evaluation plant with every mode, the "
+               "wheel's forces and torques at node 1 entering continuously (jaxplat.control.loop.loop_harmonic: "
+               "exact at the fast instants). RMS over the fast instants, expected over the random harmonic phases; "
+               "voltages: the compensator's outputs at the fast instants."),
+    )
+    undefined = {}
+    if sw_c is None:
+        log.warning("rwa --from: the run's loop is UNSTABLE on its evaluation plant (spectral radius %.6g): no "
+                    "closed-loop sweep", rho)
+    else:
+        blk_c = _summary_block(sw_c, "closed_", EVAL_GROUPS)
+        att, undefined = attenuation(sw_o["rms"], sw_c["rms"], rpm, EVAL_GROUPS)
+
+        def worst(vals):
+            v = np.asarray(vals)
+            i = int(np.argmax(v))
+            return dict(rpm=float(rpm[i]), value=float(v[i]))
+
+        summary.update(blk_c, attenuation_db={k: v.tolist() for k, v in att.items()},
+                       worst_case_speed={k: dict(open=worst(summary["open_" + k]), closed=worst(blk_c["closed_" + k]))
+                                         for k in ("sensor_rss_v", "rwa_translation_rss_m", "base_force_rss_n")},
+                       closed_actuator_rms_v=sw_c["voltage_rms"].tolist(),
+                       closed_actuator_peak_bound_v=sw_c["voltage_peak_bound"].tolist(),
+                       closed_actuator_worst=dict(rms=worst(np.max(sw_c["voltage_rms"], axis=1)),
+                                                  peak_bound=worst(np.max(sw_c["voltage_peak_bound"], axis=1))))
+    summary["wall_time_s"] = time.perf_counter() - t_start
+    arrays = dict(rpm=rpm, freqs_hz=sw_o["freqs_hz"], amplitude=sw_o["amplitude"], h=sw_o["h"], kind=sw_o["kind"],
+                  h0_open=sw_o["h0_abs"], rms_open=sw_o["rms"], output_labels=np.asarray(rp.ev.z_names))
+    if sw_c is not None:
+        arrays.update(h0_closed=sw_c["h0_abs"], rms_closed=sw_c["rms"])
+    io.save_npz(out / "sweep.npz", **arrays)
+    if get("output.plots"):
+        wd.phase("plots")
+        dpi, g, label = int(get("output.dpi")), EVAL_GROUPS, "closed loop (the run's controller)"
+        plot.save(plot.plot_waterfall(sw_o, sw_c, mode_f, group=g["sensors"], f_max=fmax, closed_label=label),
+                  out / "waterfall.png", dpi)
+        plot.save(plot.plot_waterfall(sw_o, sw_c, mode_f, group=g["base_force"], f_max=fmax, unit="N",
+                                      title="Waterfall: force transmitted to the base (nodes 22-25)",
+                                      closed_label=label), out / "waterfall_base_force.png", dpi)
+        plot.save(plot.plot_campbell(wheel, rpm[-1], mode_f, crossings=cross["in_range"], f_max=fmax,
+                                     rpm_min=rpm[0]), out / "campbell.png", dpi)
+        if sw_c is not None:
+            plot.save(plot.plot_sweep(rpm, {
+                "sensors (root-sum-square of 8)": (rss(sw_o["rms"], g["sensors"]), rss(sw_c["rms"], g["sensors"]), "V"),
+                "RWA centroid translation": (rss(sw_o["rms"], g["rwa_translation"]),
+                                             rss(sw_c["rms"], g["rwa_translation"]), "m"),
+                "force transmitted to the base": (rss(sw_o["rms"], g["base_force"]),
+                                                  rss(sw_c["rms"], g["base_force"]), "N"),
+            }, closed_label=label), out / "sweep_rms.png", dpi)
+    summary = with_verdict("rwa", summary, float(get("controller.voltage_limit")))
+    write_json(out / "summary.json", summary, indent=1, undefined=undefined)
+    return summary

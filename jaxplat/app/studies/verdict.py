@@ -115,13 +115,17 @@ def _rwa(s):
     red = 20 * math.log10(o / c) if o and c else None
     so, sc = _num((sw.get("open") or {}).get("value")), _num((sw.get("closed") or {}).get("value"))
     rho = _num(s.get("closed_loop_spectral_radius"))
-    return dict(metric="base force RSS at the worst speed, open against closed", attenuation_db=red,
-                reference="own open loop", plant=str(s.get("plant")), voltage_v=_num(vw.get("value")),
-                voltage_kind=f"peak bound at the worst speed ({_fmt(_num(vw.get('rpm')), ' rpm', 5)})",
-                voltage_limit_v=None,
-                stable_evaluation_plant=None, constraints_met=None,
-                **{f"stable_{s.get('plant')}_plant": bool(rho is not None and rho < 1.0)},
-                sensor_rss_attenuation_db_worst_speed=20 * math.log10(so / sc) if so and sc else None)
+    stable = bool(rho is not None and rho < 1.0)
+    every_mode = s.get("plant") == "evaluation"  # --from RUN: the run's loop on the every-mode evaluation plant
+    out = dict(metric="base force RSS at the worst speed, open against closed", attenuation_db=red,
+               reference="own open loop", plant=("every-mode evaluation plant (the run's loop)" if every_mode
+                                                 else str(s.get("plant"))), voltage_v=_num(vw.get("value")),
+               voltage_kind=f"peak bound at the worst speed ({_fmt(_num(vw.get('rpm')), ' rpm', 5)})",
+               voltage_limit_v=None, stable_evaluation_plant=stable if every_mode else None, constraints_met=None,
+               sensor_rss_attenuation_db_worst_speed=20 * math.log10(so / sc) if so and sc else None)
+    if not every_mode:
+        out[f"stable_{s.get('plant')}_plant"] = stable
+    return out
 
 
 _KINDS = {"paper": _paper, "optimize": _optimize, "robust": _robust, "controllers": _controllers,
