@@ -5,8 +5,8 @@ before it (``tests/test_structure.py`` checks it; docs/index.md has the module m
 
 The layers, lowest first (docs/module_map.py writes this block)::
 
-    foundation  errors; kernels/ (linalg, numerics, subspace); runtime/ (batching, distributed,
-                process, provenance, xla)
+    foundation  errors; kernels/ (linalg, numerics, subspace); runtime/ (batching, cache,
+                distributed, process, provenance, xla)
                 -- every exception; numerical kernels; process and execution runtime
     design      design
                 -- the Design PyTree and the paper's design (Tables 1-2)

@@ -291,7 +291,8 @@ def test_run_optimize_end_to_end(tmp_path):
         "optimize.paper_reference=false", "output.plots=true"])
     s = runner("optimize")(config.resolved_config(cfg), tmp_path, quiet=True)
     for f in ("summary.json", "design.json", "model.json", "plant.npz", "plant_full.npz", "controller.npz",
-              "history.png", "frf_rwa_before_after.png", "geometry_before_after.png"):
+              "history.png", "frf_rwa_before_after.png", "frf_base_before_after.png", "transmissibility.png",
+              "geometry_before_after.png"):
         assert (tmp_path / f).exists(), f
     s2 = json.loads((tmp_path / "summary.json").read_text())
     assert len(s2["attenuation_db_final"]) == 8 and len(s2["attenuation_db_initial"]) == 8

@@ -86,7 +86,8 @@ def test_run_paper_end_to_end(tmp_path):
     cfg = config.apply_overrides(config.load_config("paper"), ["disturbance.duration=0.2"])
     s = run_paper(cfg, tmp_path)
     for f in ("summary.json", "plant.npz", "plant_full.npz", "controller.npz", "model.json",
-              "fig7_disturbances.png", "fig8_sensors.png", "fig9_actuators.png", "frf_closed_vs_open.png"):
+              "fig7_disturbances.png", "fig8_sensors.png", "fig9_actuators.png", "frf_closed_vs_open.png",
+              "transmissibility.png", "rwa_motion_frf.png"):
         assert (tmp_path / f).exists(), f
     data = json.loads((tmp_path / "summary.json").read_text())
     assert len(data["attenuation_db"]) == 8 and len(data["attenuation_db_full_order"]) == 8

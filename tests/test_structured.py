@@ -222,6 +222,30 @@ def test_synthesize_lowers_the_objective_and_keeps_every_model_above_the_floor()
     assert sig.min() > st.decay_floor and len(res["history"]["value"]) == res["iterations"]
 
 
+@pytest.mark.slow(reason="compiles the phase I and the L-BFGS step (about 40 s)")
+def test_a_start_below_the_floor_on_a_platform_goes_through_phase_one():
+    """A second platform on which the start decays slower than the floor (a scattered platform the
+    start does not hold): phase I brings every model above it, then the synthesis runs."""
+    rng = np.random.default_rng(6)
+    good = _loop(rng)
+    slow = dataclasses.replace(good, phi=good.phi * (0.98 / float(np.max(np.abs(np.linalg.eigvals(np.asarray(good.phi)))))))
+    loops = S.stack_loops([good, slow])
+    pr = _params(rng)
+    st = _settings(steps=40)
+    t0 = _terms(pr, loops, st)
+    assert float(np.min(np.ravel(t0["sigma"]))) < st.decay_floor  # not admissible as it is
+    with pytest.raises(DesignError, match="not admissible"):
+        S.synthesize(pr, loops, dataclasses.replace(st, steps=0))  # no budget for phase I: refused, as before
+    res = S.synthesize(pr, loops, st)
+    p1 = res["phase1"]
+    assert p1 is not None and p1["start"]["decay_min"] < st.decay_floor < p1["result"]["decay_min"]
+    t = _terms(res["params"], loops, st)
+    sig = np.concatenate([np.ravel(t["sigma"]), np.ravel(t["sigma_delay"])])
+    assert sig.min() > st.decay_floor and res["check_decay_min"] > st.decay_floor
+    v, dmin = S.feasibility(res["params"], loops, st)
+    assert float(dmin) == pytest.approx(min(sig.min(), res["check_decay_min"]), rel=1e-9)
+
+
 def _tf(comp, z):
     """Transfer matrix ``Dc + Cc (z I - Ac)^-1 Bc`` of the first copy of ``comp`` at ``z``."""
     ac, bc, cc, dc = (np.asarray(x[0]) for x in (comp.Ac, comp.Bc, comp.Cc, comp.Dc))

@@ -67,7 +67,7 @@ from .compensator import Compensator, delay_compensator
 from .synthesis import DECAY_RATE_MIN, balanced
 
 __all__ = ["FORMS", "StructuredParams", "StructuredSettings", "DesignLoop", "design_loop", "mode_significance", "truncate_loop",
-           "stack_loops", "params_from_compensator", "to_compensator", "running_compensator", "register_steps", "loop_matrices", "loop_terms", "loop_cost", "decay_barrier", "check_decay", "model_terms",
+           "stack_loops", "params_from_compensator", "to_compensator", "running_compensator", "register_steps", "loop_matrices", "loop_terms", "loop_cost", "decay_barrier", "check_decay", "feasibility", "model_terms",
            "objective",
            "synthesize"]
 
@@ -402,6 +402,31 @@ def check_decay(params: StructuredParams, loops: DesignLoop, st: StructuredSetti
     return jnp.min(jax.vmap(lambda lp: jax.vmap(lambda k: one(lp, k))(scales))(loops))
 
 
+def feasibility(params: StructuredParams, loops: DesignLoop, st: StructuredSettings):
+    """``(value, decay_min)`` of the phase I of :func:`synthesize`: ``value = sum_i max(0, 1 -
+    sigma_i / barrier_decay)^2`` over every eigenvalue of every loop of the model set and of the
+    check scales (0 once each decays faster than ``barrier_decay``; finite on unstable loops, where
+    the H2 objective is not), ``decay_min`` their slowest decay rate (1/s)."""
+    dt = params.Ac.dtype
+    scales = jnp.asarray((1.0,) + tuple(float(k) for k in tuple(st.scales) + tuple(st.check_scales)), dt)
+    steps = register_steps(st)
+
+    def sig(lp, k, n_reg):
+        lam = jnp.linalg.eigvals(loop_matrices(lp, params, k, n_reg)[0])
+        mod = jnp.abs(jnp.where(lam == 0, 1.0, lam))  # an exact 0 (a register) decays at once
+        return jnp.where(lam == 0, jnp.inf, -jnp.log(mod) / lp.delta)
+
+    def per_platform(lp):
+        s_ = jnp.ravel(jax.vmap(lambda k: sig(lp, k, steps))(scales))
+        if st.extra_delay:
+            s_ = jnp.concatenate([s_, sig(lp, jnp.asarray(1.0, dt), steps + int(st.extra_delay))])
+        return s_
+
+    sigma = jnp.ravel(jax.vmap(per_platform)(loops))
+    x = jnp.where(jnp.isfinite(sigma), sigma, st.barrier_decay) / st.barrier_decay
+    return jnp.sum(jnp.maximum(0.0, 1.0 - x) ** 2), jnp.min(sigma)
+
+
 def decay_barrier(sigma, st: StructuredSettings):
     """``sum_i b(sigma_i / barrier_decay)``, ``b(x) = -ln x + x - 1`` for ``x < 1`` (0 above), unweighted."""
     x = sigma / st.barrier_decay
@@ -457,6 +482,55 @@ def _units(g0: StructuredParams):
     return jax.tree_util.tree_map(unit, g0)
 
 
+def _phase1(params0, loops, st, sc0, t_start, log):
+    """Phase I: L-BFGS on :func:`feasibility` from ``params0`` until every loop of the model set and
+    of the check scales decays faster than ``(decay_floor + barrier_decay) / 2``, or a quarter of
+    the budget (steps and seconds) is spent.  Returns ``(params, report)``."""
+    def fz(th, sc):
+        return feasibility(jax.tree_util.tree_map(lambda t, s: t * s, th, sc), loops, st)
+
+    ones = jax.tree_util.tree_map(jnp.ones_like, sc0)
+    sc = _units(jax.grad(lambda th: fz(th, ones)[0])(params0))
+    if st.form == "proper":
+        sc = dataclasses.replace(sc, Dc=jnp.zeros_like(sc.Dc))
+    th = jax.tree_util.tree_map(lambda x, s: jnp.where(s == 0, 0.0, x / jnp.where(s == 0, 1.0, s)), params0, sc)
+    target = 0.5 * (st.decay_floor + st.barrier_decay)
+    opt = optax.lbfgs(memory_size=int(st.memory), linesearch=optax.scale_by_backtracking_linesearch(
+        max_backtracking_steps=30, decrease_factor=0.5, store_grad=True))
+
+    @jax.jit
+    def step(th, state):
+        def fn(t):
+            return fz(t, sc)[0]
+
+        val, g = optax.value_and_grad_from_state(fn)(th, state=state)
+        upd, state = opt.update(g, state, th, value=val, grad=g, value_fn=fn)
+        return optax.apply_updates(th, upd), state
+
+    value = jax.jit(lambda th: fz(th, sc))
+    v, dmin = (float(x) for x in value(th))
+    start = dict(value=v, decay_min=dmin)
+    state, it = opt.init(th), 0
+    t1 = t_log = time.perf_counter()
+    for it in range(1, int(st.steps) // 4 + 1):
+        if dmin >= target or time.perf_counter() - t_start > 0.25 * st.max_seconds:
+            it -= 1
+            break
+        cand, state_c = step(th, state)
+        vc, dc = (float(x) for x in value(cand))
+        if math.isfinite(vc) and vc < v:
+            th, state, v, dmin = cand, state_c, vc, dc
+        else:
+            state = opt.init(th)
+        if log is not None and (it % 10 == 0 or it == 1 or time.perf_counter() - t_log >= 10.0):
+            t_log = time.perf_counter()
+            log("structured synthesis, phase I (every model decaying faster than %.3g 1/s): iteration %d, "
+                "value %.4g, slowest decay %.3g 1/s", target, it, v, dmin)
+    report = dict(iterations=it, seconds=time.perf_counter() - t1, target_decay=target, start=start,
+                  result=dict(value=v, decay_min=dmin))
+    return jax.tree_util.tree_map(lambda t, s: t * s, th, sc), report
+
+
 def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSettings, *, log=None) -> dict:
     """Refine ``params0`` on the model set by L-BFGS (module docstring; concrete driver).
 
@@ -472,11 +546,16 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
         ``rejected`` (steps rejected), ``wall_time_s`` and ``start`` / ``result`` (aux of the
         start and of the result: ``J_nom``, ``voltage_3sigma_v``, ``decay_min``).
 
+    A start that decays slower than the floor on a model or a check scale (e.g. on a scattered
+    platform) first goes through a phase I (:func:`feasibility`); ``phase1`` reports it (None
+    when not needed).
+
     Raises:
         DesignError: the start is unstable on a model or below the decay floor (at a model or a
-            check scale).
+            check scale) after phase I.
     """
     t_start = time.perf_counter()
+    given = params0
 
     def unpack(th, sc):
         return jax.tree_util.tree_map(lambda t, s: t * s, th, sc)
@@ -501,9 +580,21 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
         sc = dataclasses.replace(sc, Dc=jnp.zeros_like(sc.Dc))
     th0 = jax.tree_util.tree_map(lambda x, s: jnp.where(s == 0, 0.0, x / jnp.where(s == 0, 1.0, s)), params0, sc)
     v0, aux0 = ev(th0, sc, j0)
+    check = jax.jit(lambda th, sc: check_decay(unpack(th, sc), loops, st))
+    phase1 = None
+    if not (math.isfinite(float(v0)) and float(check(th0, sc)) > st.decay_floor):
+        params0, phase1 = _phase1(params0, loops, st, sc, t_start, log)
+        _, aux = ev(params0, ones, unit_j)  # the normalisers and the units at the new start
+        j0 = {"J": aux["terms"]["J"], "J_delay": aux["terms"]["J_delay"]}
+        sc = _units(grad(params0, ones, j0))
+        if st.form == "proper":
+            sc = dataclasses.replace(sc, Dc=jnp.zeros_like(sc.Dc))
+        th0 = jax.tree_util.tree_map(lambda x, s: jnp.where(s == 0, 0.0, x / jnp.where(s == 0, 1.0, s)), params0, sc)
+        v0, aux0 = ev(th0, sc, j0)
     if not math.isfinite(float(v0)):
         raise DesignError(f"synthesize: the start is not admissible (slowest decay {float(aux0['decay_min']):.4g} 1/s "
-                          f"against the floor {st.decay_floor:g}, or an unstable model)")
+                          f"against the floor {st.decay_floor:g}, or an unstable model)"
+                          + (f" after {phase1['iterations']} iterations of phase I" if phase1 else ""))
     opt = optax.lbfgs(memory_size=int(st.memory), linesearch=optax.scale_by_backtracking_linesearch(
         max_backtracking_steps=30, decrease_factor=0.5, store_grad=True))
 
@@ -516,7 +607,6 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
         upd, state = opt.update(g, state, th, value=val, grad=g, value_fn=fn)
         return optax.apply_updates(th, upd), state
 
-    check = jax.jit(lambda th, sc: check_decay(unpack(th, sc), loops, st))
     if not float(check(th0, sc)) > st.decay_floor:
         raise DesignError(f"synthesize: the start decays slower than the floor {st.decay_floor:g} 1/s at a check "
                           f"scale {st.check_scales}")
@@ -525,6 +615,7 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
     passed, passed_it = th0, 0  # the last iterate stable at the check scales
     hist = {k: [] for k in ("value", "wall_s")}
     rejected, it, fails = 0, 0, 0
+    t_log = time.perf_counter()  # a progress line at least every 10 s
     for it in range(1, int(st.steps) + 1):
         cand, state_c = step(th, state, sc, j0)
         v = float(otu.tree_get(state_c, "value"))
@@ -540,7 +631,8 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
         hist["wall_s"].append(time.perf_counter() - t_start)
         if it % int(st.check_every) == 0 and float(check(best, sc)) > st.decay_floor:
             passed, passed_it = best, it
-        if log is not None and (it % 10 == 0 or it == 1):
+        if log is not None and (it % 10 == 0 or it == 1 or time.perf_counter() - t_log >= 10.0):
+            t_log = time.perf_counter()
             _v, aux = ev(th, sc, j0)
             log("structured synthesis: iteration %d, objective %.5f, nominal %.4f, %.2f V, slowest decay %.3g 1/s",
                 it, best_v, float(aux["J_nom"]), float(aux["voltage_3sigma_v"]), float(aux["decay_min"]))
@@ -553,6 +645,7 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
     def brief(a):
         return {k: float(a[k]) for k in ("J_nom", "voltage_3sigma_v", "decay_min", "barrier")}
 
-    return dict(params=unpack(passed, sc), params0=params0, history=hist, iterations=it, rejected=rejected,
+    return dict(params=unpack(passed, sc), params0=given, history=hist, iterations=it, rejected=rejected,
+                phase1=phase1,
                 checked_iteration=passed_it, check_decay_min=float(check(passed, sc)),
                 wall_time_s=time.perf_counter() - t_start, start=brief(aux0), result=brief(aux_b))

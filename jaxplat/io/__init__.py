@@ -69,14 +69,23 @@ Other formats
   JSON).  :func:`export_apdl`: an ANSYS Mechanical APDL input like the paper's
   model.  Both are documented in ``docs/export.md``.
 * :func:`save_npz` / :func:`load_npz`: arrays only (``allow_pickle=False``).
-* :func:`save_statespace` / :func:`load_statespace`, :func:`to_control`.
+* :func:`save_statespace` / :func:`load_statespace`, :func:`to_control` (the open-loop plant) and
+  :func:`loop_to_control` (the realistic loop at the fast rate: plant, compensator, the loop at the
+  plant input, the closed loop) as python-control objects.
 * :func:`save_design` / :func:`load_design`: ``design.json``, exact round trip.
 * :func:`read_json`, :func:`read_npz`, :func:`controller_from_arrays`: the validated
   readers of every file read back from disk (:mod:`jaxplat.io.runfiles`).
 """
 
 from .apdl import apdl_input, export_apdl
-from .arrays import load_npz, load_statespace, save_npz, save_statespace, to_control
+from .arrays import (
+    load_npz,
+    load_statespace,
+    loop_to_control,
+    save_npz,
+    save_statespace,
+    to_control,
+)
 from .design_json import (
     DESIGN_SCHEMA_VERSION,
     design_from_dict,
@@ -92,7 +101,7 @@ from .runfiles import CONTROLLER_SPEC, ArraySpec, controller_from_arrays, read_j
 __all__ = [
     "SCHEMA_VERSION", "DESIGN_SCHEMA_VERSION", "model_dict", "export_json", "load_model_json", "uniform_pieces",
     "export_opensees", "opensees_script", "export_apdl", "apdl_input", "save_npz", "load_npz",
-    "save_statespace", "load_statespace", "to_control", "design_to_dict", "design_from_dict", "save_design",
+    "save_statespace", "load_statespace", "to_control", "loop_to_control", "design_to_dict", "design_from_dict", "save_design",
     "load_design", "json_safe", "strict_json", "write_text", "write_bytes", "replace_atomically",
     "read_json", "read_npz", "ArraySpec", "CONTROLLER_SPEC", "controller_from_arrays",
 ]

@@ -11,7 +11,7 @@ from ..plant.statespace import Plant
 from .files import replace_atomically
 from .runfiles import MAX_NPZ_BYTES, read_npz, regular_file
 
-__all__ = ["save_npz", "load_npz", "save_statespace", "load_statespace", "to_control"]
+__all__ = ["save_npz", "load_npz", "save_statespace", "load_statespace", "to_control", "loop_to_control"]
 
 
 def save_npz(path, **arrays) -> Path:
@@ -130,3 +130,77 @@ def to_control(plant):
     return control.ss(a["A"], np.hstack([a["B"], a["E"]]), a["C"], np.zeros((p, m + q)),
                       inputs=[f"u{i + 1}" for i in range(m)] + [f"w{i + 1}" for i in range(q)],
                       outputs=[f"y{i + 1}" for i in range(p)], name="jaxplat_platform")
+
+
+def loop_to_control(fs, comp, z_names=None) -> dict:
+    """The realistic loop at the fast rate as python-control objects (the loop jaxplat designed).
+
+    ``fs`` is a :class:`~jaxplat.control.sampling.FastSystem` (the evaluation plant sampled at
+    ``Delta``), ``comp`` a time-invariant :class:`~jaxplat.control.compensator.Compensator` **as it
+    runs** (the computation delay inside: ``delay_compensator(c, delay)``).  Every object is
+    discrete with ``dt = Delta``, in balanced coordinates (the sampling's, then a diagonal
+    similarity per object, LAPACK's balancing: the same transfer functions, entries of moderate
+    size for python-control's algorithms).  Signal names carry their
+    units: ``u1_V`` .. (actuator voltages), ``y1_V`` .. (the sensor signal the compensator
+    reads), ``w1`` .. (the disturbance input of ``fs``: forces in N when sampled without the
+    shaping filter, the filter's white noise otherwise) and the ``z`` rows (``sensor_1_V`` ..,
+    ``rwa_x_m`` .., ``base_fx_N`` ..).
+
+    Returns:
+        dict ``plant`` (inputs ``u, w``; outputs ``y, z``), ``compensator`` (inputs ``y``, outputs
+        ``u``: jaxplat's positive feedback ``u = K y``), ``loop`` (the loop broken at the plant
+        input in python-control's negative-feedback convention, ``L = -K P_yu``: its
+        ``control.disk_margins``, ``nyquist_plot`` and ``feedback(L)`` are those of the loop), and
+        ``closed_loop`` (inputs ``w``; outputs ``z, u``).
+
+    Raises:
+        ImportError: python-control is not installed (it is optional).
+        ConfigError: a periodic compensator (POF: no LTI form at the fast rate).
+    """
+    import scipy.linalg as sla
+
+    try:
+        import control
+    except ImportError as e:
+        raise ImportError("jaxplat.io.loop_to_control needs the optional package python-control "
+                          "(pip install control)") from e
+    Ac, Bc, Cc, Dc = (np.asarray(x, dtype=np.float64) for x in (comp.Ac, comp.Bc, comp.Cc, comp.Dc))
+    if Ac.shape[0] > 1 and not all(np.allclose(x, x[:1], rtol=0.0, atol=0.0) for x in (Ac, Bc, Cc, Dc)):
+        raise ConfigError("loop_to_control needs a time-invariant compensator (a periodic one, such as the POF, "
+                          "has no LTI form at the fast rate)")
+    ak, bk, ck, dk = Ac[0], Bc[0], Cc[0], Dc[0]
+    sc = np.ones(np.asarray(fs.Phi).shape[0]) if fs.scale is None else np.asarray(fs.scale, dtype=np.float64)
+    phi = np.asarray(fs.Phi) * sc[None, :] / sc[:, None]
+    gam, gw = np.asarray(fs.Gamma) / sc[:, None], np.asarray(fs.Gamma_w) / sc[:, None]
+    c, cz = np.asarray(fs.C) * sc[None, :], np.asarray(fs.Cz) * sc[None, :]
+    dzu, dzw = np.asarray(fs.Dzu), np.asarray(fs.Dzw)
+    dt = float(fs.delta)
+    m, q, p, r = gam.shape[1], gw.shape[1], c.shape[0], cz.shape[0]
+    if z_names is None:
+        z_names = [f"sensor_{i + 1}_V" for i in range(r - 6)] + ["rwa_x_m", "rwa_y_m", "rwa_z_m", "base_fx_N",
+                                                                "base_fy_N", "base_fz_N"]
+    u_n, y_n, w_n = [f"u{i + 1}_V" for i in range(m)], [f"y{i + 1}_V" for i in range(p)], [f"w{i + 1}" for i in range(q)]
+    def ss(a, b, c_, d, **kw):
+        # a diagonal similarity balancing a (LAPACK gebal, powers of 2, exact): with every mode and the
+        # AA filter the sampling's coordinates still leave entries up to ~1e11, and python-control's
+        # frequency responses of such a realisation were measured 7 % off
+        if a.shape[0]:
+            t = sla.matrix_balance(a, permute=False, separate=True)[1][0]
+            a, b, c_ = a * t[None, :] / t[:, None], b / t[:, None], c_ * t[None, :]
+        return control.ss(a, b, c_, d, dt, **kw)
+
+    plant = ss(phi, np.hstack([gam, gw]), np.vstack([c, cz]), np.block([[np.zeros((p, m + q))], [dzu, dzw]]),
+               inputs=u_n + w_n, outputs=y_n + list(z_names), name="platform")
+    comp_ss = ss(ak, bk, ck, dk, inputs=y_n, outputs=u_n, name="compensator")
+    # L = -K P_yu on [x; xc]: x+ = phi x + gam v, xc+ = ac xc + bc c x, output -(ck xc + dk c x)
+    nk = ak.shape[0]
+    al = np.block([[phi, np.zeros((phi.shape[0], nk))], [bk @ c, ak]])
+    loop = ss(al, np.vstack([gam, np.zeros((nk, m))]), -np.hstack([dk @ c, ck]), np.zeros((m, m)), inputs=u_n,
+              outputs=[f"{x}_fed_back" for x in u_n], name="loop_at_plant_input")
+    a = np.block([[phi + gam @ dk @ c, gam @ ck], [bk @ c, ak]])
+    b = np.vstack([gw, np.zeros((nk, q))])
+    cu = np.hstack([dk @ c, ck])
+    cc = np.vstack([np.hstack([cz, np.zeros((r, nk))]) + dzu @ cu, cu])
+    closed = ss(a, b, cc, np.vstack([dzw, np.zeros((m, q))]), inputs=w_n, outputs=list(z_names) + u_n,
+                name="closed_loop")
+    return dict(plant=plant, compensator=comp_ss, loop=loop, closed_loop=closed)

@@ -142,18 +142,27 @@ def _figures(out: Path, prob: Problem, res: OptResult, history: dict, dpi: int, 
     fig = plot.plot_history(h, title=f"Optimisation history (objective: {prob.objective})")
     plot.save(fig, out / "history.png", dpi)
     f = np.logspace(1.0, np.log10(3000.0), 300)
-    p0, r0, _ = truncate(design_model_jit(res.design0, prob.n_modes), prob.n_modes)
-    p1, r1, _ = truncate(design_model_jit(res.design, prob.n_modes), prob.n_modes)
+    what = {"rwa": "RWA centroid translation", "base": "the force into the base", "sensors": "sensors"}
+    p0, r0, b0 = truncate(design_model_jit(res.design0, prob.n_modes), prob.n_modes)
+    p1, r1, b1 = truncate(design_model_jit(res.design, prob.n_modes), prob.n_modes)
     for name, cz0, cz1, labels, unit in (
             ("rwa", r0, r1, ["x", "y", "z"], "dB re 1 m/N"),
+            ("base", b0, b1, ["base Fx", "base Fy", "base Fz"], "dB re 1 N/N"),
             ("sensors", None, None, [f"sensor {i + 1}" for i in range(8)], "dB re 1 V/N")):
         H0 = np.asarray(pof_frf(p0, res.K0, prob.tau, f, cz0))
         H1 = np.asarray(pof_frf(p1, res.K, prob.tau, f, cz1))
         fig = plot.plot_frf(f, H0, H1, labels=labels, input_labels=["Fx", "Fy", "Fz"],
-                            title=f"Disturbance to {'RWA centroid translation' if name == 'rwa' else 'sensors'}"
-                                  ", closed loop: initial vs optimised", ylabel=f"|H| ({unit})",
-                            legend=("initial", "optimised"))
+                            title=f"Disturbance to {what[name]}, closed loop: initial vs optimised",
+                            ylabel=f"|H| ({unit})", legend=("initial", "optimised"))
         plot.save(fig, out / f"frf_{name}_before_after.png", dpi)
+    # the optimised platform, open against closed: the transmissibility to the base
+    H_o = np.asarray(pof_frf(p1, jnp.zeros_like(res.K), prob.tau, f, b1))
+    H_c = np.asarray(pof_frf(p1, res.K, prob.tau, f, b1))
+    fig = plot.plot_frf(f, H_o, H_c, labels=["base Fx", "base Fy", "base Fz"], input_labels=["Fx", "Fy", "Fz"],
+                        title=f"Force transmitted to the base per force at the RWA, optimised design "
+                              f"({prob.n_modes}-mode design model)", ylabel="|H| (dB re 1 N/N)",
+                        legend=("open loop", "POF"))
+    plot.save(fig, out / "transmissibility.png", dpi)
     plot.save(plot.plot_geometry_pair(res.design0, res.design), out / "geometry_before_after.png", dpi)
     if pareto_res:
         plot.save(plot.plot_pareto(pareto_res), out / "pareto.png", dpi)

@@ -68,6 +68,18 @@ def _figures(out: Path, prob: PaperProblem, t, w, sim_open, sim_closed, K, dpi):
                         title="Disturbance to sensor, open vs closed loop", ylabel="|H| (dB re 1 V/N)",
                         legend=("open loop", "POF"))
     plot.save(fig, out / "frf_closed_vs_open.png", dpi)
+    # what would be felt: the force into the spacecraft and the RWA motion per force at the RWA
+    red = prob.reduced
+    for stem, cz, labels, unit, what in (
+            ("transmissibility", red.Cz_base, ["base Fx", "base Fy", "base Fz"], "N/N",
+             "Force transmitted to the base"),
+            ("rwa_motion_frf", red.Cz_rwa[:3], ["RWA x", "RWA y", "RWA z"], "m/N", "RWA centroid translation")):
+        H_o = np.asarray(pof_frf(prob.plant, jnp.zeros_like(K), prob.tau, f, Cz=cz))
+        H_c = np.asarray(pof_frf(prob.plant, K, prob.tau, f, Cz=cz))
+        fig = plot.plot_frf(f, H_o, H_c, labels=labels, input_labels=["Fx", "Fy", "Fz"],
+                            title=f"{what} per force at the RWA ({prob.plant.A.shape[0] // 2}-mode design model)",
+                            ylabel=f"|H| (dB re 1 {unit})", legend=("open loop", "POF"))
+        plot.save(fig, out / f"{stem}.png", dpi)
     fig = plot.plot_modes(prob.design, n=6)
     plot.save(fig, out / "modes.png", dpi)
 

@@ -207,7 +207,7 @@ def structured_row(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: fl
     rep = dict(settings=dataclasses.asdict(settings), iterations=res["iterations"], rejected=res["rejected"],
                checked_iteration=res["checked_iteration"], check_decay_min=res["check_decay_min"],
                design_model_modes=int(len(kept)), evaluation_plant_modes=n_all, platforms=1 + len(platforms),
-               start=res["start"], result=res["result"],
+               start=res["start"], result=res["result"], phase1=res["phase1"],
                history={k: res["history"][k][-1:] for k in res["history"]},
                unstable_poles=unstable_poles(comp, float(fs_e.delta)),
                unstable_poles_start=unstable_poles(start, float(fs_e.delta)))
