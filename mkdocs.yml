@@ -60,6 +60,7 @@ extra_javascript:
 nav:
   - Home: index.md
   - Getting started: getting_started.md
+  - Your own hardware: your_own_hardware.md
   - The model: model.md
   - Paper reproduction: paper_reproduction.md
   - Design optimisation: optimize.md
@@ -99,6 +100,7 @@ nav:
           - jaxplat.runtime.batching: api/runtime/batching.md
           - jaxplat.runtime.distributed: api/runtime/distributed.md
           - jaxplat.runtime.provenance: api/runtime/provenance.md
+          - jaxplat.runtime.cache: api/runtime/cache.md
       - structure:
           - jaxplat.structure.frame: api/structure/frame.md
           - jaxplat.structure.constraints: api/structure/constraints.md
@@ -123,6 +125,7 @@ nav:
           - jaxplat.control.riccati: api/control/riccati.md
           - jaxplat.control.synthesis: api/control/synthesis.md
           - jaxplat.control.structured: api/control/structured.md
+          - jaxplat.control.design_loops: api/control/design_loops.md
       - analyses:
           - jaxplat.paper: api/paper.md
           - jaxplat.realistic: api/realistic.md

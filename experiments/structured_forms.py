@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 
 from jaxplat.app import config as cfgmod  # noqa: E402
 from jaxplat.app.studies.common import problem_from_config  # noqa: E402
+from jaxplat.control import design_loops as DL  # noqa: E402
 from jaxplat.control import structured as S  # noqa: E402
 from jaxplat.control.controllers import dvf_compensator  # noqa: E402
 from jaxplat.control.loop import loop_response, sample_fast  # noqa: E402
@@ -76,12 +77,12 @@ def main():
     a = ap.parse_args()
     t0 = time.perf_counter()
     fs, op, ev, red, prob = plant_and_start()
-    lp, kept = S.truncate_loop(S.design_loop(fs, op.z_rms), ev.n_modes, a.modes or ev.n_modes)
+    lp, kept = DL.truncate_loop(DL.design_loop(fs, op.z_rms), ev.n_modes, a.modes or ev.n_modes)
     print(f"plant and start: {time.perf_counter() - t0:.0f} s; design model {len(kept)} of {ev.n_modes} modes",
           flush=True)
     st = S.StructuredSettings(steps=1_000_000, max_seconds=a.seconds, form=a.form, delay=1, smooth_max_p=a.p,
                               barrier_decay=a.barrier_decay)
-    res = S.synthesize(S.params_from_compensator(red, a.form), S.stack_loops([lp]), st,
+    res = S.synthesize(S.params_from_compensator(red, a.form), DL.stack_loops([lp]), st,
                        log=lambda fmt, *args: print(fmt % args, f"({time.perf_counter() - t0:.0f} s)", flush=True))
     print(f"{res['iterations']} iterations ({res['rejected']} rejected), {res['wall_time_s']:.0f} s: {res['result']}",
           flush=True)

@@ -16,8 +16,8 @@ The layers, lowest first (docs/module_map.py writes this block)::
     plant       plant/ (disturbance, evalplant, scatter, statespace)
                 -- plants of a structure: state space, evaluation plant, disturbances, scatter
                    (Eq. 39-47)
-    control     control/ (compensator, controllers, loop, lqr, pof, response, riccati, sampling,
-                sampling_rule, structured, synthesis)
+    control     control/ (compensator, controllers, design_loops, loop, lqr, pof, response,
+                riccati, sampling, sampling_rule, structured, synthesis)
                 -- sampling, compensators, controllers and the closed loop (Eq. 48-55)
     analyses    paper; realistic; montecarlo; rwa
                 -- the paper's problem, the realistic loop, Monte Carlo, wheel sweeps

@@ -206,9 +206,14 @@ def test_robust_study_never_reports_a_violated_constraint_as_satisfied(tmp_path)
                "--set", "robust.samples=2", "--set", "robust.validation_samples=4",
                "--set", "robust.full_plant_samples=1", "--set", "robust.convergence_samples=2",
                "--set", "robust.gradient_check=false", "--set", "robust.chunk=2", "--set", "output.plots=false",
-               "--set", "robust.f_obj_hz=5000"])
+               "--set", "robust.f_obj_hz=5000", "--set", "robust.convergence_check=false",
+               "--set", "robust.authority_report=false"])
     assert rc == 0
     s = summary_consistent_with_samples(out)
+    # the fixed phases switched off: their keys stay, null, and their timings are absent
+    assert s["convergence"] is None and s["authority"] is None and s["objective_final"] is None
+    assert s["targets"]["converged"] is None and s["targets"]["gap_to_lqr_bound_db"] is None
+    assert "convergence_check_s" not in s["timings"] and "authority_s" not in s["timings"]
     # whatever four steps reach, the target flag must agree with the samples
     assert not s["targets"]["at_least_99pct_feasible_and_2x_stable"] or s["montecarlo"]["all_constraints_fraction"] >= 0.99
     for f in ("design.json", "model.json", "plant_eval.npz", "controller.npz", "samples.npz", "history.json"):

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from jaxplat.control import design_loops as DL
 from jaxplat.control import structured as S
 from jaxplat.control.compensator import Compensator, delay_compensator
 from jaxplat.errors import DesignError
@@ -93,7 +94,7 @@ P_, M_, N_ = 2, 2, 6  # sensors, actuators, plant states
 def _loop(rng, rho=0.9):
     r = P_ + 6
     qd = rng.standard_normal((N_, 2))
-    return S.DesignLoop(phi=jnp.asarray(_stable(rng, N_, rho)), gam=jnp.asarray(rng.standard_normal((N_, M_))),
+    return DL.DesignLoop(phi=jnp.asarray(_stable(rng, N_, rho)), gam=jnp.asarray(rng.standard_normal((N_, M_))),
                         qd=jnp.asarray(qd @ qd.T), c=jnp.asarray(rng.standard_normal((P_, N_))),
                         cz=jnp.asarray(rng.standard_normal((r, N_))), dzu=jnp.asarray(0.1 * rng.standard_normal((r, M_))),
                         z_open=jnp.ones(r), delta=jnp.asarray(1e-3))
@@ -176,7 +177,7 @@ def test_one_loop_cost_gradient_against_finite_differences():
 @pytest.mark.slow(reason="compiles the whole model set's objective and gradient (about 15-30 s)")
 def test_objective_gradient_against_finite_differences_with_the_barrier_active():
     rng = np.random.default_rng(3)
-    loops = S.stack_loops([_loop(rng), _loop(np.random.default_rng(4))])
+    loops = DL.stack_loops([_loop(rng), _loop(np.random.default_rng(4))])
     pr = _params(rng)
     st = _settings(voltage_weight=0.0, decay_floor=5.0)
     t0 = _terms(pr, loops, st)
@@ -200,7 +201,7 @@ def test_objective_gradient_against_finite_differences_with_the_barrier_active()
 @pytest.mark.slow(reason="compiles the model set's objective (about 10 s)")
 def test_objective_is_infinite_below_the_decay_floor():
     rng = np.random.default_rng(5)
-    loops = S.stack_loops([_loop(rng)])
+    loops = DL.stack_loops([_loop(rng)])
     pr = _params(rng)
     st = _settings(decay_floor=1e4, barrier_decay=2e4)  # every loop decays slower than that
     t0 = _terms(pr, loops, st)
@@ -211,7 +212,7 @@ def test_objective_is_infinite_below_the_decay_floor():
 @pytest.mark.slow(reason="compiles the L-BFGS step (about 30 s)")
 def test_synthesize_lowers_the_objective_and_keeps_every_model_above_the_floor():
     rng = np.random.default_rng(6)
-    loops = S.stack_loops([_loop(rng)])
+    loops = DL.stack_loops([_loop(rng)])
     pr = _params(rng)
     st = _settings(steps=8)
     res = S.synthesize(pr, loops, st)
@@ -229,7 +230,7 @@ def test_a_start_below_the_floor_on_a_platform_goes_through_phase_one():
     rng = np.random.default_rng(6)
     good = _loop(rng)
     slow = dataclasses.replace(good, phi=good.phi * (0.98 / float(np.max(np.abs(np.linalg.eigvals(np.asarray(good.phi)))))))
-    loops = S.stack_loops([good, slow])
+    loops = DL.stack_loops([good, slow])
     pr = _params(rng)
     st = _settings(steps=40)
     t0 = _terms(pr, loops, st)
@@ -304,11 +305,11 @@ def test_check_decay_is_the_slowest_eigenvalue_of_the_loops_at_the_check_scales(
     lps = [_loop(rng), _loop(np.random.default_rng(14))]
     pr = _params(rng)
     st = _settings(check_scales=(0.8, 1.5))
-    got = float(S.check_decay(pr, S.stack_loops(lps), st))
+    got = float(S.check_decay(pr, DL.stack_loops(lps), st))
     want = min(float(np.min(-np.log(np.abs(np.linalg.eigvals(_numpy_loop(lp, pr, k, 1)[2]))))) / 1e-3
                for lp in lps for k in (0.8, 1.5))
     assert got == pytest.approx(want, rel=1e-10)
-    assert float(S.check_decay(pr, S.stack_loops(lps), _settings(check_scales=()))) == np.inf
+    assert float(S.check_decay(pr, DL.stack_loops(lps), _settings(check_scales=()))) == np.inf
     with pytest.raises(DesignError):
         _settings(check_every=0)
 
@@ -316,7 +317,7 @@ def test_check_decay_is_the_slowest_eigenvalue_of_the_loops_at_the_check_scales(
 @pytest.mark.slow(reason="compiles the L-BFGS step (about 30 s)")
 def test_synthesize_in_the_proper_form_keeps_dc_zero():
     rng = np.random.default_rng(6)
-    loops = S.stack_loops([_loop(rng)])
+    loops = DL.stack_loops([_loop(rng)])
     pr = S.params_from_compensator(S.to_compensator(_params(rng), 1, 1e-3), "proper")
     st = _settings(steps=8, form="proper")
     res = S.synthesize(pr, loops, st)
@@ -367,10 +368,10 @@ def test_truncate_loop_keeps_the_most_significant_modes_and_the_filter_states():
     phi[2 * r:, 2 * r:] = 0.5 * np.eye(2)
     gam = rng.standard_normal((n, M_))
     gam[[1, r + 1]] *= 1e-3
-    lp = S.DesignLoop(phi=jnp.asarray(phi), gam=jnp.asarray(gam), qd=jnp.asarray(np.eye(n) * 1e-6),
+    lp = DL.DesignLoop(phi=jnp.asarray(phi), gam=jnp.asarray(gam), qd=jnp.asarray(np.eye(n) * 1e-6),
                       c=jnp.asarray(rng.standard_normal((P_, n))), cz=jnp.asarray(rng.standard_normal((P_ + 6, n))),
                       dzu=jnp.zeros((P_ + 6, M_)), z_open=jnp.ones(P_ + 6), delta=jnp.asarray(1e-3))
-    tl, kept = S.truncate_loop(lp, r, 2)
+    tl, kept = DL.truncate_loop(lp, r, 2)
     assert list(kept) == [0, 2] and tl.phi.shape == (6, 6)
     np.testing.assert_array_equal(np.asarray(tl.phi)[4:, 4:], 0.5 * np.eye(2))
 

@@ -4,8 +4,8 @@
   ``[u1, v1, w1, thx1, thy1, thz1, u2, v2, w2, thx2, thy2, thz2]``: axial,
   torsion and two bending planes, consistent mass (rotary inertia of the
   cross-section neglected, as in Euler-Bernoulli theory).  This is
-  ``Design.beam_theory = "euler_bernoulli"`` (the default).
-* 12-DOF Timoshenko space-frame element (``beam_theory = "timoshenko"``): shear
+  ``Design.beam_theory = "euler_bernoulli"``.
+* 12-DOF Timoshenko space-frame element (``beam_theory = "timoshenko"``, the default): shear
   deformation (shear rigidity ``k G A`` per plane) and rotary inertia (Eq. 15-16
   keep it), built from the element's exact static deflection shapes (flexibility
   formulation, derivation at :func:`_timoshenko_matrices`).  For a uniform section

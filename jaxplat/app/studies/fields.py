@@ -289,6 +289,10 @@ ROBUST: dict[str, Field] = {
                                        doc="of them, evaluated on the plant with every mode"),
     "robust.convergence_samples": Field("int", 64, lo=1, hi=100_000,
                                         doc="fixed samples of the convergence check (another 25 % of steps)"),
+    "robust.convergence_check": Field("bool", True, doc="run the convergence check (false: summary's convergence "
+                                                        "and objective_initial/final are null)"),
+    "robust.authority_report": Field("bool", True, doc="margins and the LQR bound of the initial and final designs "
+                                                       "on every mode (false: summary's authority is null)"),
     "robust.gradient_check": Field("bool", True, doc="finite-difference check of the final gradient"),
     "robust.gradient_check_samples": Field("int", 2, lo=1, hi=64, doc="samples in the gradient check"),
     "robust.pareto": Field("bool", False, doc="Pareto fronts: attenuation vs voltage and vs mass limit"),

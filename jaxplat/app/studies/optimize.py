@@ -311,8 +311,10 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
 
     enforced_ok = all(v["satisfied"] for v in cons1.values() if v.get("enforced"))
     att1 = np.asarray(met1["reduced"]["attenuation_db"])
+    n_full = met1["full_order"]["n_states"] // 2  # the modes below 2 kHz: a truncation, named as one
     targets = dict(constraints_satisfied=enforced_ok, no_nan_at_start=start_finite,
-                   full_order_stable=met1["full_order"]["stable"])
+                   full_order_stable=met1["full_order"]["stable"],  # the old spelling (public since 0.1)
+                   **{f"stable_{n_full}_modes_below_2khz": met1["full_order"]["stable"]})
     if paper_ref is not None:
         att_p = np.asarray(paper_ref["reduced"]["attenuation_db"])
         targets["attenuation_10db_more_every_sensor"] = bool(np.all(att1 >= att_p + 10.0))

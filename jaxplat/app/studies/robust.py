@@ -253,6 +253,25 @@ def _pareto(prob, limits, res, field, levels, get, scale=1.0):
     return pts
 
 
+def _convergence(res, prob, limits, params0, get, steps_run):
+    """The convergence check: the objective on fixed samples at the start, the result and after
+    more steps.  Returns ``(record, J initial, J final)``."""
+    n_conv = int(get("robust.convergence_samples"))
+    j_fin = _objective_on(res.params, prob, limits, n_conv, 7_000_001)
+    j_more = _objective_on(res.continued["params"], prob, limits, n_conv, 7_000_001) if res.continued else None
+    j_ini = _objective_on(params0, prob, limits, n_conv, 7_000_001)
+    gain_more = None if j_more is None else float(10 * np.log10(j_fin / j_more))
+    record = dict(
+        rule=f"stop when a feasible subproblem's best improves by < {float(get('robust.stop_tol_db'))} dB",
+        stopped_early=bool(res.stopped_early), outer_iterations=int(res.outer_run), steps=int(steps_run),
+        check_steps=None if res.continued is None else int(res.continued["steps"]),
+        check_samples=n_conv, objective_db_initial=float(10 * np.log10(j_ini)),
+        objective_db_final=float(10 * np.log10(j_fin)),
+        objective_db_after_more_steps=None if j_more is None else float(10 * np.log10(j_more)),
+        gain_db_from_more_steps=gain_more, converged=bool(gain_more is not None and gain_more < 0.1))
+    return record, j_ini, j_fin
+
+
 def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     """``jaxplat run robust --out DIR`` (module docstring)."""
     t_start = time.perf_counter()
@@ -276,20 +295,10 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
                        stop_tol_db=float(get("robust.stop_tol_db")), continue_fraction=0.25)
     steps_run = res.outer_run * max(int(get("robust.steps")) // int(get("robust.outer")), 1)
 
-    with timed(timings, "convergence_check_s"):
-        n_conv = int(get("robust.convergence_samples"))
-        j_fin = _objective_on(res.params, prob, limits, n_conv, 7_000_001)
-        j_more = _objective_on(res.continued["params"], prob, limits, n_conv, 7_000_001) if res.continued else None
-        j_ini = _objective_on(params0, prob, limits, n_conv, 7_000_001)
-        gain_more = None if j_more is None else float(10 * np.log10(j_fin / j_more))
-        convergence = dict(
-            rule=f"stop when a feasible subproblem's best improves by < {float(get('robust.stop_tol_db'))} dB",
-            stopped_early=bool(res.stopped_early), outer_iterations=int(res.outer_run), steps=int(steps_run),
-            check_steps=None if res.continued is None else int(res.continued["steps"]),
-            check_samples=n_conv, objective_db_initial=float(10 * np.log10(j_ini)),
-            objective_db_final=float(10 * np.log10(j_fin)),
-            objective_db_after_more_steps=None if j_more is None else float(10 * np.log10(j_more)),
-            gain_db_from_more_steps=gain_more, converged=bool(gain_more is not None and gain_more < 0.1))
+    convergence, j_ini, j_fin = None, None, None
+    if get("robust.convergence_check"):
+        with timed(timings, "convergence_check_s"):
+            convergence, j_ini, j_fin = _convergence(res, prob, limits, params0, get, steps_run)
 
     with timed(timings, "validation_s"):
         final = dict(objective_plant=_nominal(res.params, prob, limits, False),
@@ -309,8 +318,10 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
             mc_full = statistics(sf, limits, prob.ref)
             mc_full["plant"] = f"every mode ({prob.loop.n_all})"
 
-    with timed(timings, "authority_s"):  # margins and the LQR bound of the final design
-        authority = dict(initial=_authority(params0, prob), final=_authority(res.params, prob))
+    authority = None
+    if get("robust.authority_report"):
+        with timed(timings, "authority_s"):  # margins and the LQR bound of the final design
+            authority = dict(initial=_authority(params0, prob), final=_authority(res.params, prob))
         a1 = authority["final"]
         log.info("robust: final design on every mode: gain margin %.2f, base %.2f dB at %.2f V; LQR bound at that "
                  "voltage %.2f dB", a1["gain_margin"], a1.get("base_force_attenuation_db", np.nan),
@@ -374,11 +385,12 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
                                                    and mc["stable_2x_fraction"] >= 0.99),
         full_plant_all_constraints_fraction=None if mc_full is None else mc_full["all_constraints_fraction"],
         full_plant_stable_2x_fraction=None if mc_full is None else mc_full["stable_2x_fraction"],
-        converged=convergence["converged"],
+        converged=None if convergence is None else convergence["converged"],
         stable_half_2x_and_delay_fraction=mc["stable_half_2x_and_delay_fraction"],
         base_force_20db_on_every_mode=bool((b1 or -np.inf) >= 20.0),
-        gap_to_lqr_bound_db=authority["final"].get("base_force_gap_to_lqr_bound_db"),
-        within_3db_of_lqr_bound=bool((authority["final"].get("base_force_gap_to_lqr_bound_db") or np.inf) <= 3.0))
+        gap_to_lqr_bound_db=None if authority is None else authority["final"].get("base_force_gap_to_lqr_bound_db"),
+        within_3db_of_lqr_bound=None if authority is None else bool(
+            (authority["final"].get("base_force_gap_to_lqr_bound_db") or np.inf) <= 3.0))
     if grad is not None:
         targets["gradient_within_1e-5"] = bool(grad["max_rel_error"] <= 1e-5)
     summary = dict(
@@ -386,7 +398,7 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         objective_definition=(f"{prob.risk} over the samples of mean over the axes of (closed-loop RMS / the paper "
                               "design's nominal open-loop RMS)^2, realistic plant (modal damping, AA filter, "
                               f"{prob.loop.delay_steps}-step delay, {prob.loop.n_modes} modes + static correction)"),
-        objective_initial=float(j_ini), objective_final=float(j_fin),
+        objective_initial=None if j_ini is None else float(j_ini), objective_final=None if j_fin is None else float(j_fin),
         attenuation_db_initial=start["objective_plant"].get("attenuation_db"),
         attenuation_db_final=final["objective_plant"].get("attenuation_db"),
         attenuation_definition="20 log10(own open-loop RMS / closed-loop RMS), nominal platform, objective plant",

@@ -173,7 +173,7 @@ def structured_row(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: fl
         fs_e, op_e, ev_eval, W, f_band, N, delay, v_lim: as :func:`synthesis_rows`.
         start: the undelayed time-invariant start (the robust H2, reduced); settings:
             :class:`~jaxplat.control.structured.StructuredSettings`; n_modes: modes of the
-            design model (:func:`~jaxplat.control.structured.truncate_loop`);
+            design model (:func:`~jaxplat.control.design_loops.truncate_loop`);
             platforms: extra ``(FastSystem, open-loop LoopResult)`` of scattered platforms.
 
     Returns:
@@ -186,17 +186,18 @@ def structured_row(fs_e, op_e, ev_eval, W, f_band, N: int, delay: int, v_lim: fl
     """
     import dataclasses
 
+    from ...control import design_loops as dl_mod
     from ...control import structured as st_mod
 
     t0 = time.perf_counter()
     n_all = int(ev_eval.n_modes)
 
     def design(fs, op):
-        lp, kept = st_mod.truncate_loop(st_mod.design_loop(fs, op.z_rms), n_all, n_modes)
+        lp, kept = dl_mod.truncate_loop(dl_mod.design_loop(fs, op.z_rms), n_all, n_modes)
         return lp, kept
 
     nominal, kept = design(fs_e, op_e)
-    loops = st_mod.stack_loops([nominal] + [design(f, o)[0] for f, o in platforms])
+    loops = dl_mod.stack_loops([nominal] + [design(f, o)[0] for f, o in platforms])
     settings = dataclasses.replace(settings, delay=int(delay))
     p0 = st_mod.params_from_compensator(start, settings.form)
     res = st_mod.synthesize(p0, loops, settings, log=log)
