@@ -166,7 +166,7 @@ _DEVICE_SCRIPT = textwrap.dedent("""
     sys.path.insert(0, {tests!r})
     from conftest import paper_dvf_problem
     from jaxplat import montecarlo as mc
-    from jaxplat import runtime
+    from jaxplat.runtime import process as runtime
     from jaxplat.design import paper_design
     runtime.set_blas_threads(1)
     tau, K = (paper_dvf_problem()[k] for k in ("tau", "K"))
@@ -278,7 +278,8 @@ def test_run_montecarlo_on_the_evaluation_plant(tmp_path):
     assert s["plant"] == "evaluation_plant" and "realistic" in s["plant_description"]
     v = s["verdict"]
     assert next(iter(s)) == "verdict" and v["metric"].startswith("base force")
-    assert v["attenuation_db"] == pytest.approx(s["realistic"]["base_attenuation_db_quantiles"]["p50"], rel=1e-12)
+    p50 = s["realistic"]["base_attenuation_db_quantiles"]["p50"]  # None when no sample is stable (the paper POF)
+    assert v["attenuation_db"] is None if p50 is None else v["attenuation_db"] == pytest.approx(p50, rel=1e-12)
     for k in ("samples", "stable_fraction", "attenuation_db_quantiles", "counts", "batching", "statistics",
               "nominal", "settings", "scatter", "timing"):
         assert k in s, k

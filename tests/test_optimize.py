@@ -363,3 +363,13 @@ def test_launch_lock_takes_the_launch_load_off_the_flexures():
         assert float(g_lock[k]) < -0.9 and float(g_free[k]) > float(g_lock[k]) + 0.1, k
     for k in ("platform_mass", "first_frequency"):  # the rest does not depend on the lock
         assert float(g_lock[k]) == float(g_free[k])
+    # and their gradient is finite: at zero load every displacement is 0, where the magnitude's sqrt
+    # had an infinite derivative (a NaN gradient stopped every robust co-design with the lock)
+    import jax
+
+    def total(dd):
+        g, _ = design_constraints(dd, 0.0, design_model(dd, 6), lim, **kw)
+        return sum(g[k] for k in ("static_deflection", "beam_stress", "pzt_layer_stress"))
+
+    grads = jax.tree_util.tree_leaves(jax.grad(total)(d))
+    assert grads and all(bool(np.all(np.isfinite(np.asarray(x)))) for x in grads)

@@ -166,5 +166,9 @@ def static_response(design: Design, load, model: ReducedModel | None = None, str
         strain = _smabs(n_int / ea, e / ep) + _smabs(my * zf / eiy, e / ep) + _smabs(mz * yf / eiz, e / ep)
         out.append(ep * strain)
     pzt = jnp.stack(out, axis=-1)
-    defl = jnp.sqrt(jnp.sum(disp**2, axis=1))
+    # the magnitude with a zero-safe derivative: with a launch lock the load is 0 and so is every
+    # displacement, where sqrt's derivative is infinite (and inf * 0 a NaN gradient)
+    d2 = jnp.sum(disp**2, axis=1)
+    pos = d2 > 0
+    defl = jnp.where(pos, jnp.sqrt(jnp.where(pos, d2, 1.0)), 0.0)
     return dict(displacement=disp, deflection=defl, stress=vm, pzt_stress=pzt, end_forces=fl)

@@ -418,5 +418,10 @@ def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
         n_modes_all=prob.loop.n_all, squarings=prob.loop.squarings, constraints_worst_sample=cons, timings=timings)
     summary["wall_time_s"] = time.perf_counter() - t_start
     summary = with_verdict("robust", summary)
-    write_json(out / "summary.json", summary, undefined={"pareto": "unstable points"})
+    unstable = ("the worst sample is unstable: its stationary voltage, field or stress does not exist (inf); the "
+                "fractions beside it count it")
+    write_json(out / "summary.json", summary, undefined={
+        "pareto": "unstable points", "montecarlo.constraints": unstable, "montecarlo_full_plant.constraints": unstable,
+        "constraints_worst_sample": unstable,
+        "gradient_check": "the gradient or its finite differences are not finite at the final point"})
     return summary
