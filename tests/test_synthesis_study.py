@@ -74,11 +74,11 @@ def test_structured_row(ctl_run):
         assert summary["best_structure"] == name
 
 
-@pytest.mark.xfail(strict=True, reason="open: the exported 40-state robust H2 controller re-analysed on a rebuilt "
-                   "evaluation plant gives 9.8025 dB worst-axis base force, its summary row 9.7926 dB (measured "
-                   "2026-12-19); the cause is not found yet")
 def test_exported_controller_reanalysed(ctl_run):
-    """controller.npz, re-read: Dc = 0 (the delay inside) and the same statistics as the summary's row."""
+    """controller.npz, re-read: Dc = 0 (the delay inside) and the same statistics as the summary's row, on the
+    evaluation plant rebuilt from config.json and sampled at the file's own tau and N.  (Rebuilt at the tau the
+    sampling rule picks for the modal-damping design instead, 1.2633e-4 s against the run's 1.2731e-4 s, the
+    same file gave 9.8025 dB against its row's 9.7926 dB: the 2026-12-19 discrepancy, which was the check's.)"""
     out, summary = ctl_run
     with np.load(out / "controller.npz") as z:
         comp = Compensator(Ac=jnp.asarray(z["Ac"]), Bc=jnp.asarray(z["Bc"]), Cc=jnp.asarray(z["Cc"]),
@@ -95,11 +95,12 @@ def test_exported_controller_reanalysed(ctl_run):
     cfg = cfgmod.load_config(str(out / "config.json"))
     d = cfgmod.design_from_config(cfg)
     d = realistic_design(d, 0.005, layout=cfgmod.get(cfg, "controllers.layout"))
-    _, prob = problem_from_config(cfg, d)
+    _, prob = problem_from_config(cfg, d)  # the disturbance (its intensity does not depend on the damping)
+    tau, N = float(comp.tau), int(comp.Ac.shape[0])  # the file's sampling
     ev = evaluation_plant(d, aa_order=2, aa_cut_hz=2000.0, full=reduced_plant(d, f_max_hz=np.inf))
-    fs = sample_fast(ev, prob.tau, prob.N, prob.W)
+    fs = sample_fast(ev, tau, N, prob.W)
     # the open loop is the plant alone: the robust compensator has unstable poles of its own
-    op = loop_response(fs, dvf_compensator(0.0, prob.tau, prob.N))
+    op = loop_response(fs, dvf_compensator(0.0, tau, N))
     r = loop_response(fs, comp)
     att = 20 * np.log10(np.asarray(op.z_rms) / np.asarray(r.z_rms))
     assert att[11:14].min() == pytest.approx(top["base_force_attenuation_db"], abs=1e-6)
