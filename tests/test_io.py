@@ -447,3 +447,20 @@ def test_design_dict_static_fields_and_errors():
     del bad["rwa"]
     with pytest.raises(ValueError, match="missing section 'rwa'"):
         io.design_from_dict(bad)
+
+
+def test_export_statespace_carries_the_performance_outputs_with_units(tmp_path):
+    """``jaxplat export statespace``: beside A, B, C, E the rows of the RWA translation and of the force into the
+    base, named with their units; statically the base carries the force applied at the RWA (equilibrium, to the
+    truncation of the 6-mode plant) and the RWA moves along it."""
+    from jaxplat.app.cli import main
+
+    out = tmp_path / "p.npz"
+    assert main(["export", "statespace", "--out", str(out), "-q"]) == 0
+    z = np.load(out)
+    assert list(z["z_names"]) == ["rwa_x", "rwa_y", "rwa_z", "base_fx", "base_fy", "base_fz"]
+    assert list(z["z_units"]) == ["m"] * 3 + ["N"] * 3 and list(z["output_units"]) == ["V"] * 8
+    assert list(z["input_units"]) == ["V"] * 8 + ["N"] * 3
+    g = -z["Cz"] @ np.linalg.solve(z["A"], z["E"])  # static gain from the force at the RWA
+    np.testing.assert_allclose(g[3:], np.eye(3), atol=0.03)
+    assert np.all(np.diag(g[:3]) > 0) and np.max(np.abs(g[:3] - np.diag(np.diag(g[:3])))) < 1e-3 * np.min(np.diag(g[:3]))

@@ -199,6 +199,8 @@ def _is_paper_design(design) -> bool:
 
 
 def cmd_export(args) -> int:
+    import numpy as np
+
     from .. import io
 
     if not str(args.out).strip():
@@ -216,7 +218,14 @@ def cmd_export(args) -> int:
     elif fmt == "statespace":
         res = _reduced_plant(design, cfg)
         q = int(res.plant.E.shape[1])
-        path = io.save_statespace(out, res.plant, noise_psd=_noise_intensity(cfg, q), omega=res.omega, zeta=res.zeta)
+        m, p = int(res.plant.B.shape[1]), int(res.plant.C.shape[0])
+        # the performance outputs beside the sensors: z = Cz x (RWA translation, force into the base)
+        path = io.save_statespace(
+            out, res.plant, noise_psd=_noise_intensity(cfg, q), omega=res.omega, zeta=res.zeta,
+            Cz=np.vstack([np.asarray(res.Cz_rwa)[:3], np.asarray(res.Cz_base)]),
+            z_names=np.array(["rwa_x", "rwa_y", "rwa_z", "base_fx", "base_fy", "base_fz"]),
+            z_units=np.array(["m"] * 3 + ["N"] * 3), input_units=np.array(["V"] * m + ["N"] * q),
+            output_units=np.array(["V"] * p))
     else:  # pragma: no cover - argparse restricts choices
         raise UserError(f"unknown export format {fmt!r}")
     log.info("wrote %s", path)
