@@ -407,9 +407,9 @@ def _loop_harmonic(ev, fs, comp, freqs_hz, w_hat):
         def solve(r_):
             return q_m @ jax.scipy.linalg.solve_triangular(zt * eye - t_m, q_m.conj().T @ r_, lower=False)
 
-        # two steps of iterative refinement: the Schur form is backward stable relative to
-        # ||M|| (~1e7 in these coordinates, the sensor rows scaled by omega), so a single solve
-        # leaves a residual ~1e-9; two corrections bring it to round-off (tests/test_loop_harmonic.py)
+        # two steps of iterative refinement: the Schur form is backward stable relative to ||M||,
+        # and near a lightly damped loop pole (|e^{i w tau} - lambda| small) one solve loses
+        # digits that two corrections recover (the residual in the same coordinates)
         x0 = solve(s_n)
         for _ in range(2):
             x0 = x0 + solve(s_n - (zt * x0 - m_b @ x0))
