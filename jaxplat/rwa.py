@@ -262,13 +262,16 @@ def loop_sweep(ev, fs, comp, wheel: HarmonicWheel, rpm, chunk: int = 2048) -> di
         force) and the voltages ``u_l`` of the compensator at the fast instants.
     """
 
-    @jax.jit
-    def one(fp, wp):
+    def one(fp, wp):  # loop_harmonic checks the plant and runs compiled, the plant and the loop as arguments
         z, u = loop_harmonic(ev, fs, comp, fp, wp)
-        return jnp.abs(zeroth_harmonic(z, fp, fs.delta * z.shape[1])), mean_square(z), mean_square(u), \
-            jnp.max(jnp.abs(u), axis=1)
+        return _loop_summaries(z, u, jnp.asarray(fp), fs.delta * z.shape[1])
 
     return _sweep(one, wheel, rpm, int(ev.Cz.shape[0]), int(fs.Gamma.shape[1]), chunk)
+
+
+@jax.jit
+def _loop_summaries(z, u, freqs_hz, tau):
+    return jnp.abs(zeroth_harmonic(z, freqs_hz, tau)), mean_square(z), mean_square(u), jnp.max(jnp.abs(u), axis=1)
 
 
 def _sweep(one, wheel, rpm, r: int, m_in: int, chunk: int) -> dict:

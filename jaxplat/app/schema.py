@@ -277,18 +277,25 @@ def as_array(fld: Field, key: str, value, source) -> np.ndarray:
     return np.array(out)
 
 
+def _check_number(fld: Field, key: str, value, x, source, found: bool = False) -> None:
+    """``x`` (``value`` itself or one of its entries) is a finite number, representable as a float;
+    ``found`` names the wrong type found."""
+    if not _is_number(x):
+        raise bad_value(source, key, value, f"expected {fld.describe()}"
+                        + (f", found {type(x).__name__} {format_value(x)}" if found else ""))
+    if _too_large(x):
+        raise bad_value(source, key, value, "an integer too large for a float (at most about 1.8e308)")
+    if not math.isfinite(x):
+        raise bad_value(source, key, value, "must be finite (no nan or inf)")
+
+
 def as_list(fld: Field, key: str, value, source) -> list:
     """Validate a ``"list"`` leaf: a flat list of finite numbers in range (a number: a list of one)."""
     items = value if isinstance(value, list) else [value]
     for x in items:
         if isinstance(x, list):
             raise bad_value(source, key, value, f"expected {fld.describe()} (flat, not nested)")
-        if not _is_number(x):
-            raise bad_value(source, key, value, f"expected {fld.describe()}, found {type(x).__name__} {format_value(x)}")
-        if _too_large(x):
-            raise bad_value(source, key, value, "an integer too large for a float (at most about 1.8e308)")
-        if not math.isfinite(x):
-            raise bad_value(source, key, value, "must be finite (no nan or inf)")
+        _check_number(fld, key, value, x, source, found=True)
         msg = _check_range(fld, float(x))
         if msg:
             raise bad_value(source, key, value, msg + (f" (entry {format_value(x)})" if isinstance(value, list) else ""))
@@ -323,12 +330,7 @@ def check_value(fld: Field, key: str, value, source):
         if fld.hi is None and abs(value) > MAX_INT:
             raise bad_value(source, key, value, f"must be <= {MAX_INT}")
     elif kind == "float":
-        if not _is_number(value):
-            raise bad_value(source, key, value, f"expected {fld.describe()}")
-        if _too_large(value):
-            raise bad_value(source, key, value, "an integer too large for a float (at most about 1.8e308)")
-        if not math.isfinite(value):
-            raise bad_value(source, key, value, "must be finite (no nan or inf)")
+        _check_number(fld, key, value, value, source)
     else:  # pragma: no cover - schema error
         raise ValueError(f"schema: unknown field kind {kind!r} for {key}")
     msg = _check_range(fld, value)

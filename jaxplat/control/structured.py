@@ -370,49 +370,66 @@ def objective(params: StructuredParams, loops: DesignLoop, st: StructuredSetting
     return val, dict(J_nom=nominal, barrier=bar, voltage_3sigma_v=v3, decay_min=decay_min, terms=t)
 
 
-def _units(g0: StructuredParams):
+def _lbfgs(st: StructuredSettings):
+    """The L-BFGS of both phases: backtracking line search halving up to 30 times."""
+    return optax.lbfgs(memory_size=int(st.memory), linesearch=optax.scale_by_backtracking_linesearch(
+        max_backtracking_steps=30, decrease_factor=0.5, store_grad=True))
+
+
+def _lbfgs_step(opt, value):
+    """One jitted L-BFGS step on ``value(th, *args)`` (scalar): ``step(th, state, *args)``."""
+    @jax.jit
+    def step(th, state, *args):
+        def fn(t):
+            return value(t, *args)
+
+        val, g = optax.value_and_grad_from_state(fn)(th, state=state)
+        upd, state = opt.update(g, state, th, value=val, grad=g, value_fn=fn)
+        return optax.apply_updates(th, upd), state
+
+    return step
+
+
+def _scaled(params, sc):
+    """``params`` in units ``sc`` (0 where a unit is 0: a frozen entry)."""
+    return jax.tree_util.tree_map(lambda x, s: jnp.where(s == 0, 0.0, x / jnp.where(s == 0, 1.0, s)), params, sc)
+
+
+def _unscaled(th, sc):
+    return jax.tree_util.tree_map(lambda t, s: t * s, th, sc)
+
+
+def _units(g0: StructuredParams, form: str):
     """Units of the design variables: each matrix's in ``1 / rms`` of its starting gradient.
 
     The loops are stiff in ``Ac`` (its lightly damped poles lie within ``1e-4`` of the unit
     circle at the fast rate) and soft in ``Cc``: measured on the default plant, the gradient's
     largest entries were 930 in ``Ac``, 2.4 in ``Bc`` and 0.17 in ``Cc`` per unit of each
     matrix's largest entry (the strictly proper form).  Equal gradient RMS per matrix is the
-    diagonal preconditioning
-    L-BFGS starts from."""
+    diagonal preconditioning L-BFGS starts from."""
     def unit(g):
         r = jnp.sqrt(jnp.mean(g * g))
         return jnp.where(jnp.isfinite(r) & (r > 0), 1.0 / r, 1.0)
 
-    return jax.tree_util.tree_map(unit, g0)
+    sc = jax.tree_util.tree_map(unit, g0)
+    # the proper form's Dc stays 0 (the computation delay): a unit of 0 freezes it
+    return dataclasses.replace(sc, Dc=jnp.zeros_like(sc.Dc)) if form == "proper" else sc
 
 
-def _phase1(params0, loops, st, sc0, t_start, log):
+def _phase1(params0, loops, st, t_start, log):
     """Phase I: L-BFGS on :func:`feasibility` from ``params0`` until every loop of the model set and
     of the check scales decays faster than ``(decay_floor + barrier_decay) / 2``, or a quarter of
     the budget (steps and seconds) is spent.  Returns ``(params, report)``."""
     def fz(th, sc):
-        return feasibility(jax.tree_util.tree_map(lambda t, s: t * s, th, sc), loops, st)
+        return feasibility(_unscaled(th, sc), loops, st)
 
-    ones = jax.tree_util.tree_map(jnp.ones_like, sc0)
-    sc = _units(jax.grad(lambda th: fz(th, ones)[0])(params0))
-    if st.form == "proper":
-        sc = dataclasses.replace(sc, Dc=jnp.zeros_like(sc.Dc))
-    th = jax.tree_util.tree_map(lambda x, s: jnp.where(s == 0, 0.0, x / jnp.where(s == 0, 1.0, s)), params0, sc)
+    sc = _units(jax.grad(lambda p: feasibility(p, loops, st)[0])(params0), st.form)
+    th = _scaled(params0, sc)
     target = 0.5 * (st.decay_floor + st.barrier_decay)
-    opt = optax.lbfgs(memory_size=int(st.memory), linesearch=optax.scale_by_backtracking_linesearch(
-        max_backtracking_steps=30, decrease_factor=0.5, store_grad=True))
-
-    @jax.jit
-    def step(th, state):
-        def fn(t):
-            return fz(t, sc)[0]
-
-        val, g = optax.value_and_grad_from_state(fn)(th, state=state)
-        upd, state = opt.update(g, state, th, value=val, grad=g, value_fn=fn)
-        return optax.apply_updates(th, upd), state
-
-    value = jax.jit(lambda th: fz(th, sc))
-    v, dmin = (float(x) for x in value(th))
+    opt = _lbfgs(st)
+    step = _lbfgs_step(opt, lambda t, sc: fz(t, sc)[0])
+    value = jax.jit(fz)
+    v, dmin = (float(x) for x in value(th, sc))
     start = dict(value=v, decay_min=dmin)
     state, it = opt.init(th), 0
     t1 = t_log = time.perf_counter()
@@ -420,8 +437,8 @@ def _phase1(params0, loops, st, sc0, t_start, log):
         if dmin >= target or time.perf_counter() - t_start > 0.25 * st.max_seconds:
             it -= 1
             break
-        cand, state_c = step(th, state)
-        vc, dc = (float(x) for x in value(cand))
+        cand, state_c = step(th, state, sc)
+        vc, dc = (float(x) for x in value(cand, sc))
         if math.isfinite(vc) and vc < v:
             th, state, v, dmin = cand, state_c, vc, dc
         else:
@@ -432,7 +449,7 @@ def _phase1(params0, loops, st, sc0, t_start, log):
                 "value %.4g, slowest decay %.3g 1/s", target, it, v, dmin)
     report = dict(iterations=it, seconds=time.perf_counter() - t1, target_decay=target, start=start,
                   result=dict(value=v, decay_min=dmin))
-    return jax.tree_util.tree_map(lambda t, s: t * s, th, sc), report
+    return _unscaled(th, sc), report
 
 
 def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSettings, *, log=None) -> dict:
@@ -459,13 +476,11 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
             check scale) after phase I.
     """
     t_start = time.perf_counter()
-    given = params0
-
-    def unpack(th, sc):
-        return jax.tree_util.tree_map(lambda t, s: t * s, th, sc)
+    if st.form == "proper" and float(jnp.max(jnp.abs(params0.Dc))) != 0.0:
+        raise DesignError("synthesize: the proper form needs Dc = 0 (params_from_compensator(comp, 'proper'))")
 
     def obj(th, sc, j0):
-        return objective(unpack(th, sc), loops, st, j0)
+        return objective(_unscaled(th, sc), loops, st, j0)
 
     # three compiled programs: the objective with its aux, its gradient, the L-BFGS step (the
     # units and the normalisers are arguments, so that none is compiled twice)
@@ -475,41 +490,27 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
     dt = params0.Ac.dtype
     n_p = loops.phi.shape[0]
     unit_j = {"J": jnp.ones((n_p, 1 + len(st.scales)), dt), "J_delay": jnp.ones((n_p,), dt)}
-    _, aux = ev(params0, ones, unit_j)
-    j0 = {"J": aux["terms"]["J"], "J_delay": aux["terms"]["J_delay"]}
-    sc = _units(grad(params0, ones, j0))
-    if st.form == "proper":  # Dc stays 0 (the computation delay): a unit of 0 freezes it
-        if float(jnp.max(jnp.abs(params0.Dc))) != 0.0:
-            raise DesignError("synthesize: the proper form needs Dc = 0 (params_from_compensator(comp, 'proper'))")
-        sc = dataclasses.replace(sc, Dc=jnp.zeros_like(sc.Dc))
-    th0 = jax.tree_util.tree_map(lambda x, s: jnp.where(s == 0, 0.0, x / jnp.where(s == 0, 1.0, s)), params0, sc)
-    v0, aux0 = ev(th0, sc, j0)
-    check = jax.jit(lambda th, sc: check_decay(unpack(th, sc), loops, st))
+    check = jax.jit(lambda th, sc: check_decay(_unscaled(th, sc), loops, st))
+
+    def prepare(p):
+        """The normalisers (the costs at ``p``), the units (its gradient's) and ``p`` in them."""
+        _, aux = ev(p, ones, unit_j)
+        j0 = {"J": aux["terms"]["J"], "J_delay": aux["terms"]["J_delay"]}
+        sc = _units(grad(p, ones, j0), st.form)
+        th0 = _scaled(p, sc)
+        return j0, sc, th0, *ev(th0, sc, j0)
+
+    j0, sc, th0, v0, aux0 = prepare(params0)
     phase1 = None
     if not (math.isfinite(float(v0)) and float(check(th0, sc)) > st.decay_floor):
-        params0, phase1 = _phase1(params0, loops, st, sc, t_start, log)
-        _, aux = ev(params0, ones, unit_j)  # the normalisers and the units at the new start
-        j0 = {"J": aux["terms"]["J"], "J_delay": aux["terms"]["J_delay"]}
-        sc = _units(grad(params0, ones, j0))
-        if st.form == "proper":
-            sc = dataclasses.replace(sc, Dc=jnp.zeros_like(sc.Dc))
-        th0 = jax.tree_util.tree_map(lambda x, s: jnp.where(s == 0, 0.0, x / jnp.where(s == 0, 1.0, s)), params0, sc)
-        v0, aux0 = ev(th0, sc, j0)
+        p1, phase1 = _phase1(params0, loops, st, t_start, log)
+        j0, sc, th0, v0, aux0 = prepare(p1)
     if not math.isfinite(float(v0)):
         raise DesignError(f"synthesize: the start is not admissible (slowest decay {float(aux0['decay_min']):.4g} 1/s "
                           f"against the floor {st.decay_floor:g}, or an unstable model)"
                           + (f" after {phase1['iterations']} iterations of phase I" if phase1 else ""))
-    opt = optax.lbfgs(memory_size=int(st.memory), linesearch=optax.scale_by_backtracking_linesearch(
-        max_backtracking_steps=30, decrease_factor=0.5, store_grad=True))
-
-    @jax.jit
-    def step(th, state, sc, j0):
-        def fn(t):
-            return obj(t, sc, j0)[0]
-
-        val, g = optax.value_and_grad_from_state(fn)(th, state=state)
-        upd, state = opt.update(g, state, th, value=val, grad=g, value_fn=fn)
-        return optax.apply_updates(th, upd), state
+    opt = _lbfgs(st)
+    step = _lbfgs_step(opt, lambda t, sc, j0: obj(t, sc, j0)[0])
 
     if not float(check(th0, sc)) > st.decay_floor:
         raise DesignError(f"synthesize: the start decays slower than the floor {st.decay_floor:g} 1/s at a check "
@@ -549,7 +550,7 @@ def synthesize(params0: StructuredParams, loops: DesignLoop, st: StructuredSetti
     def brief(a):
         return {k: float(a[k]) for k in ("J_nom", "voltage_3sigma_v", "decay_min", "barrier")}
 
-    return dict(params=unpack(passed, sc), params0=given, history=hist, iterations=it, rejected=rejected,
+    return dict(params=_unscaled(passed, sc), params0=params0, history=hist, iterations=it, rejected=rejected,
                 phase1=phase1,
                 checked_iteration=passed_it, check_decay_min=float(check(passed, sc)),
                 wall_time_s=time.perf_counter() - t_start, start=brief(aux0), result=brief(aux_b))

@@ -131,6 +131,59 @@ def attenuation(rms_open, rms_closed, rpm, groups=None) -> tuple[dict, dict]:
     return att, undefined
 
 
+def _worst(rpm, vals) -> dict:
+    """The speed of the largest of ``vals`` (S,) and that value."""
+    v = np.asarray(vals)
+    i = int(np.argmax(v))
+    return dict(rpm=float(rpm[i]), value=float(v[i]))
+
+
+def _closed_summary(sw_o, sw_c, rpm, open_block, groups=None) -> tuple[dict, dict]:
+    """The closed-loop keys of ``summary.json`` (per-speed blocks, attenuation, worst speeds, actuator
+    voltages) from the two sweeps, and the reasons of the undefined attenuations."""
+    g = GROUPS if groups is None else groups
+    blk_c = _summary_block(sw_c, "closed_", g)
+    att, undefined = attenuation(sw_o["rms"], sw_c["rms"], rpm, g)
+    keys = ("sensor_rss_v", "rwa_translation_rss_m", "base_force_rss_n")
+    return dict(**blk_c, attenuation_db={k: v.tolist() for k, v in att.items()},
+                worst_case_speed={k: dict(open=_worst(rpm, open_block["open_" + k]),
+                                          closed=_worst(rpm, blk_c["closed_" + k])) for k in keys},
+                closed_actuator_rms_v=sw_c["voltage_rms"].tolist(),
+                closed_actuator_peak_bound_v=sw_c["voltage_peak_bound"].tolist(),
+                closed_actuator_worst=dict(rms=_worst(rpm, np.max(sw_c["voltage_rms"], axis=1)),
+                                           peak_bound=_worst(rpm, np.max(sw_c["voltage_peak_bound"], axis=1)))), \
+        undefined
+
+
+def _write_sweep(out, get, sw_o, sw_c, rpm, labels, mode_f, wheel, cross, groups, wd,
+                 closed_label="closed loop (POF)"):
+    """``sweep.npz`` and, with ``output.plots``, the waterfalls, the Campbell diagram and the RMS
+    against speed (no closed-loop arrays or RMS plot when ``sw_c`` is None: an unstable loop)."""
+    closed = {} if sw_c is None else dict(h0_closed=sw_c["h0_abs"], rms_closed=sw_c["rms"])
+    io.save_npz(out / "sweep.npz", rpm=rpm, freqs_hz=sw_o["freqs_hz"], amplitude=sw_o["amplitude"], h=sw_o["h"],
+                kind=sw_o["kind"], h0_open=sw_o["h0_abs"], rms_open=sw_o["rms"], **closed,
+                output_labels=np.asarray(labels))
+    if not get("output.plots"):
+        return
+    wd.phase("plots")
+    dpi, fmax, g = int(get("output.dpi")), float(get("rwa.f_max_plot")), groups
+    plot.save(plot.plot_waterfall(sw_o, sw_c, mode_f, group=g["sensors"], f_max=fmax, closed_label=closed_label),
+              out / "waterfall.png", dpi)
+    plot.save(plot.plot_waterfall(sw_o, sw_c, mode_f, group=g["base_force"], f_max=fmax, unit="N",
+                                  title="Waterfall: force transmitted to the base (nodes 22-25)",
+                                  closed_label=closed_label), out / "waterfall_base_force.png", dpi)
+    plot.save(plot.plot_campbell(wheel, rpm[-1], mode_f, crossings=cross["in_range"], f_max=fmax, rpm_min=rpm[0]),
+              out / "campbell.png", dpi)
+    if sw_c is not None:
+        plot.save(plot.plot_sweep(rpm, {
+            "sensors (root-sum-square of 8)": (rss(sw_o["rms"], g["sensors"]), rss(sw_c["rms"], g["sensors"]), "V"),
+            "RWA centroid translation": (rss(sw_o["rms"], g["rwa_translation"]),
+                                         rss(sw_c["rms"], g["rwa_translation"]), "m"),
+            "force transmitted to the base": (rss(sw_o["rms"], g["base_force"]), rss(sw_c["rms"], g["base_force"]),
+                                              "N"),
+        }, closed_label=closed_label), out / "sweep_rms.png", dpi)
+
+
 def run(cfg: dict, out_dir, quiet: bool = False) -> dict:
     """``jaxplat run rwa``: wheel-speed sweep open vs closed loop with the paper's POF design.
 
@@ -173,17 +226,8 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
     mode_f = np.asarray(prob.reduced.omega) / (2 * np.pi)
     cross = mode_crossings(mode_f, wheel, rpm[-1], rpm[0])
 
-    def worst(vals):
-        v = np.asarray(vals)
-        i = int(np.argmax(v))
-        return dict(rpm=float(rpm[i]), value=float(v[i]))
-
-    blk_o, blk_c = _summary_block(sw_o, "open_"), _summary_block(sw_c, "closed_")
-    worst_case = {}
-    for name, key in (("sensor_rss_v", "sensor_rss_v"), ("rwa_translation_rss_m", "rwa_translation_rss_m"),
-                      ("base_force_rss_n", "base_force_rss_n")):
-        worst_case[name] = dict(open=worst(blk_o["open_" + key]), closed=worst(blk_c["closed_" + key]))
-    att, undefined = attenuation(sw_o["rms"], sw_c["rms"], rpm)
+    blk_o = _summary_block(sw_o, "open_")
+    closed, undefined = _closed_summary(sw_o, sw_c, rpm, blk_o)
     # time-simulation check at one speed
     check = None
     secs = float(_get(cfg, "rwa.check_seconds"))
@@ -213,13 +257,7 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
         mode_frequencies_hz=mode_f.tolist(),
         rpm=rpm.tolist(),
         output_labels=list(OUTPUT_LABELS),
-        **blk_o, **blk_c,
-        attenuation_db={k: v.tolist() for k, v in att.items()},
-        worst_case_speed=worst_case,
-        closed_actuator_rms_v=sw_c["voltage_rms"].tolist(),
-        closed_actuator_peak_bound_v=sw_c["voltage_peak_bound"].tolist(),
-        closed_actuator_worst=dict(rms=worst(np.max(sw_c["voltage_rms"], axis=1)),
-                                   peak_bound=worst(np.max(sw_c["voltage_peak_bound"], axis=1))),
+        **blk_o, **closed,
         crossings=cross,
         time_simulation_check=check,
         notes=("RMS over the fast instants of the sampled-data loop, expected over the random harmonic "
@@ -228,28 +266,11 @@ def _run_rwa(cfg, out, quiet, design, wd, t_start):
                "waterfall, exact fast-instant mean square for RMS). See jaxplat/rwa.py."),
     )
     summary["wall_time_s"] = time.perf_counter() - t_start
-    io.save_npz(out / "sweep.npz", rpm=rpm, freqs_hz=sw_o["freqs_hz"], amplitude=sw_o["amplitude"],
-                h=sw_o["h"], kind=sw_o["kind"], h0_open=sw_o["h0_abs"], h0_closed=sw_c["h0_abs"],
-                rms_open=sw_o["rms"], rms_closed=sw_c["rms"], output_labels=np.asarray(OUTPUT_LABELS))
-    if get("output.plots"):
-        wd.phase("plots")
-        dpi = int(get("output.dpi"))
-        fmax = float(_get(cfg, "rwa.f_max_plot"))
-        plot.save(plot.plot_waterfall(sw_o, sw_c, mode_f, f_max=fmax), out / "waterfall.png", dpi)
-        plot.save(plot.plot_waterfall(sw_o, sw_c, mode_f, group=BASE_FORCE, f_max=fmax, unit="N",
-                            title="Waterfall: force transmitted to the base (nodes 22-25)"),
-             out / "waterfall_base_force.png", dpi)
-        plot.save(plot.plot_campbell(wheel, rpm[-1], mode_f, crossings=cross["in_range"], f_max=fmax, rpm_min=rpm[0]),
-             out / "campbell.png", dpi)
-        plot.save(plot.plot_sweep(rpm, {
-            "sensors (root-sum-square of 8)": (rss(sw_o["rms"], SENSORS), rss(sw_c["rms"], SENSORS), "V"),
-            "RWA centroid translation": (rss(sw_o["rms"], slice(8, 11)), rss(sw_c["rms"], slice(8, 11)), "m"),
-            "force transmitted to the base": (rss(sw_o["rms"], BASE_FORCE), rss(sw_c["rms"], BASE_FORCE), "N"),
-        }), out / "sweep_rms.png", dpi)
+    _write_sweep(out, get, sw_o, sw_c, rpm, OUTPUT_LABELS, mode_f, wheel, cross, GROUPS, wd)
     summary = with_verdict("rwa", summary, float(get("controller.voltage_limit")))
     write_json(out / "summary.json", summary, indent=1, undefined=undefined)
     if not quiet:
-        wc = worst_case["sensor_rss_v"]
+        wc = closed["worst_case_speed"]["sensor_rss_v"]
         log.info("rwa: worst sensor speed open %.0f rpm, closed %.0f rpm", wc["open"]["rpm"], wc["closed"]["rpm"])
     return summary
 
@@ -303,45 +324,11 @@ def _run_from(cfg, out, wd, t_start):
         log.warning("rwa --from: the run's loop is UNSTABLE on its evaluation plant (spectral radius %.6g): no "
                     "closed-loop sweep", rho)
     else:
-        blk_c = _summary_block(sw_c, "closed_", EVAL_GROUPS)
-        att, undefined = attenuation(sw_o["rms"], sw_c["rms"], rpm, EVAL_GROUPS)
-
-        def worst(vals):
-            v = np.asarray(vals)
-            i = int(np.argmax(v))
-            return dict(rpm=float(rpm[i]), value=float(v[i]))
-
-        summary.update(blk_c, attenuation_db={k: v.tolist() for k, v in att.items()},
-                       worst_case_speed={k: dict(open=worst(summary["open_" + k]), closed=worst(blk_c["closed_" + k]))
-                                         for k in ("sensor_rss_v", "rwa_translation_rss_m", "base_force_rss_n")},
-                       closed_actuator_rms_v=sw_c["voltage_rms"].tolist(),
-                       closed_actuator_peak_bound_v=sw_c["voltage_peak_bound"].tolist(),
-                       closed_actuator_worst=dict(rms=worst(np.max(sw_c["voltage_rms"], axis=1)),
-                                                  peak_bound=worst(np.max(sw_c["voltage_peak_bound"], axis=1))))
+        closed, undefined = _closed_summary(sw_o, sw_c, rpm, summary, EVAL_GROUPS)
+        summary.update(closed)
     summary["wall_time_s"] = time.perf_counter() - t_start
-    arrays = dict(rpm=rpm, freqs_hz=sw_o["freqs_hz"], amplitude=sw_o["amplitude"], h=sw_o["h"], kind=sw_o["kind"],
-                  h0_open=sw_o["h0_abs"], rms_open=sw_o["rms"], output_labels=np.asarray(rp.ev.z_names))
-    if sw_c is not None:
-        arrays.update(h0_closed=sw_c["h0_abs"], rms_closed=sw_c["rms"])
-    io.save_npz(out / "sweep.npz", **arrays)
-    if get("output.plots"):
-        wd.phase("plots")
-        dpi, g, label = int(get("output.dpi")), EVAL_GROUPS, "closed loop (the run's controller)"
-        plot.save(plot.plot_waterfall(sw_o, sw_c, mode_f, group=g["sensors"], f_max=fmax, closed_label=label),
-                  out / "waterfall.png", dpi)
-        plot.save(plot.plot_waterfall(sw_o, sw_c, mode_f, group=g["base_force"], f_max=fmax, unit="N",
-                                      title="Waterfall: force transmitted to the base (nodes 22-25)",
-                                      closed_label=label), out / "waterfall_base_force.png", dpi)
-        plot.save(plot.plot_campbell(wheel, rpm[-1], mode_f, crossings=cross["in_range"], f_max=fmax,
-                                     rpm_min=rpm[0]), out / "campbell.png", dpi)
-        if sw_c is not None:
-            plot.save(plot.plot_sweep(rpm, {
-                "sensors (root-sum-square of 8)": (rss(sw_o["rms"], g["sensors"]), rss(sw_c["rms"], g["sensors"]), "V"),
-                "RWA centroid translation": (rss(sw_o["rms"], g["rwa_translation"]),
-                                             rss(sw_c["rms"], g["rwa_translation"]), "m"),
-                "force transmitted to the base": (rss(sw_o["rms"], g["base_force"]),
-                                                  rss(sw_c["rms"], g["base_force"]), "N"),
-            }, closed_label=label), out / "sweep_rms.png", dpi)
+    _write_sweep(out, get, sw_o, sw_c, rpm, rp.ev.z_names, mode_f, wheel, cross, EVAL_GROUPS, wd,
+                 closed_label="closed loop (the run's controller)")
     summary = with_verdict("rwa", summary, float(get("controller.voltage_limit")))
     write_json(out / "summary.json", summary, indent=1, undefined=undefined)
     return summary
